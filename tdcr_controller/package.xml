@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tdcr_controller</name>
+  <version>0.1.0</version>
+  <description>Zero-net-extension constraint, reference trajectories, Jacobian baseline and neural controller nodes for the TDCR.</description>
+  <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>tdcr_msgs</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

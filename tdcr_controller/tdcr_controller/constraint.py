@@ -1,0 +1,79 @@
+"""The zero-net-extension constraint (paper eq. 1), one implementation for numpy and torch.
+
+u = a - mean over each section of a, then limited to |u_i| <= u_max. The default mode
+"rescale" scales the whole vector by min(1, u_max / max|u|), which keeps both invariants
+exactly: every section sums to zero and every |u_i| <= u_max. The literal per-element clip
+of the paper ("clip") breaks the zero sum when it saturates and is kept only as an option.
+"""
+
+import numpy as np
+
+from tdcr_controller.observation import N_MOTORS, U_MAX
+
+MODES = ("rescale", "clip")
+
+
+def _is_torch(x):
+    return type(x).__module__.startswith("torch")
+
+
+def apply_constraint(a, u_max=U_MAX, mode="rescale"):
+    """Constrain raw commands a (..., 9) into actual commands u (same type and shape).
+
+    Works on numpy arrays and on torch tensors (differentiable). Raises ValueError for a
+    wrong last dimension, a non-finite numpy input or an unknown mode; torch inputs are not
+    checked for finiteness here, so training graphs stay free of host synchronisation.
+    """
+    if mode not in MODES:
+        raise ValueError(f"unknown constraint mode {mode!r}; expected one of {MODES}")
+    if not u_max > 0:
+        raise ValueError(f"u_max must be positive, got {u_max}")
+    if _is_torch(a):
+        return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _torch_ops(a))
+    a = np.asarray(a, dtype=float)
+    if a.shape[-1:] != (N_MOTORS,):
+        raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("command contains NaN or infinite values")
+    return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _NUMPY_OPS)
+
+
+class _NUMPY_OPS:
+    clip = staticmethod(np.clip)
+
+    @staticmethod
+    def amax_abs(u):
+        return np.max(np.abs(u), axis=-1, keepdims=True)
+
+    @staticmethod
+    def minimum_one(x):
+        return np.minimum(1.0, x)
+
+
+def _torch_ops(a):
+    import torch
+
+    class _Ops:
+        clip = staticmethod(torch.clamp)
+
+        @staticmethod
+        def amax_abs(u):
+            return u.abs().amax(dim=-1, keepdim=True)
+
+        @staticmethod
+        def minimum_one(x):
+            return torch.clamp(x, max=1.0)
+
+    if a.shape[-1] != N_MOTORS:
+        raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {tuple(a.shape)}")
+    return _Ops
+
+
+def _constrain(a, u_max, mode, sections, ops):
+    centred = (sections - sections.mean(-1, keepdims=True)).reshape(a.shape)
+    if mode == "clip":
+        return ops.clip(centred, -u_max, u_max)
+    peak = ops.amax_abs(centred)
+    # u_max / max(peak, tiny) avoids 0/0 for an all-zero command; the factor is then 1.
+    scale = ops.minimum_one(u_max / (peak + 1e-300))
+    return centred * scale

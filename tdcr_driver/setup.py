@@ -1,0 +1,30 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "tdcr_driver"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="TDCR control maintainers",
+    maintainer_email="maintainers@tdcr-control.org",
+    description="Driver node for the TDCR: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated motion capture, PLC simulator.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "driver_node = tdcr_driver.driver_node:main",
+            "plc_simulator = tdcr_driver.plc_simulator:main",
+            "plant_evidence = tdcr_driver.evidence:main",
+        ],
+    },
+)

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tdcr_mocap_bridge</name>
+  <version>0.1.0</version>
+  <description>Mocap bridge: 120 Hz motion-capture poses in, one tip pose per 50 Hz control tick out, in tdcr_base.</description>
+  <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>tdcr_msgs</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

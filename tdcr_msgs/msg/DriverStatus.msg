@@ -1,0 +1,21 @@
+# Status of the driver node, published at 10 Hz and on every state change.
+std_msgs/Header header
+
+# Backend in use: "sim" or "plc".
+string backend
+
+# True while the motors are enabled (lifecycle state active).
+bool enabled
+
+# True when the last applied command was forced to zero velocity by a safety rule.
+bool stopped
+
+# Why the motors are stopped: "", "not_enabled", "watchdog", "bad_command",
+# "multiple_publishers", "backend_error", "shutdown".
+string stop_reason
+
+# Nodes currently publishing on motor_command (fully qualified names).
+string[] command_publishers
+
+# Age of the last accepted command at the time of this message [s] (inf if none yet).
+float64 command_age

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tdcr_training</name>
+  <version>0.1.0</version>
+  <description>Bag recording, data campaign, dynamics and policy learning, export and evaluation for the TDCR.</description>
+  <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>tdcr_msgs</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>tdcr_driver</exec_depend>
+  <exec_depend>tdcr_mocap_bridge</exec_depend>
+  <exec_depend>tdcr_controller</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>
