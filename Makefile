@@ -1,0 +1,15 @@
+# The four commands of README.md. Each one runs `setup` first, which is idempotent and fast
+# once the workspace is set up.
+.PHONY: setup demo test reproduce
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	@bash -c 'source scripts/env.sh && python -m tdcr_training.demo $(ARGS)'
+
+test: setup
+	@bash scripts/test.sh $(ARGS)
+
+reproduce: setup
+	@bash -c 'source scripts/env.sh && python -m tdcr_training.reproduce $(ARGS)'
