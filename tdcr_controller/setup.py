@@ -18,7 +18,7 @@ setup(
     zip_safe=True,
     maintainer="TDCR control maintainers",
     maintainer_email="maintainers@tdcr-control.org",
-    description="Zero-net-extension constraint, reference trajectories, Jacobian baseline and neural controller nodes for the TDCR.",
+    description="TDCR constraint, reference trajectories, Jacobian baseline and neural controller nodes.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -18,7 +18,7 @@ setup(
     zip_safe=True,
     maintainer="TDCR control maintainers",
     maintainer_email="maintainers@tdcr-control.org",
-    description="Driver node for the TDCR: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated motion capture, PLC simulator.",
+    description="TDCR driver: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated mocap, PLC simulator.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

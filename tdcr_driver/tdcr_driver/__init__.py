@@ -1,1 +1,1 @@
-"""Driver node for the TDCR: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated motion capture, PLC simulator."""
+"""TDCR driver: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated mocap, PLC simulator."""
