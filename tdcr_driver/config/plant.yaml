@@ -1,0 +1,84 @@
+# Simulated tendon-driven continuum robot (MuJoCo plant). SI units throughout.
+# Sign convention: motor length l > 0 means the tendon is pulled in (shortened on the robot
+# side); l is zeroed at every reset (a new session), like the real robot's encoders.
+# tdcr_base: origin at the base disk centre, z along the straight backbone (up), REP 103.
+
+geometry:
+  n_sections: 3                 # [-] three sections, 3 tendons each (paper)
+  links_per_section: 8          # [-] 24 rigid links approximate the continuous backbone
+  link_length: 0.032            # [m] 24 * 32 mm = 0.768 m total length (paper)
+  routing_radius: 0.018         # [m] tendon holes on the spacer disks (moment arm)
+  routing_angle_step_deg: 120.0 # [deg] the three tendons of a section are 120 deg apart
+  section_angle_offset_deg: 40.0  # [deg] each section's tendons rotated so the 9 holes never coincide
+  disk_radius: 0.025            # [m] spacer disk radius (inertia only; contacts are off)
+  backbone_mass: 0.25           # [kg] disks + rod, lumped at each disk
+  base_to_motor: 0.06           # [m] free tendon length between motor spool and the base hole
+
+backbone:
+  joint_stiffness: 6.0          # [N*m/rad] per hinge; EI ~ 0.19 N*m^2 (2.5 mm NiTi rod) over 32 mm
+  joint_damping: 0.1            # [N*m*s/rad] light structural damping: first mode few % damped
+  armature: 1.0e-5              # [kg*m^2] rotor-like inertia per hinge; keeps the stiff chain well conditioned
+  joint_range_deg: 35.0         # [deg] per hinge; a mechanical stop far beyond normal use (prevents folding over)
+
+transmission:
+  stiffness: 1.0e+4             # [N/m] series elasticity of tendon + spool + coupling; l != effective length under load
+  pretension: 3.0               # [N] tension of every tendon at the straight rest pose
+  tendon_damping: 0.2           # [N*s/m] viscous loss of the tendon sliding through the disks
+  creep_compliance_ratio: 0.15  # [-] long-term extra compliance of the tendon (viscoelastic creep), relative to 1/stiffness
+  creep_time_constant: 8.0      # [s] time constant of that creep (standard linear solid)
+
+friction:
+  base: 0.4                     # [N] Coulomb friction of each tendon along its routing at zero tension
+  capstan_coefficient: 0.12     # [1/rad] mu in T*(1 - exp(-mu*wrap)): friction grows with tension and bending
+  max: 8.0                      # [N] cap on the routing friction of one tendon
+  # Pitfall: MuJoCo's default solreffriction (0.02 s) makes dry friction act like a slow
+  # damper and hides hysteresis. A stiff friction constraint (time constant = 2 * timestep,
+  # i.e. the smallest MuJoCo accepts) with impedance near 1 gives real stick-slip hysteresis.
+  solreffriction: [0.004, 1.0]  # [s, -] time constant and damping ratio of the friction constraint
+  solimpfriction: [0.99, 0.999, 0.001]  # [-, -, m] impedance of the friction constraint
+
+motor:
+  time_constant: 0.05           # [s] first-order lag of motor velocity to a velocity command, unloaded
+  tension_lag_gain: 1.5         # [-] lag grows as tau * (1 + gain * T / stall_force): response coupled with torque
+  stall_force: 40.0             # [N] peak spool force; the tendon back-drives the motor beyond it
+  velocity_gain: 4.0e+4         # [N*s/m] stiffness of the drive's velocity loop; droop = tension / gain
+  reflected_mass: 200.0         # [kg] rotor inertia reflected to the tendon (J * ratio^2 / r^2)
+
+payload:
+  mass: 0.0                     # [kg] default tip payload (TDCRPlant(payload=...) overrides)
+  radius: 0.015                 # [m] payload sphere radius (for its inertia)
+  offset: 0.015                 # [m] payload centre above the tip disk
+
+simulation:
+  timestep: 0.002               # [s] physics step; 10 substeps per 50 Hz control step
+  integrator: implicitfast      # stable with stiff joint damping and the velocity loops
+  settle_time: 1.5              # [s] simulated at zero command before each session's zeroing
+  gravity: [0.0, 0.0, -9.81]    # [m/s^2] robot stands upright, gravity along -z
+
+encoder:
+  length_noise_std: 2.0e-6      # [m] encoder noise on l (about one microstep)
+  velocity_noise_std: 5.0e-5    # [m/s] noise of the drive's velocity estimate
+  length_resolution: 1.0e-6     # [m] encoder quantisation of l
+
+mocap:
+  rate: 120.0                   # [Hz] camera frame rate (paper)
+  position_noise_std: 2.0e-4    # [m] per-axis marker-body position noise (0.2 mm)
+  rotation_noise_std_deg: 0.2   # [deg] per-axis rotation noise of the rigid body
+  latency: 0.004                # [s] mean delay from exposure to the pose stamp's arrival
+  latency_jitter: 0.001         # [s] std of that delay (samples stay in order)
+  dropout_probability: 0.01     # [-] chance a single frame is missing (marker occlusion)
+  gap_probability: 0.002        # [-] chance per frame that a short tracking gap starts
+  gap_duration: [0.03, 0.15]    # [s] uniform range of a gap's length
+  # Static transform that maps tdcr_base into the mocap world frame: p_world = R p_base + t.
+  world_from_base_translation: [0.0, 0.0, 0.0]   # [m]
+  world_from_base_quaternion: [0.0, 0.0, 0.0, 1.0]  # [x, y, z, w]
+
+drift:
+  # Day-to-day variation: TDCRPlant(day=d) draws these relative/absolute perturbations from a
+  # generator seeded by (seed, d); day 0 is the nominal robot.
+  seed: 20240601                # [-] base seed of the drift draws
+  joint_stiffness_rel: 0.04     # [-] std of the relative change of backbone stiffness (temperature, fatigue)
+  friction_rel: 0.15            # [-] std of the relative change of routing friction (lubrication, wear)
+  motor_time_constant_rel: 0.10 # [-] std of the relative change of motor lag
+  transmission_stiffness_rel: 0.05  # [-] std of the relative change of tendon stiffness
+  transmission_offset: 3.0e-4   # [m] std of each tendon's slack-length offset (re-tensioning, creep)
