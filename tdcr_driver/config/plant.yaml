@@ -23,7 +23,6 @@ backbone:
 transmission:
   stiffness: 1.0e+4             # [N/m] series elasticity of tendon + spool + coupling; l != effective length under load
   pretension: 3.0               # [N] tension of every tendon at the straight rest pose
-  tendon_damping: 0.2           # [N*s/m] viscous loss of the tendon sliding through the disks
   creep_compliance_ratio: 0.15  # [-] long-term extra compliance of the tendon (viscoelastic creep), relative to 1/stiffness
   creep_time_constant: 8.0      # [s] time constant of that creep (standard linear solid)
 
@@ -41,8 +40,8 @@ motor:
   time_constant: 0.05           # [s] first-order lag of motor velocity to a velocity command, unloaded
   tension_lag_gain: 1.5         # [-] lag grows as tau * (1 + gain * T / stall_force): response coupled with torque
   stall_force: 40.0             # [N] peak spool force; the tendon back-drives the motor beyond it
-  velocity_gain: 4.0e+4         # [N*s/m] stiffness of the drive's velocity loop; droop = tension / gain
-  reflected_mass: 200.0         # [kg] rotor inertia reflected to the tendon (J * ratio^2 / r^2)
+  holding_stiffness: 1.0e+5     # [N/m] position-loop stiffness of the drive; following error = tension / stiffness
+  reflected_mass: 20.0          # [kg] rotor inertia reflected to the tendon (J * ratio^2 / r^2); fast against the lag
 
 payload:
   mass: 0.0                     # [kg] default tip payload (TDCRPlant(payload=...) overrides)

@@ -1,0 +1,433 @@
+"""Driver backends: where the motor velocities go and where the motor state comes from.
+
+A backend is driven by the driver's tick, in this order: `write_velocity(u)`, `step(dt)`,
+`read_state()`. `SimBackend` steps the MuJoCo plant (and samples the simulated motion capture)
+in `step`; `PlcBackend` talks Modbus/TCP to the motor PLC, whose motors move in real time, so
+its `step` does nothing. Every failure of the hardware path raises `BackendError`.
+
+The PLC register map (config/plc_registers.yaml) and its value codec live here too, so the
+driver and the PLC simulator read the same map.
+"""
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from tdcr_controller.observation import DT, L, N_MOTORS, V
+from tdcr_controller.resources import config_path
+
+
+class BackendError(RuntimeError):
+    """The backend failed; the motors must be considered uncontrolled by this driver."""
+
+
+class Backend(ABC):
+    """What the driver node needs from a robot."""
+
+    name = ""
+
+    @abstractmethod
+    def connect(self):
+        """Open the connection; the motors stay disabled at zero velocity."""
+
+    @abstractmethod
+    def enable(self):
+        """Allow the motors to move (starting from zero velocity)."""
+
+    @abstractmethod
+    def disable(self):
+        """Zero velocity and stop the motors from moving."""
+
+    @abstractmethod
+    def write_velocity(self, u):
+        """Send the motor velocity u (9,) [m/s] for this tick."""
+
+    def step(self, dt):
+        """Let dt [s] pass for a simulated robot; a real one moves on its own."""
+
+    @abstractmethod
+    def read_state(self):
+        """Motor rotation lengths l (9,) [m] and velocities v (9,) [m/s]."""
+
+    @abstractmethod
+    def close(self):
+        """Zero velocity, disable and disconnect; safe to call more than once."""
+
+
+# -- simulated robot -----------------------------------------------------------------------
+
+
+class SimBackend(Backend):
+    """The MuJoCo plant stepped once per tick, plus the simulated motion capture.
+
+    Mocap samples come out of `step` through `take_mocap_samples()`; their times are plant
+    times (seconds since reset, the same clock as `plant.time`).
+    """
+
+    name = "sim"
+
+    def __init__(self, plant_config=None, payload=0.0, day=0, seed=0, mocap=True, mocap_rate=None):
+        self._plant_config = plant_config
+        self._payload = payload
+        self._day = day
+        self._seed = seed
+        self._mocap_enabled = mocap
+        self._mocap_rate = mocap_rate
+        self.plant = None
+        self.mocap = None
+        self._velocity = np.zeros(N_MOTORS)
+        self._observation = None
+        self._enabled = False
+        self._mocap_samples = []
+
+    def connect(self):
+        from tdcr_driver.plant import PlantConfig, TDCRPlant
+        from tdcr_driver.sim_mocap import SimulatedMocap
+
+        config = self._plant_config if isinstance(self._plant_config, PlantConfig) else \
+            PlantConfig.load(self._plant_config or None)
+        if self._mocap_rate is not None:
+            config = config.replace({"mocap": {"rate": float(self._mocap_rate)}})
+        self.plant = TDCRPlant(config, seed=self._seed, payload=self._payload, day=self._day)
+        self._observation = self.plant.reset()
+        if self._mocap_enabled:
+            self.mocap = SimulatedMocap(config, seed=self._seed)
+        self._velocity = np.zeros(N_MOTORS)
+        self._enabled = False
+
+    def enable(self):
+        self._velocity = np.zeros(N_MOTORS)
+        self._enabled = True
+
+    def disable(self):
+        self._velocity = np.zeros(N_MOTORS)
+        self._enabled = False
+
+    def write_velocity(self, u):
+        u = np.asarray(u, dtype=float)
+        if u.shape != (N_MOTORS,) or not np.all(np.isfinite(u)):
+            raise BackendError(f"refusing velocity {u!r}: need {N_MOTORS} finite values")
+        # Disabled drives hold still whatever they are sent.
+        self._velocity = u.copy() if self._enabled else np.zeros(N_MOTORS)
+
+    def step(self, dt):
+        if abs(dt - DT) > 1e-9:
+            raise BackendError(f"the simulated robot steps {DT} s per tick, asked for {dt} s")
+        if self.plant is None:
+            raise BackendError("simulated robot not connected")
+        try:
+            self._observation = self.plant.step(self._velocity)
+        except RuntimeError as error:  # PlantDivergedError
+            raise BackendError(f"simulation failed: {error}") from error
+        if self.mocap is not None:
+            self._mocap_samples.extend(self.mocap.process(*self.plant.tip_samples()))
+
+    def read_state(self):
+        if self._observation is None:
+            raise BackendError("simulated robot not connected")
+        return self._observation[L].copy(), self._observation[V].copy()
+
+    def take_mocap_samples(self):
+        """Mocap samples produced since the last call (oldest first)."""
+        samples, self._mocap_samples = self._mocap_samples, []
+        return samples
+
+    def close(self):
+        self._velocity = np.zeros(N_MOTORS)
+        self._enabled = False
+        self.plant = None
+        self.mocap = None
+        self._observation = None
+
+
+# -- PLC over Modbus/TCP -------------------------------------------------------------------
+
+STATUS_DRIVES_ENABLED = 0x1
+STATUS_WATCHDOG_TRIPPED = 0x2
+REGISTERS_PER_VALUE = 2
+MAX_READ_REGISTERS = 125  # Modbus limit of one read request
+
+
+class RegisterCodec:
+    """SI floats <-> 16-bit registers, two registers per value (float32 or scaled int32)."""
+
+    def __init__(self, kind="float32", word_order="big", scale=1.0e6):
+        from pymodbus.client import ModbusTcpClient
+
+        if kind not in ("float32", "int32"):
+            raise ValueError(f"encoding.type must be float32 or int32, got {kind!r}")
+        if word_order not in ("big", "little"):
+            raise ValueError(f"encoding.word_order must be big or little, got {word_order!r}")
+        if kind == "int32" and not scale > 0:
+            raise ValueError(f"encoding.scale must be positive, got {scale}")
+        self.kind = kind
+        self.word_order = word_order
+        self.scale = float(scale)
+        self._client = ModbusTcpClient
+        self._datatype = ModbusTcpClient.DATATYPE.FLOAT32 if kind == "float32" else ModbusTcpClient.DATATYPE.INT32
+
+    def encode(self, values):
+        values = np.asarray(values, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"cannot encode non-finite values {values}")
+        if self.kind == "int32":
+            counts = np.round(values * self.scale)
+            if np.any(np.abs(counts) > 2**31 - 1):
+                raise ValueError(f"values {values} overflow int32 at scale {self.scale}")
+            payload = [int(c) for c in counts]
+        else:
+            payload = [float(v) for v in values]
+        return self._client.convert_to_registers(payload, self._datatype, word_order=self.word_order)
+
+    def decode(self, registers):
+        registers = list(registers)
+        if len(registers) % REGISTERS_PER_VALUE:
+            raise ValueError(f"need an even number of registers, got {len(registers)}")
+        values = np.array(
+            self._client.convert_from_registers(registers, self._datatype, word_order=self.word_order),
+            dtype=float,
+        ).reshape(-1)
+        return values / self.scale if self.kind == "int32" else values
+
+
+@dataclass(frozen=True)
+class PlcRegisterMap:
+    """The content of config/plc_registers.yaml, checked."""
+
+    host: str
+    port: int
+    unit_id: int
+    timeout: float
+    retries: int
+    codec: RegisterCodec
+    setpoint_address: int
+    heartbeat_address: int
+    position_address: int
+    velocity_address: int
+    status_address: int
+    enable_coil: int
+    heartbeat_timeout: float
+
+    @classmethod
+    def load(cls, path=None):
+        """Read and check a register file; without a path, the package's plc_registers.yaml."""
+        path = Path(path) if path else config_path("tdcr_driver", "plc_registers.yaml")
+        with open(path, encoding="utf-8") as stream:
+            doc = yaml.safe_load(stream)
+        try:
+            connection, encoding = doc["connection"], doc["encoding"]
+            holding, inputs = doc["holding_registers"], doc["input_registers"]
+            register_map = cls(
+                host=str(connection["host"]),
+                port=int(connection["port"]),
+                unit_id=int(connection["unit_id"]),
+                timeout=float(connection["timeout"]),
+                retries=int(connection["retries"]),
+                codec=RegisterCodec(str(encoding["type"]), str(encoding["word_order"]),
+                                    float(encoding.get("scale", 1.0e6))),
+                setpoint_address=int(holding["velocity_setpoint"]),
+                heartbeat_address=int(holding["heartbeat"]),
+                position_address=int(inputs["position"]),
+                velocity_address=int(inputs["velocity"]),
+                status_address=int(inputs["status"]),
+                enable_coil=int(doc["coils"]["enable"]),
+                heartbeat_timeout=float(doc["plc_watchdog"]["heartbeat_timeout"]),
+            )
+        except (KeyError, TypeError) as error:
+            raise ValueError(f"{path}: incomplete PLC register map ({error!r} missing or malformed)") from error
+        register_map.check(path)
+        return register_map
+
+    def check(self, source="register map"):
+        if not 0 < self.port < 65536:
+            raise ValueError(f"{source}: port {self.port} out of range")
+        if not 0 <= self.unit_id <= 255:
+            raise ValueError(f"{source}: unit_id {self.unit_id} out of range 0..255")
+        if not self.timeout > 0 or self.retries < 0 or not self.heartbeat_timeout > 0:
+            raise ValueError(f"{source}: timeout and heartbeat_timeout must be positive, retries >= 0")
+        block = N_MOTORS * REGISTERS_PER_VALUE
+        _check_disjoint(source, "holding", {"velocity_setpoint": (self.setpoint_address, block),
+                                            "heartbeat": (self.heartbeat_address, 1)})
+        _check_disjoint(source, "input", {"position": (self.position_address, block),
+                                          "velocity": (self.velocity_address, block),
+                                          "status": (self.status_address, 1)})
+        if self.read_span[1] > MAX_READ_REGISTERS:
+            raise ValueError(f"{source}: position, velocity and status must lie within {MAX_READ_REGISTERS} registers")
+
+    def setpoint_writes(self, velocity, heartbeat):
+        """[(address, registers)] that write `velocity` and `heartbeat`: one request when the
+        heartbeat register adjoins the setpoints, two otherwise (registers between them are
+        never touched)."""
+        setpoints = self.codec.encode(velocity)
+        beat = [int(heartbeat) & 0xFFFF]
+        if self.heartbeat_address == self.setpoint_address + len(setpoints):
+            return [(self.setpoint_address, setpoints + beat)]
+        if self.heartbeat_address + 1 == self.setpoint_address:
+            return [(self.heartbeat_address, beat + setpoints)]
+        return [(self.setpoint_address, setpoints), (self.heartbeat_address, beat)]
+
+    @property
+    def read_span(self):
+        """(first address, count) of the input registers read each tick."""
+        block = N_MOTORS * REGISTERS_PER_VALUE
+        first = min(self.position_address, self.velocity_address, self.status_address)
+        last = max(self.position_address + block, self.velocity_address + block, self.status_address + 1)
+        return first, last - first
+
+    def state_block(self, position, velocity, status):
+        """Registers of the read span holding position, velocity and the status word."""
+        first, count = self.read_span
+        block = [0] * count
+        size = N_MOTORS * REGISTERS_PER_VALUE
+        block[self.position_address - first:self.position_address - first + size] = self.codec.encode(position)
+        block[self.velocity_address - first:self.velocity_address - first + size] = self.codec.encode(velocity)
+        block[self.status_address - first] = int(status) & 0xFFFF
+        return block
+
+    def parse_state_block(self, block):
+        """(position (9,), velocity (9,), status word) from the registers of the read span."""
+        first, _ = self.read_span
+        size = N_MOTORS * REGISTERS_PER_VALUE
+        position = self.codec.decode(block[self.position_address - first:self.position_address - first + size])
+        velocity = self.codec.decode(block[self.velocity_address - first:self.velocity_address - first + size])
+        return position, velocity, int(block[self.status_address - first])
+
+
+def _check_disjoint(source, table, ranges):
+    spans = sorted((start, start + count, name) for name, (start, count) in ranges.items())
+    for start, _, name in spans:
+        if start < 0:
+            raise ValueError(f"{source}: {table} register {name} has a negative address")
+    for (_, end, name), (start, _, other) in zip(spans, spans[1:]):
+        if start < end:
+            raise ValueError(f"{source}: {table} registers {name} and {other} overlap")
+
+
+class PlcBackend(Backend):
+    """Motor PLC over Modbus/TCP (pymodbus client), with the register map of PlcRegisterMap.
+
+    Every tick writes the 9 setpoints and the heartbeat in one request and reads positions,
+    velocities and the status word in another. Any Modbus failure, a PLC watchdog trip or
+    drives that drop out while enabled raise BackendError, after one attempt to write zero.
+    """
+
+    name = "plc"
+
+    def __init__(self, register_map, host=None, port=None):
+        self.map = register_map
+        self.host = host or register_map.host
+        self.port = int(port or register_map.port)
+        self._client = None
+        self._heartbeat = 0
+        self._enabled = False
+        self._drives_on = False  # the PLC has confirmed the enable since the last enable()
+
+    def connect(self):
+        from pymodbus.client import ModbusTcpClient
+
+        self._client = ModbusTcpClient(
+            self.host, port=self.port, timeout=self.map.timeout, retries=self.map.retries,
+            reconnect_delay=0.0,
+        )
+        if not self._client.connect():
+            self._client = None
+            raise BackendError(f"cannot connect to the PLC at {self.host}:{self.port}")
+        self._enabled = False
+        self._write_coil(False)
+        self._write_setpoints(np.zeros(N_MOTORS))
+        self.read_state()
+
+    def enable(self):
+        self._write_setpoints(np.zeros(N_MOTORS))
+        # The PLC enables on a rising edge (which also clears its watchdog trip).
+        self._write_coil(False)
+        self._write_coil(True)
+        self._enabled = True
+        self._drives_on = False
+
+    def disable(self):
+        self._enabled = False
+        self._write_setpoints(np.zeros(N_MOTORS))
+        self._write_coil(False)
+
+    def write_velocity(self, u):
+        self._write_setpoints(u)
+
+    def read_state(self):
+        first, count = self.map.read_span
+        response = self._call("read state", lambda c: c.read_input_registers(
+            first, count=count, device_id=self.map.unit_id))
+        position, velocity, status = self.map.parse_state_block(response.registers)
+        if self._enabled and status & STATUS_WATCHDOG_TRIPPED:
+            self._fail("the PLC watchdog tripped (heartbeat stale); drives stopped")
+        if self._enabled and self._drives_on and not status & STATUS_DRIVES_ENABLED:
+            self._fail("the PLC dropped the drive enable")
+        self._drives_on = bool(status & STATUS_DRIVES_ENABLED)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+            self._fail("the PLC reports non-finite motor states")
+        return position, velocity
+
+    def close(self):
+        if self._client is None:
+            return
+        try:
+            self.disable()
+        except BackendError:
+            pass
+        finally:
+            self._client.close()
+            self._client = None
+
+    # internals ------------------------------------------------------------------------------------
+    def _write_setpoints(self, u):
+        u = np.asarray(u, dtype=float)
+        if u.shape != (N_MOTORS,) or not np.all(np.isfinite(u)):
+            self._fail(f"refusing velocity {u!r}: need {N_MOTORS} finite values")
+        self._heartbeat = (self._heartbeat + 1) & 0xFFFF
+        for address, registers in self.map.setpoint_writes(u, self._heartbeat):
+            self._call("write setpoints", lambda c, a=address, r=registers: c.write_registers(
+                a, r, device_id=self.map.unit_id))
+
+    def _write_coil(self, value):
+        self._call("write enable", lambda c: c.write_coil(self.map.enable_coil, value, device_id=self.map.unit_id))
+
+    def _call(self, what, request):
+        from pymodbus.exceptions import ModbusException
+
+        if self._client is None:
+            raise BackendError("PLC not connected")
+        try:
+            response = request(self._client)
+        except (ModbusException, OSError) as error:
+            self._fail(f"{what} failed: {error}")
+        if response.isError():
+            self._fail(f"{what} refused by the PLC: {response}")
+        return response
+
+    def _fail(self, message):
+        self._write_zero_best_effort()
+        raise BackendError(message)
+
+    def _write_zero_best_effort(self):
+        from pymodbus.exceptions import ModbusException
+
+        if self._client is None:
+            return
+        self._heartbeat = (self._heartbeat + 1) & 0xFFFF
+        try:
+            for address, registers in self.map.setpoint_writes(np.zeros(N_MOTORS), self._heartbeat):
+                self._client.write_registers(address, registers, device_id=self.map.unit_id)
+        except (ModbusException, OSError):
+            pass
+
+
+def make_backend(kind, **options):
+    """Backend by name: "sim" (SimBackend options) or "plc" (registers=path, host, port)."""
+    if kind == "sim":
+        return SimBackend(**options)
+    if kind == "plc":
+        return PlcBackend(PlcRegisterMap.load(options.get("registers")), options.get("host"), options.get("port"))
+    raise ValueError(f"unknown backend {kind!r}; expected 'sim' or 'plc'")

@@ -1,0 +1,247 @@
+"""Safety logic of the driver, free of ROS: which velocity the motors get at each tick, and why.
+
+The node feeds in what happens (commands, enable/disable, the set of command publishers,
+backend failures) together with the monotonic time it happened, and asks `tick(now)` for the
+velocity to apply. Every rule that can stop the motors lives here, so it is tested without a
+ROS graph and without sleeping:
+
+- motors move only while enabled, and only on a command received since the last enable;
+- a command that is not 9 finite numbers is refused and stops the motors until a valid one
+  arrives;
+- every accepted command passes the zero-net-extension constraint again (defence in depth);
+- no fresh command for more than `command_timeout` (receive time, not the stamp) stops them;
+- more than one node publishing commands stops them until only one is left, and commands
+  received during the conflict are discarded;
+- a backend failure stops them until the next enable (latched: an operator re-activates);
+- after shutdown they never move again.
+
+Watchdog trips and the other transitions come back as `events` once per occurrence, not on
+every tick, so the node can log them without flooding.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tdcr_controller.constraint import MODES, apply_constraint
+from tdcr_controller.observation import N_MOTORS, U_MAX
+
+# stop_reason values of tdcr_msgs/msg/DriverStatus.msg
+RUNNING = ""
+NOT_ENABLED = "not_enabled"
+WATCHDOG = "watchdog"
+BAD_COMMAND = "bad_command"
+MULTIPLE_PUBLISHERS = "multiple_publishers"
+BACKEND_ERROR = "backend_error"
+SHUTDOWN = "shutdown"
+STOP_REASONS = (RUNNING, NOT_ENABLED, WATCHDOG, BAD_COMMAND, MULTIPLE_PUBLISHERS, BACKEND_ERROR, SHUTDOWN)
+
+# Why a command was refused.
+WRONG_LENGTH = "wrong_length"
+NOT_FINITE = "not_finite"
+
+DEFAULT_COMMAND_TIMEOUT = 0.1  # [s]
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Outcome of submitting one command."""
+
+    accepted: bool
+    error: str | None = None  # WRONG_LENGTH or NOT_FINITE when refused
+    message: str = ""
+    # max |u_constrained - u_received| [m/s]: > 0 means the sender did not constrain its command.
+    correction: float = 0.0
+
+
+@dataclass(frozen=True)
+class Event:
+    """A state change worth one log line: level is "info", "warn" or "error"."""
+
+    level: str
+    message: str
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    """What to apply at one tick."""
+
+    velocity: np.ndarray  # (9,) [m/s]
+    stopped: bool  # forced to zero by a safety rule
+    stop_reason: str  # one of STOP_REASONS
+    command_age: float  # age of the last accepted command [s], inf if none
+    events: tuple = field(default=())
+
+
+class DriverCore:
+    """Decides the motor velocity at every tick from the commands and the safety rules."""
+
+    def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode="rescale"):
+        if not command_timeout > 0:
+            raise ValueError(f"command_timeout must be positive, got {command_timeout}")
+        if not 0 < u_max <= U_MAX:
+            raise ValueError(f"u_max must be in (0, {U_MAX:.6g}] m/s, got {u_max}")
+        if constraint_mode not in MODES:
+            raise ValueError(f"unknown constraint_mode {constraint_mode!r}; expected one of {MODES}")
+        self.command_timeout = float(command_timeout)
+        self.u_max = float(u_max)
+        self.constraint_mode = constraint_mode
+        self._enabled = False
+        self._shut_down = False
+        self._command = None  # last accepted, constrained command (9,)
+        self._command_time = None  # its receive time [s]
+        self._bad_command = None  # message of the latest refused command, until a valid one arrives
+        self._publishers = ()
+        self._backend_error = None  # latched message
+        self._watchdog_tripped = False
+        self._events = []
+        self.refused_count = 0
+
+    # inputs -------------------------------------------------------------------------------------
+    def submit_command(self, velocity, now):
+        """Validate, constrain and store one received command (receive time `now`)."""
+        try:
+            values = np.asarray(velocity, dtype=float)
+        except (TypeError, ValueError) as error:
+            return self._refuse(WRONG_LENGTH, f"command is not a vector of {N_MOTORS} numbers: {error}")
+        if values.shape != (N_MOTORS,):
+            return self._refuse(WRONG_LENGTH, f"command must have {N_MOTORS} velocities, got shape {values.shape}")
+        if not np.all(np.isfinite(values)):
+            bad = [i for i in range(N_MOTORS) if not np.isfinite(values[i])]
+            return self._refuse(NOT_FINITE, f"command has non-finite velocities at motors {bad}")
+        constrained = apply_constraint(values, self.u_max, self.constraint_mode)
+        if self._bad_command is not None:
+            self._events.append(Event("info", "valid commands again after a refused command"))
+            self._bad_command = None
+        self._command = constrained
+        self._command_time = float(now)
+        return CommandResult(True, correction=float(np.max(np.abs(constrained - values))))
+
+    def set_enabled(self, enabled, now):
+        """Enable or disable the motors. Enabling clears a latched backend error and forgets
+        every earlier command: the motors start only on a command received after this call."""
+        enabled = bool(enabled)
+        if enabled and self._shut_down:
+            raise RuntimeError("the driver was shut down; it cannot be enabled again")
+        if enabled and not self._enabled:
+            self._backend_error = None
+            self._forget_command()
+        self._enabled = enabled
+
+    def set_command_publishers(self, names):
+        """The nodes currently publishing motor_command (fully qualified names)."""
+        names = tuple(sorted(set(names)))
+        if names == self._publishers:
+            return
+        was_conflict = len(self._publishers) > 1
+        self._publishers = names
+        if len(names) > 1 and not was_conflict:
+            self._events.append(Event("error", f"more than one node publishes motor_command: {', '.join(names)}"))
+        elif len(names) <= 1 and was_conflict:
+            # Commands received during the conflict may come from either node: discard them.
+            self._forget_command()
+            left = names[0] if names else "none"
+            self._events.append(Event("info", f"single command publisher again ({left})"))
+
+    def report_backend_error(self, message):
+        """A backend call failed; the motors stay stopped until the next enable."""
+        if self._backend_error is None:
+            self._events.append(Event("error", f"backend error, motors stopped until re-activated: {message}"))
+        self._backend_error = str(message)
+
+    def shutdown(self):
+        """Stop for good (node shutdown)."""
+        self._shut_down = True
+        self._enabled = False
+
+    # state --------------------------------------------------------------------------------------
+    @property
+    def enabled(self):
+        return self._enabled
+
+    @property
+    def command_publishers(self):
+        return self._publishers
+
+    @property
+    def backend_error(self):
+        return self._backend_error
+
+    def command_age(self, now):
+        return float("inf") if self._command_time is None else float(now) - self._command_time
+
+    # the decision -------------------------------------------------------------------------------
+    def tick(self, now):
+        """Velocity to apply at time `now` and the reason when it is forced to zero."""
+        age = self.command_age(now)
+        reason = self._stop_reason(age)
+        self._update_watchdog(reason, age)
+        events, self._events = tuple(self._events), []
+        if reason != RUNNING:
+            return TickOutput(np.zeros(N_MOTORS), True, reason, age, events)
+        return TickOutput(self._command.copy(), False, RUNNING, age, events)
+
+    def _stop_reason(self, age):
+        if self._shut_down:
+            return SHUTDOWN
+        if self._backend_error is not None:
+            return BACKEND_ERROR
+        if not self._enabled:
+            return NOT_ENABLED
+        if len(self._publishers) > 1:
+            return MULTIPLE_PUBLISHERS
+        if self._bad_command is not None:
+            return BAD_COMMAND
+        if self._command is None or age > self.command_timeout:
+            return WATCHDOG
+        return RUNNING
+
+    def _update_watchdog(self, reason, age):
+        # Reported once when commands that were flowing stop, and once when they resume;
+        # "no command yet after enabling" is a stop reason but not a trip.
+        tripped = reason == WATCHDOG and self._command is not None
+        if tripped and not self._watchdog_tripped:
+            self._events.append(Event(
+                "warn", f"watchdog: no command for {age * 1e3:.0f} ms (> {self.command_timeout * 1e3:.0f} ms), "
+                "motors stopped"))
+        elif reason == RUNNING and self._watchdog_tripped:
+            self._events.append(Event("info", "watchdog: commands resumed"))
+        if tripped or reason == RUNNING:
+            self._watchdog_tripped = tripped
+
+    def _refuse(self, code, message):
+        self.refused_count += 1
+        self._bad_command = message
+        self._forget_command()
+        return CommandResult(False, code, message)
+
+    def _forget_command(self):
+        self._command = None
+        self._command_time = None
+        self._watchdog_tripped = False
+
+
+class PeriodicSchedule:
+    """Deadlines on an absolute grid start + k * period, so the rate does not drift.
+
+    A tick that runs late is followed immediately by the next one; when a whole period or
+    more was lost, the missed deadlines are skipped (counted in `skipped`) instead of run
+    back to back.
+    """
+
+    def __init__(self, period, start):
+        if not period > 0:
+            raise ValueError(f"period must be positive, got {period}")
+        self.period = float(period)
+        self.deadline = float(start)
+        self.skipped = 0
+
+    def advance(self, now):
+        """Move to the next deadline after the tick that just ran; returns it."""
+        self.deadline += self.period
+        behind = now - self.deadline
+        if behind >= self.period:
+            missed = int(behind // self.period)
+            self.skipped += missed
+            self.deadline += missed * self.period
+        return self.deadline

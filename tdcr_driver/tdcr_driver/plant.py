@@ -1,0 +1,302 @@
+"""The simulated tendon-driven continuum robot: MuJoCo physics behind the driver's interface.
+
+``TDCRPlant.step(u)`` takes the 50 Hz motor velocity command and returns the next observation
+o = (l, v, p, phi). What a real TDCR does between those two, and what this plant models:
+
+- motors: velocity loops with a first-order command lag that grows with tendon tension, a
+  stall force, and a finite loop stiffness (speed droops under load);
+- transmission: a pull-only series spring per tendon with pretension and slow creep, so the
+  motor length differs from the effective tendon length under load;
+- routing friction: dry friction on the tendon sliding through the disks, updated every
+  control step from the tension and the tendon's wrap angle (capstan law), which makes the
+  hysteresis grow with bending and load;
+- gravity on the upright backbone and any tip payload; day-to-day drift of the parameters.
+
+l is the motor rotation length since the session's zeroing at reset (positive = tendon pulled
+in); v the motor velocity; both carry encoder noise. p, phi are the TRUE tip pose in tdcr_base
+(mocap noise, latency and dropouts are added by tdcr_driver.sim_mocap).
+"""
+
+import copy
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import yaml
+from scipy.spatial.transform import Rotation
+
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.observation import DT, N_MOTORS, make_observation, quat_to_rotvec
+from tdcr_controller.resources import config_path
+from tdcr_driver.mjcf import build_mjcf, layout
+
+REQUIRED = {
+    "geometry": ("n_sections", "links_per_section", "link_length", "routing_radius",
+                 "routing_angle_step_deg", "section_angle_offset_deg", "disk_radius",
+                 "backbone_mass", "base_to_motor"),
+    "backbone": ("joint_stiffness", "joint_damping", "armature", "joint_range_deg"),
+    "transmission": ("stiffness", "pretension", "creep_compliance_ratio",
+                     "creep_time_constant"),
+    "friction": ("base", "capstan_coefficient", "max", "solreffriction", "solimpfriction"),
+    "motor": ("time_constant", "tension_lag_gain", "stall_force", "holding_stiffness", "reflected_mass"),
+    "payload": ("mass", "radius", "offset"),
+    "simulation": ("timestep", "integrator", "settle_time", "gravity"),
+    "encoder": ("length_noise_std", "velocity_noise_std", "length_resolution"),
+    "mocap": ("rate", "position_noise_std", "rotation_noise_std_deg", "latency", "latency_jitter",
+              "dropout_probability", "gap_probability", "gap_duration",
+              "world_from_base_translation", "world_from_base_quaternion"),
+    "drift": ("seed", "joint_stiffness_rel", "friction_rel", "motor_time_constant_rel",
+              "transmission_stiffness_rel", "transmission_offset"),
+}
+
+
+def _merge(base, override):
+    merged = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = copy.deepcopy(value)
+    return merged
+
+
+class PlantConfig:
+    """All plant parameters (nested mapping, SI units), as in config/plant.yaml."""
+
+    def __init__(self, params):
+        missing = [f"{group}.{key}" for group, keys in REQUIRED.items() for key in keys
+                   if key not in params.get(group, {})]
+        if missing:
+            raise ValueError(f"plant config lacks {', '.join(missing)}")
+        timestep = float(params["simulation"]["timestep"])
+        substeps = DT / timestep
+        if timestep <= 0 or abs(substeps - round(substeps)) > 1e-9:
+            raise ValueError(f"simulation.timestep must divide the control period {DT} s, got {timestep}")
+        self.params = copy.deepcopy(params)
+
+    @classmethod
+    def load(cls, path=None):
+        """Read a YAML file; without a path, the package's config/plant.yaml."""
+        path = Path(path) if path is not None else config_path("tdcr_driver", "plant.yaml")
+        with open(path, encoding="utf-8") as stream:
+            params = yaml.safe_load(stream)
+        if not isinstance(params, dict):
+            raise ValueError(f"{path}: expected a mapping of parameter groups")
+        return cls(params)
+
+    def replace(self, overrides):
+        """A copy with some parameters changed, e.g. replace({"friction": {"base": 0.0}})."""
+        return PlantConfig(_merge(self.params, overrides))
+
+    def __getitem__(self, group):
+        return self.params[group]
+
+    @property
+    def substeps(self):
+        return int(round(DT / float(self.params["simulation"]["timestep"])))
+
+
+class PlantDivergedError(RuntimeError):
+    """The physics became unstable (non-finite or runaway accelerations)."""
+
+
+class TDCRPlant:
+    """MuJoCo TDCR stepped at the control rate. See the module docstring."""
+
+    def __init__(self, config=None, seed=0, payload=0.0, day=0):
+        self.config = config if config is not None else PlantConfig.load()
+        if not np.isfinite(payload) or payload < 0:
+            raise ValueError(f"payload must be a finite mass >= 0 [kg], got {payload}")
+        self.payload = float(payload)
+        self.day = int(day)
+        self.seed = int(seed)
+        self._rng = np.random.default_rng(self.seed)
+        self.layout = layout(self.config)
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(self.config, self.payload))
+        self.data = mujoco.MjData(self.model)
+        self._ids()
+        self._apply_drift()
+        self._substeps = self.config.substeps
+        self._times = np.zeros(self._substeps)
+        self._tip_pos = np.zeros((self._substeps, 3))
+        self._tip_mat = np.zeros((self._substeps, 9))
+        self._settled = None
+        self._zero = np.zeros(N_MOTORS)
+        self._t0 = 0.0
+        self._steps_taken = 0
+
+    # -- construction ---------------------------------------------------------------
+    def _ids(self):
+        m = self.model
+        name = mujoco.mj_name2id
+        obj = mujoco.mjtObj
+        self._cable = np.array([name(m, obj.mjOBJ_TENDON, f"cable_{t}") for t in range(9)])
+        self._route = np.array([name(m, obj.mjOBJ_TENDON, f"route_{t}") for t in range(9)])
+        motor_joints = [name(m, obj.mjOBJ_JOINT, f"motor_{t}") for t in range(9)]
+        self._motor_qpos = np.array([m.jnt_qposadr[j] for j in motor_joints])
+        self._motor_dof = np.array([m.jnt_dofadr[j] for j in motor_joints])
+        self._tip = name(m, obj.mjOBJ_SITE, "tip")
+        self._bend_qpos = np.array([
+            [m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, f"bend_{axis}_{j}")] for axis in "xy"]
+            for j in range(1, self.layout.n_links + 1)])
+        self._last_link = np.array([self.layout.last_link(t) for t in range(9)])
+        self._quat = np.zeros(4)
+
+    def _apply_drift(self):
+        """Day-specific parameters: day 0 nominal, other days a deterministic draw."""
+        cfg = self.config
+        drift = cfg["drift"]
+        if self.day == 0:
+            draw = np.zeros(4 + 9)
+        else:
+            draw = np.random.default_rng([int(drift["seed"]), self.day]).standard_normal(4 + 9)
+        scale = lambda rel, z: max(0.2, 1.0 + float(rel) * z)  # noqa: E731
+        m = self.model
+        backbone = m.jnt_stiffness > 0
+        m.jnt_stiffness[backbone] *= scale(drift["joint_stiffness_rel"], draw[0])
+        self._friction_scale = scale(drift["friction_rel"], draw[1])
+        self._tau = float(cfg["motor"]["time_constant"]) * scale(drift["motor_time_constant_rel"], draw[2])
+        self._k_tendon = float(cfg["transmission"]["stiffness"]) * scale(drift["transmission_stiffness_rel"], draw[3])
+        m.tendon_stiffness[self._cable] = self._k_tendon
+        pretension = float(cfg["transmission"]["pretension"])
+        rest = np.array(self.layout.cable_rest_length)
+        # The spool yields to the pretension by T0 / holding_stiffness before the session zeroes l.
+        compliance = 1.0 / self._k_tendon + 1.0 / float(cfg["motor"]["holding_stiffness"])
+        self._slack0 = rest - pretension * compliance + float(drift["transmission_offset"]) * draw[4:]
+        m.tendon_lengthspring[self._cable, 1] = self._slack0
+        self._creep = np.zeros(9)
+
+    # -- session --------------------------------------------------------------------
+    def reset(self):
+        """Start a session: robot at rest under zero command, motor lengths re-zeroed."""
+        if self._settled is None:
+            self._restore(None)
+            settle_steps = int(round(float(self.config["simulation"]["settle_time"]) / DT))
+            for _ in range(settle_steps):
+                self._advance(np.zeros(N_MOTORS))
+            self._settled = self._snapshot()
+        self._restore(self._settled)
+        self._zero = self.data.qpos[self._motor_qpos].copy()
+        self._t0 = self.data.time
+        self._steps_taken = 0
+        mujoco.mj_kinematics(self.model, self.data)
+        self._times[:] = 0.0
+        self._tip_pos[:] = self.data.site_xpos[self._tip]
+        self._tip_mat[:] = self.data.site_xmat[self._tip]
+        return self._observe()
+
+    def step(self, u):
+        """Apply motor velocity command u (9,) [m/s] for one control period; return o_{t+1}."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (N_MOTORS,):
+            raise ValueError(f"command must have shape ({N_MOTORS},), got {u.shape}")
+        if self._settled is None:
+            raise RuntimeError("call reset() before step()")
+        u = apply_constraint(u)
+        self._advance(u, record=True)
+        self._steps_taken += 1
+        return self._observe()
+
+    @property
+    def time(self):
+        """Simulated time since reset [s]."""
+        return self._steps_taken * DT
+
+    def tip_pose(self):
+        """Current true tip pose in tdcr_base: position (3,) [m], quaternion (4,) xyzw."""
+        return self._tip_pos[-1].copy(), self._quats(self._tip_mat[-1:])[0]
+
+    def tip_samples(self):
+        """True tip poses at every physics substep of the last step (times since reset)."""
+        return self._times.copy(), self._tip_pos.copy(), self._quats(self._tip_mat)
+
+    def tendon_tensions(self):
+        """Current tension of each cable's series spring [N] (0 when slack)."""
+        stretch = self.data.ten_length[self._cable] - self.model.tendon_lengthspring[self._cable, 1]
+        return self._k_tendon * np.maximum(stretch, 0.0)
+
+    def motor_lengths(self):
+        """Noise-free motor lengths since zeroing [m]."""
+        return self.data.qpos[self._motor_qpos] - self._zero
+
+    # -- internals ------------------------------------------------------------------
+    def _advance(self, u, record=False):
+        self._update_tension_dependent()
+        m, d = self.model, self.data
+        d.ctrl[:] = u
+        warnings_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        for k in range(self._substeps):
+            mujoco.mj_step(m, d)
+            if record and k > 0:
+                # After mj_step the kinematics still describe the state before integration.
+                self._times[k - 1] = d.time - m.opt.timestep - self._t0
+                self._tip_pos[k - 1] = d.site_xpos[self._tip]
+                self._tip_mat[k - 1] = d.site_xmat[self._tip]
+        mujoco.mj_kinematics(m, d)
+        if record:
+            self._times[-1] = d.time - self._t0
+            self._tip_pos[-1] = d.site_xpos[self._tip]
+            self._tip_mat[-1] = d.site_xmat[self._tip]
+        if (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
+                or not np.all(np.isfinite(d.qpos))):
+            raise PlantDivergedError("simulation became unstable; reduce the command or the payload")
+
+    def _update_tension_dependent(self):
+        """Once per control step: capstan friction, tension-dependent motor lag, creep, lost steps."""
+        cfg = self.config
+        m, d = self.model, self.data
+        tension = self.tendon_tensions()
+        # The tendon turns by each joint's bending angle where it passes that joint's disk.
+        bend = np.hypot(*d.qpos[self._bend_qpos].T)
+        wrap = np.cumsum(bend)[self._last_link - 1]
+        fric = cfg["friction"]
+        capstan = tension * (1.0 - np.exp(-float(fric["capstan_coefficient"]) * wrap))
+        m.tendon_frictionloss[self._route] = self._friction_scale * np.minimum(
+            float(fric["base"]) + capstan, float(fric["max"]))
+        motor = cfg["motor"]
+        stall = float(motor["stall_force"])
+        kp = float(motor["holding_stiffness"])
+        load = np.clip(tension / stall, 0.0, 1.0)
+        m.actuator_biasprm[:, 2] = -kp * self._tau * (1.0 + float(motor["tension_lag_gain"]) * load)
+        # A drive's set point cannot run further ahead than its stall force allows; beyond that
+        # the motor loses the steps (the encoder length l reports where the spool really is).
+        spool = d.qpos[self._motor_qpos]
+        ahead = -m.actuator_biasprm[:, 2] * d.qvel[self._motor_dof] / kp
+        np.clip(d.act, spool + ahead - stall / kp, spool + ahead + stall / kp, out=d.act)
+        trans = cfg["transmission"]
+        target = float(trans["creep_compliance_ratio"]) * tension / self._k_tendon
+        self._creep += (target - self._creep) * (1.0 - np.exp(-DT / float(trans["creep_time_constant"])))
+        m.tendon_lengthspring[self._cable, 1] = self._slack0 + self._creep
+
+    def _observe(self):
+        enc = self.config["encoder"]
+        d = self.data
+        length = d.qpos[self._motor_qpos] - self._zero
+        length = length + self._rng.normal(0.0, float(enc["length_noise_std"]), N_MOTORS)
+        resolution = float(enc["length_resolution"])
+        if resolution > 0:
+            length = np.round(length / resolution) * resolution
+        velocity = d.qvel[self._motor_dof] + self._rng.normal(0.0, float(enc["velocity_noise_std"]), N_MOTORS)
+        mujoco.mju_mat2Quat(self._quat, self._tip_mat[-1])
+        return make_observation(length, velocity, self._tip_pos[-1], quat_to_rotvec(self._quat[[1, 2, 3, 0]]))
+
+    @staticmethod
+    def _quats(mats):
+        return Rotation.from_matrix(mats.reshape(-1, 3, 3)).as_quat()
+
+    def _snapshot(self):
+        d = self.data
+        return (d.time, d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.qacc_warmstart.copy(),
+                self._creep.copy(), self.model.tendon_frictionloss.copy(),
+                self.model.actuator_biasprm.copy(), self.model.tendon_lengthspring.copy())
+
+    def _restore(self, snapshot):
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        if snapshot is None:
+            self._creep[:] = 0.0
+            m.tendon_lengthspring[self._cable, 1] = self._slack0
+        else:
+            (d.time, d.qpos[:], d.qvel[:], d.act[:], d.qacc_warmstart[:], self._creep[:],
+             m.tendon_frictionloss[:], m.actuator_biasprm[:], m.tendon_lengthspring[:]) = snapshot
+        mujoco.mj_forward(m, d)

@@ -1,0 +1,149 @@
+"""Mocap bridge node: mocap poses (120 Hz) in, `tip_pose` in tdcr_base once per motor_state tick out.
+
+Subscribes `mocap/pose` (the input adapter's message type, best effort) and `motor_state` (its
+header stamp defines the tick); publishes `tip_pose` (geometry_msgs/PoseStamped, frame tdcr_base,
+stamped with the tick's stamp) when the tick has a valid pose, and `/diagnostics`.
+All resampling logic lives in tdcr_mocap_bridge.resampler.
+"""
+
+import importlib
+import sys
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from tdcr_controller.observation import BASE_FRAME
+
+from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
+from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
+from tdcr_msgs.msg import MotorState
+
+STALE_ERROR_TICKS = 50  # one second of ticks without a pose turns the diagnostic from WARN to ERROR
+RESOLVE_PERIOD = 0.01  # [s] how often pending ticks are checked against decision_timeout
+LOG_THROTTLE = 2.0  # [s]
+
+
+def _message_class(type_name):
+    package, _, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+class MocapBridge(Node):
+    def __init__(self):
+        super().__init__("mocap_bridge")
+        for name, value in ResamplerConfig().parameters().items():
+            self.declare_parameter(name, value)
+        self.declare_parameter("input_adapter", "pose_stamped")
+        self.declare_parameter("rigid_body_name", "")
+        self.declare_parameter("diagnostics_period", 1.0)
+
+        config = ResamplerConfig.from_parameters(
+            {name: self.get_parameter(name).value for name in ResamplerConfig().parameters()})
+        self._resampler = Resampler(config)
+        self._rigid_body_name = self.get_parameter("rigid_body_name").value
+        self._adapter = get_adapter(self.get_parameter("input_adapter").value, self._rigid_body_name)
+        self._health = None
+
+        tick_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                              reliability=ReliabilityPolicy.BEST_EFFORT)  # matches any publisher
+        self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(_message_class(self._adapter.message_type), "mocap/pose",
+                                 self._on_mocap, qos_profile_sensor_data)
+        self.create_subscription(MotorState, "motor_state", self._on_tick, tick_qos)
+        self.create_timer(RESOLVE_PERIOD, self._resolve)
+        self.create_timer(float(self.get_parameter("diagnostics_period").value), self._publish_diagnostics)
+        self.get_logger().info(
+            f"bridging {self.resolve_topic_name('mocap/pose')} ({self._adapter.message_type}) to "
+            f"{self.resolve_topic_name('tip_pose')} at the ticks of {self.resolve_topic_name('motor_state')}")
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_mocap(self, message):
+        samples = self._adapter.samples(message, self._rigid_body_name)
+        if not samples:
+            self.get_logger().warning(f"rigid body {self._rigid_body_name!r} missing from a mocap message",
+                                      throttle_duration_sec=LOG_THROTTLE)
+        for stamp, position, quat in samples:
+            if not self._resampler.add_sample(stamp, position, quat):
+                self.get_logger().warning(self._resampler.last_rejection, throttle_duration_sec=LOG_THROTTLE)
+        self._resolve()
+
+    def _on_tick(self, message):
+        tick = stamp_seconds(message.header.stamp)
+        try:
+            self._resampler.add_tick(tick, message.header.stamp)
+        except ValueError as error:  # a tick not newer than the previous one (clock jump, replay)
+            self.get_logger().warning(f"motor_state tick ignored: {error}", throttle_duration_sec=LOG_THROTTLE)
+        self._resolve()
+
+    def _resolve(self):
+        if not self._resampler.pending_ticks:
+            return
+        for answer in self._resampler.resolve(self._now()):
+            if answer.pose is None:
+                self.get_logger().warning(answer.reason, throttle_duration_sec=LOG_THROTTLE)
+            else:
+                self._publish_tip(answer.payload, answer.pose)
+            self._update_health()
+
+    def _publish_tip(self, stamp, pose):
+        message = PoseStamped()
+        message.header.stamp = stamp
+        message.header.frame_id = BASE_FRAME
+        message.pose.position.x, message.pose.position.y, message.pose.position.z = (float(v) for v in pose.p)
+        (message.pose.orientation.x, message.pose.orientation.y,
+         message.pose.orientation.z, message.pose.orientation.w) = (float(v) for v in pose.quat)
+        self._tip_pub.publish(message)
+
+    def _level(self):
+        counters = self._resampler.counters
+        if counters.ticks_answered + counters.stale_ticks == 0:
+            return DiagnosticStatus.WARN, "waiting for ticks and mocap samples"
+        if counters.consecutive_stale == 0:
+            return DiagnosticStatus.OK, "tip pose valid"
+        if counters.consecutive_stale >= STALE_ERROR_TICKS:
+            return DiagnosticStatus.ERROR, "no tip pose for more than a second"
+        return DiagnosticStatus.WARN, "tip pose stale"
+
+    def _update_health(self):
+        health = self._level()
+        if health != self._health:
+            self._health = health
+            self._publish_diagnostics()
+
+    def _publish_diagnostics(self):
+        level, text = self._level()
+        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: tip pose", message=text,
+                                  hardware_id="mocap")
+        status.values = [KeyValue(key=key, value=str(value))
+                         for key, value in self._resampler.diagnostics().items()]
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [status]
+        self._diag_pub.publish(array)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    try:
+        node = MocapBridge()
+    except ValueError as error:  # invalid parameters: refuse to start, say why
+        rclpy.logging.get_logger("mocap_bridge").fatal(str(error))
+        rclpy.try_shutdown()
+        sys.exit(1)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,235 @@
+"""The recurrent neural control policy and its training objective (paper, "Neural Control Policy").
+
+Policy (paper eq. policy):
+    delta_a_t = pi(h_t, a_{t-1}, o_t, r_t),    a_t = a_{t-1} + delta_a_t,    u_t = constraint(a_t)
+with
+- h_t: the frozen dynamics model's hidden state before it has seen (o_t, u_t), either its last
+  layer or all layers flattened (config `hidden_input`);
+- a_{t-1}: the previous command as it was actually sent, i.e. the constrained u_{t-1}. Feeding the
+  constrained command back keeps the residual bounded and equal to what the dynamics model saw
+  (a raw action could drift outside the constraint's range without any effect on the robot);
+- o_t: the observation, standardised with the dynamics model's normaliser;
+- r_t: the next N_f desired poses [p, rotvec], expressed relative to the current tip pose
+  (r - [p_t, phi_t]) and divided by the dynamics normaliser's pose standard deviation;
+- its own GRU state g_t (the policy is recurrent: it can act as an observer over time).
+delta_a is bounded by max_delta_fraction * u_max with a tanh.
+
+Rotations in the reference and in the loss are compared as rotation-vector differences, as the
+paper's loss does; the TDCR's tip rotations stay far from pi, where that difference is a good
+approximation of the geodesic error. Evaluation reports the geodesic error.
+
+Objective over a rollout of N_r steps through the frozen dynamics, discount lambda (step i has
+weight lambda^i, weights normalised to sum to one so the scale does not depend on N_r):
+    L = sum_i w_i [ w_p * mean_c (p_hat - p*)^2 + w_phi * mean_c (phi_hat - phi*)^2
+                    + w_s * mean_m (u_i - u_{i-1})^2 ]
+in SI units. The reference code's weights in mm units (pos 0.001 / mm^2, rotvec 40 / rad^2,
+smoothness 10 / (mm/s)^2) become w_p = 1e3 / m^2, w_phi = 40 / rad^2, w_s = 1e7 / (m/s)^2.
+"""
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE, POSE_DIM, U_MAX
+
+HIDDEN_INPUTS = ("last", "all")
+
+
+@dataclass
+class PolicyConfig:
+    hidden: int = 1024  # width of the encoder and of the policy's GRU
+    n_f: int = N_F  # reference preview length [steps]
+    hidden_input: str = "last"  # which part of the dynamics hidden state the policy sees
+    max_delta_fraction: float = 0.25  # |delta_a_i| <= this * u_max per tick
+
+    def __post_init__(self):
+        if self.hidden_input not in HIDDEN_INPUTS:
+            raise ValueError(f"hidden_input must be one of {HIDDEN_INPUTS}, got {self.hidden_input!r}")
+        if self.hidden < 1 or self.n_f < 1:
+            raise ValueError(f"hidden and n_f must be positive, got {self.hidden}, {self.n_f}")
+        if not 0 < self.max_delta_fraction <= 2:
+            raise ValueError(f"max_delta_fraction must be in (0, 2], got {self.max_delta_fraction}")
+
+
+@dataclass
+class LossConfig:
+    discount: float = 0.98  # lambda
+    position_weight: float = 1.0e3  # 1/m^2   (0.001 / mm^2)
+    rotation_weight: float = 40.0  # 1/rad^2
+    smoothness_weight: float = 1.0e7  # 1/(m/s)^2   (10 / (mm/s)^2)
+
+
+class Policy(nn.Module):
+    """pi(h, a_prev, o, r, g) -> (a, g_next) in physical units; the caller applies the constraint.
+
+    Stateless in the TorchScript sense: the caller holds g. The normalisation is built in as
+    buffers, so the scripted module takes and returns SI values.
+    """
+
+    def __init__(self, config: PolicyConfig, dynamics_hidden_shape, obs_mean, obs_std, u_max=U_MAX):
+        super().__init__()
+        shape = tuple(int(s) for s in dynamics_hidden_shape)
+        if len(shape) != 2:
+            raise ValueError(f"dynamics hidden state must be (layers, width) per sample, got {shape}")
+        self.config = config
+        self.n_f = config.n_f
+        self.use_all_layers = config.hidden_input == "all"
+        self.hidden_size = config.hidden
+        self.u_max = float(u_max)
+        self.max_delta = float(config.max_delta_fraction * u_max)
+        h_features = shape[0] * shape[1] if self.use_all_layers else shape[1]
+        obs_mean = torch.as_tensor(np.asarray(obs_mean, np.float32)).reshape(OBS_DIM)
+        obs_std = torch.as_tensor(np.asarray(obs_std, np.float32)).reshape(OBS_DIM)
+        if not bool(torch.all(obs_std > 0)):
+            raise ValueError("observation standard deviations must be positive")
+        self.register_buffer("obs_mean", obs_mean)
+        self.register_buffer("obs_std", obs_std)
+        self.register_buffer("pose_std", obs_std[POSE].clone())
+        in_features = h_features + N_MOTORS + OBS_DIM + config.n_f * POSE_DIM
+        width = config.hidden
+        self.encoder = nn.Sequential(nn.Linear(in_features, width), nn.LayerNorm(width), nn.ELU())
+        self.cell = nn.GRUCell(width, width)
+        self.head = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.ELU(), nn.Linear(width, N_MOTORS))
+        # Start close to "keep the previous command": small initial deltas.
+        with torch.no_grad():
+            self.head[-1].weight.mul_(0.01)
+            self.head[-1].bias.zero_()
+
+    def initial_state(self, batch: int) -> torch.Tensor:
+        return torch.zeros(batch, self.hidden_size, dtype=self.obs_mean.dtype, device=self.obs_mean.device)
+
+    def forward(self, h_dyn: torch.Tensor, a_prev: torch.Tensor, o: torch.Tensor, r_window: torch.Tensor,
+                g: torch.Tensor):
+        """h_dyn (B, layers, width), a_prev (B, 9) [m/s], o (B, 24) SI, r_window (B, n_f, 6) [m, rad],
+        g (B, hidden) -> raw action a (B, 9) [m/s] (unconstrained), g_next (B, hidden)."""
+        if self.use_all_layers:
+            h_feat = h_dyn.flatten(1)
+        else:
+            h_feat = h_dyn[:, -1]
+        o_n = (o - self.obs_mean) / self.obs_std
+        r_rel = (r_window - o[:, 18:24].unsqueeze(1)) / self.pose_std
+        x = torch.cat([h_feat, a_prev / self.u_max, o_n, r_rel.flatten(1)], dim=1)
+        g_next = self.cell(self.encoder(x), g)
+        delta = self.max_delta * torch.tanh(self.head(g_next))
+        return a_prev + delta, g_next
+
+
+def rollout(policy, dynamics_step, h, o, u_prev, ref_windows, constraint_mode="rescale"):
+    """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
+
+    dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
+    h (B, layers, width) warm hidden state, o (B, 24) the true observation o_t0, u_prev (B, 9)
+    the command sent at t0 - 1, ref_windows (B, N_r, n_f, 6): window i is r_{t0+i}, whose first
+    pose is the target for o_{t0+i+1}.
+    Every action is constrained before it enters the dynamics, inside the graph.
+    Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
+    constrained commands u (B, N_r, 9).
+    """
+    g = policy.initial_state(o.shape[0])
+    predictions, commands = [], []
+    for i in range(ref_windows.shape[1]):
+        a, g = policy(h, u_prev, o, ref_windows[:, i], g)
+        u = apply_constraint(a, u_max=policy.u_max, mode=constraint_mode)
+        o, h = dynamics_step(o, u, h)
+        predictions.append(o)
+        commands.append(u)
+        u_prev = u
+    return torch.stack(predictions, 1), torch.stack(commands, 1)
+
+
+def discount_weights(n_steps, discount):
+    """lambda^i for i = 0 .. n_steps-1, normalised to sum to one."""
+    if not 0 < discount <= 1:
+        raise ValueError(f"discount must be in (0, 1], got {discount}")
+    w = discount ** torch.arange(n_steps, dtype=torch.float64)
+    return (w / w.sum()).float()
+
+
+def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
+    """Discounted tracking + smoothness loss. o_hat (B, N, 24), u (B, N, 9), u_prev0 (B, 9),
+    targets (B, N, 6) = desired pose for o_hat[:, i]. Returns (total, parts) with parts in
+    reporting units for logging (mean position error mm, rotation error deg, rms du mm/s)."""
+    weights = discount_weights(o_hat.shape[1], loss.discount).to(o_hat)
+    pos_err = o_hat[..., 18:21] - targets[..., 0:3]
+    rot_err = o_hat[..., 21:24] - targets[..., 3:6]
+    du = u - torch.cat([u_prev0.unsqueeze(1), u[:, :-1]], dim=1)
+    per_step = (loss.position_weight * pos_err.pow(2).mean(-1)
+                + loss.rotation_weight * rot_err.pow(2).mean(-1)
+                + loss.smoothness_weight * du.pow(2).mean(-1))
+    total = (per_step * weights).sum(1).mean()
+    with torch.no_grad():
+        parts = {
+            "pos_mm": float(pos_err.norm(dim=-1).mean()) * 1e3,
+            "rot_deg": float(np.degrees(float(rot_err.norm(dim=-1).mean()))),
+            "du_mm_s": float(du.pow(2).mean().sqrt()) * 1e3,
+        }
+    return total, parts
+
+
+@dataclass
+class ShiftConfig:
+    """Random shifts of the reference during training (the paper's augmentation).
+
+    Each sample's reference is moved towards the current tip pose by a random fraction in
+    [0, 1] of the initial error, then given a constant bias (uniform in +-bias), a slow sine
+    (amplitude up to sine_amplitude, frequency up to sine_max_hz, random phase and direction)
+    and, with probability jump_rate per step, a random-walk jump of up to jump_size.
+    """
+
+    position_bias: float = 0.020  # m
+    rotation_bias: float = 0.1  # rad
+    sine_amplitude: float = 0.025  # m
+    sine_max_hz: float = 0.25
+    jump_rate: float = 0.002  # per step
+    jump_size: float = 0.010  # m (rotation: jump_size * rotation_bias / position_bias)
+
+
+def reference_offsets(n_steps, rng: np.random.Generator, shift: ShiftConfig, dt=DT):
+    """Additive pose offsets (n_steps, 6) [m, rad] of one sample: bias + slow sine + jumps."""
+    rot_per_m = shift.rotation_bias / shift.position_bias if shift.position_bias > 0 else 0.0
+    t = np.arange(n_steps) * dt
+    offset = np.empty((n_steps, POSE_DIM))
+    offset[:, 0:3] = rng.uniform(-shift.position_bias, shift.position_bias, 3)
+    offset[:, 3:6] = rng.uniform(-shift.rotation_bias, shift.rotation_bias, 3)
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    freq = rng.uniform(0.0, shift.sine_max_hz)
+    amplitude = rng.uniform(0.0, shift.sine_amplitude)
+    offset[:, 0:3] += np.outer(amplitude * np.sin(2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi)), direction)
+    jumps = rng.random(n_steps) < shift.jump_rate
+    if jumps.any():
+        steps = np.zeros((n_steps, POSE_DIM))
+        steps[jumps, 0:3] = rng.uniform(-shift.jump_size, shift.jump_size, (int(jumps.sum()), 3))
+        steps[jumps, 3:6] = rot_per_m * rng.uniform(-shift.jump_size, shift.jump_size, (int(jumps.sum()), 3))
+        offset += np.cumsum(steps, axis=0)
+    return offset
+
+
+def shift_reference(windows, current_pose, rng: np.random.Generator, shift: ShiftConfig):
+    """Randomly shift one sample's reference windows (N_r, n_f, 6) given the pose (6,) at t0.
+
+    Window i holds the poses for times t0 + i + 1 + k (k = 0 .. n_f-1); an offset is a function
+    of that time, so consecutive windows stay consistent with each other.
+    """
+    windows = np.asarray(windows, float)
+    n_r, n_f = windows.shape[:2]
+    towards = rng.uniform(0.0, 1.0) * (np.asarray(current_pose, float) - windows[0, 0])
+    offsets = reference_offsets(n_r + n_f - 1, rng, shift)
+    index = np.arange(n_r)[:, None] + np.arange(n_f)[None, :]
+    return windows + towards + offsets[index]
+
+
+def sliding_windows(sequence, n_windows, n_f):
+    """Windows (n_windows, n_f, 6) from a pose sequence whose element 0 is the first target."""
+    sequence = np.asarray(sequence)
+    if len(sequence) < n_windows + n_f - 1:
+        raise ValueError(f"need {n_windows + n_f - 1} poses for {n_windows} windows, got {len(sequence)}")
+    index = np.arange(n_windows)[:, None] + np.arange(n_f)[None, :]
+    return sequence[index]
+
+
+def config_dict(policy_config: PolicyConfig):
+    return asdict(policy_config)
