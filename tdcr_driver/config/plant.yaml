@@ -4,12 +4,14 @@
 # tdcr_base: origin at the base disk centre, z along the straight backbone (up), REP 103.
 
 geometry:
-  n_sections: 3                 # [-] three sections, 3 tendons each (paper)
-  links_per_section: 8          # [-] 24 rigid links approximate the continuous backbone
-  link_length: 0.032            # [m] 24 * 32 mm = 0.768 m total length (paper)
+  # section_lengths, routing_radius and tendon_angles_deg are also the nominal geometry of the
+  # PCC model (tdcr_controller.pcc.load_geometry reads this section).
+  section_lengths: [0.256, 0.256, 0.256]  # [m] proximal first; 0.768 m in total (paper)
+  links_per_section: 8          # [-] rigid links per section (24 in all) approximating the continuous backbone
   routing_radius: 0.018         # [m] tendon holes on the spacer disks (moment arm)
-  routing_angle_step_deg: 120.0 # [deg] the three tendons of a section are 120 deg apart
-  section_angle_offset_deg: 40.0  # [deg] each section's tendons rotated so the 9 holes never coincide
+  # [deg] angle of tendon i of section k (motor 3k + i) about z from +x: 120 deg apart within
+  # a section, each section turned by 40 deg so the 9 holes never coincide.
+  tendon_angles_deg: [[0.0, 120.0, 240.0], [40.0, 160.0, 280.0], [80.0, 200.0, 320.0]]
   disk_radius: 0.025            # [m] spacer disk radius (inertia only; contacts are off)
   backbone_mass: 0.25           # [kg] disks + rod, lumped at each disk
   base_to_motor: 0.06           # [m] free tendon length between motor spool and the base hole
@@ -50,7 +52,7 @@ payload:
 
 simulation:
   timestep: 0.002               # [s] physics step; 10 substeps per 50 Hz control step
-  integrator: implicitfast      # stable with stiff joint damping and the velocity loops
+  integrator: Euler             # semi-implicit Euler, joint damping implicit; as accurate here as implicitfast and faster
   settle_time: 1.5              # [s] simulated at zero command before each session's zeroing
   gravity: [0.0, 0.0, -9.81]    # [m/s^2] robot stands upright, gravity along -z
 

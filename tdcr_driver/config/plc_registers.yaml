@@ -9,7 +9,7 @@ connection:
   host: 127.0.0.1      # the PLC; loopback by default (the simulator). Motors obey whoever can reach this port.
   port: 5020           # 502 is the Modbus standard port; 5020 needs no privileges
   unit_id: 1           # Modbus unit identifier (slave id / device id)
-  timeout: 0.05        # [s] per request; the driver runs at 50 Hz, a late PLC is a backend error
+  timeout: 0.1         # [s] per request (5 ticks at 50 Hz); a later answer is a backend error
   retries: 0           # a failed request is not retried inside a tick
 
 # Encoding of every value (setpoints, positions, velocities): two 16-bit registers per value.
@@ -36,8 +36,12 @@ input_registers:
 coils:
   enable: 0              # a rising edge enables the drives (and clears a watchdog trip); false disables them
 
-# PLC-side watchdog: with the drives enabled, if the heartbeat register does not change for longer
-# than this, the PLC zeroes every motor, drops the enable and sets status bit 1 until the next
-# rising edge of the enable coil. The simulator enforces it; a real PLC program must do the same.
-plc_watchdog:
+# The PLC program (the simulator enforces the same; a real PLC program must too).
+plc_program:
+  # With the drives enabled, if the heartbeat register does not change for longer than this,
+  # the PLC zeroes every motor, drops the drives and sets status bit 1 until the next rising
+  # edge of the enable coil.
   heartbeat_timeout: 0.2 # [s]
+  # The PLC samples the enable coil once per scan, so the driver holds it false this long
+  # (longer than a scan) before setting it, or the PLC could miss the rising edge.
+  enable_low_time: 0.06  # [s]

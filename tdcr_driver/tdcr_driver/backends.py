@@ -9,6 +9,7 @@ The PLC register map (config/plc_registers.yaml) and its value codec live here t
 driver and the PLC simulator read the same map.
 """
 
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from tdcr_controller.observation import DT, L, N_MOTORS, V
+from tdcr_controller.observation import DT, N_MOTORS, L, V
 from tdcr_controller.resources import config_path
 
 
@@ -45,6 +46,7 @@ class Backend(ABC):
     def write_velocity(self, u):
         """Send the motor velocity u (9,) [m/s] for this tick."""
 
+    @abstractmethod
     def step(self, dt):
         """Let dt [s] pass for a simulated robot; a real one moves on its own."""
 
@@ -63,8 +65,9 @@ class Backend(ABC):
 class SimBackend(Backend):
     """The MuJoCo plant stepped once per tick, plus the simulated motion capture.
 
-    Mocap samples come out of `step` through `take_mocap_samples()`; their times are plant
-    times (seconds since reset, the same clock as `plant.time`).
+    The mocap frames that arrived during a step come out through `take_mocap_samples()` as
+    sim_mocap.MocapSample, stamped with their arrival in plant time (seconds since reset, the
+    clock of `plant.time`), in the mocap world frame.
     """
 
     name = "sim"
@@ -94,7 +97,8 @@ class SimBackend(Backend):
         self.plant = TDCRPlant(config, seed=self._seed, payload=self._payload, day=self._day)
         self._observation = self.plant.reset()
         if self._mocap_enabled:
-            self.mocap = SimulatedMocap(config, seed=self._seed)
+            # Its own stream of the seed, so camera noise is not a copy of the encoder noise.
+            self.mocap = SimulatedMocap(config, seed=[self._seed, 1])
         self._velocity = np.zeros(N_MOTORS)
         self._enabled = False
 
@@ -123,7 +127,7 @@ class SimBackend(Backend):
         except RuntimeError as error:  # PlantDivergedError
             raise BackendError(f"simulation failed: {error}") from error
         if self.mocap is not None:
-            self._mocap_samples.extend(self.mocap.process(*self.plant.tip_samples()))
+            self._mocap_samples.extend(self.mocap.update(*self.plant.tip_samples()))
 
     def read_state(self):
         if self._observation is None:
@@ -149,6 +153,7 @@ STATUS_DRIVES_ENABLED = 0x1
 STATUS_WATCHDOG_TRIPPED = 0x2
 REGISTERS_PER_VALUE = 2
 MAX_READ_REGISTERS = 125  # Modbus limit of one read request
+ENABLE_CONFIRM_TIMEOUT = 0.5  # [s] for the PLC to report the drives enabled after the enable edge
 
 
 class RegisterCodec:
@@ -210,6 +215,7 @@ class PlcRegisterMap:
     status_address: int
     enable_coil: int
     heartbeat_timeout: float
+    enable_low_time: float
 
     @classmethod
     def load(cls, path=None):
@@ -234,7 +240,8 @@ class PlcRegisterMap:
                 velocity_address=int(inputs["velocity"]),
                 status_address=int(inputs["status"]),
                 enable_coil=int(doc["coils"]["enable"]),
-                heartbeat_timeout=float(doc["plc_watchdog"]["heartbeat_timeout"]),
+                heartbeat_timeout=float(doc["plc_program"]["heartbeat_timeout"]),
+                enable_low_time=float(doc["plc_program"]["enable_low_time"]),
             )
         except (KeyError, TypeError) as error:
             raise ValueError(f"{path}: incomplete PLC register map ({error!r} missing or malformed)") from error
@@ -246,8 +253,9 @@ class PlcRegisterMap:
             raise ValueError(f"{source}: port {self.port} out of range")
         if not 0 <= self.unit_id <= 255:
             raise ValueError(f"{source}: unit_id {self.unit_id} out of range 0..255")
-        if not self.timeout > 0 or self.retries < 0 or not self.heartbeat_timeout > 0:
-            raise ValueError(f"{source}: timeout and heartbeat_timeout must be positive, retries >= 0")
+        if not (self.timeout > 0 and self.heartbeat_timeout > 0 and self.enable_low_time >= 0 and self.retries >= 0):
+            raise ValueError(f"{source}: timeout and heartbeat_timeout must be positive, "
+                             "enable_low_time and retries >= 0")
         block = N_MOTORS * REGISTERS_PER_VALUE
         _check_disjoint(source, "holding", {"velocity_setpoint": (self.setpoint_address, block),
                                             "heartbeat": (self.heartbeat_address, 1)})
@@ -324,6 +332,7 @@ class PlcBackend(Backend):
         self._heartbeat = 0
         self._enabled = False
         self._drives_on = False  # the PLC has confirmed the enable since the last enable()
+        self._enabled_at = 0.0
 
     def connect(self):
         from pymodbus.client import ModbusTcpClient
@@ -342,10 +351,14 @@ class PlcBackend(Backend):
 
     def enable(self):
         self._write_setpoints(np.zeros(N_MOTORS))
-        # The PLC enables on a rising edge (which also clears its watchdog trip).
+        # The PLC enables on a rising edge (which also clears its watchdog trip) that it must
+        # see in one of its scans.
         self._write_coil(False)
+        time.sleep(self.map.enable_low_time)
+        self._write_setpoints(np.zeros(N_MOTORS))
         self._write_coil(True)
         self._enabled = True
+        self._enabled_at = time.monotonic()
         self._drives_on = False
 
     def disable(self):
@@ -356,16 +369,16 @@ class PlcBackend(Backend):
     def write_velocity(self, u):
         self._write_setpoints(u)
 
+    def step(self, dt):
+        """Nothing to do: the real motors move in real time."""
+
     def read_state(self):
         first, count = self.map.read_span
         response = self._call("read state", lambda c: c.read_input_registers(
             first, count=count, device_id=self.map.unit_id))
         position, velocity, status = self.map.parse_state_block(response.registers)
-        if self._enabled and status & STATUS_WATCHDOG_TRIPPED:
-            self._fail("the PLC watchdog tripped (heartbeat stale); drives stopped")
-        if self._enabled and self._drives_on and not status & STATUS_DRIVES_ENABLED:
-            self._fail("the PLC dropped the drive enable")
-        self._drives_on = bool(status & STATUS_DRIVES_ENABLED)
+        if self._enabled:
+            self._check_drives(status)
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
             self._fail("the PLC reports non-finite motor states")
         return position, velocity
@@ -382,6 +395,19 @@ class PlcBackend(Backend):
             self._client = None
 
     # internals ------------------------------------------------------------------------------------
+    def _check_drives(self, status):
+        # The PLC takes the enable edge at its next scan: until it confirms the drives, the
+        # status may still show the previous state (a watchdog trip included).
+        if self._drives_on:
+            if status & STATUS_WATCHDOG_TRIPPED:
+                self._fail("the PLC watchdog tripped (heartbeat stale); drives stopped")
+            if not status & STATUS_DRIVES_ENABLED:
+                self._fail("the PLC dropped the drive enable")
+        elif status & STATUS_DRIVES_ENABLED:
+            self._drives_on = True
+        elif time.monotonic() - self._enabled_at > ENABLE_CONFIRM_TIMEOUT:
+            self._fail(f"the PLC did not enable the drives within {ENABLE_CONFIRM_TIMEOUT} s (status {status:#06x})")
+
     def _write_setpoints(self, u):
         u = np.asarray(u, dtype=float)
         if u.shape != (N_MOTORS,) or not np.all(np.isfinite(u)):

@@ -19,6 +19,7 @@ Watchdog trips and the other transitions come back as `events` once per occurren
 every tick, so the node can log them without flooding.
 """
 
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -245,3 +246,32 @@ class PeriodicSchedule:
             self.skipped += missed
             self.deadline += missed * self.period
         return self.deadline
+
+
+class TickTiming:
+    """How late the ticks start against their deadlines, over the last `window` ticks."""
+
+    def __init__(self, window=3000):
+        self._lateness = deque(maxlen=window)
+        self._starts = deque(maxlen=window)
+        self.ticks = 0
+
+    def record(self, start, deadline):
+        self._lateness.append(start - deadline)
+        self._starts.append(start)
+        self.ticks += 1
+
+    def summary(self, period):
+        """Percentiles [s] of lateness and of the period error |t_k - t_{k-1} - period|."""
+        if len(self._starts) < 2:
+            return None
+        lateness = np.asarray(self._lateness)
+        period_error = np.abs(np.diff(np.asarray(self._starts)) - period)
+        return {
+            "ticks": self.ticks,
+            "lateness_p50": float(np.percentile(lateness, 50)),
+            "lateness_p99": float(np.percentile(lateness, 99)),
+            "lateness_max": float(lateness.max()),
+            "period_error_p50": float(np.percentile(period_error, 50)),
+            "period_error_p99": float(np.percentile(period_error, 99)),
+        }

@@ -29,15 +29,15 @@ import numpy as np
 class Layout:
     """Names and nominal numbers that the plant needs to address the compiled model."""
 
-    n_links: int
-    link_length: float
+    links_per_section: int
+    link_lengths: tuple  # length of every link [m], proximal first
     tendon_section: tuple  # section index of each of the 9 tendons
     tendon_angle: tuple  # routing angle [rad] of each tendon
     cable_rest_length: tuple  # cable length at the straight rest pose with the spools at zero [m]
 
     @property
-    def links_per_section(self):
-        return self.n_links // 3
+    def n_links(self):
+        return len(self.link_lengths)
 
     def last_link(self, tendon):
         """1-based index of the link whose disk terminates the tendon."""
@@ -46,22 +46,19 @@ class Layout:
 
 def layout(config):
     geometry = config["geometry"]
-    n_sections = int(geometry["n_sections"])
+    lengths = np.asarray(geometry["section_lengths"], float)
+    angles = np.deg2rad(np.asarray(geometry["tendon_angles_deg"], float))
     per_section = int(geometry["links_per_section"])
-    if n_sections != 3:
-        raise ValueError(f"the robot has 3 sections (9 motors), got n_sections={n_sections}")
+    if lengths.shape != (3,) or not np.all(lengths > 0):
+        raise ValueError(f"section_lengths must be 3 positive lengths [m], got {geometry['section_lengths']}")
+    if angles.shape != (3, 3):
+        raise ValueError("tendon_angles_deg must be 3 x 3 (section x tendon)")
     if per_section < 1:
         raise ValueError("links_per_section must be at least 1")
-    step = np.deg2rad(geometry["routing_angle_step_deg"])
-    offset = np.deg2rad(geometry["section_angle_offset_deg"])
-    link_length = float(geometry["link_length"])
-    sections, angles, rest = [], [], []
-    for tendon in range(3 * n_sections):
-        section, index = divmod(tendon, 3)
-        sections.append(section)
-        angles.append(float(step * index + offset * section))
-        rest.append(float(geometry["base_to_motor"]) + (section + 1) * per_section * link_length)
-    return Layout(n_sections * per_section, link_length, tuple(sections), tuple(angles), tuple(rest))
+    link_lengths = tuple(float(length / per_section) for length in lengths for _ in range(per_section))
+    sections = tuple(t // 3 for t in range(9))
+    rest = tuple(float(geometry["base_to_motor"]) + float(lengths[: k + 1].sum()) for k in sections)
+    return Layout(per_section, link_lengths, sections, tuple(float(a) for a in angles.ravel()), rest)
 
 
 def _vec(values):
@@ -80,7 +77,6 @@ def build_mjcf(config, payload_mass=0.0):
     fric, motor, sim, load = config["friction"], config["motor"], config["simulation"], config["payload"]
     lay = layout(config)
     radius = float(geo["routing_radius"])
-    length = lay.link_length
     link_mass = float(geo["backbone_mass"]) / lay.n_links
     disk_r = float(geo["disk_radius"])
     disk_inertia = (link_mass * disk_r**2 / 4, link_mass * disk_r**2 / 4, link_mass * disk_r**2 / 2)
@@ -103,8 +99,9 @@ def build_mjcf(config, payload_mass=0.0):
 
     chain = []
     for j in range(1, lay.n_links + 1):
+        length = lay.link_lengths[j - 1]
         body = [
-            f'<body name="link_{j}" pos="0 0 {0.0 if j == 1 else length:.9g}">',
+            f'<body name="link_{j}" pos="0 0 {0.0 if j == 1 else lay.link_lengths[j - 2]:.9g}">',
             f'<joint name="bend_x_{j}" class="backbone" axis="1 0 0"/>',
             f'<joint name="bend_y_{j}" class="backbone" axis="0 1 0"/>',
             f'<inertial pos="0 0 {length:.9g}" mass="{link_mass:.9g}" diaginertia="{_vec(disk_inertia)}"/>',
@@ -133,8 +130,8 @@ def build_mjcf(config, payload_mass=0.0):
             f'<site site="spool_site_{t}"/><site site="hole_{t}"/>{disks}</spatial>'
         )
         tendons.append(
-            f'<spatial name="route_{t}" frictionloss="{float(fric["base"]):.9g}" solreffriction="{_vec(fric["solreffriction"])}" '
-            f'solimpfriction="{_vec(fric["solimpfriction"])}">'
+            f'<spatial name="route_{t}" frictionloss="{float(fric["base"]):.9g}" '
+            f'solreffriction="{_vec(fric["solreffriction"])}" solimpfriction="{_vec(fric["solimpfriction"])}">'
             f'<site site="hole_{t}"/>{disks}</spatial>'
         )
 

@@ -31,9 +31,8 @@ from tdcr_controller.resources import config_path
 from tdcr_driver.mjcf import build_mjcf, layout
 
 REQUIRED = {
-    "geometry": ("n_sections", "links_per_section", "link_length", "routing_radius",
-                 "routing_angle_step_deg", "section_angle_offset_deg", "disk_radius",
-                 "backbone_mass", "base_to_motor"),
+    "geometry": ("section_lengths", "links_per_section", "routing_radius", "tendon_angles_deg",
+                 "disk_radius", "backbone_mass", "base_to_motor"),
     "backbone": ("joint_stiffness", "joint_damping", "armature", "joint_range_deg"),
     "transmission": ("stiffness", "pretension", "creep_compliance_ratio",
                      "creep_time_constant"),
@@ -218,6 +217,10 @@ class TDCRPlant:
     def motor_lengths(self):
         """Noise-free motor lengths since zeroing [m]."""
         return self.data.qpos[self._motor_qpos] - self._zero
+
+    def motor_velocities(self):
+        """Noise-free motor velocities [m/s]."""
+        return self.data.qvel[self._motor_dof].copy()
 
     # -- internals ------------------------------------------------------------------
     def _advance(self, u, record=False):

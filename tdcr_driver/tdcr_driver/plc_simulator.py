@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from tdcr_controller.observation import DT, L, N_MOTORS, V
+from tdcr_controller.observation import DT, N_MOTORS, L, V
 from tdcr_driver.backends import (
     REGISTERS_PER_VALUE,
     STATUS_DRIVES_ENABLED,
@@ -152,7 +152,7 @@ def main(argv=None):
     parser.add_argument("--day", type=int, default=0, help="day of the parameter drift (0 = nominal)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant's noise")
     parser.add_argument("--heartbeat-timeout", type=float, default=None,
-                        help="PLC watchdog [s] (default: the register map's plc_watchdog.heartbeat_timeout)")
+                        help="PLC watchdog [s] (default: plc_program.heartbeat_timeout of the register map)")
     args = parser.parse_args(argv)
 
     from tdcr_driver.plant import PlantConfig, TDCRPlant

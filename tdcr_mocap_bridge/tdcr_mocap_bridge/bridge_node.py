@@ -12,11 +12,12 @@ import sys
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from tdcr_controller.observation import BASE_FRAME
 
+from tdcr_controller.observation import BASE_FRAME
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_msgs.msg import MotorState
@@ -28,7 +29,10 @@ LOG_THROTTLE = 2.0  # [s]
 
 def _message_class(type_name):
     package, _, name = type_name.split("/")
-    return getattr(importlib.import_module(f"{package}.msg"), name)
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except ImportError as error:
+        raise ValueError(f"input adapter needs {type_name}, which is not installed ({error})") from error
 
 
 class MocapBridge(Node):
@@ -132,7 +136,7 @@ def main(args=None):
     rclpy.init(args=args)
     try:
         node = MocapBridge()
-    except ValueError as error:  # invalid parameters: refuse to start, say why
+    except (ValueError, InvalidParameterTypeException) as error:  # invalid parameters: refuse to start
         rclpy.logging.get_logger("mocap_bridge").fatal(str(error))
         rclpy.try_shutdown()
         sys.exit(1)

@@ -42,7 +42,13 @@ Jumps: a sample is rejected when |dp| > max_speed * dt + jump_position_tolerance
 angle from the last accepted sample exceeds max_angular_speed * dt + jump_angle_tolerance. A lone
 glitch is thus dropped; if `reacquire_samples` rejected samples in a row are consistent with each
 other, the tracker trusts them instead (the earlier track was the wrong one, or the rigid body was
-moved) and restarts its buffer from them, so no tick is interpolated across the switch.
+moved) and restarts its buffer from them, so no tick is interpolated across the switch. Counters
+only grow: the earlier samples of such a run stay counted in rejected_jump.
+
+Latency: the answer for tick t needs an accepted sample stamped at or after t (minus
+`mocap_latency`), so a caller that steps a simulation must feed the samples up to that time before
+it asks; in the graph the tip pose follows the tick by up to one mocap period (about 8 ms).
+`decision_timeout` should exceed max_gap + mocap_latency + the transport delay of the samples.
 """
 
 import bisect
@@ -54,7 +60,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
-from tdcr_controller.observation import quat_to_rotvec
+
 from tdcr_controller.resources import config_path
 
 QUAT_NORM_TOLERANCE = 1e-3  # a mocap quaternion whose norm is further from 1 is corrupt
@@ -218,16 +224,18 @@ class _Track:
 
     stamps: list = field(default_factory=list)
     positions: list = field(default_factory=list)
-    rotations: list = field(default_factory=list)
+    rotations: list = field(default_factory=list)  # scipy Rotation
+    quats: list = field(default_factory=list)  # the same, (4,) xyzw, for cheap angle checks
 
     def append(self, stamp, p, rotation):
         self.stamps.append(stamp)
         self.positions.append(p)
         self.rotations.append(rotation)
+        self.quats.append(rotation.as_quat())
 
     def drop_before(self, stamp):
         keep = bisect.bisect_left(self.stamps, stamp)
-        del self.stamps[:keep], self.positions[:keep], self.rotations[:keep]
+        del self.stamps[:keep], self.positions[:keep], self.rotations[:keep], self.quats[:keep]
 
 
 class Resampler:
@@ -239,6 +247,7 @@ class Resampler:
         self.last_reason = "no tick asked yet"
         self.last_rejection = ""
         self._mocap_to_base = Rotation.from_quat(self.config.mocap_to_base_rotation)
+        self._mocap_to_base_matrix = self._mocap_to_base.as_matrix()
         self._body_to_tip = Rotation.from_quat(self.config.body_to_tip_rotation)
         self._track = _Track()
         self._candidate = _Track()  # consecutive rejected samples that agree with each other
@@ -264,10 +273,10 @@ class Resampler:
                                 f"sample at {stamp:.6f} s not newer than {self._last_stamp:.6f} s")
         self._last_stamp = stamp
         stamp -= self.config.mocap_latency
-        body = Rotation.from_quat(quat)
-        rotation = self._mocap_to_base * body * self._body_to_tip
-        position = (self._mocap_to_base.apply(p) + self.config.mocap_to_base_translation
-                    + (self._mocap_to_base * body).apply(self.config.body_to_tip_translation))
+        body_in_base = self._mocap_to_base * Rotation.from_quat(quat)
+        rotation = body_in_base * self._body_to_tip
+        position = (self._mocap_to_base_matrix @ p + self.config.mocap_to_base_translation
+                    + body_in_base.apply(self.config.body_to_tip_translation))
 
         if self._track.stamps and self._is_jump(self._track, stamp, position, rotation):
             if self._candidate.stamps and not self._is_jump(self._candidate, stamp, position, rotation):
@@ -294,17 +303,19 @@ class Resampler:
         self.last_rejection = f"{counter.replace('_', ' ')}: {text}"
         return False
 
+    def _step(self, track, stamp, position, rotation):
+        """Time [s], distance [m] and rotation angle [rad] from the newest sample of `track`."""
+        dot = abs(float(np.dot(track.quats[-1], rotation.as_quat())))
+        return (stamp - track.stamps[-1], float(np.linalg.norm(position - track.positions[-1])),
+                2.0 * math.acos(min(dot, 1.0)))
+
     def _is_jump(self, track, stamp, position, rotation):
-        dt = stamp - track.stamps[-1]
-        distance = np.linalg.norm(position - track.positions[-1])
-        angle = (track.rotations[-1].inv() * rotation).magnitude()
-        return bool(distance > self.config.max_speed * dt + self.config.jump_position_tolerance
-                    or angle > self.config.max_angular_speed * dt + self.config.jump_angle_tolerance)
+        dt, distance, angle = self._step(track, stamp, position, rotation)
+        return (distance > self.config.max_speed * dt + self.config.jump_position_tolerance
+                or angle > self.config.max_angular_speed * dt + self.config.jump_angle_tolerance)
 
     def _jump_text(self, stamp, position, rotation):
-        distance = np.linalg.norm(position - self._track.positions[-1])
-        angle = (self._track.rotations[-1].inv() * rotation).magnitude()
-        dt = stamp - self._track.stamps[-1]
+        dt, distance, angle = self._step(self._track, stamp, position, rotation)
         return (f"{distance * 1e3:.1f} mm / {math.degrees(angle):.1f} deg in {dt * 1e3:.1f} ms "
                 f"at {stamp:.6f} s")
 
@@ -320,14 +331,18 @@ class Resampler:
         be declared stale `decision_timeout` after it. Without it such a tick stays pending.
         """
         pose, reason, final = self._decide(float(tick), now)
+        if final:
+            self._count(pose)
         self.last_reason = reason
-        if final and pose is not None:
+        return pose
+
+    def _count(self, pose):
+        if pose is not None:
             self.counters.ticks_answered += 1
             self.counters.consecutive_stale = 0
-        elif final:
+        else:
             self.counters.stale_ticks += 1
             self.counters.consecutive_stale += 1
-        return pose
 
     def _decide(self, tick, now):
         stamps = self._track.stamps
@@ -357,8 +372,7 @@ class Resampler:
         start = track.rotations[before]
         step = (start.inv() * track.rotations[after]).as_rotvec()  # shortest arc, angle <= pi
         rotation = start * Rotation.from_rotvec(weight * step)
-        quat = rotation.as_quat()
-        return TickPose(stamp=tick, p=position, rotvec=quat_to_rotvec(quat), quat=quat, span=span)
+        return TickPose(stamp=tick, p=position, rotvec=rotation.as_rotvec(), quat=rotation.as_quat(), span=span)
 
     def add_tick(self, tick, payload=None):
         """Queue a tick for `resolve`; ticks must be queued in increasing order."""
@@ -373,14 +387,17 @@ class Resampler:
         answers = []
         while len(self._pending) > MAX_PENDING_TICKS:
             tick, payload = self._pending.popleft()
-            self.counters.stale_ticks += 1
-            self.counters.consecutive_stale += 1
+            self._count(None)
             self.last_reason = f"stale: more than {MAX_PENDING_TICKS} ticks waiting for mocap samples"
             answers.append(TickAnswer(tick, payload, None, self.last_reason))
-        while self._pending and self.decidable(self._pending[0][0], now):
+        while self._pending:
+            pose, reason, final = self._decide(self._pending[0][0], now)
+            if not final:
+                break
             tick, payload = self._pending.popleft()
-            pose = self.pose_at(tick, now)
-            answers.append(TickAnswer(tick, payload, pose, self.last_reason))
+            self._count(pose)
+            self.last_reason = reason
+            answers.append(TickAnswer(tick, payload, pose, reason))
         return answers
 
     @property

@@ -28,7 +28,7 @@ import numpy as np
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tdcr_controller.observation import BASE_FRAME, DT, rotvec_to_quat
 
@@ -37,6 +37,7 @@ BAG_VERSION = 9  # rosbag2 metadata version of ROS 2 Jazzy
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TAGS_KEY = "tdcr_tags"
 TAGS_FILE = "tags.yaml"
+TICK_NS = round(DT * 1e9)  # control period in stamp units
 
 
 @dataclass(frozen=True)
@@ -476,9 +477,9 @@ def read_bag(path, topics=REQUIRED_TOPICS, namespace=DEFAULT_NAMESPACE, optional
             counts = {c.topic: c.msgcount for c in reader.connections}
             qos = {c.topic: tuple(c.ext.offered_qos_profiles) for c in reader.connections}
             distro = reader.ros_distro or ""
-    except (BagError, MemoryError, KeyboardInterrupt):
+    except BagError:
         raise
-    except Exception as exc:  # rosbags and the storage libraries raise many kinds on bad files
+    except Exception as exc:  # rosbags and the storage libraries raise many kinds (MemoryError for absurd sizes)
         raise BagError(f"{where}: corrupt or truncated bag ({type(exc).__name__}: {exc})") from exc
     for key, (stamps, logs, rows, frames) in buffers.items():
         name = wanted[key]

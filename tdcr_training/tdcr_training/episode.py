@@ -51,7 +51,6 @@ class Episode:
                 raise ValueError(
                     f"{name}: {label} has {int(bad.sum())} non-finite values (first at row {row}, column {col})"
                 )
-            array.setflags(write=False)
             object.__setattr__(self, label, array)
         if length < 2:
             raise ValueError(f"{name}: an episode needs at least 2 steps, got {length}")

@@ -26,7 +26,7 @@ in SI units. The reference code's weights in mm units (pos 0.001 / mm^2, rotvec 
 smoothness 10 / (mm/s)^2) become w_p = 1e3 / m^2, w_phi = 40 / rad^2, w_s = 1e7 / (m/s)^2.
 """
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -41,15 +41,14 @@ HIDDEN_INPUTS = ("last", "all")
 @dataclass
 class PolicyConfig:
     hidden: int = 1024  # width of the encoder and of the policy's GRU
-    n_f: int = N_F  # reference preview length [steps]
     hidden_input: str = "last"  # which part of the dynamics hidden state the policy sees
     max_delta_fraction: float = 0.25  # |delta_a_i| <= this * u_max per tick
 
     def __post_init__(self):
         if self.hidden_input not in HIDDEN_INPUTS:
             raise ValueError(f"hidden_input must be one of {HIDDEN_INPUTS}, got {self.hidden_input!r}")
-        if self.hidden < 1 or self.n_f < 1:
-            raise ValueError(f"hidden and n_f must be positive, got {self.hidden}, {self.n_f}")
+        if self.hidden < 1:
+            raise ValueError(f"hidden must be positive, got {self.hidden}")
         if not 0 < self.max_delta_fraction <= 2:
             raise ValueError(f"max_delta_fraction must be in (0, 2], got {self.max_delta_fraction}")
 
@@ -74,8 +73,7 @@ class Policy(nn.Module):
         shape = tuple(int(s) for s in dynamics_hidden_shape)
         if len(shape) != 2:
             raise ValueError(f"dynamics hidden state must be (layers, width) per sample, got {shape}")
-        self.config = config
-        self.n_f = config.n_f
+        self.n_f = N_F
         self.use_all_layers = config.hidden_input == "all"
         self.hidden_size = config.hidden
         self.u_max = float(u_max)
@@ -88,7 +86,7 @@ class Policy(nn.Module):
         self.register_buffer("obs_mean", obs_mean)
         self.register_buffer("obs_std", obs_std)
         self.register_buffer("pose_std", obs_std[POSE].clone())
-        in_features = h_features + N_MOTORS + OBS_DIM + config.n_f * POSE_DIM
+        in_features = h_features + N_MOTORS + OBS_DIM + N_F * POSE_DIM
         width = config.hidden
         self.encoder = nn.Sequential(nn.Linear(in_features, width), nn.LayerNorm(width), nn.ELU())
         self.cell = nn.GRUCell(width, width)
@@ -98,7 +96,9 @@ class Policy(nn.Module):
             self.head[-1].weight.mul_(0.01)
             self.head[-1].bias.zero_()
 
-    def initial_state(self, batch: int) -> torch.Tensor:
+    @torch.jit.export
+    def initial_state(self, batch: int = 1) -> torch.Tensor:
+        """g_0 = 0 for a batch: (batch, hidden)."""
         return torch.zeros(batch, self.hidden_size, dtype=self.obs_mean.dtype, device=self.obs_mean.device)
 
     def forward(self, h_dyn: torch.Tensor, a_prev: torch.Tensor, o: torch.Tensor, r_window: torch.Tensor,
@@ -208,28 +208,21 @@ def reference_offsets(n_steps, rng: np.random.Generator, shift: ShiftConfig, dt=
     return offset
 
 
-def shift_reference(windows, current_pose, rng: np.random.Generator, shift: ShiftConfig):
-    """Randomly shift one sample's reference windows (N_r, n_f, 6) given the pose (6,) at t0.
+def shift_reference(sequence, current_pose, rng: np.random.Generator, shift: ShiftConfig):
+    """Randomly shift one sample's reference sequence (n, 6); element k is the target for t0 + k + 1.
 
-    Window i holds the poses for times t0 + i + 1 + k (k = 0 .. n_f-1); an offset is a function
-    of that time, so consecutive windows stay consistent with each other.
+    The whole sequence first moves towards the tip pose at t0 (current_pose, (6,)) by a random
+    fraction of the initial error, then gets the time-varying offsets of reference_offsets.
     """
-    windows = np.asarray(windows, float)
-    n_r, n_f = windows.shape[:2]
-    towards = rng.uniform(0.0, 1.0) * (np.asarray(current_pose, float) - windows[0, 0])
-    offsets = reference_offsets(n_r + n_f - 1, rng, shift)
-    index = np.arange(n_r)[:, None] + np.arange(n_f)[None, :]
-    return windows + towards + offsets[index]
+    sequence = np.asarray(sequence, float)
+    towards = rng.uniform(0.0, 1.0) * (np.asarray(current_pose, float) - sequence[0])
+    return sequence + towards + reference_offsets(len(sequence), rng, shift)
 
 
-def sliding_windows(sequence, n_windows, n_f):
-    """Windows (n_windows, n_f, 6) from a pose sequence whose element 0 is the first target."""
+def sliding_windows(sequence, n_windows, n_f=N_F):
+    """Windows (n_windows, n_f, 6) of a pose sequence: window i = sequence[i : i + n_f]."""
     sequence = np.asarray(sequence)
     if len(sequence) < n_windows + n_f - 1:
         raise ValueError(f"need {n_windows + n_f - 1} poses for {n_windows} windows, got {len(sequence)}")
     index = np.arange(n_windows)[:, None] + np.arange(n_f)[None, :]
     return sequence[index]
-
-
-def config_dict(policy_config: PolicyConfig):
-    return asdict(policy_config)

@@ -1,0 +1,383 @@
+"""The driver node: a managed (lifecycle) node between the controllers and the robot.
+
+    configure   connect the backend (simulated robot or PLC) and start the 50 Hz tick
+    activate    enable the motors; commands move them from now on
+    deactivate  zero velocity, disable the motors (motor_state keeps flowing)
+    cleanup     zero velocity, disconnect
+    shutdown    (also SIGINT / SIGTERM) zero velocity, disable, disconnect
+
+Each tick runs on its own thread on an absolute 50 Hz grid: the safety core decides the
+velocity, the backend applies it (and steps the simulated robot), the measured state goes out
+on motor_state stamped with the tick time, and in sim mode the mocap frames that arrived
+during the step go out on mocap/pose. Commands come in on motor_command; driver_status
+goes out at 10 Hz and on every change. Everything that can stop the motors lives in
+tdcr_driver.driver_core.
+"""
+
+import math
+import signal
+import threading
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.time import Time
+
+from tdcr_controller.constraint import MODES
+from tdcr_controller.observation import DT, N_MOTORS, U_MAX
+from tdcr_driver import driver_core
+from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
+from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
+from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
+
+STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
+LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind
+
+PARAMETERS = {
+    "backend": ("sim", "sim (MuJoCo robot) or plc (Modbus/TCP motor PLC)"),
+    "rate": (1.0 / DT, "tick rate [Hz]; the simulated robot runs at 1/DT = 50 Hz only"),
+    "command_timeout": (driver_core.DEFAULT_COMMAND_TIMEOUT,
+                        "[s] without a fresh motor_command the motors get zero velocity"),
+    "u_max": (U_MAX, "[m/s] motor velocity limit of the constraint applied again here"),
+    "constraint_mode": ("rescale", f"zero-net-extension constraint mode, one of {MODES}"),
+    "plc_registers": ("", "PLC register map YAML (empty: the package's config/plc_registers.yaml)"),
+    "plc_host": ("", "PLC address (empty: the register map's connection.host)"),
+    "plc_port": (0, "PLC TCP port (0: the register map's connection.port)"),
+    "plant_config": ("", "plant YAML of the simulated robot (empty: the package's config/plant.yaml)"),
+    "payload": (0.0, "[kg] tip payload of the simulated robot"),
+    "day": (0, "day of the simulated robot's parameter drift (0 = nominal)"),
+    "seed": (0, "seed of the simulated robot's and mocap's noise"),
+    "mocap": (True, "sim only: publish the simulated motion capture on mocap/pose"),
+    "mocap_rate": (120.0, "[Hz] frame rate of the simulated motion capture"),
+    "mocap_frame": ("mocap", "frame_id of mocap/pose (the mocap world frame)"),
+    "autostart": (False, "configure and activate on start (demos); otherwise wait for lifecycle requests"),
+}
+
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                         durability=DurabilityPolicy.VOLATILE)
+STREAM_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+
+
+def _stamp(nanoseconds):
+    return Time(nanoseconds=int(nanoseconds)).to_msg()
+
+
+class DriverNode(LifecycleNode):
+    def __init__(self, **kwargs):
+        super().__init__("driver", **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        self._lock = threading.RLock()  # core and backend: tick thread, callbacks, transitions
+        self._status_lock = threading.Lock()
+        self._core = None
+        self._backend = None
+        self._period = DT
+        self._tick_thread = None
+        self._stop_ticks = threading.Event()
+        self._timing = TickTiming()
+        self._last_output = None
+        self._published_status = None
+        self._last_mocap_stamp = 0
+        self._mocap_pub = None
+        self._mocap_frame = "mocap"
+        self._command_publishers = []
+        self._finalized = False
+        self._command_topic = self.resolve_topic_name("motor_command")
+        self._state_pub = self.create_publisher(MotorState, "motor_state", STREAM_QOS)
+        self._status_pub = self.create_publisher(DriverStatus, "driver_status", STREAM_QOS)
+        self.create_subscription(MotorCommand, "motor_command", self._on_command, COMMAND_QOS)
+        self.create_timer(STATUS_PERIOD, self._on_status_timer)
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def on_configure(self, state):
+        try:
+            core, backend, summary = self._build()
+            backend.connect()
+        except Exception as error:  # any bad parameter or file: stay unconfigured, say why
+            self.get_logger().error(f"configure failed: {error}")
+            return TransitionCallbackReturn.FAILURE
+        with self._lock:
+            self._core, self._backend = core, backend
+            self._timing = TickTiming()
+            self._last_output = None
+        if isinstance(backend, SimBackend) and backend.mocap is not None:
+            self._mocap_pub = self.create_publisher(PoseStamped, "mocap/pose", STREAM_QOS)
+        self._start_ticks()
+        self.get_logger().info(f"configured: {summary}")
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state):
+        with self._lock:
+            try:
+                self._backend.enable()
+            except BackendError as error:
+                self.get_logger().error(f"activate failed, motors stay disabled: {error}")
+                return TransitionCallbackReturn.FAILURE
+            self._core.set_enabled(True, time.monotonic())
+        self.get_logger().info("active: motors enabled, waiting for motor_command")
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state):
+        self._stop_motors(disable=True)
+        self.get_logger().info("inactive: zero velocity, motors disabled")
+        self._log_timing()
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state):
+        self._disconnect()
+        self.get_logger().info("unconfigured: backend disconnected")
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state):
+        with self._lock:
+            if self._core is not None:
+                self._core.shutdown()
+        self._disconnect()
+        self._finalized = True
+        self.get_logger().info("shut down: zero velocity written, motors disabled, backend disconnected")
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    @property
+    def finalized(self):
+        return self._finalized
+
+    def on_error(self, state):
+        self._disconnect()
+        self.get_logger().error("error during a transition: zero velocity, backend disconnected")
+        self._publish_status()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _build(self):
+        p = {name: self.get_parameter(name).value for name in PARAMETERS}
+        rate = float(p["rate"])
+        if not rate > 0:
+            raise ValueError(f"rate must be positive, got {rate}")
+        core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]))
+        if p["backend"] == "sim":
+            if abs(rate * DT - 1.0) > 1e-9:
+                raise ValueError(f"the simulated robot steps {DT} s per tick: rate must be {1.0 / DT:g} Hz")
+            if not float(p["mocap_rate"]) > 0 or not float(p["payload"]) >= 0:
+                raise ValueError("mocap_rate must be positive and payload >= 0")
+            backend = SimBackend(p["plant_config"] or None, float(p["payload"]), int(p["day"]), int(p["seed"]),
+                                 bool(p["mocap"]), float(p["mocap_rate"]))
+            where = f"simulated robot (payload {float(p['payload']) * 1e3:.0f} g, day {p['day']}, seed {p['seed']}" + (
+                f", mocap {float(p['mocap_rate']):g} Hz)" if p["mocap"] else ", no mocap)")
+        elif p["backend"] == "plc":
+            register_map = PlcRegisterMap.load(p["plc_registers"] or None)
+            backend = PlcBackend(register_map, p["plc_host"] or None, int(p["plc_port"]) or None)
+            where = f"PLC at {backend.host}:{backend.port} (unit {register_map.unit_id}, {register_map.codec.kind})"
+        else:
+            raise ValueError(f"backend must be 'sim' or 'plc', got {p['backend']!r}")
+        self._period = 1.0 / rate
+        self._mocap_frame = str(p["mocap_frame"])
+        summary = (f"{where}, {rate:g} Hz, command timeout {core.command_timeout * 1e3:.0f} ms, "
+                   f"u_max {core.u_max * 1e3:.3f} mm/s ({core.constraint_mode})")
+        return core, backend, summary
+
+    def _stop_motors(self, disable):
+        with self._lock:
+            if self._core is None:
+                return
+            self._core.set_enabled(False, time.monotonic())
+            try:
+                self._backend.write_velocity(np.zeros(N_MOTORS))
+                if disable:
+                    self._backend.disable()
+            except BackendError as error:
+                self._core.report_backend_error(str(error))
+                self.get_logger().error(f"could not confirm zero velocity: {error}")
+
+    def _disconnect(self):
+        self._stop_motors(disable=True)
+        self._stop_tick_thread()
+        with self._lock:
+            if self._backend is not None:
+                self._backend.close()
+            self._backend = None
+            self._core = None
+            self._last_output = None
+        if self._mocap_pub is not None:
+            self.destroy_publisher(self._mocap_pub)
+            self._mocap_pub = None
+        self._log_timing()
+
+    # -- tick ------------------------------------------------------------------------------------
+    def _start_ticks(self):
+        self._stop_ticks.clear()
+        self._tick_thread = threading.Thread(target=self._run_ticks, name="driver_tick", daemon=True)
+        self._tick_thread.start()
+
+    def _stop_tick_thread(self):
+        if self._tick_thread is not None:
+            self._stop_ticks.set()
+            self._tick_thread.join()
+            self._tick_thread = None
+
+    def _run_ticks(self):
+        schedule = PeriodicSchedule(self._period, time.monotonic())
+        while not self._stop_ticks.is_set():
+            delay = schedule.deadline - time.monotonic()
+            if delay > 0 and self._stop_ticks.wait(delay):
+                break
+            start = time.monotonic()
+            self._timing.record(start, schedule.deadline)
+            self._tick(start, self.get_clock().now().nanoseconds)
+            schedule.advance(time.monotonic())
+
+    def _tick(self, now, stamp_ns):
+        state, frames, plant_time = None, [], 0.0
+        with self._lock:
+            core, backend = self._core, self._backend
+            if core is None:
+                return
+            output = core.tick(now)
+            try:
+                backend.write_velocity(output.velocity)
+                backend.step(self._period)
+                state = backend.read_state()
+                if isinstance(backend, SimBackend):
+                    frames = backend.take_mocap_samples()
+                    plant_time = backend.plant.time
+            except BackendError as error:
+                core.report_backend_error(str(error))
+                self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
+                try:
+                    backend.disable()
+                except BackendError:
+                    pass
+                output = core.tick(now)
+            self._last_output = output
+            status_changed = self._status_key(core, output) != self._published_status
+        for event in output.events:
+            getattr(self.get_logger(), "warning" if event.level == "warn" else event.level)(event.message)
+        if frames and self._mocap_pub is not None:
+            self._publish_mocap(frames, plant_time, stamp_ns)
+        if state is not None:
+            msg = MotorState()
+            msg.header.stamp = _stamp(stamp_ns)
+            msg.position, msg.velocity = np.asarray(state[0], float), np.asarray(state[1], float)
+            self._state_pub.publish(msg)
+        if status_changed:
+            self._publish_status()
+
+    def _publish_mocap(self, frames, plant_time, tick_ns):
+        # Plant time plant_time is this tick; a frame that arrived at plant time a gets the stamp
+        # tick + (a - plant_time). Frames stay in order even when the ticks jitter.
+        for frame in frames:
+            stamp_ns = max(tick_ns + round((frame.stamp - plant_time) * 1e9), self._last_mocap_stamp + 1)
+            self._last_mocap_stamp = stamp_ns
+            msg = PoseStamped()
+            msg.header.stamp = _stamp(stamp_ns)
+            msg.header.frame_id = self._mocap_frame
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in frame.position)
+            (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
+             msg.pose.orientation.w) = (float(v) for v in frame.quaternion)
+            self._mocap_pub.publish(msg)
+
+    # -- commands and status ---------------------------------------------------------------------
+    def _on_command(self, msg):
+        now = time.monotonic()
+        with self._lock:
+            if self._core is None:
+                return
+            result = self._core.submit_command(msg.velocity, now)
+        if not result.accepted:
+            self.get_logger().error(f"refused motor_command ({result.error}): {result.message}; zero velocity",
+                                    throttle_duration_sec=LOG_THROTTLE)
+        elif result.correction > 1e-9:
+            self.get_logger().warning(
+                f"motor_command violated the constraint by {result.correction * 1e3:.4f} mm/s; constrained again",
+                throttle_duration_sec=LOG_THROTTLE)
+
+    def _on_status_timer(self):
+        names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                        for info in self.get_publishers_info_by_topic(self._command_topic)})
+        with self._lock:
+            if self._core is not None:
+                self._core.set_command_publishers(names)
+        self._command_publishers = names
+        self._publish_status()
+
+    @staticmethod
+    def _status_key(core, output):
+        return core.enabled, output.stopped, output.stop_reason, tuple(core.command_publishers)
+
+    def _publish_status(self):
+        with self._lock:
+            core, output = self._core, self._last_output
+            msg = DriverStatus()
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.backend = str(self.get_parameter("backend").value)
+            now = time.monotonic()
+            if core is None or output is None:
+                msg.enabled, msg.stopped = False, True
+                msg.stop_reason = driver_core.SHUTDOWN if self._finalized else driver_core.NOT_ENABLED
+                msg.command_publishers = list(self._command_publishers)
+                msg.command_age = math.inf
+                key = (False, True, msg.stop_reason, tuple(msg.command_publishers))
+            else:
+                msg.enabled, msg.stopped, msg.stop_reason = core.enabled, output.stopped, output.stop_reason
+                if not core.enabled and output.stop_reason == driver_core.RUNNING:
+                    msg.stopped, msg.stop_reason = True, driver_core.NOT_ENABLED
+                msg.command_publishers = list(core.command_publishers)
+                msg.command_age = core.command_age(now)
+                key = self._status_key(core, output)
+        with self._status_lock:
+            self._published_status = key
+            self._status_pub.publish(msg)
+
+    def _log_timing(self):
+        stats = self._timing.summary(self._period)
+        if stats:
+            self.get_logger().info(
+                f"tick timing over {stats['ticks']} ticks: start late by p50 {stats['lateness_p50'] * 1e3:.2f} ms, "
+                f"p99 {stats['lateness_p99'] * 1e3:.2f} ms, max {stats['lateness_max'] * 1e3:.2f} ms; "
+                f"period error p50 {stats['period_error_p50'] * 1e3:.2f} ms, "
+                f"p99 {stats['period_error_p99'] * 1e3:.2f} ms")
+
+
+def main(args=None):
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node = DriverNode()
+    stop = threading.Event()
+
+    def request_stop(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    if node.get_parameter("autostart").value:
+        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+            node.trigger_activate()
+    try:
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if not node.finalized:
+            node.trigger_shutdown()
+        # Let the last status reach its subscribers before the node goes.
+        deadline = time.monotonic() + 0.3
+        while time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""Simulated motion capture: the plant's true tip poses as a 120 Hz mocap stream would see them.
+
+Cameras expose at a fixed rate with a phase of their own (not aligned with the 50 Hz control
+clock). Each frame measures the tip pose at its exposure time with position and rotation
+noise, expressed in the mocap world frame (a static transform of tdcr_base), and arrives,
+stamped with its arrival time as vrpn_mocap stamps it, a few milliseconds later. Single frames
+drop out (marker occlusion) and short gaps happen (tracking lost). Plain numpy: the driver
+node publishes these samples on mocap/pose; in-process loops feed them to the bridge's
+resampler core.
+"""
+
+from typing import NamedTuple
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+
+class MocapSample(NamedTuple):
+    """One mocap frame: arrival stamp [s], position (3,) [m] and quaternion (4,) xyzw, world frame."""
+
+    stamp: float
+    position: np.ndarray
+    quaternion: np.ndarray
+
+
+class SimulatedMocap:
+    """Turns TDCRPlant.tip_samples() batches into noisy, late, gappy 120 Hz frames."""
+
+    def __init__(self, config, seed=0):
+        params = config["mocap"]
+        self.rate = float(params["rate"])
+        if not self.rate > 0:
+            raise ValueError(f"mocap rate must be positive, got {self.rate}")
+        self.position_noise = float(params["position_noise_std"])
+        self.rotation_noise = np.deg2rad(float(params["rotation_noise_std_deg"]))
+        self.latency = float(params["latency"])
+        self.latency_jitter = float(params["latency_jitter"])
+        self.dropout_probability = float(params["dropout_probability"])
+        self.gap_probability = float(params["gap_probability"])
+        self.gap_duration = tuple(float(v) for v in params["gap_duration"])
+        if self.latency < 0 or self.latency_jitter < 0:
+            raise ValueError("mocap latency and its jitter must be non-negative")
+        for name in ("dropout_probability", "gap_probability"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"mocap {name} must lie in [0, 1)")
+        if not 0.0 <= self.gap_duration[0] <= self.gap_duration[1]:
+            raise ValueError("mocap gap_duration must be [min, max] with 0 <= min <= max")
+        self.world_translation = np.asarray(params["world_from_base_translation"], float)
+        self.world_rotation = Rotation.from_quat(np.asarray(params["world_from_base_quaternion"], float))
+        self._seed = seed
+        self.reset()
+
+    def reset(self):
+        """Back to the state after construction (same random stream as a fresh object)."""
+        self._rng = np.random.default_rng(self._seed)
+        self._start_session()
+
+    def _start_session(self):
+        """Plant time restarts at 0: the camera phase is drawn anew, frames in flight are lost."""
+        self._next_frame = self._rng.uniform(0.0, 1.0 / self.rate)
+        self._gap_until = -np.inf
+        self._last_arrival = -np.inf
+        self._previous = None  # last true sample of the previous batch, for interpolation
+        self._pending = []  # frames measured but not yet arrived
+
+    def base_to_world(self, positions, quaternions):
+        """Express tdcr_base poses (n,3), (n,4) xyzw in the mocap world frame."""
+        world = self.world_rotation * Rotation.from_quat(quaternions)
+        return self.world_rotation.apply(positions) + self.world_translation, world.as_quat()
+
+    def update(self, times, positions, quaternions):
+        """Feed the true tip poses of one plant step; return the frames that arrived by its end.
+
+        times (n,) [s] increasing, positions (n,3) [m], quaternions (n,4) xyzw, all in tdcr_base
+        (exactly what TDCRPlant.tip_samples() returns). Returned frames are in arrival order.
+        Times that jump back (the plant was reset) start a new session.
+        """
+        times = np.asarray(times, float)
+        positions = np.asarray(positions, float).reshape(-1, 3)
+        quaternions = np.asarray(quaternions, float).reshape(-1, 4)
+        if not (len(times) == len(positions) == len(quaternions)) or len(times) == 0:
+            raise ValueError("times, positions and quaternions must be non-empty and of equal length")
+        if self._previous is not None and times[-1] < self._previous[0]:
+            self._start_session()  # the plant was reset
+        if self._previous is not None and times[0] > self._previous[0]:
+            times = np.concatenate([[self._previous[0]], times])
+            positions = np.vstack([self._previous[1], positions])
+            quaternions = np.vstack([self._previous[2], quaternions])
+        keep = np.concatenate([np.diff(times) > 0, [True]])  # drop repeated stamps (e.g. after reset)
+        times, positions, quaternions = times[keep], positions[keep], quaternions[keep]
+        self._previous = (times[-1], positions[-1], quaternions[-1])
+
+        exposures = []
+        while self._next_frame <= times[-1]:
+            if self._next_frame >= times[0]:
+                exposures.append(self._next_frame)
+            self._next_frame += 1.0 / self.rate
+        if exposures:
+            self._measure(np.array(exposures), times, positions, quaternions)
+        arrived = [s for s in self._pending if s.stamp <= times[-1]]
+        self._pending = [s for s in self._pending if s.stamp > times[-1]]
+        return arrived
+
+    def _measure(self, exposures, times, positions, quaternions):
+        visible = np.ones(len(exposures), bool)
+        for i, exposure in enumerate(exposures):
+            if exposure < self._gap_until:
+                visible[i] = False
+            elif self._rng.random() < self.gap_probability:
+                self._gap_until = exposure + self._rng.uniform(*self.gap_duration)
+                visible[i] = False
+            elif self._rng.random() < self.dropout_probability:
+                visible[i] = False
+        exposures = exposures[visible]
+        if len(exposures) == 0:
+            return
+        true_p = np.column_stack([np.interp(exposures, times, positions[:, k]) for k in range(3)])
+        if len(times) > 1:
+            true_r = Slerp(times, Rotation.from_quat(quaternions))(exposures)
+        else:
+            true_r = Rotation.from_quat(np.repeat(quaternions, len(exposures), axis=0))
+        n = len(exposures)
+        noisy_p = true_p + self._rng.normal(0.0, self.position_noise, (n, 3))
+        noisy_r = Rotation.from_rotvec(self._rng.normal(0.0, self.rotation_noise, (n, 3))) * true_r
+        world_p, world_q = self.base_to_world(noisy_p, noisy_r.as_quat())
+        delays = self.latency + self.latency_jitter * self._rng.standard_normal(n)
+        for exposure, delay, p, q in zip(exposures, np.maximum(delays, 0.0), world_p, world_q):
+            # A stream delivers frames in order, so a frame never arrives before its predecessor.
+            arrival = max(exposure + delay, self._last_arrival + 1e-6)
+            self._last_arrival = arrival
+            self._pending.append(MocapSample(float(arrival), p, q))

@@ -1,0 +1,222 @@
+"""The driver's safety rules, without ROS and without sleeping (time is passed in)."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.observation import SECTIONS, U_MAX
+from tdcr_driver import driver_core as dc
+from tdcr_driver.driver_core import DriverCore, PeriodicSchedule
+
+GOOD = np.array([2.0, -1.0, -1.0, 0.5, -0.25, -0.25, 0.0, 1.0, -1.0]) * 1e-3
+
+
+def running_core(now=0.0, **options):
+    core = DriverCore(**options)
+    core.set_enabled(True, now)
+    core.set_command_publishers(["/tdcr/controller"])
+    assert core.submit_command(GOOD, now).accepted
+    return core
+
+
+def test_motors_stay_still_until_enabled_and_commanded():
+    core = DriverCore()
+    core.submit_command(GOOD, 0.0)
+    out = core.tick(0.01)
+    assert out.stopped and out.stop_reason == dc.NOT_ENABLED and not np.any(out.velocity)
+    core.set_enabled(True, 0.02)
+    # The command from before the enable does not count.
+    out = core.tick(0.02)
+    assert out.stop_reason == dc.WATCHDOG and not np.any(out.velocity) and out.command_age == np.inf
+    core.submit_command(GOOD, 0.03)
+    out = core.tick(0.04)
+    assert not out.stopped and out.stop_reason == dc.RUNNING
+    np.testing.assert_allclose(out.velocity, GOOD)
+    assert out.command_age == pytest.approx(0.01)
+
+
+def test_disable_stops_immediately():
+    core = running_core()
+    core.set_enabled(False, 0.01)
+    out = core.tick(0.01)
+    assert out.stop_reason == dc.NOT_ENABLED and not np.any(out.velocity)
+
+
+def test_watchdog_trips_after_timeout_and_reports_once():
+    core = running_core(command_timeout=0.1)
+    assert not core.tick(0.1).stopped  # exactly at the timeout: still fresh
+    first = core.tick(0.1001)
+    assert first.stop_reason == dc.WATCHDOG and not np.any(first.velocity)
+    assert [e.level for e in first.events] == ["warn"] and "watchdog" in first.events[0].message
+    later = [core.tick(0.12 + 0.02 * k) for k in range(20)]
+    assert all(o.stop_reason == dc.WATCHDOG and not o.events for o in later)
+    core.submit_command(GOOD, 0.6)
+    resumed = core.tick(0.61)
+    assert not resumed.stopped and [e.message for e in resumed.events] == ["watchdog: commands resumed"]
+    assert core.tick(0.8).events[0].level == "warn"  # a second trip is a second event
+
+
+def test_configurable_timeout():
+    core = running_core(command_timeout=0.5)
+    assert not core.tick(0.45).stopped
+    assert core.tick(0.51).stop_reason == dc.WATCHDOG
+
+
+def test_no_command_after_enable_is_a_stop_but_not_a_trip():
+    core = DriverCore()
+    core.set_enabled(True, 0.0)
+    out = core.tick(1.0)
+    assert out.stop_reason == dc.WATCHDOG and not out.events
+
+
+@pytest.mark.parametrize("bad, code", [
+    ([np.nan] + [0.0] * 8, dc.NOT_FINITE),
+    ([0.0] * 4 + [np.inf] + [0.0] * 4, dc.NOT_FINITE),
+    ([0.0] * 8 + [-np.inf], dc.NOT_FINITE),
+    ([0.0] * 8, dc.WRONG_LENGTH),
+    ([0.0] * 10, dc.WRONG_LENGTH),
+    ([[0.0] * 9], dc.WRONG_LENGTH),
+    ([], dc.WRONG_LENGTH),
+    ("fast", dc.WRONG_LENGTH),
+    ([[0.0, 1.0], [2.0]], dc.WRONG_LENGTH),
+])
+def test_bad_commands_are_refused_and_stop_the_motors(bad, code):
+    core = running_core()
+    result = core.submit_command(bad, 0.01)
+    assert not result.accepted and result.error == code and result.message
+    out = core.tick(0.02)
+    assert out.stop_reason == dc.BAD_COMMAND and not np.any(out.velocity)
+    # It stays stopped (the previous good command is not reused) until a valid command arrives.
+    assert core.tick(0.05).stop_reason == dc.BAD_COMMAND
+    assert core.submit_command(GOOD, 0.06).accepted
+    out = core.tick(0.07)
+    assert not out.stopped and any("valid commands again" in e.message for e in out.events)
+    assert core.refused_count == 1
+
+
+def test_constraint_is_applied_again():
+    core = running_core()
+    raw = np.array([30.0, 0.0, 0.0, 1.0, 1.0, 1.0, -5.0, 0.0, 0.0]) * 1e-3  # neither zero-sum nor bounded
+    result = core.submit_command(raw, 0.01)
+    assert result.accepted and result.correction > 1e-3
+    out = core.tick(0.02)
+    np.testing.assert_allclose(out.velocity, apply_constraint(raw))
+    for section in SECTIONS:
+        assert abs(out.velocity[list(section)].sum()) < 1e-15
+    assert np.max(np.abs(out.velocity)) <= U_MAX + 1e-15
+    # An already constrained command passes unchanged.
+    assert core.submit_command(GOOD, 0.03).correction < 1e-15
+
+
+def test_lower_u_max_and_clip_mode():
+    core = running_core(u_max=1e-3, constraint_mode="clip")
+    core.submit_command(np.array([3.0, 0, 0, 0, 0, 0, 0, 0, 0]) * 1e-3, 0.01)
+    out = core.tick(0.02)
+    np.testing.assert_allclose(out.velocity[:3], [1e-3, -1e-3, -1e-3])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=0, max_size=12))
+def test_any_input_gives_a_safe_velocity(values):
+    core = running_core()
+    core.submit_command(values, 0.01)
+    out = core.tick(0.02)
+    assert out.velocity.shape == (9,) and np.all(np.isfinite(out.velocity))
+    assert np.max(np.abs(out.velocity)) <= U_MAX * (1 + 1e-12)
+    for section in SECTIONS:
+        assert abs(out.velocity[list(section)].sum()) <= 1e-12 * U_MAX
+    assert out.stopped == (out.stop_reason != dc.RUNNING)
+
+
+def test_multiple_publishers_stop_and_are_named_once():
+    core = running_core()
+    core.set_command_publishers(["/tdcr/jacobian_controller", "/tdcr/neural_controller"])
+    out = core.tick(0.01)
+    assert out.stop_reason == dc.MULTIPLE_PUBLISHERS and not np.any(out.velocity)
+    assert len(out.events) == 1 and "/tdcr/jacobian_controller" in out.events[0].message
+    assert core.command_publishers == ("/tdcr/jacobian_controller", "/tdcr/neural_controller")
+    core.submit_command(GOOD, 0.02)  # accepted, but not applied while two nodes publish
+    assert core.tick(0.03).stop_reason == dc.MULTIPLE_PUBLISHERS
+    core.set_command_publishers(["/tdcr/neural_controller"])
+    out = core.tick(0.04)
+    # Commands received during the conflict are not trusted: wait for a fresh one.
+    assert out.stop_reason == dc.WATCHDOG and "single command publisher" in out.events[0].message
+    core.submit_command(GOOD, 0.05)
+    assert not core.tick(0.06).stopped
+
+
+def test_same_publishers_in_another_order_is_no_event():
+    core = running_core()
+    core.set_command_publishers(["/b", "/a"])
+    core.tick(0.01)
+    core.set_command_publishers(["/a", "/b", "/a"])
+    assert not core.tick(0.02).events
+
+
+def test_backend_error_latches_until_reenabled():
+    core = running_core()
+    core.report_backend_error("timeout")
+    core.report_backend_error("timeout again")
+    out = core.tick(0.01)
+    assert out.stop_reason == dc.BACKEND_ERROR and len(out.events) == 1
+    core.submit_command(GOOD, 0.02)
+    assert core.tick(0.03).stop_reason == dc.BACKEND_ERROR
+    core.set_enabled(False, 0.04)
+    assert core.tick(0.04).stop_reason == dc.BACKEND_ERROR
+    core.set_enabled(True, 0.05)
+    assert core.backend_error is None
+    core.submit_command(GOOD, 0.06)
+    assert not core.tick(0.07).stopped
+
+
+def test_stop_reason_priority():
+    core = running_core()
+    core.set_command_publishers(["/a", "/b"])
+    core.submit_command([np.nan] * 9, 0.01)
+    assert core.tick(0.5).stop_reason == dc.MULTIPLE_PUBLISHERS
+    core.set_enabled(False, 0.5)
+    assert core.tick(0.5).stop_reason == dc.NOT_ENABLED
+    core.report_backend_error("x")
+    assert core.tick(0.5).stop_reason == dc.BACKEND_ERROR
+    core.shutdown()
+    assert core.tick(0.5).stop_reason == dc.SHUTDOWN
+
+
+def test_shutdown_is_final():
+    core = running_core()
+    core.shutdown()
+    core.submit_command(GOOD, 0.01)
+    out = core.tick(0.02)
+    assert out.stop_reason == dc.SHUTDOWN and not np.any(out.velocity)
+    with pytest.raises(RuntimeError):
+        core.set_enabled(True, 0.03)
+
+
+def test_every_stop_reason_is_a_driver_status_value():
+    text = (Path(__file__).resolve().parents[2] / "tdcr_msgs" / "msg" / "DriverStatus.msg").read_text()
+    comment = text[text.index("# Why the motors are stopped"):text.index("string stop_reason")]
+    assert set(dc.STOP_REASONS) == set(re.findall(r'"([a-z_]*)"', comment))
+
+
+def test_invalid_settings_are_refused():
+    with pytest.raises(ValueError):
+        DriverCore(command_timeout=0.0)
+    with pytest.raises(ValueError):
+        DriverCore(u_max=2 * U_MAX)
+    with pytest.raises(ValueError):
+        DriverCore(constraint_mode="scale")
+
+
+def test_periodic_schedule_keeps_the_grid_and_skips_lost_periods():
+    schedule = PeriodicSchedule(0.02, start=10.0)
+    assert schedule.advance(10.001) == pytest.approx(10.02)
+    assert schedule.advance(10.035) == pytest.approx(10.04)  # late but within the period: no skip
+    # Lost 10.06 and 10.08; 10.10 is less than a period ago, so it runs at once.
+    assert schedule.advance(10.105) == pytest.approx(10.10)
+    assert schedule.skipped == 2
+    assert schedule.advance(10.106) == pytest.approx(10.12)

@@ -1,0 +1,39 @@
+# Neural control policy training, the paper's settings (GPU scale), SI units.
+# The policy is trained by backpropagation through the frozen dynamics model of --model.
+policy:
+  hidden: 1024             # encoder and GRU width
+  hidden_input: last       # dynamics hidden state the policy sees: last (top layer) or all (flattened)
+  max_delta_fraction: 0.25 # |a_t - a_{t-1}| <= this * u_max per motor and tick
+loss:
+  discount: 0.98           # lambda
+  position_weight: 1.0e+3  # 1/m^2        (reference code: 0.001 / mm^2)
+  rotation_weight: 40.0    # 1/rad^2      (reference code: 40 / rad^2)
+  smoothness_weight: 1.0e+7  # 1/(m/s)^2  (reference code: 10 / (mm/s)^2)
+shift:                     # random shifts of the reference (policy.ShiftConfig)
+  position_bias: 0.020     # m, uniform +-
+  rotation_bias: 0.1       # rad, uniform +-
+  sine_amplitude: 0.025    # m, at most
+  sine_max_hz: 0.25
+  jump_rate: 0.002         # random-walk jumps per step
+  jump_size: 0.010         # m
+train:
+  n_warmup: null           # N_i, true steps that warm up the dynamics hidden state from h = 0 (null: the model's)
+  n_rollout: 250           # N_r, closed-loop steps through the dynamics model
+  batch_size: 256
+  lr: 1.0e-5
+  weight_decay: 3.0e-4
+  grad_clip: 2.0
+  epochs: 100
+  batches_per_epoch: 200
+  seed: 0
+  max_bad_batches: 20      # abort after this many consecutive non-finite batches
+  constraint_mode: rescale
+  reference_mix:           # where each window's reference comes from (probabilities, normalised)
+    recorded: 0.4          # the reference recorded in the dataset
+    measured: 0.4          # the poses the robot actually reached (always feasible)
+    library: 0.2           # random trajectories of tdcr_controller.trajectories
+data:
+  path: null               # dataset directory (tdcr_training.dataset)
+  train_split: train
+  val_split: test
+  val_windows: 512         # fixed validation windows evaluated after every epoch

@@ -1,0 +1,507 @@
+"""Bags -> dataset: aligned episodes, a content-hashed cache, and the paper's splits.
+
+    splits = load_splits("datasets/sim")     # a bag directory (cache in <dir>/dataset_cache) or a cache
+    splits["train"], splits["test"], splits["traj"], splits["date"]        # lists of Episode
+    splits["small"], splits["2days"], splits["clean"]                      # subsets of train
+
+Alignment (docs/architecture.md, "Tick and stamps"). A tick is a motor_state header stamp. Row t
+holds o_t = (motor_state, tip_pose of tick t), u_t = the motor_command stamped with tick t and
+r_t = window[0] of the reference stamped with tick t (the target for o_{t+1}). Messages are
+matched by header stamp within `stamp_tolerance`, never by arrival order. A tick that lacks
+any of the three is not a row; the episode is cut there, as it is where consecutive ticks are
+not DT apart (a driver that missed ticks), and pieces shorter than `min_length` rows are left
+out. Every such tick, every message that matches no tick and every duplicate stamp is counted
+in the bag's AlignmentReport, and build_dataset prints the counts.
+
+Cache: <cache>/episodes.npz (arrays) + <cache>/dataset.json (tags, reports, per-bag sha256 over
+the bag's files). On load the hashes are recomputed; bags that changed, appeared or vanished are
+re-read, the rest come from the cache.
+
+Splits (paper, "Dataset"), decided from the tags:
+- traj: every episode whose trajectory family is the held-out one ("T");
+- date: every other episode of the held-out day (5);
+- train / test: the rest (the first five days without "T"), split per bag (all pieces of one
+  recording go to the same side) in a seeded order until `test_fraction` of the steps is in test;
+- a tag `split` (train, test, traj or date) overrides these rules for its bag;
+- small: a seeded half of train (by steps); 2days: the train episodes of two days (default: the
+  two earliest train days); clean: the train episodes recorded without noise.
+"""
+
+import argparse
+import hashlib
+import json
+import multiprocessing
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tdcr_controller.observation import BASE_FRAME, DT, quat_to_rotvec
+from tdcr_training import bags
+from tdcr_training.episode import Episode
+
+CACHE_FORMAT = 1
+DEFAULT_CACHE = "dataset_cache"
+SPLITS = ("train", "test", "traj", "date", "small", "2days", "clean")
+HINTS = ("train", "test", "traj", "date")
+
+
+@dataclass(frozen=True)
+class AlignConfig:
+    namespace: str = bags.DEFAULT_NAMESPACE
+    stamp_tolerance: float = 1e-3  # [s] header stamps closer than this are the same tick
+    min_length: int = 2  # [rows] shorter pieces are left out (and counted)
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    held_out_family: str = "T"
+    held_out_day: int = 5
+    test_fraction: float = 0.2
+    small_fraction: float = 0.5
+    two_days: tuple = ()  # days of the 2days subset; empty: the two earliest train days
+    seed: int = 0
+
+
+@dataclass
+class AlignmentReport:
+    bag: str
+    tags_source: str
+    ticks: int = 0  # motor_state messages with distinct stamps
+    rows: int = 0  # rows that made it into episodes
+    messages: int = 0  # messages read (all topics)
+    missing: dict = field(default_factory=dict)  # topic -> ticks without a message
+    unmatched: dict = field(default_factory=dict)  # topic -> messages whose stamp is no tick
+    duplicates: dict = field(default_factory=dict)  # topic -> messages repeating a stamp
+    gaps: int = 0  # places where consecutive ticks are not DT apart
+    pieces: int = 0  # episodes made from this bag
+    short_rows: int = 0  # complete rows left out in pieces shorter than min_length
+
+    def problems(self):
+        """Human-readable list of everything that did not become a row."""
+        out = []
+        for label, counts in (("ticks without", self.missing), ("unmatched", self.unmatched),
+                              ("duplicate stamps on", self.duplicates)):
+            out += [f"{n} {label} {topic}" for topic, n in counts.items() if n]
+        if self.gaps:
+            out.append(f"{self.gaps} gaps between ticks")
+        if self.short_rows:
+            out.append(f"{self.short_rows} rows in pieces shorter than the minimum length")
+        return out
+
+
+class DatasetError(ValueError):
+    """A bag whose content cannot form dataset rows (the message names the bag)."""
+
+
+def align(recording, config=AlignConfig()):
+    """Episodes and AlignmentReport of one Recording (see module docstring)."""
+    name = recording.path.name
+    report = AlignmentReport(bag=str(recording.path), tags_source=recording.tags_source)
+    report.messages = sum(len(s) for s in recording.streams.values())
+    tolerance = int(round(config.stamp_tolerance * 1e9))
+    if not 0 <= tolerance < bags.TICK_NS // 2:
+        raise ValueError(f"stamp_tolerance must be in [0, {DT / 2}) s, got {config.stamp_tolerance}")
+    _check_frames(recording)
+
+    state = recording.streams["motor_state"]
+    order = np.argsort(state.stamps, kind="stable")
+    ticks, first = np.unique(state.stamps[order], return_index=True)
+    keep = order[first]
+    report.ticks = len(ticks)
+    report.duplicates["motor_state"] = len(state) - len(ticks)
+
+    matched = {}
+    complete = np.ones(len(ticks), bool)
+    for key in ("tip_pose", "motor_command", "reference"):
+        stream = recording.streams[key]
+        index, hit, unmatched, duplicates = _match(ticks, stream.stamps, tolerance)
+        matched[key] = index
+        complete &= hit
+        report.missing[key] = int((~hit).sum())
+        report.unmatched[key] = unmatched
+        report.duplicates[key] = duplicates
+
+    step = np.diff(ticks)
+    breaks = np.abs(step - bags.TICK_NS) > tolerance
+    report.gaps = int(breaks.sum())
+
+    poses = recording.streams["reference"].fields["poses"]
+    if poses.ndim != 3 or poses.shape[1] == 0:
+        raise DatasetError(f"{recording.path}: reference windows are empty")
+    dts = recording.streams["reference"].fields["dt"]
+    if len(dts) and np.any(np.abs(dts - DT) > 1e-9):
+        raise DatasetError(f"{recording.path}: reference dt {np.unique(dts)} differs from the control period {DT} s")
+
+    episodes = []
+    for start, stop in _runs(complete, breaks):
+        if stop - start < config.min_length:
+            report.short_rows += stop - start
+            continue
+        rows = slice(start, stop)
+        s_idx = keep[rows]
+        t_idx = matched["tip_pose"][rows]
+        c_idx = matched["motor_command"][rows]
+        r_idx = matched["reference"][rows]
+        tip = recording.streams["tip_pose"].fields
+        target = poses[r_idx, 0, :]
+        obs = np.concatenate([
+            state.fields["position"][s_idx], state.fields["velocity"][s_idx],
+            tip["position"][t_idx], quat_to_rotvec(tip["quaternion"][t_idx]).reshape(-1, 3)], axis=1)
+        ref = np.concatenate([target[:, :3], quat_to_rotvec(target[:, 3:]).reshape(-1, 3)], axis=1)
+        cmd = recording.streams["motor_command"].fields["velocity"][c_idx]
+        piece = len(episodes)
+        tags = {**_json_tags(recording.tags), "bag": name, "piece": piece, "tags_source": recording.tags_source,
+                "start_stamp_ns": int(ticks[start])}
+        tags["name"] = f"{name}#{piece}"
+        episodes.append(Episode(obs=obs, cmd=cmd, ref=ref, tags=tags))
+        report.rows += stop - start
+    report.pieces = len(episodes)
+    return episodes, report
+
+
+def _check_frames(recording):
+    for key in ("tip_pose", "reference"):
+        frames = set(recording.streams[key].frame_ids)
+        if frames - {BASE_FRAME}:
+            raise DatasetError(
+                f"{recording.path}: {recording.streams[key].topic} is in frame(s) {sorted(frames)}, "
+                f"expected {BASE_FRAME}")
+
+
+def _match(ticks, stamps, tolerance):
+    """For each tick, the index of the message stamped within tolerance (first of duplicates)."""
+    order = np.argsort(stamps, kind="stable")
+    unique, first = np.unique(stamps[order], return_index=True)
+    duplicates = len(stamps) - len(unique)
+    index = np.zeros(len(ticks), np.int64)
+    hit = np.zeros(len(ticks), bool)
+    if len(unique):
+        pos = np.clip(np.searchsorted(unique, ticks), 1, len(unique)) - 1
+        for candidate in (pos, np.minimum(pos + 1, len(unique) - 1)):
+            close = np.abs(unique[candidate] - ticks) <= tolerance
+            take = close & ~hit
+            index[take] = order[first[candidate[take]]]
+            hit |= take
+    matched_messages = len(np.unique(index[hit]))
+    return index, hit, len(unique) - matched_messages, duplicates
+
+
+def _runs(complete, breaks):
+    """(start, stop) of maximal runs of complete ticks not crossing a break."""
+    cut = np.zeros(len(complete) + 1, bool)
+    cut[1:-1] = breaks
+    runs, start = [], None
+    for t in range(len(complete)):
+        if start is not None and (cut[t] or not complete[t]):
+            runs.append((start, t))
+            start = None
+        if start is None and complete[t]:
+            start = t
+    if start is not None:
+        runs.append((start, len(complete)))
+    return runs
+
+
+def _json_tags(tags):
+    return json.loads(json.dumps(bags._plain(tags)))
+
+
+def bag_hash(path):
+    """sha256 over the names and contents of a bag's files (metadata, storage, tags.yaml)."""
+    digest = hashlib.sha256()
+    for file in bags.bag_files(path):
+        digest.update(file.name.encode() + b"\0")
+        try:
+            with open(file, "rb") as f:
+                while chunk := f.read(1 << 20):
+                    digest.update(chunk)
+        except FileNotFoundError:
+            raise bags.BagError(f"{file}: listed in {Path(path) / 'metadata.yaml'} but missing") from None
+        digest.update(b"\0")
+    return digest.hexdigest()
+
+
+def _read_one(job):
+    path, config = job
+    started = time.perf_counter()
+    recording = bags.read_bag(path, namespace=config.namespace)
+    episodes, report = align(recording, config)
+    return path, episodes, report, time.perf_counter() - started
+
+
+@dataclass
+class Dataset:
+    """Episodes of a bag directory with their per-bag reports; what the cache holds."""
+
+    root: Path
+    episodes: list
+    reports: list
+    hashes: dict  # bag name (relative to root) -> sha256
+    build: dict  # what the last build did: bags read, messages, seconds, rate
+
+    @property
+    def messages(self):
+        return sum(r.messages for r in self.reports)
+
+
+def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, log=print):
+    """Read (or update from the cache) every bag below `root`; writes and returns the Dataset.
+
+    Bags whose content hash matches the cache come from it; others are read (in `workers`
+    processes). `log` gets one line per bag with problems and a summary with the build rate.
+    """
+    root = Path(root)
+    cache_dir = Path(cache_dir) if cache_dir else root / DEFAULT_CACHE
+    paths = [p for p in bags.find_bags(root) if cache_dir not in p.parents]
+    if not paths:
+        raise FileNotFoundError(f"no rosbag2 directories (with metadata.yaml) found below {root}")
+    names = [_bag_name(root, p) for p in paths]
+    if len(set(names)) != len(names):
+        raise DatasetError(f"bag names below {root} are not unique")
+    hashes = {name: bag_hash(p) for name, p in zip(names, paths)}
+    cached = None if force else _load_cache(cache_dir, config)
+    reuse = {}
+    if cached is not None:
+        for name, digest in hashes.items():
+            if cached.hashes.get(name) == digest:
+                reuse[name] = ([e for e in cached.episodes if e.tags["bag"] == name],
+                               next(r for r in cached.reports if Path(r.bag).name == name))
+    todo = [(p, config) for name, p in zip(names, paths) if name not in reuse]
+    started = time.perf_counter()
+    results = {}
+    if todo:
+        if workers > 1 and len(todo) > 1:
+            with multiprocessing.get_context("spawn").Pool(min(workers, len(todo))) as pool:
+                for path, episodes, report, _ in pool.imap_unordered(_read_one, todo):
+                    results[_bag_name(root, path)] = (episodes, report)
+        else:
+            for job in todo:
+                path, episodes, report, _ = _read_one(job)
+                results[_bag_name(root, path)] = (episodes, report)
+    seconds = time.perf_counter() - started
+    episodes, reports = [], []
+    for name in names:
+        group, report = results.get(name) or reuse[name]
+        episodes += group
+        reports.append(report)
+    read_messages = sum(results[n][1].messages for n in results)
+    summary = {"bags": len(names), "bags_read": len(results), "bags_from_cache": len(reuse),
+               "messages_read": read_messages, "seconds": round(seconds, 3),
+               "messages_per_second": round(read_messages / seconds, 1) if seconds > 0 and read_messages else None,
+               "workers": workers}
+    dataset = Dataset(root=root.resolve(), episodes=episodes, reports=reports, hashes=hashes, build=summary)
+    _write_cache(cache_dir, dataset, config)
+    for report in reports:
+        if report.problems() and Path(report.bag).name in {Path(p).name for p, _ in todo}:
+            log(f"{report.bag}: {'; '.join(report.problems())}")
+    untagged = [r.bag for r in reports if r.tags_source == "defaults"]
+    if untagged:
+        log(f"{len(untagged)} bag(s) carry no tags and use the defaults (put a {bags.TAGS_FILE} in the bag "
+            f"directory to set trajectory, day, noise, ...): {', '.join(Path(b).name for b in untagged)}")
+    if results:
+        log(f"read {len(results)} bag(s), {read_messages} messages in {seconds:.2f} s: "
+            f"{summary['messages_per_second']:.0f} messages/s ({workers} worker(s)); "
+            f"{len(reuse)} bag(s) unchanged, from the cache")
+    else:
+        log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
+    return dataset
+
+
+def _bag_name(root, path):
+    return str(Path(path).relative_to(root)) if Path(path) != root else Path(path).name
+
+
+def _write_cache(cache_dir, dataset, config):
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    lengths = [len(e) for e in dataset.episodes]
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
+    def stack(attr, width):
+        parts = [getattr(e, attr) for e in dataset.episodes]
+        return np.concatenate(parts) if parts else np.zeros((0, width))
+
+    arrays_path = cache_dir / "episodes.npz"
+    tmp = cache_dir / "episodes.tmp.npz"
+    np.savez(tmp, obs=stack("obs", 24), cmd=stack("cmd", 9), ref=stack("ref", 6), offsets=offsets)
+    tmp.replace(arrays_path)
+    doc = {
+        "format": CACHE_FORMAT,
+        "root": str(dataset.root),
+        "align": asdict(config),
+        "hashes": dataset.hashes,
+        "arrays_sha256": _file_hash(arrays_path),
+        "episodes": [e.tags for e in dataset.episodes],
+        "reports": [asdict(r) for r in dataset.reports],
+        "build": dataset.build,
+    }
+    tmp = cache_dir / "dataset.tmp.json"
+    tmp.write_text(json.dumps(doc, indent=1))
+    tmp.replace(cache_dir / "dataset.json")
+
+
+def _file_hash(path):
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _load_cache(cache_dir, config=None):
+    """The cached Dataset, or None when absent, of another format or built with another config."""
+    meta_path = Path(cache_dir) / "dataset.json"
+    arrays_path = Path(cache_dir) / "episodes.npz"
+    if not meta_path.is_file() or not arrays_path.is_file():
+        return None
+    doc = json.loads(meta_path.read_text())
+    if doc.get("format") != CACHE_FORMAT or (config is not None and doc.get("align") != asdict(config)):
+        return None
+    if doc.get("arrays_sha256") != _file_hash(arrays_path):
+        return None
+    with np.load(arrays_path) as arrays:
+        obs, cmd, ref, offsets = (arrays[k] for k in ("obs", "cmd", "ref", "offsets"))
+    episodes = [Episode(obs=obs[a:b], cmd=cmd[a:b], ref=ref[a:b], tags=tags)
+                for a, b, tags in zip(offsets[:-1], offsets[1:], doc["episodes"])]
+    reports = [AlignmentReport(**r) for r in doc["reports"]]
+    return Dataset(root=Path(doc["root"]), episodes=episodes, reports=reports, hashes=doc["hashes"],
+                   build=doc.get("build", {}))
+
+
+def load_dataset(path, cache_dir=None, config=AlignConfig(), workers=1, log=print):
+    """Dataset of a bag directory (updating its cache) or of a cache directory.
+
+    A cache whose bag directory still exists is checked against it (and rebuilt where bags
+    changed); a cache on its own (bags moved away) is used as it is.
+    """
+    path = Path(path)
+    if (path / "dataset.json").is_file():
+        doc = json.loads((path / "dataset.json").read_text())
+        root = Path(doc.get("root", ""))
+        if root.is_dir() and bags.find_bags(root):
+            return build(root, cache_dir=path, config=AlignConfig(**doc["align"]), workers=workers, log=log)
+        dataset = _load_cache(path)
+        if dataset is None:
+            raise DatasetError(f"{path}: dataset cache is unreadable or of another format; rebuild it from the bags")
+        log(f"bag directory {root} not found: using the cache {path} as it is")
+        return dataset
+    return build(path, cache_dir=cache_dir, config=config, workers=workers, log=log)
+
+
+def _family(tags):
+    return str(tags.get("family") or tags.get("trajectory") or "unknown")
+
+
+def _noise_kind(tags):
+    noise = tags.get("noise")
+    return noise.get("kind", "unknown") if isinstance(noise, dict) else str(noise or "unknown")
+
+
+def _order(names, seed, salt):
+    """Seeded order of bag names that does not change when other bags are added."""
+    return sorted(names, key=lambda n: hashlib.sha256(f"{seed}/{salt}/{n}".encode()).hexdigest())
+
+
+def _take(groups, names, fraction):
+    """Names from the front of `names` until they hold `fraction` of the steps (at least one)."""
+    total = sum(sum(len(e) for e in groups[n]) for n in names)
+    taken, steps = [], 0
+    for name in names:
+        if taken and steps >= fraction * total:
+            break
+        taken.append(name)
+        steps += sum(len(e) for e in groups[name])
+    return taken
+
+
+def split(episodes, config=SplitConfig()):
+    """The seven splits (see module docstring) as name -> list of Episode."""
+    for e in episodes:
+        hint = e.tags.get("split")
+        if hint is not None and hint not in HINTS:
+            raise DatasetError(f"{e.tags.get('name')}: tag split={hint!r}; expected one of {HINTS} or none")
+    groups = {}
+    for e in episodes:
+        groups.setdefault(e.tags["bag"], []).append(e)
+    side = {}
+    for name, group in groups.items():
+        tags = group[0].tags
+        if tags.get("split"):
+            side[name] = tags["split"]
+        elif _family(tags) == config.held_out_family:
+            side[name] = "traj"
+        elif tags.get("day") == config.held_out_day:
+            side[name] = "date"
+        else:
+            side[name] = "pool"
+    pool = _order([n for n, s in side.items() if s == "pool"], config.seed, "test")
+    if len(pool) > 1 and config.test_fraction > 0:
+        test = set(_take(groups, pool, config.test_fraction))
+        if len(test) == len(pool):
+            test.discard(pool[-1])
+    else:
+        test = set()
+    for name in pool:
+        side[name] = "test" if name in test else "train"
+    out = {s: [e for n in groups if side[n] == s for e in groups[n]] for s in HINTS}
+    train_names = [n for n in groups if side[n] == "train"]
+    small = set(_take(groups, _order(train_names, config.seed, "small"), config.small_fraction))
+    out["small"] = [e for n in train_names if n in small for e in groups[n]]
+    train_days = sorted({e.tags.get("day") for e in out["train"] if e.tags.get("day") is not None})
+    days = set(config.two_days) if config.two_days else set(train_days[:2])
+    out["2days"] = [e for e in out["train"] if e.tags.get("day") in days]
+    out["clean"] = [e for e in out["train"] if _noise_kind(e.tags) == "none"]
+    return out
+
+
+def load_splits(cache_or_bag_dir, split_config=SplitConfig(), workers=1, log=print):
+    """name -> list of Episode for train, test, traj, date, small, 2days, clean."""
+    return split(load_dataset(cache_or_bag_dir, workers=workers, log=log).episodes, split_config)
+
+
+def describe_splits(splits):
+    lines = []
+    for name in SPLITS:
+        episodes = splits[name]
+        steps = sum(len(e) for e in episodes)
+        lines.append(f"  {name:>6}: {len(episodes):5d} episodes {steps:9d} steps {steps * DT / 3600:7.3f} h")
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(
+        description="Build the dataset (aligned episodes, cached) from a directory of TDCR bags and print its splits.")
+    parser.add_argument("bags", type=Path, help="directory with rosbag2 recordings (searched recursively)")
+    parser.add_argument("--cache", type=Path, default=None, help=f"cache directory (default: BAGS/{DEFAULT_CACHE})")
+    parser.add_argument("--force", action="store_true", help="re-read every bag even if unchanged")
+    parser.add_argument("--workers", type=int, default=1, help="processes reading bags in parallel")
+    parser.add_argument("--namespace", default=bags.DEFAULT_NAMESPACE)
+    parser.add_argument("--stamp-tolerance", type=float, default=AlignConfig.stamp_tolerance, metavar="SECONDS")
+    parser.add_argument("--min-length", type=int, default=AlignConfig.min_length, metavar="ROWS")
+    parser.add_argument("--test-fraction", type=float, default=SplitConfig.test_fraction)
+    parser.add_argument("--held-out-day", type=int, default=SplitConfig.held_out_day)
+    parser.add_argument("--held-out-family", default=SplitConfig.held_out_family)
+    parser.add_argument("--two-days", type=int, nargs=2, default=None, metavar="DAY")
+    parser.add_argument("--seed", type=int, default=SplitConfig.seed)
+    args = parser.parse_args(argv)
+    align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length)
+    split_config = SplitConfig(args.held_out_family, args.held_out_day, args.test_fraction,
+                               two_days=tuple(args.two_days or ()), seed=args.seed)
+    try:
+        dataset = build(args.bags, args.cache, align_config, workers=args.workers, force=args.force)
+        splits = split(dataset.episodes, split_config)
+    except (bags.BagError, DatasetError, FileNotFoundError, ValueError) as error:
+        print(f"build_dataset: {error}", file=sys.stderr)
+        return 1
+    rows = sum(r.rows for r in dataset.reports)
+    ticks = sum(r.ticks for r in dataset.reports)
+    print(f"{len(dataset.episodes)} episodes, {rows} rows from {ticks} ticks in {len(dataset.reports)} bags "
+          f"({rows * DT / 3600:.3f} h)")
+    print(describe_splits(splits))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,344 @@
+"""Dynamics evaluation report (paper, "Performance of the Dynamics Model"): markdown + PNG.
+
+    evaluate_dynamics --data datasets/sim --out reports/dynamics runs/*/
+
+Each positional argument is a train_dynamics run directory (its best.pt is used) or a
+checkpoint file. The report holds
+1. the analogue of the paper's Table I: average first-step tip position (mm) and rotation
+   (deg) errors on the model's own training split and on test / traj / date, for the
+   MultiResGRU models trained on train / small / 2days / clean (whichever runs are given);
+2. error vs auto-regressive step on the test split for every variant trained on "train"
+   (windows: N_i true warm-up steps from h = 0, then free auto-regression with the logged
+   commands), as step_errors.png;
+3. the long-trajectory test on the longest test episode: one-step prediction, then free
+   auto-regression with only the commands, then one-step prediction again (paper: 0-150 s,
+   150-300 s, after 300 s), as long_test.png. A shorter episode scales the three phases
+   proportionally and the report says so.
+First-step errors come from continuous one-step prediction over each episode (true o_t in,
+hidden state carried along, the first N_i steps of an episode only warm up), evaluated in
+chunks with an N_i-step warm-up each. "no motion" (o_{t+1} = o_t) is listed as a yardstick.
+"""
+
+import argparse
+import datetime
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tdcr_controller.observation import DT, P
+from tdcr_training.models import pose_errors
+from tdcr_training.train_dynamics import WindowSampler, load_checkpoint_model
+
+TABLE_SPLITS = ("train", "small", "2days", "clean")
+EVAL_SPLITS = ("test", "traj", "date")
+FULL_PHASES_S = (150.0, 300.0, 350.0)  # one-step until 150 s, free until 300 s, one-step until 350 s
+
+
+# ----------------------------------------------------------------------------- models
+def load_runs(paths, device="cpu"):
+    """[{name, variant, train_split, model, checkpoint}] from run directories or checkpoint files."""
+    runs = []
+    for path in map(Path, paths):
+        file = path if path.is_file() else next((path / n for n in ("best.pt", "last.pt") if (path / n).exists()), None)
+        if file is None:
+            raise FileNotFoundError(f"{path}: neither a checkpoint nor a run directory with best.pt")
+        model, checkpoint = load_checkpoint_model(file, device)
+        config = checkpoint["config"]
+        runs.append({
+            "name": f"{model.variant} ({config['data']['train_split']})",
+            "variant": model.variant,
+            "train_split": config["data"]["train_split"],
+            "epochs": checkpoint["epoch"],
+            "n_rollout": config["train"]["n_rollout"],
+            "parameters": model.describe()["parameters"],
+            "checkpoint": str(file),
+            "model": model,
+        })
+    return runs
+
+
+# ----------------------------------------------------------------------------- metrics
+def first_step_errors(model, episodes, chunk=500, batch=64):
+    """Position [m] and rotation [rad] errors of one-step predictions over whole episodes."""
+    n_i = model.n_warmup
+    segments = []
+    for episode in episodes:
+        for start in range(0, len(episode) - n_i - 1, chunk):
+            stop = min(start + n_i + chunk + 1, len(episode))
+            segments.append((episode, start, stop))
+    position, rotation = [], []
+    with torch.no_grad():
+        for length in sorted({stop - start for _, start, stop in segments}):
+            same = [s for s in segments if s[2] - s[1] == length]
+            for i in range(0, len(same), batch):
+                group = same[i : i + batch]
+                obs = torch.tensor(np.stack([e.obs[a:b] for e, a, b in group]), dtype=torch.float32)
+                cmd = torch.tensor(np.stack([e.cmd[a:b] for e, a, b in group]), dtype=torch.float32)
+                prediction = model.rollout(obs, cmd, "teacher")
+                p, r = pose_errors(prediction, obs[:, n_i + 1 :])
+                position.append(p)
+                rotation.append(r)
+    if not position:
+        return np.array([]), np.array([])
+    return np.concatenate(position), np.concatenate(rotation)
+
+
+def no_motion_errors(episodes, n_warmup):
+    """Errors of predicting o_{t+1} = o_t on the same steps first_step_errors scores."""
+    parts = [pose_errors(e.obs[n_warmup:-1], e.obs[n_warmup + 1 :]) for e in episodes if len(e) > n_warmup + 1]
+    return tuple(np.concatenate(p) for p in zip(*parts))
+
+
+def rollout_errors(model, episodes, horizon, stride, max_windows, batch=64):
+    """Mean position [m] and rotation [rad] error at each auto-regressive step (horizon,)."""
+    sampler = WindowSampler(episodes, model.n_warmup + horizon + 1, stride)
+    starts = sampler.evenly_spaced(max_windows)
+    position = np.zeros(horizon)
+    rotation = np.zeros(horizon)
+    with torch.no_grad():
+        for i in range(0, len(starts), batch):
+            obs, cmd = sampler.batch(starts[i : i + batch])
+            prediction = model.rollout(obs, cmd, "grad")
+            p, r = pose_errors(prediction, obs[:, model.n_warmup + 1 :])
+            position += p.reshape(len(obs), horizon).sum(0)
+            rotation += r.reshape(len(obs), horizon).sum(0)
+    return position / len(starts), rotation / len(starts), len(starts)
+
+
+def long_phases(duration_s, full=FULL_PHASES_S):
+    """Phase boundaries [s] (free from, free until, end) and the scale applied to fit the episode."""
+    scale = min(1.0, duration_s / full[2])
+    return tuple(scale * t for t in full), scale
+
+
+def long_test(model, episode, free_from, free_until):
+    """Predictions along one episode; true o_t is fed except on steps [free_from, free_until)."""
+    obs = torch.tensor(episode.obs, dtype=torch.float32)
+    cmd = torch.tensor(episode.cmd, dtype=torch.float32)
+    predicted = obs.clone()
+    with torch.no_grad():
+        h = model.initial_state(1)
+        o = obs[:1]
+        for t in range(len(obs) - 1):
+            o_next, h = model.step(o, cmd[t : t + 1], h)
+            predicted[t + 1] = o_next[0]
+            o = o_next if free_from <= t + 1 < free_until else obs[t + 1 : t + 2]
+    return predicted.double().numpy()
+
+
+# ----------------------------------------------------------------------------- report
+def evaluate(runs, splits, out_dir, horizon=None, stride=None, max_windows=2000, long_split="test",
+             table_variant="MultiResGRU", curve_split="train", log=print, source=""):
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not runs:
+        raise ValueError("no models to evaluate")
+    results = {"created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+               "source": source, "splits": {k: _split_info(v) for k, v in splits.items()},
+               "models": [{k: v for k, v in r.items() if k != "model"} for r in runs]}
+
+    # Table I
+    table_runs = sorted((r for r in runs if r["variant"] == table_variant),
+                        key=lambda r: TABLE_SPLITS.index(r["train_split"]) if r["train_split"] in TABLE_SPLITS else 99)
+    columns = ["own"] + [s for s in EVAL_SPLITS if splits.get(s)]
+    table = []
+    for run in table_runs:
+        row = {"train_split": run["train_split"]}
+        for column in columns:
+            split = run["train_split"] if column == "own" else column
+            if not splits.get(split):
+                row[column] = None
+                continue
+            p, r = first_step_errors(run["model"], splits[split])
+            row[column] = {"mm": 1e3 * float(p.mean()), "deg": float(np.degrees(r.mean())), "steps": int(p.size)}
+            log(f"table: {run['name']} on {split}: {row[column]['mm']:.3f} mm {row[column]['deg']:.3f} deg")
+        table.append(row)
+    n_warmup = table_runs[0]["model"].n_warmup if table_runs else runs[0]["model"].n_warmup
+    still = {}
+    for column in columns[1:]:
+        p, r = no_motion_errors(splits[column], n_warmup)
+        still[column] = {"mm": 1e3 * float(p.mean()), "deg": float(np.degrees(r.mean()))}
+    results["table"] = {"variant": table_variant, "columns": columns, "rows": table, "no_motion": still}
+
+    # error vs auto-regressive step
+    curve_runs = [r for r in runs if r["train_split"] == curve_split]
+    horizon = horizon or max(r["n_rollout"] for r in runs)
+    curves = {}
+    if splits.get("test") and curve_runs:
+        stride = stride or horizon
+        for run in curve_runs:
+            p, r, count = rollout_errors(run["model"], splits["test"], horizon, stride, max_windows)
+            curves[run["name"]] = {"mm": (1e3 * p).tolist(), "deg": np.degrees(r).tolist(), "windows": count}
+            log(f"steps: {run['name']}: step 1 {1e3 * p[0]:.3f} mm, step {horizon} {1e3 * p[-1]:.2f} mm "
+                f"({count} windows)")
+        _plot_steps(curves, out_dir / "step_errors.png")
+    results["steps"] = {"split": "test", "horizon": horizon, "stride": stride, "curves": curves}
+
+    # long trajectory
+    long = {}
+    if splits.get(long_split) and curve_runs:
+        episode = max(splits[long_split], key=len)
+        (t1, t2, end), scale = long_phases(episode.duration)
+        steps = [int(round(t / DT)) for t in (t1, t2, end)]
+        traces = {}
+        for run in curve_runs:
+            predicted = long_test(run["model"], episode, steps[0], steps[1])
+            p, r = pose_errors(predicted, episode.obs)
+            phases = [(run["model"].n_warmup, steps[0]), (steps[0], steps[1]), (steps[1], steps[2])]
+            long[run["name"]] = {
+                "mm": [1e3 * float(p[a:b].mean()) if b > a else None for a, b in phases],
+                "deg": [float(np.degrees(r[a:b].mean())) if b > a else None for a, b in phases],
+            }
+            traces[run["name"]] = (predicted[: steps[2]], p[: steps[2]])
+            log(f"long: {run['name']}: " + ", ".join(f"{v:.2f} mm" for v in long[run["name"]]["mm"] if v is not None))
+        _plot_long(episode.obs[: steps[2]], traces, (t1, t2), out_dir / "long_test.png")
+        results["long"] = {"split": long_split, "episode": episode.tags.get("name", "longest"),
+                           "duration_s": episode.duration, "phases_s": [t1, t2, end], "scale": scale,
+                           "models": long}
+    (out_dir / "results.json").write_text(json.dumps(results, indent=1) + "\n")
+    (out_dir / "report.md").write_text(_markdown(results))
+    return results
+
+
+def _split_info(episodes):
+    steps = sum(len(e) for e in episodes)
+    return {"episodes": len(episodes), "steps": steps, "duration_s": round(steps * DT, 1)}
+
+
+def _cell(value):
+    return "-" if value is None else f"{value['mm']:.2f} / {value['deg']:.2f}°"
+
+
+def _markdown(results):
+    lines = ["# Dynamics model evaluation", "",
+             f"Generated {results['created_utc']}" + (f" from `{results['source']}`" if results["source"] else "") + ".",
+             "", "| split | episodes | steps | duration |", "|---|---|---|---|"]
+    for name, info in results["splits"].items():
+        lines.append(f"| {name} | {info['episodes']} | {info['steps']} | {info['duration_s'] / 60:.1f} min |")
+    table = results["table"]
+    names = {"own": "training set", "test": "D_test", "traj": "D_traj", "date": "D_date"}
+    lines += ["", f"## Average first-step prediction errors ({table['variant']}, mm / deg)", "",
+              "| trained on | " + " | ".join(names[c] for c in table["columns"]) + " |",
+              "|---" * (len(table["columns"]) + 1) + "|"]
+    for row in table["rows"]:
+        lines.append(f"| D_{row['train_split']} | " + " | ".join(_cell(row[c]) for c in table["columns"]) + " |")
+    lines.append("| no motion (o_{t+1} = o_t) | - | "
+                 + " | ".join(_cell(table["no_motion"].get(c)) for c in table["columns"][1:]) + " |")
+    lines += ["", "Continuous one-step prediction over every episode of the split (true o_t in, hidden state "
+              "carried, the first N_i steps of each episode only warm up).", ""]
+    steps = results["steps"]
+    if steps["curves"]:
+        h = steps["horizon"]
+        marks = sorted({1, min(10, h), max(1, h // 2), h})
+        lines += [f"## Error vs auto-regressive step (D_test, horizon {h})", "", "![](step_errors.png)", "",
+                  "| model | windows | " + " | ".join(f"step {k}" for k in marks) + " |",
+                  "|---|---" + "|---" * len(marks) + "|"]
+        for name, curve in steps["curves"].items():
+            lines.append(f"| {name} | {curve['windows']} | "
+                         + " | ".join(f"{curve['mm'][k - 1]:.2f} / {curve['deg'][k - 1]:.2f}°" for k in marks) + " |")
+        lines += ["", f"Windows every {steps['stride']} steps: N_i true warm-up steps from h = 0, then free "
+                  "auto-regression with the logged commands; step 1 is the first-step prediction.", ""]
+    if "long" in results:
+        long = results["long"]
+        t1, t2, end = long["phases_s"]
+        lines += ["## Long trajectory", "", "![](long_test.png)", "",
+                  f"Episode `{long['episode']}` of {long['split']} ({long['duration_s']:.1f} s): one-step "
+                  f"prediction 0-{t1:.1f} s, free auto-regression {t1:.1f}-{t2:.1f} s (commands only), "
+                  f"one-step again {t2:.1f}-{end:.1f} s."]
+        if long["scale"] < 1.0:
+            lines.append(f"The episode is shorter than the full-scale test (150 s / 150 s / 50 s), so every phase "
+                         f"is scaled by {long['scale']:.3f}.")
+        lines += ["", "| model | one-step | auto-regressive | one-step after |", "|---|---|---|---|"]
+        for name, v in long["models"].items():
+            lines.append(f"| {name} | " + " | ".join(
+                "-" if mm is None else f"{mm:.2f} mm / {deg:.2f}°" for mm, deg in zip(v["mm"], v["deg"])) + " |")
+        lines.append("")
+    lines += ["## Models", "", "| model | epochs | parameters | checkpoint |", "|---|---|---|---|"]
+    for m in results["models"]:
+        lines.append(f"| {m['name']} | {m['epochs']} | {m['parameters']:,} | `{m['checkpoint']}` |")
+    return "\n".join(lines) + "\n"
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot_steps(curves, path):
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for name, curve in curves.items():
+        steps = np.arange(1, len(curve["mm"]) + 1)
+        axes[0].plot(steps, curve["mm"], label=name, lw=2.2 if name.startswith("MultiResGRU") else 1.2)
+        axes[1].plot(steps, curve["deg"], label=name, lw=2.2 if name.startswith("MultiResGRU") else 1.2)
+    for ax, unit in zip(axes, ("position error [mm]", "rotation error [deg]")):
+        ax.set_xlabel("auto-regressive step")
+        ax.set_ylabel(unit)
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Prediction error vs auto-regressive step (D_test)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_long(truth, traces, phases, path):
+    plt = _pyplot()
+    time = np.arange(len(truth)) * DT
+    fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
+    for k, ax in enumerate(axes[:2]):
+        ax.plot(time, 1e3 * truth[:, P][:, k], color="k", lw=1.5, label="measured")
+        for name, (predicted, _) in traces.items():
+            ax.plot(time, 1e3 * predicted[:, P][:, k], lw=0.9, label=name)
+        ax.set_ylabel(f"tip {'xy'[k]} [mm]")
+    for name, (_, error) in traces.items():
+        axes[2].plot(time, 1e3 * error, lw=0.9, label=name)
+    axes[2].set_yscale("log")
+    axes[2].set_ylabel("position error [mm]")
+    axes[2].set_xlabel("time [s]")
+    for ax in axes:
+        ax.axvspan(phases[0], phases[1], color="0.9", zorder=0)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3)
+    fig.suptitle("Long trajectory: one-step, free auto-regression (shaded), one-step")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="Evaluate trained dynamics models; writes report.md and PNGs.")
+    parser.add_argument("runs", nargs="+", type=Path, help="train_dynamics run directories or checkpoints")
+    parser.add_argument("--data", required=True, help="dataset directory (tdcr_training.dataset)")
+    parser.add_argument("--out", required=True, type=Path, help="report directory")
+    parser.add_argument("--horizon", type=int, default=None, help="auto-regressive steps (default: the models' N_r)")
+    parser.add_argument("--stride", type=int, default=None, help="steps between windows (default: horizon)")
+    parser.add_argument("--max-windows", type=int, default=2000)
+    parser.add_argument("--long-split", default="test")
+    parser.add_argument("--threads", type=int, default=None)
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from tdcr_training.dataset import load_splits
+
+    try:
+        runs = load_runs(args.runs)
+        evaluate(runs, load_splits(args.data), args.out, args.horizon, args.stride, args.max_windows,
+                 args.long_split, source=str(args.data))
+    except (FileNotFoundError, ValueError) as error:
+        print(f"evaluate_dynamics: {error}", file=sys.stderr)
+        return 1
+    print(f"report: {args.out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

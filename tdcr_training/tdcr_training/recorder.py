@@ -1,0 +1,114 @@
+"""The recorder core (no ROS): one bag per recording, fed message by message or tick by tick.
+
+The recorder node feeds it the serialized messages its raw subscriptions receive (log time =
+reception time, as `ros2 bag record`); in-process runs feed it arrays per tick (log time = the
+tick's stamp). Both produce the same bag: the DESIGN.md topics under one namespace, the same
+types and definitions, header stamps = the tick's stamp, tip pose and reference in tdcr_base.
+
+    with Recorder("bags/ep_0001", tags={...}) as recorder:
+        for k in range(T):
+            stamp = start_ns + k * bags.TICK_NS
+            recorder.tick(stamp, observation=o_t, command=u_t, reference=window_t)
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from tdcr_controller.observation import BASE_FRAME, DT, PHI, L, P, V, rotvec_to_quat
+from tdcr_training import bags
+
+
+class Recorder:
+    """Writes one bag. Topic keys are the DESIGN.md names; in the bag they live under `namespace`
+    unless `topic_names` maps a key to another name (a remapped topic)."""
+
+    def __init__(self, path, storage="mcap", tags=None, namespace=bags.DEFAULT_NAMESPACE, compress=True,
+                 topic_names=None):
+        self.path = Path(path)
+        self._names = {key: bags.topic_name(key, namespace) for key in bags.TOPICS}
+        self._names.update(topic_names or {})
+        self._writer = bags.BagWriter(self.path, storage=storage, tags=tags, compress=compress)
+        self._closed = False
+
+    @property
+    def counts(self):
+        """Messages written per topic key."""
+        return {key: self._writer.counts[name] for key, name in self._names.items() if name in self._writer.counts}
+
+    def set_tags(self, tags):
+        self._writer.set_tags(tags)
+
+    def add_topic(self, key, offered_qos=(bags.DEFAULT_OFFERED_QOS,)):
+        """Declare a topic with the QoS its publishers offered (the node knows them from discovery)."""
+        if key not in bags.TOPICS:
+            raise ValueError(f"unknown topic {key!r}; known: {', '.join(bags.TOPICS)}")
+        self._writer.add_topic(self._names[key], bags.TOPICS[key].msgtype, offered_qos)
+
+    def write_serialized(self, key, log_time_ns, data):
+        """One serialized (CDR) message on topic `key`, received at `log_time_ns`."""
+        self._write(key, log_time_ns, data)
+
+    def _write(self, key, log_time_ns, data):
+        topic = self._names[key]
+        if not self._writer.has_topic(topic):
+            self.add_topic(key)
+        self._writer.write(topic, log_time_ns, data)
+
+    def motor_state(self, stamp_ns, position, velocity, log_time_ns=None):
+        self._write("motor_state", _log(stamp_ns, log_time_ns), bags.motor_state_cdr(stamp_ns, position, velocity))
+
+    def tip_pose(self, stamp_ns, position, quat_xyzw, log_time_ns=None):
+        self._write("tip_pose", _log(stamp_ns, log_time_ns),
+                    bags.tip_pose_cdr(stamp_ns, position, quat_xyzw, BASE_FRAME))
+
+    def motor_command(self, stamp_ns, velocity, log_time_ns=None):
+        self._write("motor_command", _log(stamp_ns, log_time_ns), bags.motor_command_cdr(stamp_ns, velocity))
+
+    def reference(self, stamp_ns, window, dt=DT, log_time_ns=None):
+        """window (N, 6): the next N desired tip poses [p (m), rotvec (rad)] after this tick."""
+        self._write("reference", _log(stamp_ns, log_time_ns), bags.reference_cdr(stamp_ns, window, dt, BASE_FRAME))
+
+    def tick(self, stamp_ns, observation=None, command=None, reference=None, tip_measured=True):
+        """Everything the graph publishes at one tick, from arrays.
+
+        observation: o_t (24,) as the controller saw it: motor_state from (l, v) and, when
+        `tip_measured` (the bridge had a pose for this tick), tip_pose from (p, phi);
+        command: u_t (9,) answering the tick, or None if none was sent;
+        reference: the window (N_F, 6) published at the tick, or None.
+        """
+        if observation is not None:
+            o = np.asarray(observation, float)
+            self.motor_state(stamp_ns, o[L], o[V])
+            if tip_measured:
+                self.tip_pose(stamp_ns, o[P], rotvec_to_quat(o[PHI]))
+        if reference is not None:
+            self.reference(stamp_ns, reference)
+        if command is not None:
+            self.motor_command(stamp_ns, command)
+
+    def close(self):
+        """Finish the bag; returns the message counts per topic key."""
+        if not self._closed:
+            self._closed = True
+            self._writer.close()
+        return self.counts
+
+    def abort(self):
+        if not self._closed:
+            self._closed = True
+            self._writer.abort()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+def _log(stamp_ns, log_time_ns):
+    return stamp_ns if log_time_ns is None else log_time_ns

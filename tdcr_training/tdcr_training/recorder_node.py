@@ -1,0 +1,164 @@
+"""Recorder node: writes the TDCR topics of its namespace into one rosbag2 bag (ros2 run tdcr_training recorder).
+
+What `ros2 bag record` would write for these topics, plus the episode's tags in the bag
+metadata. Each topic is subscribed once a publisher appears, with a QoS that matches all of
+its publishers (reliable only if every publisher is reliable, as rosbag2 adapts it), and the
+publishers' offered QoS profiles are stored with the connection so `ros2 bag play` offers the
+same. Messages are written as received (raw CDR), stamped with their reception time.
+
+Parameters:
+  output_dir (string, "bags"): directory the bag is created in
+  bag_name (string, ""): name of the bag directory; empty: tdcr_<local date>_<time>
+  storage (string, "mcap"): mcap or sqlite3
+  compress (bool, true): zstd chunk compression (mcap) or per-message compression (sqlite3)
+  tags (string, ""): the episode's tags, as YAML text or the path of a YAML file
+  topics (string[]): topic names relative to the node's namespace (default: all DESIGN.md topics)
+SIGINT and SIGTERM close the bag cleanly.
+"""
+
+import importlib
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+import yaml
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+from tdcr_training import bags
+from tdcr_training.recorder import Recorder
+
+DISCOVERY_PERIOD = 0.2  # [s] how often topics without a subscription look for publishers
+QUEUE_DEPTH = 100  # deep enough to ride out a slow disk write at 50 Hz
+
+
+def parse_tags(text):
+    """Tags from YAML text or from the YAML file it names; {} when empty."""
+    text = (text or "").strip()
+    if not text:
+        return {}
+    candidate = Path(text).expanduser()
+    if "\n" not in text and candidate.suffix in (".yaml", ".yml") or candidate.is_file():
+        try:
+            text = candidate.read_text()
+        except OSError as error:
+            raise ValueError(f"tags file {candidate}: {error}") from None
+    try:
+        tags = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f"tags are not valid YAML: {error}") from None
+    if not isinstance(tags, dict):
+        raise ValueError(f"tags must be a YAML mapping, got {type(tags).__name__}")
+    return tags
+
+
+def _message_class(msgtype):
+    package, _, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{package}.msg"), name)
+
+
+def _bag_qos(profile):
+    """rclpy QoSProfile (as discovery reports it) -> rosbags Qos."""
+    def duration(d):
+        sec, nsec = divmod(int(d.nanoseconds), 1_000_000_000)
+        return QosTime(sec, nsec)
+    return Qos(
+        QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
+        QosDurability(int(profile.durability)), duration(profile.deadline), duration(profile.lifespan),
+        QosLiveliness(int(profile.liveliness)), duration(profile.liveliness_lease_duration),
+        bool(profile.avoid_ros_namespace_conventions),
+    )
+
+
+def request_qos(offers):
+    """The subscription QoS that connects to every offer (rosbag2's adaptation rule)."""
+    reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in offers)
+    latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class RecorderNode(Node):
+    def __init__(self):
+        super().__init__("recorder")
+        self.declare_parameter("output_dir", "bags")
+        self.declare_parameter("bag_name", "")
+        self.declare_parameter("storage", "mcap")
+        self.declare_parameter("compress", True)
+        self.declare_parameter("tags", "")
+        self.declare_parameter("topics", list(bags.TOPICS))
+        param = self.get_parameter
+        topics = list(param("topics").value)
+        unknown = [t for t in topics if t not in bags.TOPICS]
+        if unknown:
+            raise ValueError(f"unknown topics {unknown}; known: {', '.join(bags.TOPICS)}")
+        tags = parse_tags(param("tags").value)
+        name = param("bag_name").value or time.strftime("tdcr_%Y%m%d_%H%M%S")
+        path = Path(param("output_dir").value).expanduser() / name
+        # Resolved names (namespace and remappings applied) are the names the bag records.
+        self._pending = {key: self.resolve_topic_name(key) for key in topics}
+        self.recorder = Recorder(path, storage=param("storage").value, tags=tags, compress=param("compress").value,
+                                 topic_names=self._pending)
+        self._raw_subscriptions = []
+        self._warned = set()
+        self.get_logger().info(f"recording {', '.join(self._pending.values())} into {path}")
+        self._discover()
+        self._timer = self.create_timer(DISCOVERY_PERIOD, self._discover)
+
+    def _discover(self):
+        for key, name in list(self._pending.items()):
+            msgtype = bags.TOPICS[key].msgtype
+            publishers = self.get_publishers_info_by_topic(name)
+            matching = [p for p in publishers if p.topic_type == msgtype]
+            if len(matching) != len(publishers) and name not in self._warned:
+                self._warned.add(name)
+                others = sorted({p.topic_type for p in publishers} - {msgtype})
+                self.get_logger().error(f"{name}: publishers of type {others} ignored, expected {msgtype}")
+            if not matching:
+                continue
+            offers = [p.qos_profile for p in matching]
+            self.recorder.add_topic(key, offered_qos=[_bag_qos(q) for q in offers])
+            self._raw_subscriptions.append(self.create_subscription(
+                _message_class(msgtype), name, lambda data, k=key: self._on_message(k, data),
+                request_qos(offers), raw=True))
+            del self._pending[key]
+            self.get_logger().info(f"subscribed to {name} ({len(matching)} publisher(s))")
+
+    def _on_message(self, key, data):
+        self.recorder.write_serialized(key, self.get_clock().now().nanoseconds, data)
+
+    def close(self):
+        counts = self.recorder.close()
+        summary = ", ".join(f"{k}: {n}" for k, n in counts.items()) or "no messages"
+        # After SIGTERM the context is already shut down and the node logger's rosout publisher with it.
+        logger = self.get_logger() if self.context.ok() else rclpy.logging.get_logger("recorder_shutdown")
+        logger.info(f"bag {self.recorder.path} closed ({summary})")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    status = 0
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, bags.BagError) as error:
+        rclpy.logging.get_logger("recorder").fatal(str(error))
+        status = 1
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

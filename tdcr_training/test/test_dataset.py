@@ -1,0 +1,186 @@
+"""Bags -> dataset: alignment by stamp, counted gaps, splits by tags, the cache and its rebuilds."""
+
+import numpy as np
+import pytest
+
+from tdcr_training import bags, dataset
+from tdcr_training.episode import content_hash
+from tdcr_training.recorder import Recorder
+
+START = 1_767_254_400_000_000_000
+
+
+def tick_data(steps, seed):
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(0.0, 0.01, (steps, 24))
+    obs[:, 20] += 0.76
+    obs[:, 21:24] = rng.normal(0.0, 0.2, (steps, 3))
+    cmd = rng.normal(0.0, 0.005, (steps, 9))
+    windows = obs[:, None, 18:24] + rng.normal(0.0, 1e-3, (steps, 50, 6))
+    return obs, cmd, windows
+
+
+def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, extra=()):
+    """A bag of `steps` ticks; drop: (topic key, tick) pairs left out; extra: (topic key, stamp)."""
+    obs, cmd, windows = tick_data(steps, seed)
+    stamps = START + np.arange(steps) * bags.TICK_NS
+    messages = []
+    for t, stamp in enumerate(stamps.tolist()):
+        parts = {"motor_state": lambda r, s, t=t: r.motor_state(s, obs[t, :9], obs[t, 9:18]),
+                 "tip_pose": lambda r, s, t=t: r.tip_pose(s, obs[t, 18:21], bags.rotvec_to_quat(obs[t, 21:24])),
+                 "reference": lambda r, s, t=t: r.reference(s, windows[t]),
+                 "motor_command": lambda r, s, t=t: r.motor_command(s, cmd[t])}
+        messages += [(key, stamp, write) for key, write in parts.items() if (key, t) not in drop]
+    messages += [(key, stamp, lambda r, s, key=key: getattr(r, key)(s, *_filler(key))) for key, stamp in extra]
+    if shuffle:  # arrival order across and within topics must not matter
+        order = np.random.default_rng(seed + 1).permutation(len(messages))
+        messages = [messages[i] for i in order]
+    with Recorder(path, tags=tags or {}) as recorder:
+        for _key, stamp, write in messages:
+            write(recorder, stamp)
+    return obs, cmd, windows
+
+
+def _filler(key):
+    return {"motor_state": (np.zeros(9), np.zeros(9)), "tip_pose": (np.zeros(3), [0.0, 0.0, 0.0, 1.0]),
+            "reference": (np.zeros((50, 6)),), "motor_command": (np.zeros(9),)}[key]
+
+
+def quiet(*_):
+    pass
+
+
+def test_rows_are_aligned_by_stamp_whatever_the_arrival_order(tmp_path):
+    obs, cmd, windows = write_episode(tmp_path / "ep", steps=50, shuffle=True)
+    episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"))
+    assert len(episodes) == 1 and report.rows == 50 and not report.problems()
+    e = episodes[0]
+    assert np.array_equal(e.obs[:, :18], obs[:, :18]) and np.array_equal(e.obs[:, 18:21], obs[:, 18:21])
+    assert np.allclose(e.obs[:, 21:], obs[:, 21:], atol=1e-12)
+    assert np.array_equal(e.cmd, cmd)
+    assert np.array_equal(e.ref[:, :3], windows[:, 0, :3])  # r_t = window[0]: the target for o_{t+1}
+    assert np.allclose(e.ref[:, 3:], windows[:, 0, 3:], atol=1e-12)
+
+
+def test_missing_messages_cut_the_episode_and_are_counted(tmp_path):
+    stray = START + 10 * bags.TICK_NS + bags.TICK_NS // 2  # between two ticks
+    write_episode(tmp_path / "ep", steps=60,
+                  drop=[("motor_command", 20), ("tip_pose", 40), ("reference", 41), ("motor_state", 55)],
+                  extra=[("motor_command", stray), ("reference", START + 5 * bags.TICK_NS)])
+    episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"), dataset.AlignConfig(min_length=5))
+    assert report.ticks == 59
+    assert report.missing == {"tip_pose": 1, "motor_command": 1, "reference": 1}
+    assert report.unmatched == {"tip_pose": 1, "motor_command": 2, "reference": 1}  # tick 55 had no motor_state
+    assert report.duplicates["reference"] == 1
+    assert report.gaps == 1
+    # pieces: 0-19, 21-39, 42-54, 56-59 (the last shorter than min_length)
+    assert [len(e) for e in episodes] == [20, 19, 13]
+    assert report.short_rows == 4 and report.rows == 52
+    assert [e.tags["piece"] for e in episodes] == [0, 1, 2]
+    assert episodes[1].tags["start_stamp_ns"] == START + 21 * bags.TICK_NS
+    assert any("1 ticks without motor_command" in p for p in report.problems())
+
+
+def test_tip_pose_in_another_frame_is_refused(tmp_path):
+    with bags.BagWriter(tmp_path / "ep") as writer:
+        for key in bags.REQUIRED_TOPICS:
+            writer.add_topic(bags.topic_name(key), bags.TOPICS[key].msgtype)
+        for t in range(3):
+            stamp = START + t * bags.TICK_NS
+            writer.write("/tdcr/motor_state", stamp, bags.motor_state_cdr(stamp, np.zeros(9), np.zeros(9)))
+            writer.write("/tdcr/tip_pose", stamp, bags.tip_pose_cdr(stamp, np.zeros(3), [0, 0, 0, 1], "mocap_world"))
+            writer.write("/tdcr/reference", stamp, bags.reference_cdr(stamp, np.zeros((50, 6))))
+            writer.write("/tdcr/motor_command", stamp, bags.motor_command_cdr(stamp, np.zeros(9)))
+    with pytest.raises(dataset.DatasetError, match="mocap_world"):
+        dataset.align(bags.read_bag(tmp_path / "ep"))
+
+
+CAMPAIGN = [  # (name, trajectory, day, noise kind, split hint)
+    ("d0_circle", "circle", 0, "none", None), ("d0_random", "random", 0, "control", None),
+    ("d1_star", "star", 1, "none", None), ("d1_wave", "wave", 1, "reference", None),
+    ("d2_O", "O", 2, "none", None), ("d2_spiral", "spiral", 2, "control", None),
+    ("d3_line", "line", 3, "control", None), ("d4_B", "B", 4, "none", None),
+    ("d1_T", "T", 1, "control", None), ("d3_T", "T", 3, "none", None),
+    ("d5_R", "R", 5, "none", None), ("d5_circle", "circle", 5, "control", None),
+    ("d4_forced", "polygon", 4, "none", "test"),
+]
+
+
+@pytest.fixture
+def campaign_dir(tmp_path):
+    for k, (name, trajectory, day, noise, hint) in enumerate(CAMPAIGN):
+        write_episode(tmp_path / "bags" / name, steps=30 + 5 * k, seed=k,
+                      tags={"trajectory": trajectory, "day": day, "noise": {"kind": noise}, "split": hint})
+    return tmp_path / "bags"
+
+
+def names(episodes):
+    return sorted({e.tags["bag"] for e in episodes})
+
+
+def test_splits_follow_the_tags(campaign_dir):
+    splits = dataset.load_splits(campaign_dir, log=quiet)
+    assert set(splits) == set(dataset.SPLITS)
+    assert names(splits["traj"]) == ["d1_T", "d3_T"]
+    assert names(splits["date"]) == ["d5_R", "d5_circle"]
+    pool = {n for n, _, day, _, hint in CAMPAIGN if hint is None and day != 5 and "_T" not in n}
+    assert set(names(splits["train"])) | set(names(splits["test"])) == pool | {"d4_forced"}
+    assert not set(names(splits["train"])) & set(names(splits["test"]))
+    assert "d4_forced" in names(splits["test"])
+    steps = {s: sum(len(e) for e in splits[s]) for s in splits}
+    assert 0.1 < steps["test"] / (steps["train"] + steps["test"]) < 0.5
+    assert set(names(splits["small"])) < set(names(splits["train"]))
+    assert 0.4 <= steps["small"] / steps["train"] < 0.8
+    train_days = sorted({e.tags["day"] for e in splits["train"]})
+    assert {e.tags["day"] for e in splits["2days"]} == set(train_days[:2])
+    assert names(splits["2days"]) == sorted(e.tags["bag"] for e in splits["train"] if e.tags["day"] in train_days[:2])
+    assert splits["clean"] and all(e.tags["noise"]["kind"] == "none" for e in splits["clean"])
+    assert names(splits["clean"]) == sorted(e.tags["bag"] for e in splits["train"] if e.tags["noise"]["kind"] == "none")
+    again = dataset.split(dataset.load_dataset(campaign_dir, log=quiet).episodes)
+    assert all(names(again[s]) == names(splits[s]) for s in splits)
+    other = dataset.split(dataset.load_dataset(campaign_dir, log=quiet).episodes, dataset.SplitConfig(seed=7))
+    assert set(names(other["train"])) | set(names(other["test"])) == pool | {"d4_forced"}
+
+
+def test_bad_split_hint_is_refused(campaign_dir):
+    write_episode(campaign_dir / "odd", tags={"trajectory": "O", "day": 0, "split": "validation"})
+    with pytest.raises(dataset.DatasetError, match="validation"):
+        dataset.load_splits(campaign_dir, log=quiet)
+
+
+def test_cache_is_reused_and_rebuilt_when_a_bag_changes(campaign_dir, tmp_path):
+    first = dataset.build(campaign_dir, log=quiet)
+    assert first.build["bags_read"] == len(CAMPAIGN)
+    assert (campaign_dir / dataset.DEFAULT_CACHE / "episodes.npz").is_file()
+    again = dataset.build(campaign_dir, log=quiet)
+    assert again.build["bags_read"] == 0 and again.build["bags_from_cache"] == len(CAMPAIGN)
+    assert content_hash(again.episodes) == content_hash(first.episodes)
+
+    # re-record one bag with other content, retag another through its sidecar
+    changed = campaign_dir / "d0_circle"
+    for file in changed.iterdir():
+        file.unlink()
+    changed.rmdir()
+    new_obs, _, _ = write_episode(changed, steps=44, seed=99, tags={"trajectory": "circle", "day": 0})
+    (campaign_dir / "d1_star" / bags.TAGS_FILE).write_text("day: 2\n")
+    lines = []
+    rebuilt = dataset.build(campaign_dir, log=lines.append)
+    assert rebuilt.build["bags_read"] == 2 and rebuilt.build["bags_from_cache"] == len(CAMPAIGN) - 2
+    assert any("messages/s" in line for line in lines)
+    by_bag = {e.tags["bag"]: e for e in rebuilt.episodes}
+    assert len(by_bag["d0_circle"]) == 44 and np.array_equal(by_bag["d0_circle"].obs[:, :9], new_obs[:, :9])
+    assert by_bag["d1_star"].tags["day"] == 2 and by_bag["d1_star"].tags["tags_source"].endswith(bags.TAGS_FILE)
+
+    # a cache directory loads on its own, and still notices changed bags
+    cache = campaign_dir / dataset.DEFAULT_CACHE
+    from_cache = dataset.load_splits(cache, log=quiet)
+    assert sum(len(v) for k, v in from_cache.items() if k in dataset.HINTS) == len(rebuilt.episodes)
+    write_episode(campaign_dir / "late", tags={"trajectory": "wave", "day": 1})
+    assert dataset.load_dataset(cache, log=quiet).build["bags_read"] == 1
+
+
+def test_build_dataset_command_prints_rate_and_splits(campaign_dir, capsys):
+    assert dataset.main([str(campaign_dir), "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "messages/s" in out and "traj" in out and "2days" in out
+

@@ -1,0 +1,322 @@
+"""The driver node over a real ROS graph: lifecycle, rates, commands, watchdog, refusals,
+arbitration, SIGINT, and the PLC backend end to end against the plc_simulator process."""
+
+import math
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from tests.ros_fixtures import spin_until
+
+pytestmark = [pytest.mark.ros]
+
+NS = "/tdcr"
+U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, -2.0, 1.0, 1.0]) * 1e-3  # constrained [m/s]
+
+
+class Probe:
+    """An in-test node that plays controller and observer of the driver."""
+
+    def __init__(self, context, name="driver_probe"):
+        import rclpy
+        from geometry_msgs.msg import PoseStamped
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
+
+        self.context = context
+        self.node = rclpy.create_node(name, namespace=NS, context=context)
+        self.states, self.statuses, self.poses = [], [], []
+        self.node.create_subscription(MotorState, "motor_state", lambda m: self.states.append((time.monotonic(), m)), 10)
+        self.node.create_subscription(DriverStatus, "driver_status",
+                                      lambda m: self.statuses.append((time.monotonic(), m)), 10)
+        self.node.create_subscription(PoseStamped, "mocap/pose", lambda m: self.poses.append((time.monotonic(), m)), 50)
+        self.command_pub = self.node.create_publisher(MotorCommand, "motor_command", 10)
+        self.change_state = self.node.create_client(ChangeState, f"{NS}/driver/change_state")
+        self.get_state = self.node.create_client(GetState, f"{NS}/driver/get_state")
+        self.command = None  # velocity sent at 50 Hz while not None
+        self.sent = []  # monotonic send times
+        self.node.create_timer(0.02, self._send)
+
+    def _send(self):
+        if self.command is None:
+            return
+        from tdcr_msgs.msg import MotorCommand
+
+        msg = MotorCommand()
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.velocity = np.asarray(self.command, dtype=float)
+        self.command_pub.publish(msg)
+        self.sent.append(time.monotonic())
+
+    def spin(self, seconds):
+        spin_until(self.context, self.node, lambda: False, seconds)
+
+    def wait_for(self, condition, timeout, what, log=None):
+        ok = spin_until(self.context, self.node, condition, timeout)
+        assert ok, f"timed out waiting for {what}" + (f"; driver output:\n{log()}" if log else "")
+
+    def transition(self, label, log):
+        from lifecycle_msgs.srv import ChangeState
+
+        assert self.change_state.wait_for_service(timeout_sec=0.0) or spin_until(
+            self.context, self.node, lambda: self.change_state.service_is_ready(), 15.0), log()
+        request = ChangeState.Request()
+        request.transition.label = label
+        future = self.change_state.call_async(request)
+        self.wait_for(future.done, 15.0, f"{label} response", log)
+        return future.result().success
+
+    def lifecycle_state(self, log):
+        from lifecycle_msgs.srv import GetState
+
+        self.wait_for(self.get_state.service_is_ready, 15.0, "get_state service", log)
+        future = self.get_state.call_async(GetState.Request())
+        self.wait_for(future.done, 15.0, "get_state response", log)
+        return future.result().current_state.label
+
+    def last_status(self):
+        return self.statuses[-1][1] if self.statuses else None
+
+    def states_since(self, t):
+        return [m for (r, m) in self.states if r >= t]
+
+    def destroy(self):
+        self.node.destroy_node()
+
+
+def start_driver(launch_node, **params):
+    base = {"backend": "sim", "seed": 3}
+    return launch_node("tdcr_driver.driver_node", namespace=NS, params={**base, **params})
+
+
+def rate_of(stamps):
+    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
+
+
+def stamp_seconds(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+@pytest.mark.timeout(90)
+def test_lifecycle_rates_and_motion(ros_context, launch_node):
+    driver = start_driver(launch_node)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.statuses, 30.0, "driver_status from the unconfigured node", driver.output)
+    status = probe.last_status()
+    assert status.stop_reason == "not_enabled" and not status.enabled and status.backend == "sim"
+    assert math.isinf(status.command_age)
+    assert probe.lifecycle_state(driver.output) == "unconfigured"
+    assert not probe.states  # no ticks before configure
+
+    assert probe.transition("configure", driver.output)
+    assert probe.lifecycle_state(driver.output) == "inactive"
+    t0 = time.monotonic()
+    probe.command = U  # commands while inactive must not move anything
+    probe.spin(1.6)
+    states = probe.states_since(t0 + 0.3)
+    poses = [m for (r, m) in probe.poses if r >= t0 + 0.3]
+    state_rate = rate_of([stamp_seconds(m) for m in states])
+    pose_rate = rate_of([stamp_seconds(m) for m in poses])
+    assert 45.0 < state_rate < 55.0, f"motor_state at {state_rate:.1f} Hz"
+    assert 95.0 < pose_rate < 130.0, f"mocap/pose at {pose_rate:.1f} Hz"
+    assert all(m.header.frame_id == "mocap" for m in poses)
+    assert all(np.diff([stamp_seconds(m) for m in poses]) > 0)  # stamped in order
+    assert 0.5 < poses[-1].pose.position.z < 0.8  # the upright tip, about 0.77 m up
+    l_inactive = np.array([m.position for m in states])
+    assert np.ptp(l_inactive, axis=0).max() < 3e-5
+    assert probe.last_status().stop_reason == "not_enabled"
+
+    assert probe.transition("activate", driver.output)
+    t1 = time.monotonic()
+    probe.wait_for(lambda: probe.last_status().stop_reason == "" and probe.last_status().enabled, 5.0,
+                   "running status", driver.output)
+    probe.spin(1.0)
+    moving = probe.states_since(t1)
+    dl = np.array(moving[-1].position) - np.array(moving[0].position)
+    assert dl[0] > 2e-3 and dl[1] < -1e-3 and dl[6] < -0.8e-3, dl
+    np.testing.assert_allclose(np.array(moving[-1].velocity)[[0, 6]], U[[0, 6]], atol=1.5e-3)
+    assert probe.last_status().command_publishers == [f"{NS}/driver_probe"]
+
+    assert probe.transition("deactivate", driver.output)
+    t2 = time.monotonic()
+    probe.spin(0.8)
+    velocities = np.array([m.velocity for m in probe.states_since(t2 + 0.4)])
+    assert np.abs(velocities).max() < 5e-4  # stopped although commands keep coming
+    assert probe.last_status().stop_reason == "not_enabled" and not probe.last_status().enabled
+    probe.command = None
+    assert probe.transition("cleanup", driver.output)
+    assert probe.lifecycle_state(driver.output) == "unconfigured"
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_watchdog_stops_the_motors(ros_context, launch_node):
+    driver = start_driver(launch_node, autostart=True, mocap=False)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    probe.spin(0.6)
+    assert np.array(probe.states[-1][1].velocity)[0] > 2.5e-3
+    probe.command = None
+    last_sent = probe.sent[-1]
+    probe.wait_for(lambda: probe.last_status().stop_reason == "watchdog", 2.0, "watchdog", driver.output)
+    tripped = next(r for r, m in probe.statuses if r > last_sent and m.stop_reason == "watchdog")
+    reaction = tripped - last_sent
+    # command_timeout 0.1 s plus up to one tick; generous upper bound for a loaded machine.
+    assert 0.09 < reaction < 0.4, f"watchdog reaction {reaction * 1e3:.0f} ms"
+    probe.spin(0.6)
+    assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+    assert driver.output().count("watchdog: no command") == 1  # logged once, not every tick
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 2.0, "resumed", driver.output)
+    assert "watchdog: commands resumed" in driver.output()
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_bad_commands_are_refused(ros_context, launch_node):
+    driver = start_driver(launch_node, autostart=True, mocap=False)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    probe.spin(0.5)
+    for bad in (np.where(np.arange(9) == 4, np.nan, U), np.where(np.arange(9) == 0, np.inf, U)):
+        probe.command = bad
+        probe.wait_for(lambda: probe.last_status().stop_reason == "bad_command", 2.0, "bad_command", driver.output)
+        probe.spin(0.5)
+        assert probe.last_status().stopped
+        assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+        probe.command = U
+        probe.wait_for(lambda: probe.last_status().stop_reason == "", 2.0, "valid again", driver.output)
+    probe.command = None
+    # Refusals are logged, but throttled: far fewer lines than refused messages (~25 per bad phase).
+    refusals = driver.output().count("refused motor_command (not_finite)")
+    assert 1 <= refusals <= 6
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_two_command_publishers_stop_the_motors(ros_context, launch_node):
+    import rclpy
+
+    from tdcr_msgs.msg import MotorCommand
+
+    driver = start_driver(launch_node, autostart=True, mocap=False)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    rogue = rclpy.create_node("rogue_controller", namespace=NS, context=ros_context)
+    rogue.create_publisher(MotorCommand, "motor_command", 10)
+    probe.wait_for(lambda: probe.last_status().stop_reason == "multiple_publishers", 5.0,
+                   "multiple_publishers", driver.output)
+    assert sorted(probe.last_status().command_publishers) == [f"{NS}/driver_probe", f"{NS}/rogue_controller"]
+    probe.spin(0.5)
+    assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+    assert "rogue_controller" in driver.output()
+    rogue.destroy_node()
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "single publisher again", driver.output)
+    probe.command = None
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_sigint_stops_the_motors_and_reports_shutdown(ros_context, launch_node):
+    driver = start_driver(launch_node, autostart=True, mocap=False)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    probe.spin(0.3)
+    driver.proc.send_signal(signal.SIGINT)
+    probe.wait_for(lambda: probe.last_status().stop_reason == "shutdown", 5.0, "shutdown status", driver.output)
+    assert not probe.last_status().enabled and probe.last_status().stopped
+    assert driver.proc.wait(10.0) == 0
+    assert "zero velocity written" in driver.output()
+    probe.command = None
+    probe.destroy()
+
+
+# -- PLC backend end to end -------------------------------------------------------------------
+
+
+def free_port():
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture
+def plc_simulator(tmp_path):
+    port = free_port()
+    log = open(tmp_path / "plc_simulator.log", "w+")
+    proc = subprocess.Popen([sys.executable, "-m", "tdcr_driver.plc_simulator", "--port", str(port)],
+                            stdout=log, stderr=subprocess.STDOUT, text=True)
+
+    def output():
+        log.flush()
+        log.seek(0)
+        return log.read()
+
+    deadline = time.monotonic() + 30.0
+    while "serving Modbus/TCP" not in output():
+        assert proc.poll() is None and time.monotonic() < deadline, f"plc_simulator did not start:\n{output()}"
+        time.sleep(0.05)
+    yield port, output
+    proc.send_signal(signal.SIGINT)
+    proc.wait(10.0)
+    log.close()
+
+
+@pytest.mark.timeout(90)
+def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_path):
+    from pymodbus.client import ModbusTcpClient
+
+    from tdcr_controller.resources import config_path
+    from tdcr_driver.backends import PlcRegisterMap
+
+    port, plc_output = plc_simulator
+    # A shared CI machine can stall a process for longer than a real PLC's answer takes.
+    registers = tmp_path / "plc_registers.yaml"
+    registers.write_text(config_path("tdcr_driver", "plc_registers.yaml").read_text()
+                         .replace("timeout: 0.1 ", "timeout: 1.0 "))
+    assert PlcRegisterMap.load(registers).timeout == 1.0
+    driver = start_driver(launch_node, backend="plc", plc_registers=str(registers), plc_port=port)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.statuses, 30.0, "driver_status", driver.output)
+    assert probe.transition("configure", driver.output)
+    probe.wait_for(lambda: len(probe.states) > 10, 5.0, "motor_state from the PLC", driver.output)
+    assert probe.last_status().backend == "plc"
+    assert probe.transition("activate", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    t0 = time.monotonic()
+    probe.spin(1.0)
+    moving = probe.states_since(t0)
+    assert 40.0 < rate_of([stamp_seconds(m) for m in moving]) < 60.0
+    dl = np.array(moving[-1].position) - np.array(moving[0].position)
+    assert dl[0] > 2e-3 and dl[6] < -0.8e-3, dl
+    assert "heartbeat stale" not in plc_output()  # the driver's heartbeat kept the PLC watchdog quiet
+
+    driver.proc.send_signal(signal.SIGINT)
+    assert driver.proc.wait(10.0) == 0, driver.output()
+    probe.command = None
+    register_map = PlcRegisterMap.load(registers)
+    with ModbusTcpClient("127.0.0.1", port=port, timeout=2.0) as plc:
+        setpoints = plc.read_holding_registers(register_map.setpoint_address, count=18,
+                                               device_id=register_map.unit_id).registers
+        enable = plc.read_coils(register_map.enable_coil, count=1, device_id=register_map.unit_id).bits[0]
+    assert not np.any(register_map.codec.decode(setpoints)) and enable is False
+    probe.destroy()
