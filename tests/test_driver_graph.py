@@ -32,7 +32,8 @@ class Probe:
         self.context = context
         self.node = rclpy.create_node(name, namespace=NS, context=context)
         self.states, self.statuses, self.poses = [], [], []
-        self.node.create_subscription(MotorState, "motor_state", lambda m: self.states.append((time.monotonic(), m)), 10)
+        self.node.create_subscription(MotorState, "motor_state",
+                                      lambda m: self.states.append((time.monotonic(), m)), 10)
         self.node.create_subscription(DriverStatus, "driver_status",
                                       lambda m: self.statuses.append((time.monotonic(), m)), 10)
         self.node.create_subscription(PoseStamped, "mocap/pose", lambda m: self.poses.append((time.monotonic(), m)), 50)
@@ -126,7 +127,7 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     assert 45.0 < state_rate < 55.0, f"motor_state at {state_rate:.1f} Hz"
     assert 95.0 < pose_rate < 130.0, f"mocap/pose at {pose_rate:.1f} Hz"
     assert all(m.header.frame_id == "mocap" for m in poses)
-    assert all(np.diff([stamp_seconds(m) for m in poses]) > 0)  # stamped in order
+    assert all(np.diff([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in poses]) > 0)  # in order
     assert 0.5 < poses[-1].pose.position.z < 0.8  # the upright tip, about 0.77 m up
     l_inactive = np.array([m.position for m in states])
     assert np.ptp(l_inactive, axis=0).max() < 3e-5
