@@ -3,9 +3,6 @@ arbitration, SIGINT, and the PLC backend end to end against the plc_simulator pr
 
 import math
 import signal
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -92,8 +89,10 @@ class Probe:
 
 
 def start_driver(launch_node, **params):
-    base = {"backend": "sim", "seed": 3}
-    return launch_node("tdcr_driver.driver_node", namespace=NS, params={**base, **params})
+    from tdcr_controller.resources import config_path
+
+    return launch_node("tdcr_driver.driver_node", namespace=NS, params_file=config_path("tdcr_driver", "driver.yaml"),
+                       params={"seed": 3, **params})
 
 
 def rate_of(stamps):
@@ -253,47 +252,57 @@ def test_sigint_stops_the_motors_and_reports_shutdown(ros_context, launch_node):
 # -- PLC backend end to end -------------------------------------------------------------------
 
 
-def free_port():
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture
 def plc_simulator(tmp_path):
-    port = free_port()
-    log = open(tmp_path / "plc_simulator.log", "w+")
-    proc = subprocess.Popen([sys.executable, "-m", "tdcr_driver.plc_simulator", "--port", str(port)],
-                            stdout=log, stderr=subprocess.STDOUT, text=True)
+    from tdcr_driver.plc_simulator import PlcSimulatorProcess
 
-    def output():
-        log.flush()
-        log.seek(0)
-        return log.read()
-
-    deadline = time.monotonic() + 30.0
-    while "serving Modbus/TCP" not in output():
-        assert proc.poll() is None and time.monotonic() < deadline, f"plc_simulator did not start:\n{output()}"
-        time.sleep(0.05)
-    yield port, output
-    proc.send_signal(signal.SIGINT)
-    proc.wait(10.0)
-    log.close()
+    with PlcSimulatorProcess(tmp_path / "plc_simulator.log") as sim:
+        yield sim
 
 
-@pytest.mark.timeout(90)
-def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_path):
-    from pymodbus.client import ModbusTcpClient
-
+def tolerant_registers(tmp_path):
+    """The package's register map with a long request timeout: a shared CI machine can stall a
+    process for longer than a real PLC takes to answer."""
     from tdcr_controller.resources import config_path
     from tdcr_driver.backends import PlcRegisterMap
 
-    port, plc_output = plc_simulator
-    # A shared CI machine can stall a process for longer than a real PLC's answer takes.
     registers = tmp_path / "plc_registers.yaml"
     registers.write_text(config_path("tdcr_driver", "plc_registers.yaml").read_text()
                          .replace("timeout: 0.1 ", "timeout: 1.0 "))
     assert PlcRegisterMap.load(registers).timeout == 1.0
+    return registers
+
+
+def read_plc(port, registers):
+    """(setpoints (9,), enable coil, motor velocities (9,), status word) straight from the PLC."""
+    from pymodbus.client import ModbusTcpClient
+
+    from tdcr_driver.backends import PlcRegisterMap
+
+    m = PlcRegisterMap.load(registers)
+    with ModbusTcpClient("127.0.0.1", port=port, timeout=2.0) as plc:
+        setpoints = plc.read_holding_registers(m.setpoint_address, count=18, device_id=m.unit_id).registers
+        enable = plc.read_coils(m.enable_coil, count=1, device_id=m.unit_id).bits[0]
+        first, count = m.read_span
+        _, velocity, status = m.parse_state_block(
+            plc.read_input_registers(first, count=count, device_id=m.unit_id).registers)
+    return m.codec.decode(setpoints), enable, velocity, status
+
+
+def start_plc_driver(ros_context, launch_node, port, registers):
+    driver = start_driver(launch_node, backend="plc", plc_registers=str(registers), plc_port=port, autostart=True)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    probe.command = U
+    probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
+    return driver, probe
+
+
+@pytest.mark.timeout(90)
+def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_path):
+    port, plc_output = plc_simulator.port, plc_simulator.output
+    registers = tolerant_registers(tmp_path)
     driver = start_driver(launch_node, backend="plc", plc_registers=str(registers), plc_port=port)
     probe = Probe(ros_context)
     probe.wait_for(lambda: probe.statuses, 30.0, "driver_status", driver.output)
@@ -314,10 +323,54 @@ def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_pat
     driver.proc.send_signal(signal.SIGINT)
     assert driver.proc.wait(10.0) == 0, driver.output()
     probe.command = None
-    register_map = PlcRegisterMap.load(registers)
-    with ModbusTcpClient("127.0.0.1", port=port, timeout=2.0) as plc:
-        setpoints = plc.read_holding_registers(register_map.setpoint_address, count=18,
-                                               device_id=register_map.unit_id).registers
-        enable = plc.read_coils(register_map.enable_coil, count=1, device_id=register_map.unit_id).bits[0]
-    assert not np.any(register_map.codec.decode(setpoints)) and enable is False
+    setpoints, enable, _, _ = read_plc(port, registers)
+    assert not np.any(setpoints) and enable is False  # the last thing the driver wrote
+    probe.destroy()
+
+
+@pytest.mark.timeout(90)
+def test_plc_watchdog_stops_the_motors_when_the_driver_dies(ros_context, launch_node, plc_simulator, tmp_path):
+    from tdcr_driver.backends import STATUS_WATCHDOG_TRIPPED
+
+    port, plc_output = plc_simulator.port, plc_simulator.output
+    registers = tolerant_registers(tmp_path)
+    driver, probe = start_plc_driver(ros_context, launch_node, port, registers)
+    probe.spin(0.5)
+    setpoints, enable, velocity, _ = read_plc(port, registers)
+    assert enable and np.abs(velocity[0]) > 2e-3  # moving
+    driver.kill()  # no shutdown sequence: the setpoints stay where they were
+    probe.command = None
+    time.sleep(0.6)
+    setpoints, enable, velocity, status = read_plc(port, registers)
+    assert np.any(setpoints) and enable  # what the dead driver left behind ...
+    assert status & STATUS_WATCHDOG_TRIPPED and np.abs(velocity).max() < 5e-4  # ... the PLC ignores
+    assert "heartbeat stale" in plc_output()
+    probe.destroy()
+
+
+@pytest.mark.timeout(90)
+def test_lost_plc_is_a_backend_error(ros_context, launch_node, plc_simulator, tmp_path):
+    port = plc_simulator.port
+    registers = tolerant_registers(tmp_path)
+    driver, probe = start_plc_driver(ros_context, launch_node, port, registers)
+    probe.spin(0.3)
+    plc_simulator.stop()
+    probe.wait_for(lambda: probe.last_status().stop_reason == "backend_error", 10.0, "backend_error",
+                   driver.output)
+    assert probe.last_status().stopped and "backend error" in driver.output()
+    probe.command = None
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_configure_fails_cleanly_without_a_plc(ros_context, launch_node, tmp_path):
+    from tdcr_driver.plc_simulator import free_loopback_port
+
+    driver = start_driver(launch_node, backend="plc", plc_port=free_loopback_port())
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.statuses, 30.0, "driver_status", driver.output)
+    assert not probe.transition("configure", driver.output)
+    assert probe.lifecycle_state(driver.output) == "unconfigured"
+    assert "cannot connect to the PLC" in driver.output()
+    assert probe.last_status().stop_reason == "not_enabled" and not probe.states
     probe.destroy()

@@ -29,7 +29,8 @@ def apply_constraint(a, u_max=U_MAX, mode="rescale"):
     if not u_max > 0:
         raise ValueError(f"u_max must be positive, got {u_max}")
     if _is_torch(a):
-        return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _torch_ops(a))
+        ops = _torch_ops(a)  # checks the shape before the reshape below
+        return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), ops)
     a = np.asarray(a, dtype=float)
     if a.shape[-1:] != (N_MOTORS,):
         raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {a.shape}")
@@ -46,8 +47,8 @@ class _NUMPY_OPS:
         return np.max(np.abs(u), axis=-1, keepdims=True)
 
     @staticmethod
-    def minimum_one(x):
-        return np.minimum(1.0, x)
+    def at_least(x, bound):
+        return np.maximum(x, bound)
 
 
 def _torch_ops(a):
@@ -61,8 +62,8 @@ def _torch_ops(a):
             return u.abs().amax(dim=-1, keepdim=True)
 
         @staticmethod
-        def minimum_one(x):
-            return torch.clamp(x, max=1.0)
+        def at_least(x, bound):
+            return torch.clamp(x, min=bound)
 
     if a.shape[-1] != N_MOTORS:
         raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {tuple(a.shape)}")
@@ -73,7 +74,6 @@ def _constrain(a, u_max, mode, sections, ops):
     centred = (sections - sections.mean(-1, keepdims=True)).reshape(a.shape)
     if mode == "clip":
         return ops.clip(centred, -u_max, u_max)
-    peak = ops.amax_abs(centred)
-    # u_max / max(peak, tiny) avoids 0/0 for an all-zero command; the factor is then 1.
-    scale = ops.minimum_one(u_max / (peak + 1e-300))
+    # scale = min(1, u_max / peak), written so that an all-zero command has a finite gradient.
+    scale = u_max / ops.at_least(ops.amax_abs(centred), u_max)
     return centred * scale

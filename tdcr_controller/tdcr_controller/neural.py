@@ -7,10 +7,9 @@ Per tick (the order of the paper's training pipeline and of the reference code):
     _, h_{t+1} = dynamics(o_t, u_t, h_t)              the model's context, fed the command sent
 
 h starts at zero and must see N_i real ticks (the warm-up the policy was trained after) before
-the policy acts: until then `step` returns zero velocity and only advances h. `observe(o, u)`
-advances h with a command someone else sent (zero while the controller is idle), so the model
-stays warm and the policy can take over at once; it also resets the policy's own state g and
-sets u_{t-1} = u, exactly as a training rollout starts after its warm-up on logged data.
+the policy acts: until then `step` returns zero velocity and only advances h, with the policy's
+own state g at zero and u_{t-1} = 0, exactly as a training rollout starts after its warm-up on
+logged data.
 
 No rclpy here: the node and the in-process runner use this class the same way.
 """
@@ -28,9 +27,9 @@ class NonFiniteOutputError(RuntimeError):
 
 
 class NeuralController:
-    """NeuralController(model_dir): reset(), observe(o, u), step(o, ref_window) -> u (9,) [m/s]."""
+    """NeuralController(model_dir): reset(), step(o, ref_window) -> u (9,) [m/s]."""
 
-    kind = "neural"
+    name = "neural"
 
     def __init__(self, model_dir, constraint_mode="rescale", expect=None):
         self.dynamics, self.policy, self.metadata = load_controller_model(model_dir, expect)
@@ -54,32 +53,25 @@ class NeuralController:
         """True once h has seen the N_i ticks of warm-up the policy expects."""
         return self.ticks_observed >= self.n_warmup
 
-    def observe(self, o, u):
-        """Advance the model's context with a tick whose command u was not chosen by the policy."""
-        o_t, u_t = self._observation(o), self._tensor(np.asarray(u, float), (N_MOTORS,), "command")
-        with torch.inference_mode():
-            _, h = self.dynamics(o_t, u_t, self._h)
-        self._check_finite(h, "dynamics hidden state")
-        self._h = h
-        self._g = self.policy.initial_state(1)
-        self._u_prev = u_t
-        self.ticks_observed += 1
 
     def step(self, o, ref_window):
         """Constrained command u_t (9,) [m/s] for observation o_t (24,) and the next N_f poses (N_f, 6).
 
         Raises ValueError for malformed input and NonFiniteOutputError when the networks produce
-        non-finite values (the state is then left as it was; send zero and `reset` or `observe`).
+        non-finite values (the state is then left as it was; send zero and `reset`).
         """
         o_t = self._observation(o)
         ref = np.asarray(ref_window, float)
         if ref.ndim != 2 or ref.shape[1] != POSE_DIM or ref.shape[0] < self.n_f:
             raise ValueError(f"reference window must have shape (>= {self.n_f}, {POSE_DIM}), got {ref.shape}")
         r_t = self._tensor(ref[: self.n_f], (self.n_f, POSE_DIM), "reference window")
-        if not self.ready:
-            u = np.zeros(N_MOTORS)
-            self.observe(o, u)
-            return u
+        if not self.ready:  # warm-up: the robot holds still while h takes in its state
+            with torch.inference_mode():
+                _, h = self.dynamics(o_t, self._u_prev, self._h)
+            self._check_finite(h, "dynamics hidden state")
+            self._h = h
+            self.ticks_observed += 1
+            return np.zeros(N_MOTORS)
         with torch.inference_mode():
             a, g = self.policy(self._h, self._u_prev, o_t, r_t, self._g)
             self._check_finite(a, "policy output")

@@ -234,35 +234,6 @@ def jacobian(l, geometry=None):
     return configuration_jacobian(configuration_from_lengths(l, g), g) @ a_pinv
 
 
-def position_inverse_kinematics(position, q0, geometry=None, regularisation=1e-3, iterations=50,
-                                tolerance=1e-9):
-    """Configuration q (6,) that places the tip at `position` (3,) [m], starting from q0 (6,).
-
-    The redundancy (3 extra degrees of freedom) is resolved towards the least tendon travel:
-    Gauss-Newton on |p(q) - position|^2 + regularisation^2 |A q / r|^2. The position residual
-    left by the regularisation [m/rad] is of order regularisation^2 (about a micrometre by
-    default). Returns the local solution nearest to q0, so paths are solved by continuation.
-    Raises ValueError if it does not converge (target out of reach).
-    """
-    g = _geometry(geometry)
-    target = np.asarray(position, float)
-    a, _ = _matrices(g)
-    metric = a / g.routing_radius
-    reg = regularisation**2 * metric.T @ metric
-    q = np.array(q0, float)
-    for _ in range(iterations):
-        jac = configuration_jacobian(q, g)[0:3]
-        residual = target - forward_kinematics_configuration(q, g)[0]
-        step = np.linalg.solve(jac.T @ jac + reg, jac.T @ residual - reg @ q)
-        q = q + step
-        if np.max(np.abs(step)) < tolerance:
-            break
-    residual = np.linalg.norm(target - forward_kinematics_configuration(q, g)[0])
-    if not residual < 1e3 * regularisation**2 + 1e-6:
-        raise ValueError(f"position {target} is out of reach of the PCC model (residual {residual * 1e3:.2f} mm)")
-    return q
-
-
 def damped_pinv(jac, damping):
     """Damped least-squares inverse J^T (J J^T + damping^2 I)^-1 (damping = 0 gives the pseudo-inverse)."""
     jac = np.asarray(jac, float)

@@ -35,15 +35,17 @@ friction:
   # Pitfall: MuJoCo's default solreffriction (0.02 s) makes dry friction act like a slow
   # damper and hides hysteresis. A stiff friction constraint (time constant = 2 * timestep,
   # i.e. the smallest MuJoCo accepts) with impedance near 1 gives real stick-slip hysteresis.
-  solreffriction: [0.004, 1.0]  # [s, -] time constant and damping ratio of the friction constraint
+  solreffriction: [0.004, 1.0]  # [s, -] time constant (2 * simulation.timestep) and damping ratio of the friction constraint
   solimpfriction: [0.99, 0.999, 0.001]  # [-, -, m] impedance of the friction constraint
 
 motor:
-  time_constant: 0.05           # [s] first-order lag of motor velocity to a velocity command, unloaded
-  tension_lag_gain: 1.5         # [-] lag grows as tau * (1 + gain * T / stall_force): response coupled with torque
+  time_constant: 0.05           # [s] first-order lag of motor velocity to a velocity command, tendon at pretension
+  tension_lag_gain: 1.5         # [-] lag grows as tau * (1 + gain * (T - pretension) / stall_force): response coupled with torque
   stall_force: 40.0             # [N] peak spool force; the tendon back-drives the motor beyond it
   holding_stiffness: 1.0e+5     # [N/m] position-loop stiffness of the drive; following error = tension / stiffness
-  reflected_mass: 20.0          # [kg] rotor inertia reflected to the tendon (J * ratio^2 / r^2); fast against the lag
+  # [kg] rotor inertia reflected to the tendon (J * ratio^2 / r^2). Also bounds the explicit
+  # loop damping per physics step (damping * timestep / mass stays below 1 at the largest lag).
+  reflected_mass: 30.0
 
 payload:
   mass: 0.0                     # [kg] default tip payload (TDCRPlant(payload=...) overrides)
@@ -51,7 +53,9 @@ payload:
   offset: 0.015                 # [m] payload centre above the tip disk
 
 simulation:
-  timestep: 0.002               # [s] physics step; 10 substeps per 50 Hz control step
+  # [s] physics step; 10 substeps per 50 Hz control step. At 4 ms the stiff friction
+  # constraint chatters (sub-millimetre stick-slip ripple that is a numerical artefact).
+  timestep: 0.002
   integrator: Euler             # semi-implicit Euler, joint damping implicit; as accurate here as implicitfast and faster
   settle_time: 1.5              # [s] simulated at zero command before each session's zeroing
   gravity: [0.0, 0.0, -9.81]    # [m/s^2] robot stands upright, gravity along -z

@@ -232,8 +232,24 @@ class DriverNode(LifecycleNode):
                 break
             start = time.monotonic()
             self._timing.record(start, schedule.deadline)
-            self._tick(start, self.get_clock().now().nanoseconds)
+            try:
+                self._tick(start, self.get_clock().now().nanoseconds)
+            except Exception as error:  # the tick must go on: stop the motors and say why
+                self.get_logger().error(f"internal error in the tick: {error!r}", throttle_duration_sec=LOG_THROTTLE)
+                with self._lock:
+                    self._stop_after_failure(f"internal error in the tick: {error!r}")
             schedule.advance(time.monotonic())
+
+    def _stop_after_failure(self, message):
+        """Latch the stop in the core and make a best effort to leave the motors at zero, disabled."""
+        if self._core is None:
+            return
+        self._core.report_backend_error(message)
+        try:
+            self._backend.write_velocity(np.zeros(N_MOTORS))
+            self._backend.disable()
+        except BackendError:
+            pass
 
     def _tick(self, now, stamp_ns):
         state, frames, plant_time = None, [], 0.0
@@ -242,6 +258,7 @@ class DriverNode(LifecycleNode):
             if core is None:
                 return
             output = core.tick(now)
+            events = output.events
             try:
                 backend.write_velocity(output.velocity)
                 backend.step(self._period)
@@ -250,17 +267,13 @@ class DriverNode(LifecycleNode):
                     frames = backend.take_mocap_samples()
                     plant_time = backend.plant.time
             except BackendError as error:
-                core.report_backend_error(str(error))
                 self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
-                try:
-                    backend.disable()
-                except BackendError:
-                    pass
+                self._stop_after_failure(str(error))
                 output = core.tick(now)
+                events += output.events
             self._last_output = output
             status_changed = self._status_key(core, output) != self._published_status
-        for event in output.events:
-            getattr(self.get_logger(), "warning" if event.level == "warn" else event.level)(event.message)
+        self._log_events(events)
         if frames and self._mocap_pub is not None:
             self._publish_mocap(frames, plant_time, stamp_ns)
         if state is not None:
@@ -270,6 +283,17 @@ class DriverNode(LifecycleNode):
             self._state_pub.publish(msg)
         if status_changed:
             self._publish_status()
+
+    def _log_events(self, events):
+        # One call site per severity: rclpy refuses a severity change at the same call site.
+        logger = self.get_logger()
+        for event in events:
+            if event.level == "error":
+                logger.error(event.message)
+            elif event.level == "warn":
+                logger.warning(event.message)
+            else:
+                logger.info(event.message)
 
     def _publish_mocap(self, frames, plant_time, tick_ns):
         # Plant time plant_time is this tick; a frame that arrived at plant time a gets the stamp
@@ -318,7 +342,7 @@ class DriverNode(LifecycleNode):
             core, output = self._core, self._last_output
             msg = DriverStatus()
             msg.header.stamp = self.get_clock().now().to_msg()
-            msg.backend = str(self.get_parameter("backend").value)
+            msg.backend = self._backend.name if self._backend is not None else str(self.get_parameter("backend").value)
             now = time.monotonic()
             if core is None or output is None:
                 msg.enabled, msg.stopped = False, True

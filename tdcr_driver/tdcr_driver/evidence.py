@@ -3,10 +3,11 @@
     plant_evidence [--out DIR] [--config plant.yaml]
 
 Experiments (each also usable from tests with shorter settings):
-- motor_step_response: motor velocity after a command step, with the tendon slack-ish
-  (pretension only) and under tension; the 63 % rise time is the lag time constant.
+- motor_step_response: motor velocity after a command step, with the tendon at pretension
+  and under tension; the 63 % rise time is the lag time constant.
 - hysteresis_loop: a slow triangular sweep of one tendon; tip position vs motor length
   draws a loop whose width comes from routing friction (compared with friction off).
+- first_mode: ring-down of the first bending mode (frequency, damping ratio) per payload.
 - payload_sag: the same bent pose (same motor lengths) with several tip payloads.
 - pcc_gap: tip position of the plant vs the nominal constant-curvature prediction from the
   same motor lengths, over random poses, per payload.
@@ -134,6 +135,29 @@ def payload_sag(config, payloads=(0.0, 0.05, 0.1), pose=None, seed=0):
     return tips, np.linalg.norm(tips - tips[0], axis=1), np.array(lengths)
 
 
+def first_mode(config, payload=0.0, motor=6, seed=0):
+    """Ring-down after a short tendon pulse: frequency [Hz] and damping ratio of the first mode.
+
+    Returns times [s], the tip displacement [m] toward the tendon after the pulse (mean of the
+    tail removed), the frequency and the damping ratio (log decrement over two periods).
+    """
+    plant = TDCRPlant(config, seed=seed, payload=payload)
+    plant.reset()
+    angle = plant.layout.tendon_angle[motor]
+    side = np.array([np.cos(angle), np.sin(angle), 0.0])
+    for direction in (1.0, -1.0):
+        for _ in range(10):
+            plant.step(section_pull(motor, direction * 12e-3))
+    tip = np.array([plant.step(np.zeros(N_MOTORS))[P] @ side for _ in range(250)])
+    tip = tip - tip[-50:].mean()
+    peaks = np.nonzero((tip[1:-1] > tip[:-2]) & (tip[1:-1] >= tip[2:]) & (tip[1:-1] > 0))[0] + 1
+    if len(peaks) < 3:
+        raise RuntimeError("no ring-down to measure (too much damping or friction)")
+    frequency = 1.0 / (np.mean(np.diff(peaks[:4])) * DT)
+    decrement = np.log(tip[peaks[0]] / tip[peaks[2]]) / 2
+    return np.arange(len(tip)) * DT, tip, float(frequency), float(decrement / np.hypot(2 * np.pi, decrement))
+
+
 def random_poses(n, max_bend=0.25, seed=0):
     """Motor lengths of n random PCC configurations with every section bent up to max_bend [rad]."""
     rng = np.random.default_rng(seed)
@@ -188,7 +212,7 @@ def main(argv=None):
     fig, ax = plt.subplots(figsize=(6, 3.5))
     rate = 8e-3
     print("motor step response (motor 6, command step 8 mm/s):")
-    for preload, label in ((0.0, "pretension only"), (6e-3, "tendon pre-pulled 6 mm")):
+    for preload, label in ((0.0, "pretension only"), (12e-3, "tendon pre-pulled 12 mm")):
         t, v, tau, tension = motor_step_response(config, rate=rate, preload=preload)
         print(f"  {label:24s} tension {tension:5.1f} N   63% rise time {tau * 1e3:5.1f} ms")
         ax.plot(t * 1e3, v * mm, marker=".", label=f"{label} ({tension:.0f} N): {tau * 1e3:.0f} ms")
@@ -200,7 +224,7 @@ def main(argv=None):
     plt.close(fig)
 
     # Hysteresis: straight-centred sweep, the same around a bent pose, and friction off.
-    fig, ax = plt.subplots(figsize=(6, 4.5))
+    fig, (ax, detrended) = plt.subplots(1, 2, figsize=(10, 4.2))
     print("hysteresis (tendon 0, +-2 mm triangular sweep at 0.5 mm/s):")
     cases = (("straight, friction on", config, 0.0), ("bent 5 mm, friction on", config, 5e-3),
              ("straight, friction off", no_friction, 0.0))
@@ -209,11 +233,28 @@ def main(argv=None):
         print(f"  {label:24s} loop width {width * mm:5.2f} mm of tip, area {area * mm * mm:6.2f} mm^2, "
               f"tip stroke {np.ptp(tip) * mm:5.1f} mm")
         ax.plot(lengths * mm, tip * mm, label=f"{label}: width {width * mm:.1f} mm")
+        trend = np.polyval(np.polyfit(lengths, tip, 1), lengths)
+        detrended.plot((lengths - lengths.mean()) * mm, (tip - trend) * mm, label=label)
     ax.set(xlabel="motor length l0 [mm]", ylabel="tip displacement toward tendon 0 [mm]",
            title="Tip vs motor length, slow sweep")
     ax.legend(fontsize=8)
+    detrended.set(xlabel="l0 - centre [mm]", ylabel="tip minus its linear trend [mm]",
+                  title="The same loops, linear trend removed")
     fig.tight_layout()
     fig.savefig(args.out / "hysteresis.png", dpi=args.dpi)
+    plt.close(fig)
+
+    # First bending mode (friction off: the linear mode that feedback can destabilise).
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    print("first bending mode, ring-down after a tendon pulse (routing friction off):")
+    for payload in (0.0, 0.05, 0.1):
+        t, tip, frequency, damping = first_mode(no_friction, payload)
+        print(f"  {payload * 1e3:5.0f} g  {frequency:4.2f} Hz  damping ratio {100 * damping:4.1f} %")
+        ax.plot(t, tip * mm, label=f"{payload * 1e3:.0f} g: {frequency:.2f} Hz, {100 * damping:.1f} %")
+    ax.set(xlabel="time after the pulse [s]", ylabel="tip displacement [mm]", title="First bending mode")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(args.out / "first_mode.png", dpi=args.dpi)
     plt.close(fig)
 
     # Sag under payload at one bent pose.
@@ -221,7 +262,8 @@ def main(argv=None):
     tips, sag, _ = payload_sag(config, payloads)
     print("sag at the bent pose (tendon 0 pulled 4 mm), relative to 0 g:")
     for payload, tip, s in zip(payloads, tips, sag):
-        print(f"  {payload * 1e3:5.0f} g  tip {np.round(tip * mm, 1)} mm   sag {s * mm:5.1f} mm")
+        x, y, z = tip * mm
+        print(f"  {payload * 1e3:5.0f} g  tip ({x:5.1f}, {y:4.1f}, {z:5.1f}) mm   sag {s * mm:5.1f} mm")
     fig, ax = plt.subplots(figsize=(5, 3.5))
     ax.bar([f"{p * 1e3:.0f} g" for p in payloads], sag * mm)
     ax.set(ylabel="tip displacement vs 0 g [mm]", title="Sag at the same motor lengths")

@@ -14,10 +14,10 @@ spatial tendons that share their routing sites:
 
 Each motor is a stiff position loop on the integrated velocity command (``general`` actuator
 on the spool joint with ``dyntype="integrator"``: ``act`` is the commanded length, force
-``kp * (act - l) - kd * v``), which makes the motor velocity follow the command with a
-first-order lag ``kd / kp`` and lets the tendon load the motor (following error ``T / kp``);
-the force limit is the stall force. Distal tendons pass
-through the proximal sections. A payload body sits above the tip disk.
+``kp * (act - l) - kd * v``), which makes the motor velocity follow the command with a lag
+of about ``kd / kp`` and lets the tendon load the motor (following error ``T / kp``); the
+force limit is the stall force. Distal tendons pass through the proximal sections. A payload
+body sits above the tip disk.
 """
 
 from dataclasses import dataclass

@@ -71,6 +71,15 @@ class PlantConfig:
         substeps = DT / timestep
         if timestep <= 0 or abs(substeps - round(substeps)) > 1e-9:
             raise ValueError(f"simulation.timestep must divide the control period {DT} s, got {timestep}")
+        if float(params["friction"]["solreffriction"][0]) < 2 * timestep:
+            raise ValueError("friction.solreffriction[0] must be >= 2 * simulation.timestep "
+                             "(MuJoCo would silently soften the friction constraint)")
+        motor = params["motor"]
+        damping = float(motor["holding_stiffness"]) * float(motor["time_constant"]) * (
+            1 + float(motor["tension_lag_gain"]))
+        if damping * timestep / float(motor["reflected_mass"]) > 1.0:
+            raise ValueError("motor loop damping too stiff for the timestep: need holding_stiffness * "
+                             "time_constant * (1 + tension_lag_gain) * timestep / reflected_mass <= 1")
         self.params = copy.deepcopy(params)
 
     @classmethod
@@ -259,7 +268,7 @@ class TDCRPlant:
         motor = cfg["motor"]
         stall = float(motor["stall_force"])
         kp = float(motor["holding_stiffness"])
-        load = np.clip(tension / stall, 0.0, 1.0)
+        load = np.clip((tension - float(cfg["transmission"]["pretension"])) / stall, 0.0, 1.0)
         m.actuator_biasprm[:, 2] = -kp * self._tau * (1.0 + float(motor["tension_lag_gain"]) * load)
         # A drive's set point cannot run further ahead than its stall force allows; beyond that
         # the motor loses the steps (the encoder length l reports where the spool really is).

@@ -19,8 +19,11 @@ import argparse
 import asyncio
 import ipaddress
 import signal
+import socket
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -130,6 +133,62 @@ async def serve(register_map, plant, host, port, heartbeat_timeout, ready=None):
             await asyncio.sleep(max(delay, 0.0))
     finally:
         await server.shutdown()
+
+
+class PlcSimulatorProcess:
+    """This simulator as a child process on loopback, for tests, benchmarks and demos.
+
+    `with PlcSimulatorProcess(log_path) as plc:` starts it on a free port (plc.port) and
+    returns once it serves; leaving the block stops it with SIGINT.
+    """
+
+    READY = "serving Modbus/TCP"
+
+    def __init__(self, log_path, *args, port=None, env=None):
+        self.port = port or free_loopback_port()
+        self.log_path = log_path
+        self._args = ["--host", DEFAULT_HOST, "--port", str(self.port), *args]
+        self._env = env
+        self.proc = None
+
+    def start(self, timeout=30.0):
+        self._log = open(self.log_path, "w+")
+        self.proc = subprocess.Popen([sys.executable, "-m", "tdcr_driver.plc_simulator", *self._args],
+                                     stdout=self._log, stderr=subprocess.STDOUT, text=True, env=self._env)
+        deadline = time.monotonic() + timeout
+        while self.READY not in self.output():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"plc_simulator did not start:\n{self.output()}")
+            time.sleep(0.05)
+        return self
+
+    def output(self):
+        return Path(self.log_path).read_text() if self.proc is not None else ""
+
+    def stop(self, timeout=5.0):
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout)
+        if self.proc is not None:
+            self._log.close()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def free_loopback_port():
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket() as sock:
+        sock.bind((DEFAULT_HOST, 0))
+        return sock.getsockname()[1]
 
 
 def _check_host(host):

@@ -9,6 +9,7 @@ from tdcr_controller.observation import DT, OBS_DIM, PHI, SECTIONS, L, P, V, qua
 from tdcr_driver.evidence import (
     bent_pose,
     drive_to,
+    first_mode,
     hysteresis_loop,
     motor_step_response,
     payload_sag,
@@ -139,6 +140,13 @@ def test_hysteresis_loop_has_area_and_grows_with_bending(config, no_friction):
     assert area_straight > 0 and width_straight > 1e-3
     assert area_bent > 1.3 * area_straight and width_bent > 1.3 * width_straight
     assert abs(width_free) < 0.3 * width_straight  # the loop comes from friction, not dynamics
+
+
+def test_first_bending_mode_lightly_damped_and_softened_by_payload(no_friction):
+    _, _, f_free, zeta_free = first_mode(no_friction, 0.0)
+    _, _, f_loaded, zeta_loaded = first_mode(no_friction, 0.1)
+    assert 1.5 < f_free < 3.0 and 0.01 < zeta_free < 0.15
+    assert f_loaded < 0.85 * f_free and zeta_loaded < 0.15
 
 
 def test_sag_grows_with_payload(config):

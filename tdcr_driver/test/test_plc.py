@@ -1,9 +1,6 @@
 """PLC backend against the real plc_simulator process over Modbus/TCP on loopback."""
 
 import dataclasses
-import socket
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -19,52 +16,17 @@ from tdcr_driver.backends import (
     PlcRegisterMap,
     RegisterCodec,
 )
+from tdcr_driver.plc_simulator import PlcSimulatorProcess, free_loopback_port
 
 pytestmark = pytest.mark.timeout(60)
 
 U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, -2.0, 1.0, 1.0]) * 1e-3  # constrained [m/s]
 
 
-def free_port():
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-class Simulator:
-    def __init__(self, log_path, *args):
-        self.port = free_port()
-        self._log = open(log_path, "w+")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "tdcr_driver.plc_simulator", "--port", str(self.port), *args],
-            stdout=self._log, stderr=subprocess.STDOUT, text=True)
-        deadline = time.monotonic() + 30.0
-        while "serving Modbus/TCP" not in self.output():
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"plc_simulator did not start:\n{self.output()}")
-            time.sleep(0.05)
-
-    def output(self):
-        self._log.flush()
-        self._log.seek(0)
-        return self._log.read()
-
-    def stop(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(2)
-            try:
-                self.proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self._log.close()
-
-
 @pytest.fixture
 def simulator(tmp_path):
-    sim = Simulator(tmp_path / "plc_simulator.log")
-    yield sim
-    sim.stop()
+    with PlcSimulatorProcess(tmp_path / "plc_simulator.log") as sim:
+        yield sim
 
 
 def register_map():
@@ -189,7 +151,7 @@ def test_lost_plc_is_a_backend_error(simulator):
 
 
 def test_no_plc_listening_is_a_backend_error():
-    plc = PlcBackend(PlcRegisterMap.load(), port=free_port())
+    plc = PlcBackend(PlcRegisterMap.load(), port=free_loopback_port())
     with pytest.raises(BackendError, match="cannot connect"):
         plc.connect()
 

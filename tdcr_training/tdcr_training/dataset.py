@@ -9,8 +9,8 @@ holds o_t = (motor_state, tip_pose of tick t), u_t = the motor_command stamped w
 r_t = window[0] of the reference stamped with tick t (the target for o_{t+1}). Messages are
 matched by header stamp within `stamp_tolerance`, never by arrival order. A tick that lacks
 any of the three is not a row; the episode is cut there, as it is where consecutive ticks are
-not DT apart (a driver that missed ticks), and pieces shorter than `min_length` rows are left
-out. Every such tick, every message that matches no tick and every duplicate stamp is counted
+more than 1.5 DT (or less than 0.5 DT) apart (a driver that missed ticks), and pieces shorter
+than `min_length` rows are left out. Every such tick, every message that matches no tick and every duplicate stamp is counted
 in the bag's AlignmentReport, and build_dataset prints the counts.
 
 Cache: <cache>/episodes.npz (arrays) + <cache>/dataset.json (tags, reports, per-bag sha256 over
@@ -124,8 +124,10 @@ def align(recording, config=AlignConfig()):
         report.unmatched[key] = unmatched
         report.duplicates[key] = duplicates
 
+    # Graph stamps jitter around DT (the driver stamps each tick with its clock when it runs);
+    # a tick is missing where consecutive stamps are more than 1.5 DT apart.
     step = np.diff(ticks)
-    breaks = np.abs(step - bags.TICK_NS) > tolerance
+    breaks = (step > 1.5 * bags.TICK_NS) | (step < 0.5 * bags.TICK_NS)
     report.gaps = int(breaks.sum())
 
     poses = recording.streams["reference"].fields["poses"]

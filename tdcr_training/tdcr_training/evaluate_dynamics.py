@@ -62,28 +62,30 @@ def load_runs(paths, device="cpu"):
 
 # ----------------------------------------------------------------------------- metrics
 def first_step_errors(model, episodes, chunk=500, batch=64):
-    """Position [m] and rotation [rad] errors of one-step predictions over whole episodes."""
+    """Position [m] and rotation [rad] errors of one-step predictions, in episode and row order."""
     n_i = model.n_warmup
     segments = []
     for episode in episodes:
         for start in range(0, len(episode) - n_i - 1, chunk):
-            stop = min(start + n_i + chunk + 1, len(episode))
-            segments.append((episode, start, stop))
-    position, rotation = [], []
+            segments.append((episode, start, min(start + n_i + chunk + 1, len(episode))))
+    errors = [None] * len(segments)
+    by_length = {}
+    for index, (_, start, stop) in enumerate(segments):
+        by_length.setdefault(stop - start, []).append(index)
     with torch.no_grad():
-        for length in sorted({stop - start for _, start, stop in segments}):
-            same = [s for s in segments if s[2] - s[1] == length]
-            for i in range(0, len(same), batch):
-                group = same[i : i + batch]
-                obs = torch.tensor(np.stack([e.obs[a:b] for e, a, b in group]), dtype=torch.float32)
-                cmd = torch.tensor(np.stack([e.cmd[a:b] for e, a, b in group]), dtype=torch.float32)
+        for indices in by_length.values():
+            for i in range(0, len(indices), batch):
+                group = indices[i : i + batch]
+                obs = torch.tensor(np.stack([segments[k][0].obs[segments[k][1] : segments[k][2]] for k in group]),
+                                   dtype=torch.float32)
+                cmd = torch.tensor(np.stack([segments[k][0].cmd[segments[k][1] : segments[k][2]] for k in group]),
+                                   dtype=torch.float32)
                 prediction = model.rollout(obs, cmd, "teacher")
-                p, r = pose_errors(prediction, obs[:, n_i + 1 :])
-                position.append(p)
-                rotation.append(r)
-    if not position:
+                for k, pred, target in zip(group, prediction, obs[:, n_i + 1 :]):
+                    errors[k] = pose_errors(pred, target)
+    if not errors:
         return np.array([]), np.array([])
-    return np.concatenate(position), np.concatenate(rotation)
+    return tuple(np.concatenate(part) for part in zip(*errors))
 
 
 def no_motion_errors(episodes, n_warmup):
@@ -213,8 +215,8 @@ def _cell(value):
 
 
 def _markdown(results):
-    lines = ["# Dynamics model evaluation", "",
-             f"Generated {results['created_utc']}" + (f" from `{results['source']}`" if results["source"] else "") + ".",
+    source = f" from `{results['source']}`" if results["source"] else ""
+    lines = ["# Dynamics model evaluation", "", f"Generated {results['created_utc']}{source}.",
              "", "| split | episodes | steps | duration |", "|---|---|---|---|"]
     for name, info in results["splits"].items():
         lines.append(f"| {name} | {info['episodes']} | {info['steps']} | {info['duration_s'] / 60:.1f} min |")

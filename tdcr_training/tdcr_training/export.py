@@ -15,11 +15,13 @@ uses (or what the caller expects) and refuses a mismatch, naming the field.
 """
 
 import argparse
+import contextlib
 import copy
 import datetime
 import json
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import torch
@@ -66,7 +68,17 @@ class DynamicsStep(nn.Module):
 def script_dynamics(model):
     """TorchScript of a trained DynamicsModel (a CPU float32 copy in eval mode)."""
     model = copy.deepcopy(model).to("cpu", torch.float32).eval()
-    return torch.jit.script(DynamicsStep(model))
+    with _torchscript():
+        return torch.jit.script(DynamicsStep(model))
+
+
+@contextlib.contextmanager
+def _torchscript():
+    """TorchScript is this project's artifact format (loadable without the Python model code);
+    recent torch releases flag torch.jit as deprecated at every call, which is noise here."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+        yield
 
 
 # ----------------------------------------------------------------------------- metadata
@@ -103,7 +115,8 @@ def save_artifact(module, model_dir, name):
     model_dir.mkdir(parents=True, exist_ok=True)
     file = ARTIFACT_FILES[name]
     tmp = model_dir / f".{file}.tmp"
-    torch.jit.save(module, str(tmp))
+    with _torchscript():
+        torch.jit.save(module, str(tmp))
     os.replace(tmp, model_dir / file)
     return file, sha256_file(model_dir / file)
 
@@ -149,7 +162,8 @@ def export_policy(policy, model_dir, config=None, training_data=None, validation
     metadata = read_metadata(model_dir)
     if "dynamics" not in metadata:
         raise ValueError(f"{model_dir}: export the dynamics model before its policy")
-    module = torch.jit.script(copy.deepcopy(policy).to("cpu", torch.float32).eval())
+    with _torchscript():
+        module = torch.jit.script(copy.deepcopy(policy).to("cpu", torch.float32).eval())
     file, digest = save_artifact(module, model_dir, "policy")
     section = {
         "file": file,

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from tdcr_controller.observation import L, N_MOTORS, OBS_DIM, P, PHI, V, rotation_error
+from tdcr_controller.observation import N_MOTORS, OBS_DIM, PHI, L, P, V, rotation_error
 
 INPUT_DIM = OBS_DIM + N_MOTORS
 GROUPS = {"l": L, "v": V, "p": P, "phi": PHI}
@@ -70,15 +70,11 @@ class Normalizer(nn.Module):
         obs = np.concatenate([e.obs for e in episodes])
         delta = np.concatenate([np.diff(e.obs, axis=0) for e in episodes])
         cmd = np.concatenate([e.cmd for e in episodes])
-        cmd_std = np.maximum(cmd.std(axis=0), max(0.01 * cmd.std(axis=0).mean(), STD_FLOOR["v"]))
         norm = cls()
-        for name, mean, std in (
-            ("obs", obs.mean(axis=0), _floored_std(obs)),
-            ("delta", delta.mean(axis=0), _floored_std(delta)),
-            ("cmd", cmd.mean(axis=0), cmd_std),
-        ):
-            getattr(norm, f"{name}_mean").copy_(torch.from_numpy(mean))
-            getattr(norm, f"{name}_std").copy_(torch.from_numpy(std))
+        commands = {"v": slice(0, N_MOTORS)}  # velocity units, floored like v
+        for name, data, groups in (("obs", obs, GROUPS), ("delta", delta, GROUPS), ("cmd", cmd, commands)):
+            getattr(norm, f"{name}_mean").copy_(torch.from_numpy(data.mean(axis=0)))
+            getattr(norm, f"{name}_std").copy_(torch.from_numpy(_floored_std(data, groups)))
         return norm
 
     def inputs(self, o: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -91,10 +87,10 @@ class Normalizer(nn.Module):
         return normalised * self.obs_std + self.obs_mean
 
 
-def _floored_std(data):
-    """Per-channel std, at least 1% of its group's mean std and at least STD_FLOOR."""
+def _floored_std(data, groups):
+    """Per-channel std, at least 1% of its group's mean std and at least STD_FLOOR (velocity units for u)."""
     std = data.std(axis=0)
-    for group, cols in GROUPS.items():
+    for group, cols in groups.items():
         std[cols] = np.maximum(std[cols], max(0.01 * std[cols].mean(), STD_FLOOR[group]))
     return std
 

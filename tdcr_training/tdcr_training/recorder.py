@@ -6,16 +6,15 @@ tick's stamp). Both produce the same bag: the DESIGN.md topics under one namespa
 types and definitions, header stamps = the tick's stamp, tip pose and reference in tdcr_base.
 
     with Recorder("bags/ep_0001", tags={...}) as recorder:
-        for k in range(T):
-            stamp = start_ns + k * bags.TICK_NS
-            recorder.tick(stamp, observation=o_t, command=u_t, reference=window_t)
+        run_episode(controller, trajectory, sink=TickSink(recorder, start_ns))   # tdcr_training.rollout
+    # or by hand, per tick k: recorder.tick(start_ns + k * bags.TICK_NS, l, v, tip_pose, window, u)
 """
 
 from pathlib import Path
 
 import numpy as np
 
-from tdcr_controller.observation import BASE_FRAME, DT, PHI, L, P, V, rotvec_to_quat
+from tdcr_controller.observation import BASE_FRAME, DT, rotvec_to_quat
 from tdcr_training import bags
 
 
@@ -69,21 +68,15 @@ class Recorder:
         """window (N, 6): the next N desired tip poses [p (m), rotvec (rad)] after this tick."""
         self._write("reference", _log(stamp_ns, log_time_ns), bags.reference_cdr(stamp_ns, window, dt, BASE_FRAME))
 
-    def tick(self, stamp_ns, observation=None, command=None, reference=None, tip_measured=True):
-        """Everything the graph publishes at one tick, from arrays.
-
-        observation: o_t (24,) as the controller saw it: motor_state from (l, v) and, when
-        `tip_measured` (the bridge had a pose for this tick), tip_pose from (p, phi);
-        command: u_t (9,) answering the tick, or None if none was sent;
-        reference: the window (N_F, 6) published at the tick, or None.
-        """
-        if observation is not None:
-            o = np.asarray(observation, float)
-            self.motor_state(stamp_ns, o[L], o[V])
-            if tip_measured:
-                self.tip_pose(stamp_ns, o[P], rotvec_to_quat(o[PHI]))
-        if reference is not None:
-            self.reference(stamp_ns, reference)
+    def tick(self, stamp_ns, position, velocity, tip_pose, reference, command):
+        """Everything the graph publishes at one tick, from arrays: motor_state (l, v); tip_pose
+        (6,) [p, rotvec] or None when the bridge had no pose for the tick; the reference window
+        (N_F, 6); the command (9,) answering the tick (None: none was sent)."""
+        self.motor_state(stamp_ns, position, velocity)
+        if tip_pose is not None:
+            tip_pose = np.asarray(tip_pose, float)
+            self.tip_pose(stamp_ns, tip_pose[:3], rotvec_to_quat(tip_pose[3:]))
+        self.reference(stamp_ns, reference)
         if command is not None:
             self.motor_command(stamp_ns, command)
 
@@ -112,3 +105,19 @@ class Recorder:
 
 def _log(stamp_ns, log_time_ns):
     return stamp_ns if log_time_ns is None else log_time_ns
+
+
+class TickSink:
+    """The sink of tdcr_training.rollout.run_episode: records each TickRecord at its tick stamp.
+
+    Tick k of the episode is stamped start_ns + k * DT, so an in-process episode lands on the
+    same 50 Hz grid a graph recording has (its own epoch instead of the host clock).
+    """
+
+    def __init__(self, recorder, start_ns):
+        self.recorder = recorder
+        self.start_ns = int(start_ns)
+
+    def __call__(self, record):
+        self.recorder.tick(self.start_ns + record.index * bags.TICK_NS, record.position, record.velocity,
+                           record.tip_pose, record.reference, record.command)

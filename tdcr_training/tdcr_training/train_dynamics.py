@@ -375,7 +375,8 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
             state["skipped_batches"] += skipped
             is_best = state["best"] is None or record["val_loss"] < state["best"]["val_loss"]
             if is_best:
-                state["best"] = {"epoch": epoch, **{k: record[k] for k in record if k.startswith(("val", "first", "last"))}}
+                state["best"] = {"epoch": epoch,
+                                 **{k: v for k, v in record.items() if k.startswith(("val", "first", "last"))}}
             state["epoch"] = epoch
             checkpoint = {"format": CHECKPOINT_FORMAT, "config": config, "model": model.state_dict(),
                           "optimizer": optimizer.state_dict(), "order_rng": order_rng.bit_generator.state,

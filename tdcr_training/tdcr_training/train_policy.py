@@ -327,7 +327,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
                 continue
             bad_run = 0
             optimizer.step()
-            loss_sum += float(loss)
+            loss_sum += float(loss.detach())
             good += 1
             bar.set_postfix(loss=f"{loss_sum / good:.4g}", pos_mm=f"{parts['pos_mm']:.1f}")
         bar.close()

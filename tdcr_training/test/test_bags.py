@@ -37,8 +37,11 @@ def sample_ticks(steps, seed=0):
 def write_bag(path, ticks, storage="mcap", tags=TAGS, skip=()):
     with Recorder(path, storage=storage, tags=tags) as recorder:
         for stamp, o, u, window in ticks:
-            recorder.tick(stamp, o, None if "motor_command" in skip else u,
-                          None if "reference" in skip else window)
+            recorder.motor_state(stamp, o[:9], o[9:18])
+            recorder.tip_pose(stamp, o[18:21], rotvec_to_quat(o[21:24]))
+            if "reference" not in skip:
+                recorder.reference(stamp, window)
+            recorder.motor_command(stamp, u)
     return path
 
 
@@ -92,7 +95,7 @@ def test_metadata_is_what_ros2_jazzy_reads(tmp_path):
 
 @settings(max_examples=40, deadline=None)
 @given(frame_id=st.text(st.characters(codec="ascii", min_codepoint=33, max_codepoint=126), max_size=12),
-       count=st.integers(0, 5), stamp=st.integers(0, 2**62), dt=st.floats(1e-4, 1.0))
+       count=st.integers(0, 5), stamp=st.integers(0, 2**31 * 10**9 - 1), dt=st.floats(1e-4, 1.0))
 def test_reference_codec_matches_rosbags(frame_id, count, stamp, dt):
     store = bags.typestore()
     types = store.types

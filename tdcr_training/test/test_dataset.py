@@ -20,10 +20,12 @@ def tick_data(steps, seed):
     return obs, cmd, windows
 
 
-def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, extra=()):
-    """A bag of `steps` ticks; drop: (topic key, tick) pairs left out; extra: (topic key, stamp)."""
+def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, extra=(), jitter=0):
+    """A bag of `steps` ticks; drop: (topic key, tick) pairs left out; extra: (topic key, stamp);
+    jitter [ns]: uniform noise on the tick stamps, as a driver stamping with its clock has."""
     obs, cmd, windows = tick_data(steps, seed)
     stamps = START + np.arange(steps) * bags.TICK_NS
+    stamps += np.random.default_rng(seed).integers(-jitter, jitter + 1, steps)
     messages = []
     for t, stamp in enumerate(stamps.tolist()):
         parts = {"motor_state": lambda r, s, t=t: r.motor_state(s, obs[t, :9], obs[t, 9:18]),
@@ -51,7 +53,7 @@ def quiet(*_):
 
 
 def test_rows_are_aligned_by_stamp_whatever_the_arrival_order(tmp_path):
-    obs, cmd, windows = write_episode(tmp_path / "ep", steps=50, shuffle=True)
+    obs, cmd, windows = write_episode(tmp_path / "ep", steps=50, shuffle=True, jitter=4_000_000)
     episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"))
     assert len(episodes) == 1 and report.rows == 50 and not report.problems()
     e = episodes[0]

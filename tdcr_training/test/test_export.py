@@ -65,7 +65,8 @@ def test_mismatching_metadata_is_refused_naming_the_field(linear_splits, tmp_pat
                         ("u_max", lambda m: m.update(u_max=0.02)),
                         ("observation.names", lambda m: m["observation"]["names"].reverse()),
                         ("observation.units", lambda m: m["observation"]["units"].__setitem__(0, "mm")),
-                        ("command.sections", lambda m: m["command"].update(sections=[[0, 3, 6], [1, 4, 7], [2, 5, 8]]))):
+                        ("command.sections",
+                         lambda m: m["command"].update(sections=[[0, 3, 6], [1, 4, 7], [2, 5, 8]]))):
         changed = json.loads(json.dumps(original))
         edit(changed)
         path.write_text(json.dumps(changed))

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr_controller.observation import P, PHI
+from tdcr_controller.observation import PHI, P
 from tdcr_training.models import (
     INPUT_DIM,
     LOSS_WEIGHTS,

@@ -1,0 +1,226 @@
+"""The tick logic and safety rules every controller node shares (no rclpy; the nodes are thin).
+
+A ControllerLoop wraps one controller core (reset() / step(o, ref_window) -> u) and turns the
+graph's messages into exactly one command per motor_state tick:
+
+- a tick (motor_state stamp T) is answered once the tip_pose stamped T has arrived (which may be
+  after the next tick's motor_state): u = core.step(o_T, r) with the reference window stamped T
+  (or the newest earlier one, if not older than reference_timeout); the command is stamped T;
+- if the tick's tip_pose does not come within pose_timeout (or a later tick's pose comes first),
+  the tick is answered with zero velocity and the loop holds (ControllerStatus.STATE_HOLD,
+  reason "tip_pose stale ...");
+- if motor_state itself stops for input_timeout, zero velocity is sent every check until ticks
+  come back (the driver's watchdog stops the motors as well);
+- motion only after enable(); a non-finite command (or an error of the core) and a tip outside
+  the configured workspace are faults: zero velocity until the controller is enabled again;
+- after any hold or fault the core is reset, so it never continues from a state that missed ticks.
+
+Times: `now` is the node's clock [s] when a message arrived or a check ran; stamps identify
+ticks only (they are compared for equality and order, never against `now`).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tdcr_controller.observation import N_MOTORS, POSE_DIM, make_observation, rotation_error
+
+STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/ControllerStatus
+WORKSPACE_SHAPES = ("cylinder", "box")
+KEEP = 4  # reference windows and early poses kept, in ticks
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where the tip may be [m, tdcr_base]: a vertical cylinder (centre xy, radius, z range) or a box."""
+
+    shape: str = "cylinder"
+    center: tuple = (0.0, 0.0)  # cylinder axis (x, y)
+    radius: float = 0.25
+    z_min: float = 0.3
+    z_max: float = 0.9
+    box_min: tuple = (-0.25, -0.25, 0.3)
+    box_max: tuple = (0.25, 0.25, 0.9)
+
+    def __post_init__(self):
+        if self.shape not in WORKSPACE_SHAPES:
+            raise ValueError(f"workspace shape must be one of {WORKSPACE_SHAPES}, got {self.shape!r}")
+        if self.shape == "cylinder" and not (self.radius > 0 and self.z_max > self.z_min and len(self.center) == 2):
+            raise ValueError("cylinder workspace needs radius > 0, z_max > z_min and a 2-element center")
+        if self.shape == "box" and not (len(self.box_min) == len(self.box_max) == 3
+                                        and np.all(np.asarray(self.box_max) > np.asarray(self.box_min))):
+            raise ValueError("box workspace needs 3-element box_min < box_max")
+
+    def contains(self, p):
+        p = np.asarray(p, float)
+        if self.shape == "box":
+            return bool(np.all(p >= self.box_min) and np.all(p <= self.box_max))
+        return bool(np.hypot(p[0] - self.center[0], p[1] - self.center[1]) <= self.radius
+                    and self.z_min <= p[2] <= self.z_max)
+
+    def describe(self):
+        if self.shape == "box":
+            return f"box {tuple(self.box_min)} .. {tuple(self.box_max)} m"
+        return f"cylinder r {self.radius} m about {tuple(self.center)}, z {self.z_min} .. {self.z_max} m"
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    pose_timeout: float = 0.05  # [s] wait for a tick's tip_pose before answering it with zero (> the
+    #                              bridge's decision_timeout, so a pose the bridge still sends is used)
+    input_timeout: float = 0.1  # [s] no motor_state for this long: zero velocity, hold
+    reference_timeout: float = 0.1  # [s] a reference window older than this (by stamp) is stale
+    workspace: Workspace = Workspace()
+
+    def __post_init__(self):
+        for name in ("pose_timeout", "input_timeout", "reference_timeout"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclass
+class Output:
+    """One command to publish and the status that goes with it."""
+
+    command: np.ndarray  # (9,) [m/s]
+    stamp: float | None  # the tick answered (its motor_state stamp), None for a command between ticks
+    state: int
+    active: bool
+    reason: str
+    position_error: float  # [m], NaN when unknown
+    rotation_error: float  # [rad], NaN when unknown
+
+
+class ControllerLoop:
+    def __init__(self, core, config: LoopConfig = LoopConfig()):
+        self.core = core
+        self.config = config
+        self.enabled = False
+        self.state = STATE_IDLE
+        self.reason = "not enabled"
+        self._pending = []  # (stamp, received, l, v) of the ticks not answered yet, oldest first
+        self._poses = {}  # stamp -> (p, rotvec) of poses whose tick is not answered yet
+        self._windows = []  # (stamp, window) newest last, a few ticks deep
+        self._last_state_time = None
+        self._target = None  # r[0] of the last answered tick: the target of the next measurement
+        self._errors = (float("nan"), float("nan"))
+        self._needs_reset = True
+
+    # ---------------------------------------------------------------- commands from the operator
+    def enable(self):
+        """Start moving (also clears a fault). Returns (accepted, message)."""
+        self.enabled = True
+        self._needs_reset = True
+        self._set(STATE_RUNNING, "")
+        return True, "enabled"
+
+    def disable(self, reason="disabled"):
+        self.enabled = False
+        self._set(STATE_IDLE, reason)
+        return True, reason
+
+    # ---------------------------------------------------------------- inputs
+    def on_reference(self, stamp, window):
+        window = np.asarray(window, float)
+        if window.ndim != 2 or window.shape[1] != POSE_DIM or window.shape[0] == 0:
+            raise ValueError(f"reference window must have shape (n, {POSE_DIM}), got {window.shape}")
+        self._windows = [w for w in self._windows if w[0] < stamp][-KEEP:] + [(stamp, window)]
+
+    def on_motor_state(self, stamp, position, velocity, now):
+        """A new tick; returns the Outputs it completes (its answer, if its pose came first)."""
+        self._last_state_time = now
+        if self._pending and stamp <= self._pending[-1][0]:
+            return []  # a repeated or out-of-order tick: each tick is answered once
+        self._pending.append((stamp, now, np.asarray(position, float), np.asarray(velocity, float)))
+        if stamp in self._poses:
+            return self._complete(stamp)
+        return []
+
+    def on_tip_pose(self, stamp, position, rotvec, now):
+        """Returns the Outputs this pose completes: zero for older ticks that never got a pose,
+        then the answer of its own tick."""
+        self._poses[stamp] = (np.asarray(position, float), np.asarray(rotvec, float))
+        self._poses = dict(sorted(self._poses.items())[-KEEP:])
+        if any(tick[0] == stamp for tick in self._pending):
+            return self._complete(stamp)
+        return []
+
+    def check(self, now):
+        """Periodic timeouts; returns the Outputs to send now."""
+        outputs = []
+        while self._pending and now - self._pending[0][1] > self.config.pose_timeout:
+            stamp = self._pending.pop(0)[0]
+            outputs.append(self._hold(f"tip_pose stale: no pose within {self.config.pose_timeout:.3f} s "
+                                      "of the tick", stamp))
+        if self._last_state_time is None or now - self._last_state_time > self.config.input_timeout:
+            age = "never received" if self._last_state_time is None else f"{now - self._last_state_time:.3f} s old"
+            if self.enabled and self.state != STATE_FAULT:
+                self._set(STATE_HOLD, f"motor_state stale ({age})")
+                self._needs_reset = True
+            outputs.append(self._output(np.zeros(N_MOTORS), None))
+        return outputs
+
+    # ---------------------------------------------------------------- the tick
+    def _complete(self, stamp):
+        outputs = []
+        while self._pending[0][0] < stamp:  # poses arrive in tick order: these will never get one
+            outputs.append(self._hold("tip_pose stale: no pose for a tick", self._pending.pop(0)[0]))
+        outputs.append(self._answer(self._pending.pop(0)))
+        return outputs
+
+    def _answer(self, tick):
+        stamp, _, lengths, velocities = tick
+        p, rotvec = self._poses.pop(stamp)
+        self._poses = {s: pose for s, pose in self._poses.items() if s > stamp}
+        if self._target is not None:
+            self._errors = (float(np.linalg.norm(p - self._target[:3])),
+                            float(rotation_error(rotvec, self._target[3:])[0]))
+        window = self._window_for(stamp)
+        self._target = None if window is None else window[0]
+        if not self.enabled or self.state == STATE_FAULT:
+            return self._output(np.zeros(N_MOTORS), stamp)
+        if not self.config.workspace.contains(p):
+            return self._fault(f"tip at {np.round(1e3 * p, 1).tolist()} mm is outside the workspace "
+                               f"({self.config.workspace.describe()})", stamp)
+        if window is None:
+            return self._hold(f"reference stale: no window within {self.config.reference_timeout:.3f} s", stamp)
+        if self._needs_reset:
+            self.core.reset()
+            self._needs_reset = False
+        try:
+            u = np.asarray(self.core.step(make_observation(lengths, velocities, p, rotvec), window), float)
+        except (ValueError, RuntimeError) as error:
+            return self._fault(f"controller error: {error}", stamp)
+        if u.shape != (N_MOTORS,) or not np.all(np.isfinite(u)):
+            return self._fault("controller produced a non-finite command", stamp)
+        self._set(STATE_RUNNING, self._core_note())
+        return self._output(u, stamp)
+
+    def _window_for(self, stamp):
+        earlier = [(s, w) for s, w in self._windows if s <= stamp]
+        if not earlier or stamp - earlier[-1][0] > self.config.reference_timeout:
+            return None
+        return earlier[-1][1]
+
+    def _core_note(self):
+        if getattr(self.core, "ready", True):
+            return ""
+        return f"warming up the dynamics model ({self.core.ticks_observed}/{self.core.n_warmup} ticks)"
+
+    def _hold(self, reason, stamp):
+        if self.enabled and self.state != STATE_FAULT:
+            self._set(STATE_HOLD, reason)
+            self._needs_reset = True
+        return self._output(np.zeros(N_MOTORS), stamp)
+
+    def _fault(self, reason, stamp):
+        self._set(STATE_FAULT, reason)
+        self._needs_reset = True
+        return self._output(np.zeros(N_MOTORS), stamp)
+
+    def _set(self, state, reason):
+        self.state, self.reason = state, reason
+
+    def _output(self, command, stamp):
+        active = self.enabled and self.state == STATE_RUNNING and bool(np.any(command != 0))
+        return Output(command, stamp, self.state, active, self.reason, *self._errors)

@@ -1,0 +1,149 @@
+"""The shared tick and safety logic of the controller nodes, driven with the real Jacobian core."""
+
+import numpy as np
+import pytest
+
+from tdcr_controller.controller_loop import (
+    STATE_FAULT,
+    STATE_HOLD,
+    STATE_IDLE,
+    STATE_RUNNING,
+    ControllerLoop,
+    LoopConfig,
+    Workspace,
+)
+from tdcr_controller.jacobian import JacobianController
+from tdcr_controller.trajectories import make_trajectory
+
+TRAJECTORY = make_trajectory("O", speed=1.0)
+TIP = np.array([0.01, 0.0, 0.765])
+ROT = np.array([0.0, 0.02, 0.0])
+LENGTHS = np.array([1e-3, -5e-4, -5e-4, 0, 0, 0, 0, 0, 0])
+
+
+class Graph:
+    """Feeds a loop the messages of one tick the way the graph delivers them."""
+
+    def __init__(self, loop):
+        self.loop = loop
+        self.k = 0
+        self.now = 0.0
+
+    def tick(self, pose=True, pose_delay=0.005, reference=True, tip=TIP):
+        stamp = 1000.0 + 0.02 * self.k
+        self.now = 0.02 * self.k
+        outputs = []
+        if reference:
+            self.loop.on_reference(stamp, TRAJECTORY.window(8.4 + 0.02 * self.k))
+        outputs += self.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), self.now)
+        outputs += self.loop.check(self.now + pose_delay / 2)
+        if pose:
+            outputs += self.loop.on_tip_pose(stamp, tip, ROT, self.now + pose_delay)
+        self.k += 1
+        return outputs
+
+
+def make_loop(**config):
+    return ControllerLoop(JacobianController("hybrid"), LoopConfig(**config))
+
+
+def test_zero_until_enabled_then_one_command_per_tick():
+    graph = Graph(make_loop())
+    for _ in range(3):
+        (out,) = graph.tick()
+        assert out.state == STATE_IDLE and not out.active
+        np.testing.assert_array_equal(out.command, np.zeros(9))
+    graph.loop.enable()
+    for _ in range(5):
+        (out,) = graph.tick()
+        assert out.state == STATE_RUNNING and out.active and out.reason == ""
+        assert np.abs(out.command).max() > 0
+        assert out.stamp == 1000.0 + 0.02 * (graph.k - 1)
+    assert np.isfinite(out.position_error) and np.isfinite(out.rotation_error)
+    graph.loop.disable()
+    (out,) = graph.tick()
+    assert out.state == STATE_IDLE and not np.any(out.command)
+
+
+def test_a_pose_that_arrives_after_the_next_tick_still_answers_its_tick():
+    loop = make_loop()
+    loop.enable()
+    window = TRAJECTORY.window(8.4)
+    loop.on_reference(1.00, window)
+    assert loop.on_motor_state(1.00, LENGTHS, np.zeros(9), 0.0) == []
+    loop.on_reference(1.02, window)
+    assert loop.on_motor_state(1.02, LENGTHS, np.zeros(9), 0.02) == []
+    (first,) = loop.on_tip_pose(1.00, TIP, ROT, 0.03)
+    (second,) = loop.on_tip_pose(1.02, TIP, ROT, 0.045)
+    assert (first.stamp, second.stamp) == (1.00, 1.02)
+    assert first.active and second.active
+
+
+def test_stale_tip_pose_gives_zero_and_hold_then_recovers():
+    graph = Graph(make_loop(pose_timeout=0.03))
+    graph.loop.enable()
+    graph.tick()
+    assert graph.tick(pose=False) == []
+    outputs = graph.loop.check(graph.now + 0.05)
+    (held,) = outputs
+    assert held.state == STATE_HOLD and "tip_pose stale" in held.reason
+    np.testing.assert_array_equal(held.command, np.zeros(9))
+    (back,) = graph.tick()
+    assert back.state == STATE_RUNNING and back.active
+
+
+def test_a_later_pose_answers_older_ticks_with_zero():
+    graph = Graph(make_loop())
+    graph.loop.enable()
+    graph.tick(pose=False)
+    outputs = graph.tick()
+    assert [o.state for o in outputs] == [STATE_HOLD, STATE_RUNNING]
+    assert not np.any(outputs[0].command) and np.any(outputs[1].command)
+
+
+def test_stale_motor_state_gives_zero_and_hold():
+    graph = Graph(make_loop(input_timeout=0.1))
+    graph.loop.enable()
+    graph.tick()
+    (out,) = graph.loop.check(graph.now + 0.25)
+    assert out.state == STATE_HOLD and out.stamp is None and "motor_state stale" in out.reason
+    assert not np.any(out.command)
+    fresh = make_loop()
+    fresh.enable()
+    (out,) = fresh.check(0.0)
+    assert out.state == STATE_HOLD and "never received" in out.reason
+
+
+def test_missing_reference_holds():
+    graph = Graph(make_loop(reference_timeout=0.05))
+    graph.loop.enable()
+    (out,) = graph.tick(reference=False)
+    assert out.state == STATE_HOLD and "reference stale" in out.reason and not np.any(out.command)
+
+
+@pytest.mark.parametrize("workspace, outside", [
+    (Workspace("cylinder", center=(0.0, 0.0), radius=0.05, z_min=0.5, z_max=0.8), [0.06, 0.0, 0.7]),
+    (Workspace("cylinder", center=(0.0, 0.0), radius=0.05, z_min=0.5, z_max=0.8), [0.0, 0.0, 0.81]),
+    (Workspace("box", box_min=(-0.1, -0.1, 0.6), box_max=(0.1, 0.1, 0.8)), [0.0, -0.11, 0.7]),
+])
+def test_tip_outside_the_workspace_faults_until_enabled_again(workspace, outside):
+    graph = Graph(make_loop(workspace=workspace))
+    graph.loop.enable()
+    (out,) = graph.tick()
+    assert out.state == STATE_RUNNING
+    (out,) = graph.tick(tip=np.array(outside))
+    assert out.state == STATE_FAULT and "outside the workspace" in out.reason and not np.any(out.command)
+    (out,) = graph.tick()  # back inside: still a fault, still zero
+    assert out.state == STATE_FAULT and not np.any(out.command)
+    graph.loop.enable()
+    (out,) = graph.tick()
+    assert out.state == STATE_RUNNING and np.any(out.command)
+
+
+def test_bad_configuration_is_refused():
+    with pytest.raises(ValueError, match="workspace shape"):
+        Workspace("sphere")
+    with pytest.raises(ValueError, match="box_min < box_max"):
+        Workspace("box", box_min=(0, 0, 0), box_max=(0.1, -0.1, 0.1))
+    with pytest.raises(ValueError, match="pose_timeout must be positive"):
+        LoopConfig(pose_timeout=0.0)

@@ -1,0 +1,149 @@
+"""Jacobian baseline controllers on the nominal PCC robot (a kinematic model, exact Jacobian)."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tdcr_controller import pcc
+from tdcr_controller.jacobian import JacobianController, pose_error, reference_velocity
+from tdcr_controller.observation import DT, N_F, SECTIONS, U_MAX, make_observation, rotation_error
+from tdcr_controller.trajectories import Trajectory, make_trajectory
+
+
+def _observe(l):
+    p, phi = pcc.forward_kinematics(l)
+    return make_observation(l, np.zeros(9), p, phi)
+
+
+def _track(controller, trajectory, steps, l0=None):
+    """Kinematic PCC robot: l integrates the command; the pose is the PCC pose of l."""
+    controller.reset()
+    l = np.zeros(9) if l0 is None else np.array(l0, float)
+    errors, commands = [], []
+    for k in range(steps):
+        window = trajectory.window(k * DT)
+        u = controller.step(_observe(l), window)
+        l = l + u * DT
+        reached = _observe(l)
+        errors.append((np.linalg.norm(reached[18:21] - window[0, :3]),
+                       rotation_error(reached[21:24], window[0, 3:])[0]))
+        commands.append(u)
+    return np.array(errors), np.array(commands)
+
+
+def test_hybrid_tracks_the_circle_on_the_nominal_robot():
+    trajectory = make_trajectory("O")
+    steps = int(trajectory.duration / DT)
+    errors, commands = _track(JacobianController("hybrid", k_p=4.0, rotation_weight=0.057), trajectory, steps)
+    path = slice(int(trajectory.tracking_start / DT), steps)
+    assert errors[path, 0].max() < 0.5e-3
+    assert np.degrees(errors[path, 1]).max() < 0.5
+    for section in SECTIONS:
+        np.testing.assert_allclose(commands[:, list(section)].sum(1), 0.0, atol=1e-15)
+    assert np.abs(commands).max() <= U_MAX * (1 + 1e-12)
+
+
+def test_feedforward_drifts_and_hybrid_removes_the_drift():
+    # The same robot started 5 mm of tendon off: feedforward keeps the offset, hybrid removes it.
+    trajectory = make_trajectory("O")
+    steps = int(trajectory.duration / DT)
+    offset = pcc.lengths_from_configuration(np.array([0.05, 0.0, 0.0, 0.05, 0.0, 0.0]))
+    path = slice(int(trajectory.tracking_start / DT), steps)
+    forward, _ = _track(JacobianController("feedforward"), trajectory, steps, l0=offset)
+    hybrid, _ = _track(JacobianController("hybrid", k_p=4.0, rotation_weight=0.057), trajectory, steps, l0=offset)
+    assert forward[path, 0].mean() > 10e-3
+    assert hybrid[path, 0].mean() < 0.5e-3
+
+
+def test_feedback_converges_at_the_gain_rate():
+    # A bent, fixed target: with a small step the error decays like exp(-k_p t) at first.
+    target_l = pcc.lengths_from_configuration(np.array([0.1, 0.05, -0.1, 0.1, 0.15, 0.0]))
+    p, phi = pcc.forward_kinematics(target_l)
+    target = Trajectory([0.0], np.concatenate([p, phi])[None])
+    start = target_l * 0.95
+    controller = JacobianController("feedback", k_p=2.0, rotation_weight=0.057, damping=0.0)
+    errors, _ = _track(controller, target, 50, l0=start)
+    assert errors[-1, 0] < errors[0, 0] * 0.2
+    initial = np.linalg.norm(_observe(start)[18:21] - p)
+    assert errors[24, 0] / initial == pytest.approx(np.exp(-2.0 * 25 * DT), rel=0.1)
+
+
+def test_reference_velocity_and_pose_error():
+    rotation = Rotation.from_rotvec([0.0, 0.1, 0.0])
+    turn = Rotation.from_rotvec([0.0, 0.0, 0.02 * DT])
+    window = np.array([[0.01, 0.0, 0.7, *rotation.as_rotvec()],
+                       [0.012, 0.0, 0.7, *(turn * rotation).as_rotvec()]])
+    np.testing.assert_allclose(reference_velocity(window), [0.1, 0.0, 0.0, 0.0, 0.0, 0.02], atol=1e-9)
+    error = pose_error(window[1], window[0, :3], window[0, 3:])
+    np.testing.assert_allclose(error, [0.002, 0.0, 0.0, 0.0, 0.0, 0.02 * DT], atol=1e-12)
+    with pytest.raises(ValueError, match="at least two"):
+        reference_velocity(window[:1])
+
+
+def test_modes_select_their_terms():
+    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(l)
+    still = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
+    moving = still.copy()
+    moving[:, 1] += 0.001 * np.arange(N_F)  # 50 mm/s along y, starting at the error-only target
+    assert np.allclose(JacobianController("feedforward").step(o, still), 0.0)
+    assert not np.allclose(JacobianController("feedforward").step(o, moving), 0.0)
+    feedback = JacobianController("feedback", k_p=2.0)
+    np.testing.assert_allclose(feedback.step(o, moving), feedback.step(o, still))
+    hybrid = JacobianController("hybrid", k_p=2.0).step(o, moving)
+    parts = JacobianController("feedforward").step(o, moving) + feedback.step(o, still)
+    np.testing.assert_allclose(hybrid, parts, atol=1e-15)  # the law is linear below u_max
+
+
+def test_pd_derivative_term_and_reset():
+    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(l)
+    target = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
+    closer = target.copy()
+    closer[:, 0] -= 0.001
+    pd = JacobianController("pd", k_p=2.0, k_d=0.1, k_ff=0.0)
+    plain = JacobianController("feedback", k_p=2.0)
+    first = pd.step(o, target)
+    np.testing.assert_allclose(first, plain.step(o, target))  # no derivative at the first step
+    second = pd.step(o, closer)
+    assert not np.allclose(second, plain.step(o, closer))
+    pd.reset()
+    np.testing.assert_allclose(pd.step(o, closer), plain.step(o, closer))
+
+
+def test_position_only_ignores_the_rotation_reference():
+    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(l)
+    window = np.repeat(np.concatenate([o[18:21] + [0.001, 0, 0], o[21:24]])[None], N_F, 0)
+    tilted = window.copy()
+    tilted[:, 3:] += [0.1, -0.1, 0.0]
+    controller = JacobianController("hybrid", k_p=2.0, rotation_weight=0.0)
+    np.testing.assert_allclose(controller.step(o, window), controller.step(o, tilted))
+    weighted = JacobianController("hybrid", k_p=2.0, rotation_weight=0.057)
+    assert not np.allclose(weighted.step(o, window), weighted.step(o, tilted))
+
+
+def test_large_errors_saturate_at_u_max():
+    o = _observe(np.zeros(9))
+    far = np.repeat(np.array([[0.1, 0.0, 0.75, 0.0, 0.0, 0.0]]), N_F, 0)
+    u = JacobianController("feedback", k_p=10.0).step(o, far)
+    assert np.abs(u).max() == pytest.approx(U_MAX)
+
+
+def test_bad_input_is_an_error():
+    controller = JacobianController()
+    o = _observe(np.zeros(9))
+    window = np.repeat(np.concatenate([o[18:21], o[21:24]])[None], N_F, 0)
+    for bad_o, bad_window, message in [
+        (o[:20], window, "shape"), (o, window[:, :5], "shape"),
+        (np.where(np.arange(24) == 3, np.nan, o), window, "NaN"),
+        (o, np.where(np.arange(6) == 0, np.inf, window), "NaN"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            controller.step(bad_o, bad_window)
+    with pytest.raises(ValueError, match="mode"):
+        JacobianController("pid")
+    with pytest.raises(ValueError, match="k_p"):
+        JacobianController(k_p=-1.0)
+    with pytest.raises(ValueError, match="constraint mode"):
+        JacobianController(constraint_mode="squash")

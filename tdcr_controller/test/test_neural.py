@@ -1,0 +1,154 @@
+"""The neural controller core with a tiny exported model: tick order, warm-up, refusals, faults."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from tdcr_controller.artifacts import load_controller_model, sha256_file
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
+from tdcr_controller.neural import NeuralController, NonFiniteOutputError
+from tdcr_controller.observation import N_F, SECTIONS, U_MAX
+from tdcr_controller.trajectories import make_trajectory
+from tests.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture
+def model_dir(tmp_path_factory):
+    return tiny_model_dir(tmp_path_factory)
+
+
+def observation(k=0):
+    o = np.zeros(24)
+    o[0:9] = 1e-4 * np.sin(0.1 * k + np.arange(9))
+    o[18:21] = (0.01 * np.cos(0.05 * k), 0.01 * np.sin(0.05 * k), 0.765)
+    o[21:24] = (0.0, 0.02, 0.0)
+    return o
+
+
+def window(k=0):
+    return make_trajectory("O", speed=1.0).window(8.4 + k * 0.02)
+
+
+def test_warm_up_then_policy_then_constraint_then_dynamics(model_dir):
+    controller = NeuralController(model_dir)
+    dynamics, policy, metadata = load_controller_model(model_dir)
+    assert controller.n_warmup == N_WARMUP == metadata["policy"]["n_warmup"]
+    h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
+    for k in range(N_WARMUP + 20):
+        o, r = observation(k), window(k)
+        u = controller.step(o, r)
+        o_t = torch.tensor(o, dtype=torch.float32)[None]
+        with torch.no_grad():
+            if k < N_WARMUP:  # warm-up: zero command, h takes in the measured state
+                expected = np.zeros(9)
+            else:
+                a, g = policy(h, u_prev, o_t, torch.tensor(r, dtype=torch.float32)[None], g)
+                expected = apply_constraint(a.double().numpy()[0])
+            _, h = dynamics(o_t, torch.tensor(expected, dtype=torch.float32)[None], h)
+        u_prev = torch.tensor(expected, dtype=torch.float32)[None]
+        np.testing.assert_allclose(u, expected, rtol=0, atol=1e-9)
+        for section in SECTIONS:
+            assert abs(u[list(section)].sum()) < 1e-15
+        assert np.abs(u).max() <= U_MAX + 1e-15
+    assert controller.ready and np.abs(u).max() > 0
+    controller.reset()
+    assert not controller.ready
+    np.testing.assert_array_equal(controller.step(observation(), window()), np.zeros(9))
+
+
+def test_malformed_input_is_refused(model_dir):
+    controller = NeuralController(model_dir)
+    with pytest.raises(ValueError, match="observation must have shape"):
+        controller.step(np.zeros(23), window())
+    with pytest.raises(ValueError, match="observation contains NaN"):
+        controller.step(np.full(24, np.nan), window())
+    with pytest.raises(ValueError, match=f"reference window must have shape \\(>= {N_F}, 6\\)"):
+        controller.step(observation(), window()[:10])
+    with pytest.raises(ValueError, match="unknown constraint mode"):
+        NeuralController(model_dir, constraint_mode="squash")
+
+
+def _edit_metadata(directory, edit):
+    path = directory / "metadata.json"
+    metadata = json.loads(path.read_text())
+    edit(metadata)
+    path.write_text(json.dumps(metadata))
+
+
+@pytest.mark.parametrize("field, edit", [
+    ("dt", lambda m: m.update(dt=0.01)),
+    ("n_f", lambda m: m.update(n_f=20)),
+    ("u_max", lambda m: m.update(u_max=0.02)),
+    ("observation.names", lambda m: m["observation"]["names"].reverse()),
+    ("policy.dynamics_sha256", lambda m: m["policy"].update(dynamics_sha256="0" * 64)),
+    ("policy.dynamics_hidden_shape", lambda m: m["policy"].update(dynamics_hidden_shape=[3, 1024])),
+])
+def test_metadata_mismatch_is_refused_naming_the_field(tmp_path_factory, tmp_path, field, edit):
+    directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
+    _edit_metadata(directory, edit)
+    with pytest.raises(ValueError, match=f"field '{field}'"):
+        NeuralController(directory)
+
+
+def test_changed_or_missing_files_are_refused(tmp_path_factory, tmp_path):
+    directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
+    with open(directory / "policy.pt", "ab") as f:
+        f.write(b"\0")
+    with pytest.raises(ValueError, match="policy.pt: sha256 .* does not match"):
+        NeuralController(directory)
+    (directory / "policy.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="policy.pt not found"):
+        NeuralController(directory)
+    _edit_metadata(directory, lambda m: m.pop("policy"))
+    with pytest.raises(ValueError, match="no 'policy' section"):
+        NeuralController(directory)
+    with pytest.raises(FileNotFoundError, match="not a model directory"):
+        NeuralController(tmp_path)
+
+
+def test_expectations_of_the_caller_are_checked(model_dir):
+    with pytest.raises(ValueError, match="field 'dynamics.kind' is 'MultiResGRU', expected 'ResGRU'"):
+        NeuralController(model_dir, expect={"dynamics.kind": "ResGRU"})
+
+
+def _poison_policy(directory):
+    """Re-save policy.pt with NaN weights in its output layer (and its checksum, as an export would)."""
+    module = torch.jit.load(str(directory / "policy.pt"))
+    with torch.no_grad():
+        for name, parameter in module.named_parameters():
+            if name.startswith("head"):
+                parameter.fill_(float("nan"))
+    torch.jit.save(module, str(directory / "policy.pt"))
+    _edit_metadata(directory, lambda m: m["policy"].update(sha256=sha256_file(directory / "policy.pt")))
+
+
+def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, tmp_path):
+    directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
+    _poison_policy(directory)
+    controller = NeuralController(directory)
+    for k in range(N_WARMUP):
+        controller.step(observation(k), window(k))
+    with pytest.raises(NonFiniteOutputError, match="policy output is not finite"):
+        controller.step(observation(), window())
+
+    loop = ControllerLoop(NeuralController(directory))
+    loop.enable()
+    outputs = []
+    for k in range(N_WARMUP + 2):
+        stamp, now = 100.0 + 0.02 * k, 0.02 * k
+        loop.on_reference(stamp, window(k))
+        o = observation(k)
+        loop.on_motor_state(stamp, o[0:9], o[9:18], now)
+        outputs += loop.on_tip_pose(stamp, o[18:21], o[21:24], now + 0.005)
+    assert len(outputs) == N_WARMUP + 2
+    assert all(np.array_equal(out.command, np.zeros(9)) for out in outputs)
+    assert outputs[-1].state == STATE_FAULT and "non-finite" in outputs[-1].reason.lower() or \
+        "not finite" in outputs[-1].reason

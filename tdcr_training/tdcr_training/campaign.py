@@ -1,0 +1,399 @@
+"""The data campaign (paper, "Dataset") on the simulated robot, in one command.
+
+    campaign --out datasets/sim                    # small default: minutes on a laptop
+    campaign --out datasets/paper --scale paper    # about 923k steps (5.1 h of robot time)
+    build_dataset datasets/sim                     # then: bags -> episodes and splits
+
+A Jacobian baseline (hybrid, or its PD form) with randomized gains tracks 16 distinct
+trajectories: the test shapes R, O, B and line, two "T" shapes, the six structured families
+and four random paths (each a fixed path; episodes vary speed 1.0x / 1.7x / 2.5x, gains and
+excitation). Episodes carry control noise or reference noise switching at 1 Hz, at 5 Hz or at
+random times, or none (about half of the data, as the paper's D_clean). Six simulated days
+(the plant's `day`: parameters drifted, motor lengths re-zeroed at every session) split the
+recording time: the last day is short and held out (D_date), the "T" episodes are held out
+(D_traj), the rest is the five-day pool the dataset splits into train and test.
+
+Each episode runs in-process (tdcr_training.rollout: the plant, the simulated mocap, the
+bridge's resampler, the controller and the reference of the graph, faster than real time)
+and is written by the recorder core to one bag <out>/day<d>/<name>, exactly as the recorder
+node writes the graph's topics, with its tags. <out>/manifest.json lists the plan and what
+ran. The plan is a pure function of the scale and the seed; a rerun skips the episodes whose
+bag is complete, so an interrupted campaign continues where it stopped.
+"""
+
+import argparse
+import json
+import multiprocessing
+import os
+import queue
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from tdcr_controller.observation import DT, U_MAX
+from tdcr_controller.trajectories import TEST_SHAPES
+from tdcr_training import bags
+
+# The 16 trajectories: id -> (family, make_trajectory arguments). A fixed seed per path keeps
+# each one the same path in every episode; the family "T" is the held-out one.
+TRAJECTORIES = {
+    "T": ("T", {"name": "T"}),
+    "T-small": ("T", {"name": "T", "size": 0.06, "center": (0.0, 0.05)}),
+    "R": ("R", {"name": "R"}),
+    "O": ("O", {"name": "O"}),
+    "B": ("B", {"name": "B"}),
+    "line": ("line", {"name": "line"}),
+    "circle": ("circle", {"name": "circle", "seed": 101}),
+    "lissajous": ("lissajous", {"name": "lissajous", "seed": 102}),
+    "spiral": ("spiral", {"name": "spiral", "seed": 103}),
+    "star": ("star", {"name": "star", "seed": 104}),
+    "wave": ("wave", {"name": "wave", "seed": 105}),
+    "polygon": ("polygon", {"name": "polygon", "seed": 106}),
+    "random-1": ("random", {"name": "random", "seed": 201}),
+    "random-2": ("random", {"name": "random", "seed": 202}),
+    "random-3": ("random", {"name": "random", "seed": 203}),
+    "random-4": ("random", {"name": "random", "seed": 204}),
+}
+HELD_OUT_FAMILY = "T"
+SPEEDS = (1.0, 1.7, 2.5)
+NOISE_KINDS = ("none", "control", "reference")
+NOISE_FREQUENCIES = ("1Hz", "5Hz", "stochastic")
+FIRST_SESSION = datetime(2026, 3, 2, 9, 0, tzinfo=UTC)  # epoch of day 0's stamps
+PAUSE = 30.0  # [s] between episodes of a session (stamps only)
+HOLD = 1.0  # [s] recorded after the trajectory ends
+
+
+@dataclass(frozen=True)
+class Scale:
+    steps: int  # target number of recorded ticks
+    path_duration: tuple  # [s] range of the structured and random paths' duration
+    days: int = 6
+    date_fraction: float = 0.03  # share of the steps on the held-out (last) day; paper 27,975 / 923,059
+    traj_fraction: float = 0.032  # share of the "T" episodes; paper 29,532 / 923,059
+    clean_fraction: float = 0.47  # share of episodes without noise; paper D_clean 333,031 / 707,732
+    max_duration: float = float("inf")  # [s] cap per episode (tests)
+
+
+SCALES = {
+    "small": Scale(steps=30_000, path_duration=(20.0, 40.0)),
+    "paper": Scale(steps=923_059, path_duration=(60.0, 300.0)),
+}
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    index: int
+    name: str
+    day: int
+    trajectory: str
+    family: str
+    speed: float
+    path_duration: float | None  # [s] requested for structured / random paths (None: a test shape)
+    duration: float  # [s] recorded
+    controller: dict  # JacobianController arguments
+    noise: dict
+    payload: float
+    seed: int
+    split: str | None
+    start_ns: int
+    steps: int = field(default=0)
+
+    @property
+    def bag(self):
+        return f"day{self.day}/{self.name}"
+
+    def tags(self):
+        gains = {k: v for k, v in self.controller.items() if k != "mode"}
+        return {"trajectory": self.trajectory, "family": self.family, "speed": self.speed,
+                "controller": f"jacobian_{self.controller['mode']}", "gains": gains, "noise": self.noise,
+                "payload": self.payload, "day": self.day, "seed": self.seed, "split": self.split,
+                "episode": self.index, "source": "campaign (in-process, simulated robot)"}
+
+
+def make_trajectory(trajectory_id, speed=1.0, path_duration=30.0):
+    """The reference of one of the 16 trajectories (path_duration: structured and random paths only)."""
+    from tdcr_controller.trajectories import make_trajectory as build
+
+    _, arguments = TRAJECTORIES[trajectory_id]
+    arguments = dict(arguments)
+    if arguments["name"] not in TEST_SHAPES:
+        arguments["duration"] = path_duration
+    return build(speed=speed, **arguments)
+
+
+def _controller(rng):
+    mode = "hybrid" if rng.random() < 0.6 else "pd"
+    gains = {"mode": mode, "k_p": round(float(rng.uniform(0.5, 3.5)), 3),
+             "k_ff": round(float(rng.uniform(0.7, 1.2)), 3),
+             "rotation_weight": round(float(rng.uniform(0.0, 0.04)), 4),
+             "damping": round(float(rng.uniform(1.5, 3.0)), 3)}
+    if mode == "pd":
+        gains["k_d"] = round(float(rng.uniform(0.0, 0.15)), 3)
+    return gains
+
+
+def _noise(rng, clean):
+    if clean:
+        return {"kind": "none"}
+    kind = NOISE_KINDS[1 + int(rng.integers(2))]
+    noise = {"kind": kind, "frequency": NOISE_FREQUENCIES[int(rng.integers(3))]}
+    if kind == "control":
+        noise["amplitude"] = round(float(rng.uniform(0.1, 0.5)) * U_MAX, 6)  # [m/s] std of the raw-command offset
+    else:
+        noise["position_amplitude"] = round(float(rng.uniform(0.002, 0.010)), 5)  # [m]
+        noise["rotation_amplitude"] = round(float(rng.uniform(0.01, 0.05)), 4)  # [rad]
+    if noise["frequency"] == "stochastic":
+        noise["mean_hold"] = round(float(rng.uniform(0.05, 1.0)), 3)  # [s] mean of the exponential hold times
+    return noise
+
+
+def plan(scale, seed=0):
+    """The campaign's episodes (deterministic in scale and seed), in recording order."""
+    rng = np.random.default_rng(seed)
+    held_out_day = scale.days - 1
+    other = [t for t, (family, _) in TRAJECTORIES.items() if family != HELD_OUT_FAMILY]
+    held = [t for t, (family, _) in TRAJECTORIES.items() if family == HELD_OUT_FAMILY]
+    budgets = {"traj": scale.traj_fraction * scale.steps, "date": scale.date_fraction * scale.steps}
+    pool_days = list(range(held_out_day)) or [0]
+    for day in pool_days:
+        budgets[day] = (scale.steps - budgets["traj"] - budgets["date"]) / len(pool_days)
+    cycles = {"T": [], "other": []}  # trajectories in shuffled orders, repeated: all of them appear
+    episodes = []
+    # Clean or noisy by a golden-ratio sequence: close to clean_fraction even for a few episodes.
+    phase = float(rng.random())
+    for category, budget in budgets.items():
+        used = 0
+        while True:
+            kind = "T" if category == "traj" else "other"
+            if not cycles[kind]:
+                cycles[kind] += [str(t) for t in rng.permutation(held if kind == "T" else other)]
+            trajectory = cycles[kind][0]
+            day = int(rng.choice(pool_days)) if category == "traj" else (
+                held_out_day if category == "date" else category)
+            speed = float(rng.choice(SPEEDS))
+            shape = TRAJECTORIES[trajectory][1]["name"] in TEST_SHAPES
+            path_duration = None if shape else round(float(rng.uniform(*scale.path_duration)), 1)
+            duration = min(make_trajectory(trajectory, speed, path_duration).duration + HOLD, scale.max_duration)
+            steps = int(round(duration / DT)) + 1
+            # Stop before an episode that would overshoot the budget by more than half of itself.
+            if used and used + steps / 2 > budget:
+                break
+            cycles[kind].pop(0)
+            clean = (phase + 0.6180339887 * len(episodes)) % 1.0 < scale.clean_fraction
+            episodes.append(dict(
+                day=day, trajectory=trajectory, family=TRAJECTORIES[trajectory][0], speed=speed,
+                path_duration=path_duration, duration=round(duration, 2), controller=_controller(rng),
+                noise=_noise(rng, clean), payload=0.0, seed=int(rng.integers(2**31)),
+                split="traj" if category == "traj" else ("date" if category == "date" else None), steps=steps))
+            used += steps
+    # Sessions: each day's episodes back to back from 09:00 of that day.
+    episodes.sort(key=lambda e: (e["day"], e["seed"]))
+    specs, clock = [], {}
+    for index, e in enumerate(episodes):
+        start = clock.get(e["day"], FIRST_SESSION.timestamp() + 86400.0 * e["day"])
+        clock[e["day"]] = start + e["duration"] + PAUSE
+        name = f"e{index:04d}_{e['trajectory']}_{e['speed']:.1f}x_{_noise_label(e['noise'])}"
+        specs.append(EpisodeSpec(index=index, name=name, start_ns=int(round(start * 1e9)), **e))
+    return specs
+
+
+def _noise_label(noise):
+    return "clean" if noise["kind"] == "none" else f"{noise['kind']}-{noise['frequency']}"
+
+
+# -- running one episode (in a worker process) -------------------------------------------------
+
+_progress = None
+
+
+def _init_worker(progress):
+    global _progress
+    _progress = progress
+
+
+def _excitation(spec):
+    if spec.noise["kind"] == "none":
+        return None
+    from tdcr_controller import excitation
+
+    return excitation.from_tags(spec.noise, seed=spec.seed)
+
+
+def run_one(spec, out_dir, storage="mcap"):
+    """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
+    from tdcr_controller.jacobian import JacobianController
+    from tdcr_driver.plant import PlantDivergedError
+    from tdcr_training.recorder import Recorder, TickSink
+    from tdcr_training.rollout import run_episode
+
+    final = Path(out_dir) / spec.bag
+    partial = final.with_name(final.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.parent.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    row = {"name": spec.name, "bag": spec.bag, "planned_steps": spec.steps}
+    sink = None
+    try:
+        controller = JacobianController(**spec.controller)
+        trajectory = make_trajectory(spec.trajectory, spec.speed, spec.path_duration)
+        with Recorder(partial, storage=storage, tags=spec.tags()) as recorder:
+            sink = _ProgressSink(TickSink(recorder, spec.start_ns))
+            result = run_episode(controller, trajectory, duration=spec.duration, payload=spec.payload,
+                                 day=spec.day, seed=spec.seed, sink=sink, excitation=_excitation(spec))
+            sink.flush()
+            counts = recorder.counts
+        partial.rename(final)
+        row.update(status="ok", steps=len(result), messages=counts,
+                   stale_ticks=int((~result.pose_valid).sum()))
+    except PlantDivergedError as error:
+        shutil.rmtree(partial, ignore_errors=True)
+        row.update(status="diverged", error=str(error), steps=0)
+    finally:
+        if sink is not None:
+            sink.flush()
+    row["wall_s"] = round(time.perf_counter() - started, 2)
+    return row
+
+
+class _ProgressSink:
+    """Passes ticks on and reports their count to the main process every few hundred."""
+
+    EVERY = 250
+
+    def __init__(self, sink):
+        self.sink = sink
+        self.pending = 0
+
+    def __call__(self, record):
+        self.sink(record)
+        self.pending += 1
+        if self.pending >= self.EVERY:
+            self.flush()
+
+    def flush(self):
+        if self.pending and _progress is not None:
+            _progress.put(self.pending)
+        self.pending = 0
+
+
+def _run_job(job):
+    spec, out_dir, storage = job
+    try:
+        return run_one(spec, out_dir, storage)
+    except Exception as error:  # keep the campaign going; the manifest says what failed
+        return {"name": spec.name, "bag": spec.bag, "planned_steps": spec.steps, "status": "failed",
+                "error": f"{type(error).__name__}: {error}", "steps": 0}
+
+
+# -- the campaign -------------------------------------------------------------------------------
+
+def _complete(out_dir, spec):
+    """A bag from an earlier run that finished this very episode."""
+    path = Path(out_dir) / spec.bag
+    if not bags.is_bag(path):
+        return False
+    try:
+        tags, _ = bags.read_tags(path)
+    except bags.BagError:
+        return False
+    return json.loads(json.dumps(bags._plain(spec.tags()))) == {k: tags.get(k) for k in spec.tags()}
+
+
+def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", progress=True, overrides=None):
+    """Plan and record the campaign into out_dir; returns the manifest (also out_dir/manifest.json)."""
+    out_dir = Path(out_dir)
+    chosen = replace(SCALES[scale], **(overrides or {})) if isinstance(scale, str) else scale
+    specs = plan(chosen, seed)
+    todo = [s for s in specs if not _complete(out_dir, s)]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    started = time.perf_counter()
+    rows = {s.name: {"name": s.name, "bag": s.bag, "planned_steps": s.steps, "status": "ok (earlier run)",
+                     "steps": s.steps} for s in specs if s not in todo}
+    context = multiprocessing.get_context("spawn")
+    ticks = context.Queue()
+    bar_episodes = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="episodes", unit="ep",
+                        disable=not progress, position=0)
+    bar_steps = tqdm(total=sum(s.steps for s in todo), desc="steps", unit="step", unit_scale=True,
+                     disable=not progress, position=1)
+    try:
+        with context.Pool(max(1, min(workers, len(todo) or 1)), initializer=_init_worker, initargs=(ticks,)) as pool:
+            results = pool.imap_unordered(_run_job, [(s, out_dir, storage) for s in todo])
+            remaining = len(todo)
+            while remaining:
+                try:
+                    row = results.next(timeout=0.2)
+                except multiprocessing.TimeoutError:
+                    row = None
+                _drain(ticks, bar_steps)
+                if row is not None:
+                    rows[row["name"]] = row
+                    remaining -= 1
+                    bar_episodes.update(1)
+            _drain(ticks, bar_steps)
+    finally:
+        bar_steps.close()
+        bar_episodes.close()
+    wall = time.perf_counter() - started
+    ordered = [rows[s.name] for s in specs]
+    recorded = sum(r.get("steps", 0) for r in ordered if r["status"].startswith("ok"))
+    manifest = {
+        "campaign": {"scale": scale if isinstance(scale, str) else "custom", **asdict(chosen), "seed": seed,
+                     "storage": storage, "trajectories": {k: v[0] for k, v in TRAJECTORIES.items()}},
+        "episodes": [{**asdict(s), "tags": s.tags(), **rows[s.name]} for s in specs],
+        "totals": {"episodes": len(specs), "ok": sum(r["status"].startswith("ok") for r in ordered),
+                   "failed": [r["name"] for r in ordered if not r["status"].startswith("ok")],
+                   "steps": recorded, "robot_time_h": round(recorded * DT / 3600, 3),
+                   "wall_s": round(wall, 1), "workers": workers},
+    }
+    (out_dir / "manifest.json").write_text(json.dumps(bags._plain(manifest), indent=1))
+    return manifest
+
+
+def _drain(ticks, bar):
+    while True:
+        try:
+            bar.update(ticks.get_nowait())
+        except queue.Empty:
+            return
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     epilog="Then: build_dataset OUT (bags -> episodes and the paper's splits).")
+    parser.add_argument("--out", type=Path, required=True, help="output directory (bags and manifest.json)")
+    parser.add_argument("--scale", choices=sorted(SCALES), default="small",
+                        help="small (default, ~30k steps) or paper (~923k steps, 5.1 h of robot time)")
+    parser.add_argument("--steps", type=int, default=None, help="override the scale's target number of steps")
+    parser.add_argument("--days", type=int, default=None, help="override the number of days (the last is held out)")
+    parser.add_argument("--max-duration", type=float, default=None, help="cap each episode [s]")
+    parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1), help="parallel processes")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--storage", choices=sorted(bags.STORAGES), default="mcap")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    overrides = {k: v for k, v in (("steps", args.steps), ("days", args.days),
+                                   ("max_duration", args.max_duration)) if v is not None}
+    if args.days is not None and args.days < 2:
+        parser.error("--days must be at least 2 (the last day is held out)")
+    manifest = run_campaign(args.out, args.scale, args.seed, args.workers, args.storage,
+                            progress=not args.no_progress, overrides=overrides)
+    totals = manifest["totals"]
+    print(f"{totals['ok']}/{totals['episodes']} episodes, {totals['steps']} steps "
+          f"({totals['robot_time_h']:.3f} h of robot time) in {totals['wall_s']:.0f} s with {totals['workers']} "
+          f"worker(s) -> {args.out}")
+    if totals["failed"]:
+        print(f"failed: {', '.join(totals['failed'])} (see {args.out / 'manifest.json'})", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,321 @@
+"""Tracking evaluation on the simulated robot: the paper's Table II and payload study, in-process.
+
+    evaluate_tracking --model models/cpu --out outputs/tracking                 # both studies
+    evaluate_tracking --model models/cpu --out outputs/o --shapes O --speeds 1.0 --no-payload-study
+    evaluate_tracking --model models/cpu --out outputs/csv --csv my_path.csv --payloads 0 0.075
+
+Every episode runs the controller cores the nodes run (tdcr_controller.neural.NeuralController,
+tdcr_controller.jacobian.JacobianController with the gains of docs/baselines.md) through the
+in-process runner (tdcr_training.rollout: plant + simulated mocap + bridge resampler + reference,
+the graph's timing), much faster than real time. Errors are those of the TRUE tip at tick k+1
+against r_k[0] over the path (the approach to its start is left out), as tdcr_training.rollout
+measures them; the oscillation measure is rollout.oscillation (RMS of the position error above
+1 Hz after the first 2 s of the path, and its dominant frequency).
+
+Studies:
+- speed (Table II): every controller on the test shapes R, O, B, T, line at 1.0x, 1.7x, 2.5x,
+  no payload; the table shows the mean over shapes (mm / deg), as the paper's does;
+- payload (paper Fig. 7): every controller at 1.0x with tip payloads 0, 50, 100 g (never seen in
+  training), with the oscillation measure and xy paths;
+- --csv FILE: a user trajectory (tdcr_controller.trajectories.load_csv) instead of the test
+  shapes, for every controller and payload.
+The report is report.md plus results.json and PNG plots in --out.
+"""
+
+import argparse
+import itertools
+import json
+import multiprocessing
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from tdcr_controller.trajectories import TEST_SHAPES, load_csv, make_trajectory
+
+CONTROLLERS = ("neural", "feedforward", "feedback", "hybrid")
+SPEEDS = (1.0, 1.7, 2.5)
+PAYLOADS = (0.0, 0.05, 0.1)  # [kg]
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "cpu"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    study: str  # "speed", "payload" or "csv"
+    controller: str
+    trajectory: str  # a test shape or a CSV path
+    speed: float
+    payload: float  # [kg]
+    day: int
+    seed: int
+
+
+def make_controller(name, model_dir):
+    if name == "neural":
+        from tdcr_controller.neural import NeuralController
+
+        return NeuralController(model_dir)
+    from tdcr_controller.jacobian import JacobianController
+
+    return JacobianController(name)
+
+
+def make_reference(spec):
+    if spec.study == "csv":
+        return load_csv(spec.trajectory)
+    return make_trajectory(spec.trajectory, speed=spec.speed)
+
+
+def run_one(spec, model_dir):
+    """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
+    import torch
+
+    from tdcr_driver.plant import PlantDivergedError
+    from tdcr_training.rollout import run_episode, tracking_summary
+
+    torch.set_num_threads(1)
+    row = asdict(spec)
+    started = time.perf_counter()
+    try:
+        result = run_episode(make_controller(spec.controller, model_dir), make_reference(spec),
+                             payload=spec.payload, day=spec.day, seed=spec.seed)
+    except PlantDivergedError as error:
+        row.update(status="diverged", reason=str(error), wall_time=time.perf_counter() - started)
+        return row
+    summary = tracking_summary(result)
+    rows = result.time[:-1] >= result.tracking_start
+    row.update(
+        status="ok",
+        position_mean_mm=1e3 * summary["position_mean"],
+        position_max_mm=1e3 * summary["position_max"],
+        rotation_mean_deg=float(np.degrees(summary["rotation_mean"])),
+        oscillation_rms_mm=1e3 * summary["oscillation_rms"],
+        oscillation_hz=summary["oscillation_frequency"],
+        stale_ticks=int((~result.pose_valid).sum()),
+        reference_xy=result.ref[:-1][rows, :2].tolist(),
+        tip_xy=result.true_pose[1:][rows, :2].tolist(),
+        wall_time=time.perf_counter() - started,
+    )
+    return row
+
+
+def _run_star(args):
+    return run_one(*args)
+
+
+def run_all(specs, model_dir, workers=1, progress=True):
+    from tqdm import tqdm
+
+    jobs = [(spec, str(model_dir) if model_dir else None) for spec in specs]
+    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, dynamic_ncols=True)
+    rows = []
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            for row in pool.imap(_run_star, jobs):
+                rows.append(row)
+                bar.update()
+    else:
+        for job in jobs:
+            rows.append(_run_star(job))
+            bar.update()
+    bar.close()
+    return rows
+
+
+def plan(controllers, shapes, speeds, payloads, csv=None, speed_study=True, payload_study=True, day=0, seed=0):
+    """The episodes of the requested studies."""
+    specs = []
+    if csv is not None:
+        for controller, payload in itertools.product(controllers, payloads):
+            specs.append(EpisodeSpec("csv", controller, str(csv), 1.0, payload, day, seed))
+        return specs
+    if speed_study:
+        for controller, speed, shape in itertools.product(controllers, speeds, shapes):
+            specs.append(EpisodeSpec("speed", controller, shape, speed, 0.0, day, seed))
+    if payload_study:
+        for controller, payload, shape in itertools.product(controllers, payloads, shapes):
+            if speed_study and payload == 0.0 and 1.0 in speeds:
+                continue  # the same episode as the speed study's 1.0x row
+            specs.append(EpisodeSpec("payload", controller, shape, 1.0, payload, day, seed))
+    return specs
+
+
+# ----------------------------------------------------------------------------- report
+def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
+    """'p / r' mean over rows, or 'diverged (n)' when any diverged."""
+    bad = [r for r in rows if r["status"] != "ok"]
+    if not rows:
+        return "-"
+    if bad:
+        return f"diverged ({len(bad)}/{len(rows)})"
+    return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
+
+
+def _select(rows, **match):
+    return [r for r in rows if all(r[k] == v for k, v in match.items())]
+
+
+def speed_table(rows, controllers, speeds):
+    """Table II analog: mean over the shapes of position [mm] / rotation [deg] error."""
+    base = [r for r in rows if r["payload"] == 0.0 and r["study"] in ("speed", "payload")]
+    lines = ["| Speed | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 1) + "|"]
+    for speed in speeds:
+        cells = [_cell(_select(base, controller=c, speed=speed)) for c in controllers]
+        lines.append(f"| {speed:.1f}x | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def per_shape_table(rows, controllers, speeds, shapes):
+    lines = ["| Speed | Shape | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 2) + "|"]
+    for speed, shape in itertools.product(speeds, shapes):
+        cells = [_cell(_select(rows, controller=c, speed=speed, trajectory=shape, payload=0.0)) for c in controllers]
+        lines.append(f"| {speed:.1f}x | {shape} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def payload_table(rows, controllers, payloads):
+    """Mean error and oscillation per controller and payload (1.0x, mean over the shapes)."""
+    at_1x = [r for r in rows if r["speed"] == 1.0]
+    lines = ["| Payload | Controller | error mm / deg | oscillation RMS mm | dominant Hz | max error mm |",
+             "|---|---|---|---|---|---|"]
+    for payload, controller in itertools.product(payloads, controllers):
+        sel = _select(at_1x, controller=controller, payload=payload)
+        ok = [r for r in sel if r["status"] == "ok"]
+        if not sel:
+            continue
+        osc = f"{np.mean([r['oscillation_rms_mm'] for r in ok]):.2f}" if ok else "-"
+        freq = f"{np.median([r['oscillation_hz'] for r in ok]):.2f}" if ok else "-"
+        peak = f"{np.max([r['position_max_mm'] for r in ok]):.1f}" if ok else "-"
+        lines.append(f"| {payload * 1e3:.0f} g | {controller} | {_cell(sel)} | {osc} | {freq} | {peak} |")
+    return "\n".join(lines)
+
+
+def plot_xy(rows, controllers, payloads, trajectory, path):
+    """Grid of xy paths: one row per payload, one column per controller (mm)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(payloads), len(controllers), figsize=(3.2 * len(controllers), 3.0 * len(payloads)),
+                             squeeze=False, sharex=True, sharey=True)
+    for (i, payload), (j, controller) in itertools.product(enumerate(payloads), enumerate(controllers)):
+        ax = axes[i][j]
+        sel = _select(rows, controller=controller, payload=payload, trajectory=trajectory, speed=1.0)
+        if sel and sel[0]["status"] == "ok":
+            ref = 1e3 * np.asarray(sel[0]["reference_xy"])
+            tip = 1e3 * np.asarray(sel[0]["tip_xy"])
+            ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference")
+            ax.plot(tip[:, 0], tip[:, 1], lw=1.2, label="tip")
+            ax.set_title(f"{controller}, {payload * 1e3:.0f} g: {sel[0]['position_mean_mm']:.1f} mm", fontsize=9)
+        elif sel:
+            ax.set_title(f"{controller}, {payload * 1e3:.0f} g: diverged", fontsize=9)
+        ax.set_aspect("equal", adjustable="box")
+        ax.grid(alpha=0.3)
+        if i == len(payloads) - 1:
+            ax.set_xlabel("x [mm]")
+        if j == 0:
+            ax.set_ylabel("y [mm]")
+    axes[0][0].legend(fontsize=8, loc="best")
+    fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, 1.0x")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def model_description(model_dir):
+    if not model_dir:
+        return "no neural model"
+    from tdcr_controller.artifacts import read_metadata
+
+    meta = read_metadata(model_dir)
+    dyn, pol = meta.get("dynamics", {}), meta.get("policy", {})
+    return (f"model `{model_dir}`: dynamics {dyn.get('kind')} hidden {dyn.get('hidden_shape')} "
+            f"(sha256 {str(dyn.get('sha256'))[:12]}), policy {pol.get('kind')} state {pol.get('state_shape')} "
+            f"(sha256 {str(pol.get('sha256'))[:12]}), dynamics trained on "
+            f"{dyn.get('training_data', {}).get('steps', '?')} steps")
+
+
+def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, csv=None, day=0, seed=0):
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(rows) + "\n")
+    lines = ["# Tracking on the simulated robot", "",
+             f"{model_description(model_dir)}; plant day {day}, seed {seed}. Errors of the true tip against the "
+             "reference over the path (approach left out), mean position error mm / mean rotation error deg.", ""]
+    plots = []
+    if csv is not None:
+        lines += [f"## Trajectory `{csv}`", "", payload_table(rows, controllers, payloads), ""]
+        plot_xy(rows, controllers, payloads, str(csv), out / "xy_csv.png")
+        plots.append("xy_csv.png")
+    else:
+        if any(r["study"] == "speed" for r in rows):
+            lines += ["## Average tracking errors of the controllers (Table II analog)", "",
+                      f"Mean over the shapes {', '.join(shapes)}; no payload.", "",
+                      speed_table(rows, controllers, speeds), "", "### Per shape", "",
+                      per_shape_table(rows, controllers, speeds, shapes), ""]
+        if any(r["study"] == "payload" for r in rows):
+            lines += ["## Payloads not seen in training (1.0x)", "",
+                      "Oscillation: RMS of the position error above 1 Hz after the first 2 s of the path "
+                      "(tdcr_training.rollout.oscillation) and its dominant frequency.", "",
+                      payload_table(rows, controllers, payloads), ""]
+            for shape in shapes:
+                name = f"xy_payload_{shape}.png"
+                plot_xy(rows, controllers, payloads, shape, out / name)
+                plots.append(name)
+    lines += [f"![{name}]({name})" for name in plots]
+    wall = sum(r["wall_time"] for r in rows)
+    lines += ["", f"{len(rows)} episodes, {wall:.0f} s of compute."]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+    return out / "report.md"
+
+
+# ----------------------------------------------------------------------------- command line
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, default=None,
+                        help=f"model directory for the neural controller (default {DEFAULT_MODEL} if present)")
+    parser.add_argument("--out", type=Path, default=Path("outputs/tracking"), help="report directory")
+    parser.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    parser.add_argument("--shapes", nargs="+", default=list(TEST_SHAPES), choices=TEST_SHAPES)
+    parser.add_argument("--speeds", nargs="+", type=float, default=list(SPEEDS), help="speed factors")
+    parser.add_argument("--payloads", nargs="+", type=float, default=list(PAYLOADS), help="tip payloads [kg]")
+    parser.add_argument("--csv", type=Path, default=None, help="a user trajectory (t,x,y,z,rx,ry,rz; SI)")
+    parser.add_argument("--no-speed-study", action="store_true")
+    parser.add_argument("--no-payload-study", action="store_true")
+    parser.add_argument("--day", type=int, default=0, help="plant day (parameter drift)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+
+    model_dir = args.model
+    if "neural" in args.controllers:
+        model_dir = model_dir or (DEFAULT_MODEL if (DEFAULT_MODEL / "metadata.json").exists() else None)
+        if model_dir is None:
+            parser.error("the neural controller needs --model DIR (an exported model directory)")
+        try:
+            make_controller("neural", model_dir)  # refuse a bad model before any episode runs
+        except (ValueError, FileNotFoundError) as error:
+            print(f"evaluate_tracking: {error}", file=sys.stderr)
+            return 1
+    if args.csv is not None:
+        load_csv(args.csv)  # clear error for a malformed file before any episode runs
+    if any(p < 0 for p in args.payloads) or any(s <= 0 for s in args.speeds):
+        parser.error("payloads must be >= 0 kg and speeds > 0")
+    specs = plan(args.controllers, args.shapes, args.speeds, args.payloads, args.csv,
+                 not args.no_speed_study, not args.no_payload_study, args.day, args.seed)
+    if not specs:
+        parser.error("nothing to run")
+    rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress)
+    report = write_report(rows, args.out, args.controllers, args.shapes, args.speeds, args.payloads, model_dir,
+                          args.csv, args.day, args.seed)
+    print(report.read_text().split("![")[0])
+    print(f"report: {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,221 @@
+"""In-process episodes: plant + simulated mocap + resampler + controller + reference, no ROS.
+
+The loop reproduces the timing of the ROS graph with the simulated driver, tick by tick:
+
+    tick k      driver: apply the newest command, step the plant to t_k, publish motor_state
+                (l_k, v_k); the mocap frames that arrived during the step reach the resampler
+    (bridge)    the tip pose of tick k needs a mocap frame after t_k: it is decidable at tick
+                k + 1 (or stale: no pose, no tip_pose message)
+    (reference) the window r_k = trajectory.window(t_k) is published at tick k
+    (controller) answers tick k once its pose is known: u_k = controller.step(o_k, r_k), or zero
+                velocity for a stale tick; the driver applies u_k from tick k + 2 on
+
+so a command acts one tick after the tick it answers, as on the graph. Rows follow the dataset
+convention (docs/architecture.md): row k holds o_k, u_k (answering tick k) and r_k (window
+published at tick k; r_k[0] is the target for o_{k+1}).
+
+A `sink` (any callable) receives one TickRecord per tick, in tick order, once the tick is
+complete (its command is known): a recorder writes the messages of the graph from it.
+`excitation` (see tdcr_controller.excitation) perturbs commands or references during data
+collection; what is recorded is what the graph would carry: the perturbed reference the
+controller saw and the constrained command that was sent.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
+from tdcr_driver.plant import PlantConfig, TDCRPlant
+from tdcr_driver.sim_mocap import SimulatedMocap
+from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """Everything the graph carries for one tick (SI units, tdcr_base)."""
+
+    index: int
+    stamp: float  # tick time [s] since the plant's reset
+    position: np.ndarray  # (9,) motor lengths l (motor_state.position)
+    velocity: np.ndarray  # (9,) motor velocities v (motor_state.velocity)
+    tip_pose: np.ndarray | None  # (6,) measured [p, rotvec] (tip_pose), None when stale
+    reference: np.ndarray  # (n_f, 6) window published at this tick
+    command: np.ndarray  # (9,) constrained command answering this tick (motor_command)
+    true_tip_pose: np.ndarray  # (6,) the plant's true tip pose at this tick
+    mocap_samples: tuple = field(default=())  # sim_mocap.MocapSample frames that arrived by this tick
+
+
+@dataclass
+class RolloutResult:
+    """Per-tick arrays of one episode; row k as in the module docstring."""
+
+    time: np.ndarray  # (T,) [s]
+    obs: np.ndarray  # (T, 24) o_k with the measured tip pose (NaN where stale)
+    cmd: np.ndarray  # (T, 9) u_k
+    ref: np.ndarray  # (T, 6) r_k[0]
+    true_pose: np.ndarray  # (T, 6) true tip pose at tick k
+    pose_valid: np.ndarray  # (T,) bool: the measured tip pose of tick k exists
+    windows: np.ndarray | None  # (T, n_f, 6) when store_windows
+    tracking_start: float  # [s] where the trajectory's path begins
+    info: dict  # trajectory, payload, day, seed, controller, resampler counters, wall time
+
+    def __len__(self):
+        return len(self.time)
+
+    def tracking_errors(self, start=None):
+        """Position [m] and rotation [rad] errors of the TRUE tip at tick k+1 against r_k[0],
+        for the rows with time >= start (default: tracking_start). Returns (time, e_p, e_r)."""
+        start = self.tracking_start if start is None else start
+        rows = np.nonzero(self.time[:-1] >= start)[0]
+        if rows.size == 0:
+            raise ValueError(f"no rows after t = {start} s (episode lasts {self.time[-1]:.2f} s)")
+        reached = self.true_pose[rows + 1]
+        target = self.ref[rows]
+        return (self.time[rows], np.linalg.norm(reached[:, :3] - target[:, :3], axis=1),
+                rotation_error(reached[:, 3:], target[:, 3:]))
+
+
+OSCILLATION_CUTOFF = 1.0  # [Hz] error content above this counts as oscillation
+TRANSIENT_TIME = 2.0  # [s] after the path starts, left out of the oscillation measure
+
+
+def oscillation(result, cutoff=OSCILLATION_CUTOFF, transient=TRANSIENT_TIME):
+    """RMS [m] of the position tracking error's content above `cutoff` and its dominant frequency [Hz].
+
+    Measured on the error vector (true tip at k+1 minus r_k[0]) from `transient` seconds after
+    the path starts: the linear trend is removed per axis, the spectrum above the cutoff kept
+    (FFT with a Hann window's energy correction); the dominant frequency is the peak of the
+    summed power spectrum above the cutoff.
+    """
+    rows = np.nonzero(result.time[:-1] >= result.tracking_start + transient)[0]
+    if rows.size < 16:
+        raise ValueError("too few rows after the transient for an oscillation measure")
+    error = result.true_pose[rows + 1, :3] - result.ref[rows, :3]
+    t = result.time[rows]
+    error = _detrend(t, error)
+    window = np.hanning(len(rows))[:, None]
+    spectrum = np.fft.rfft(error * window, axis=0)
+    freqs = np.fft.rfftfreq(len(rows), DT)
+    power = (np.abs(spectrum) ** 2).sum(axis=1)
+    high = freqs > cutoff
+    # Parseval with the window's mean square: sum |X|^2 over one side ~ N^2 mean(w^2) rms^2 / 2.
+    rms = np.sqrt(2.0 * power[high].sum() / (len(rows) ** 2 * np.mean(window**2)))
+    peak = float(freqs[high][np.argmax(power[high])]) if high.any() else float("nan")
+    return float(rms), peak
+
+
+def _detrend(t, values):
+    design = np.stack([np.ones_like(t), t - t.mean()], -1)
+    coefficients, *_ = np.linalg.lstsq(design, values, rcond=None)
+    return values - design @ coefficients
+
+
+def tracking_summary(result):
+    """Mean position [m] / rotation [rad] error over the path and the oscillation measure."""
+    _, e_p, e_r = result.tracking_errors()
+    rms, peak = oscillation(result)
+    return {"position_mean": float(e_p.mean()), "position_max": float(e_p.max()),
+            "rotation_mean": float(e_r.mean()), "oscillation_rms": rms, "oscillation_frequency": peak}
+
+
+def make_plant(payload=0.0, day=0, seed=0, plant_config=None):
+    config = plant_config if isinstance(plant_config, PlantConfig) else PlantConfig.load(plant_config)
+    return TDCRPlant(config, seed=seed, payload=payload, day=day)
+
+
+def _resampler_config(plant, resampler_config):
+    """The bridge's configuration with the mocap transform that matches the plant's mocap."""
+    config = resampler_config if resampler_config is not None else ResamplerConfig.load()
+    from scipy.spatial.transform import Rotation
+
+    mocap = plant.config["mocap"]
+    world_from_base = Rotation.from_quat(mocap["world_from_base_quaternion"])
+    base_from_world = world_from_base.inv()
+    translation = -base_from_world.apply(np.asarray(mocap["world_from_base_translation"], float))
+    parameters = config.parameters()
+    parameters["mocap_to_base.translation"] = [float(v) for v in translation]
+    parameters["mocap_to_base.rotation"] = [float(v) for v in base_from_world.as_quat()]
+    return ResamplerConfig.from_parameters(parameters)
+
+
+def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.0, day=0, seed=0,
+                plant_config=None, resampler_config=None, n_f=N_F, sink=None, excitation=None,
+                store_windows=False):
+    """Run `controller` (reset() / step(o, window) -> u) on `trajectory` for `duration` seconds
+    (default: the trajectory's duration plus one second) and return a RolloutResult.
+
+    plant: a TDCRPlant to use (it is reset); otherwise one is built from payload, day, seed and
+    plant_config. The mocap noise stream is seeded from `seed` as the simulated driver does.
+    Raises tdcr_driver.plant.PlantDivergedError if the physics fails (e.g. a runaway controller).
+    """
+    wall_start = time.perf_counter()
+    plant = plant if plant is not None else make_plant(payload, day, seed, plant_config)
+    mocap = SimulatedMocap(plant.config, seed=[plant.seed, 1])
+    resampler = Resampler(_resampler_config(plant, resampler_config))
+    duration = trajectory.duration + 1.0 if duration is None else float(duration)
+    n_ticks = int(round(duration / DT)) + 1
+    if excitation is not None:
+        excitation.reset()
+    controller.reset()
+
+    obs = np.full((n_ticks, OBS_DIM), np.nan)
+    cmd = np.zeros((n_ticks, N_MOTORS))
+    ref = np.zeros((n_ticks, POSE_DIM))
+    true_pose = np.zeros((n_ticks, POSE_DIM))
+    valid = np.zeros(n_ticks, bool)
+    windows = np.zeros((n_ticks, n_f, POSE_DIM)) if store_windows else None
+    ticks = {}  # index -> (l, v, window, true pose, mocap samples) until answered
+    applied = np.zeros(N_MOTORS)
+    answered = 0
+
+    o = plant.reset()
+    for k in range(n_ticks + 2):  # two extra steps let the last ticks be answered
+        if k > 0:
+            o = plant.step(applied)
+        samples = tuple(mocap.update(*plant.tip_samples())) if k > 0 else ()
+        for sample in samples:
+            resampler.add_sample(sample.stamp, sample.position, sample.quaternion)
+        t_k = k * DT
+        if k < n_ticks:
+            window = trajectory.window(t_k, n_f=n_f, dt=DT)
+            if excitation is not None:
+                window = excitation.reference(t_k, window)
+            ticks[k] = (o[0:9].copy(), o[9:18].copy(), window, o[18:24].copy(), samples)
+            resampler.add_tick(t_k, k)
+        for answer in resampler.resolve(now=t_k):
+            j = answer.payload
+            l_j, v_j, window, true_j, samples_j = ticks.pop(j)
+            if answer.pose is None:
+                u = np.zeros(N_MOTORS)
+                tip = None
+            else:
+                tip = np.concatenate([answer.pose.p, answer.pose.rotvec])
+                o_j = make_observation(l_j, v_j, tip[:3], tip[3:])
+                u = controller.step(o_j, window)
+                if excitation is not None:
+                    u = apply_constraint(excitation.command(j * DT, u))
+                obs[j] = o_j
+                valid[j] = True
+            obs[j, 0:18] = np.concatenate([l_j, v_j])
+            cmd[j], ref[j], true_pose[j] = u, window[0], true_j
+            if store_windows:
+                windows[j] = window
+            applied = u
+            if j != answered:
+                raise RuntimeError(f"tick {j} answered out of order (expected {answered})")
+            answered += 1
+            if sink is not None:
+                sink(TickRecord(j, j * DT, l_j, v_j, tip, window, u.copy(), true_j, samples_j))
+        if answered >= n_ticks:
+            break
+
+    info = {
+        "trajectory": trajectory.name, "payload": plant.payload, "day": plant.day, "seed": plant.seed,
+        "controller": getattr(controller, "name", type(controller).__name__),
+        "resampler": resampler.counters.as_dict(), "wall_time": time.perf_counter() - wall_start,
+    }
+    return RolloutResult(np.arange(n_ticks) * DT, obs, cmd, ref, true_pose, valid, windows,
+                         trajectory.tracking_start, info)
