@@ -40,7 +40,7 @@ def tiny_model_dir(tmp_path_factory):
         torch.set_num_threads(1)
         torch.manual_seed(0)
         root = tmp_path_factory.mktemp("tiny_model")
-        result = run_episode(JacobianController("hybrid"), make_trajectory("O", speed=2.5), duration=7.0)
+        result = run_episode(JacobianController("hybrid"), make_trajectory("O", speed=2.5), duration=4.5)
         episodes = episodes_from(result, "tiny")
         splits = {"train": episodes, "test": episodes}
         quiet = lambda *_: None  # noqa: E731

@@ -136,66 +136,50 @@ def lengths_from_configuration(q, geometry=None):
 
 def _even_functions(beta2):
     """f1 = (1-cos b)/b^2, f2 = sin(b)/b, f3 = (b - sin b)/b^3, g1 = f1'/b, g2 = f2'/b at b^2."""
-    beta2 = np.asarray(beta2, float)
-    small = beta2 < _SERIES_BELOW**2
-    b2 = np.where(small, 0.0, beta2)
+    x = np.asarray(beta2, float)
+    small = x < _SERIES_BELOW**2
+    b2 = np.where(small, 1.0, x)  # any value: the closed form is discarded there
     b = np.sqrt(b2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s, c = np.sin(b), np.cos(b)
-        f1 = (1 - c) / b2
-        f2 = s / b
-        f3 = (b - s) / (b2 * b)
-        g1 = s / (b2 * b) - 2 * (1 - c) / (b2 * b2)
-        g2 = c / b2 - s / (b2 * b)
-    x = beta2
-    series = (
-        0.5 - x / 24 + x**2 / 720 - x**3 / 40320,
-        1 - x / 6 + x**2 / 120 - x**3 / 5040,
-        1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880,
-        -1 / 12 + x / 180 - x**2 / 6720 + x**3 / 453600,
-        -1 / 3 + x / 30 - x**2 / 840 + x**3 / 45360,
-    )
-    return tuple(np.where(small, sf, cf) for sf, cf in zip(series, (f1, f2, f3, g1, g2)))
-
-
-def _skew(w):
-    z = np.zeros(w.shape[:-1])
-    return np.stack(
-        [np.stack([z, -w[..., 2], w[..., 1]], -1),
-         np.stack([w[..., 2], z, -w[..., 0]], -1),
-         np.stack([-w[..., 1], w[..., 0], z], -1)], -2)
+    s, c = np.sin(b), np.cos(b)
+    f1 = np.where(small, 0.5 - x / 24 + x**2 / 720 - x**3 / 40320, (1 - c) / b2)
+    f2 = np.where(small, 1 - x / 6 + x**2 / 120 - x**3 / 5040, s / b)
+    f3 = np.where(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880, (b - s) / (b2 * b))
+    g1 = np.where(small, -1 / 12 + x / 180 - x**2 / 6720 + x**3 / 453600, s / (b2 * b) - 2 * (1 - c) / (b2 * b2))
+    g2 = np.where(small, -1 / 3 + x / 30 - x**2 / 840 + x**3 / 45360, c / b2 - s / (b2 * b))
+    return f1, f2, f3, g1, g2
 
 
 def _sections(q, geometry):
-    """Per-section rotation R_k, offset p_k, left Jacobian of SO(3) and d p_k / d b_k."""
-    q = np.asarray(q, float)
-    out = []
+    """Per-section rotation R_k (..., 3, 3, 3), offset p_k (..., 3, 3), left Jacobian of SO(3)
+    (..., 3, 3, 3) and d p_k / d b_k (..., 3, 3, 2); the section axis comes before the matrix axes."""
+    b = np.asarray(q, float).reshape(np.shape(q)[:-1] + (N_SECTIONS, 2))
+    bx, by = b[..., 0], b[..., 1]
+    f1, f2, f3, g1, g2 = _even_functions(bx**2 + by**2)
+    zero = np.zeros_like(bx)
+    # [w]x for w = (-by, bx, 0)
+    wx = np.stack([np.stack([zero, zero, bx], -1),
+                   np.stack([zero, zero, by], -1),
+                   np.stack([-bx, -by, zero], -1)], -2)
+    wx2 = wx @ wx
     eye = np.eye(3)
-    for k, length in enumerate(geometry.section_lengths):
-        bx, by = q[..., 2 * k], q[..., 2 * k + 1]
-        f1, f2, f3, g1, g2 = _even_functions(bx**2 + by**2)
-        w = np.stack([-by, bx, np.zeros_like(bx)], -1)
-        wx = _skew(w)
-        wx2 = wx @ wx
-        rot = eye + f2[..., None, None] * wx + f1[..., None, None] * wx2
-        left_jac = eye + f1[..., None, None] * wx + f3[..., None, None] * wx2
-        offset = length * np.stack([f1 * bx, f1 * by, f2], -1)
-        d_offset = length * np.stack(
-            [np.stack([g1 * bx * bx + f1, g1 * bx * by, g2 * bx], -1),
-             np.stack([g1 * by * bx, g1 * by * by + f1, g2 * by], -1)], -1)  # (..., 3, 2)
-        out.append((rot, offset, left_jac, d_offset))
-    return out
+    rot = eye + f2[..., None, None] * wx + f1[..., None, None] * wx2
+    left_jac = eye + f1[..., None, None] * wx + f3[..., None, None] * wx2
+    lengths = np.asarray(geometry.section_lengths, float)
+    offset = lengths[:, None] * np.stack([f1 * bx, f1 * by, f2], -1)
+    d_offset = lengths[:, None, None] * np.stack(
+        [np.stack([g1 * bx * bx + f1, g1 * bx * by, g2 * bx], -1),
+         np.stack([g1 * by * bx, g1 * by * by + f1, g2 * by], -1)], -1)
+    return rot, offset, left_jac, d_offset
 
 
 def forward_kinematics_configuration(q, geometry=None):
     """Tip position p (..., 3) [m] and rotation matrix R (..., 3, 3) of configuration q (..., 6)."""
-    g = _geometry(geometry)
-    q = np.asarray(q, float)
-    rot = np.broadcast_to(np.eye(3), q.shape[:-1] + (3, 3))
-    pos = np.zeros(q.shape[:-1] + (3,))
-    for r_k, p_k, _, _ in _sections(q, g):
-        pos = pos + np.einsum("...ij,...j->...i", rot, p_k)
-        rot = rot @ r_k
+    rot_k, offset_k, _, _ = _sections(q, _geometry(geometry))
+    rot = rot_k[..., 0, :, :]
+    pos = offset_k[..., 0, :]
+    for k in range(1, N_SECTIONS):
+        pos = pos + np.einsum("...ij,...j->...i", rot, offset_k[..., k, :])
+        rot = rot @ rot_k[..., k, :, :]
     return pos, rot
 
 
@@ -207,22 +191,19 @@ def forward_kinematics(l, geometry=None):
 
 def configuration_jacobian(q, geometry=None):
     """J_q (6 x 6): (p_dot, omega) per dq for one configuration q (6,)."""
-    g = _geometry(geometry)
-    sections = _sections(np.asarray(q, float), g)
+    rot_k, offset_k, left_jac, d_offset = _sections(np.asarray(q, float), _geometry(geometry))
     d_omega_local = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 0.0]])  # d w_k / d (bx, by)
-    rot = np.eye(3)
-    ends = [np.zeros(3)]
-    prefix_rot = []
-    for r_k, p_k, _, _ in sections:
-        prefix_rot.append(rot)
-        ends.append(ends[-1] + rot @ p_k)
-        rot = rot @ r_k
-    tip = ends[-1]
+    prefix = [np.eye(3)]  # orientation of each section's base
+    ends = [np.zeros(3)]  # position of each section's end
+    for k in range(N_SECTIONS):
+        ends.append(ends[-1] + prefix[-1] @ offset_k[k])
+        prefix.append(prefix[-1] @ rot_k[k])
     jac = np.zeros((6, N_CONFIG))
-    for k, (_, _, left_jac, d_offset) in enumerate(sections):
-        omega = prefix_rot[k] @ left_jac @ d_omega_local  # (3, 2) spatial angular velocity
-        lever = tip - ends[k + 1]
-        jac[0:3, 2 * k:2 * k + 2] = prefix_rot[k] @ d_offset + np.cross(omega.T, lever).T
+    for k in range(N_SECTIONS):
+        omega = prefix[k] @ left_jac[k] @ d_omega_local  # (3, 2) spatial angular velocity
+        x, y, z = ends[-1] - ends[k + 1]  # lever from the section's end to the tip
+        lever_cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        jac[0:3, 2 * k:2 * k + 2] = prefix[k] @ d_offset[k] - lever_cross @ omega  # + omega x lever
         jac[3:6, 2 * k:2 * k + 2] = omega
     return jac
 

@@ -35,7 +35,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_controller import pcc
-from tdcr_controller.observation import DT, N_F, POSE_DIM
+from tdcr_controller.observation import DT, N_F, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 
 BASE_SPEED = 0.023  # [m/s] path speed at speed factor 1.0 (paper: "1.0x, around 23 mm/s")
 TEST_SHAPES = ("R", "O", "B", "T", "line")
@@ -73,8 +73,10 @@ class Trajectory:
         self.times = times
         self.poses = poses
         self.tracking_start = float(tracking_start)
-        if times.size > 1:
-            self._slerp = Slerp(times, Rotation.from_rotvec(poses[:, 3:]))
+        quats = rotvec_to_quat(poses[:, 3:]).reshape(-1, 4)
+        # Same hemisphere as the predecessor, so each slerp takes the short way.
+        signs = np.cumprod(np.concatenate([[1.0], np.sign(np.sum(quats[1:] * quats[:-1], axis=1) + 1e-300)]))
+        self._quats = quats * signs[:, None]
 
     @property
     def duration(self):
@@ -86,11 +88,21 @@ class Trajectory:
         t = np.asarray(t, float)
         flat = np.clip(t.reshape(-1), self.times[0], self.times[-1])
         if self.times.size == 1:
-            out = np.repeat(self.poses, flat.size, axis=0)
-        else:
-            position = np.stack([np.interp(flat, self.times, self.poses[:, i]) for i in range(3)], -1)
-            out = np.concatenate([position, self._slerp(flat).as_rotvec()], -1)
-        return out.reshape(t.shape + (POSE_DIM,))
+            return np.repeat(self.poses, flat.size, axis=0).reshape(t.shape + (POSE_DIM,))
+        upper = np.clip(np.searchsorted(self.times, flat, side="right"), 1, self.times.size - 1)
+        lower = upper - 1
+        weight = ((flat - self.times[lower]) / (self.times[upper] - self.times[lower]))[:, None]
+        position = (1 - weight) * self.poses[lower, :3] + weight * self.poses[upper, :3]
+        q0, q1 = self._quats[lower], self._quats[upper]
+        angle = np.arccos(np.clip(np.sum(q0 * q1, axis=1, keepdims=True), -1.0, 1.0))
+        sin = np.sin(angle)
+        tiny = sin < 1e-9  # (nearly) equal rotations: linear weights are exact to rounding
+        safe = np.where(tiny, 1.0, sin)
+        w0 = np.where(tiny, 1 - weight, np.sin((1 - weight) * angle) / safe)
+        w1 = np.where(tiny, weight, np.sin(weight * angle) / safe)
+        quat = w0 * q0 + w1 * q1
+        rotvec = quat_to_rotvec(quat / np.linalg.norm(quat, axis=1, keepdims=True))
+        return np.concatenate([position, rotvec], -1).reshape(t.shape + (POSE_DIM,))
 
     def window(self, t, n_f=N_F, dt=DT):
         """The next n_f poses after time t: at t + dt, ..., t + n_f * dt, shape (n_f, 6)."""

@@ -16,14 +16,17 @@ def _observe(l):
 
 
 def _track(controller, trajectory, steps, l0=None):
-    """Kinematic PCC robot: l integrates the command; the pose is the PCC pose of l."""
+    """Kinematic PCC robot: l integrates the command; the pose is the PCC pose of l. As on the
+    graph, the command answering tick k acts from tick k + 1 to k + 2."""
     controller.reset()
     l = np.zeros(9) if l0 is None else np.array(l0, float)
+    acting = np.zeros(9)
     errors, commands = [], []
     for k in range(steps):
         window = trajectory.window(k * DT)
         u = controller.step(_observe(l), window)
-        l = l + u * DT
+        l = l + acting * DT
+        acting = u
         reached = _observe(l)
         errors.append((np.linalg.norm(reached[18:21] - window[0, :3]),
                        rotation_error(reached[21:24], window[0, 3:])[0]))
@@ -31,12 +34,15 @@ def _track(controller, trajectory, steps, l0=None):
     return np.array(errors), np.array(commands)
 
 
-def test_hybrid_tracks_the_circle_on_the_nominal_robot():
-    trajectory = make_trajectory("O")
+@pytest.mark.parametrize("damping, position_bound", [(0.05, 0.2e-3), (2.0, 2e-3)])
+def test_hybrid_tracks_the_circle_on_the_nominal_robot(damping, position_bound):
+    # Damping trades accuracy in the weak (vertical) direction for robustness near the straight pose.
+    trajectory = make_trajectory("O", speed=2.5)
     steps = int(trajectory.duration / DT)
-    errors, commands = _track(JacobianController("hybrid", k_p=4.0, rotation_weight=0.057), trajectory, steps)
+    controller = JacobianController("hybrid", k_p=4.0, rotation_weight=0.057, damping=damping)
+    errors, commands = _track(controller, trajectory, steps)
     path = slice(int(trajectory.tracking_start / DT), steps)
-    assert errors[path, 0].max() < 0.5e-3
+    assert errors[path, 0].max() < position_bound
     assert np.degrees(errors[path, 1]).max() < 0.5
     for section in SECTIONS:
         np.testing.assert_allclose(commands[:, list(section)].sum(1), 0.0, atol=1e-15)
@@ -45,14 +51,15 @@ def test_hybrid_tracks_the_circle_on_the_nominal_robot():
 
 def test_feedforward_drifts_and_hybrid_removes_the_drift():
     # The same robot started 5 mm of tendon off: feedforward keeps the offset, hybrid removes it.
-    trajectory = make_trajectory("O")
+    trajectory = make_trajectory("O", speed=2.5)
     steps = int(trajectory.duration / DT)
     offset = pcc.lengths_from_configuration(np.array([0.05, 0.0, 0.0, 0.05, 0.0, 0.0]))
     path = slice(int(trajectory.tracking_start / DT), steps)
-    forward, _ = _track(JacobianController("feedforward"), trajectory, steps, l0=offset)
-    hybrid, _ = _track(JacobianController("hybrid", k_p=4.0, rotation_weight=0.057), trajectory, steps, l0=offset)
+    forward, _ = _track(JacobianController("feedforward", damping=0.05), trajectory, steps, l0=offset)
+    hybrid, _ = _track(JacobianController("hybrid", k_p=4.0, rotation_weight=0.057, damping=0.05),
+                       trajectory, steps, l0=offset)
     assert forward[path, 0].mean() > 10e-3
-    assert hybrid[path, 0].mean() < 0.5e-3
+    assert hybrid[path, 0].max() < 0.2e-3
 
 
 def test_feedback_converges_at_the_gain_rate():

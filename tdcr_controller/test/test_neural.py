@@ -150,5 +150,4 @@ def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, 
         outputs += loop.on_tip_pose(stamp, o[18:21], o[21:24], now + 0.005)
     assert len(outputs) == N_WARMUP + 2
     assert all(np.array_equal(out.command, np.zeros(9)) for out in outputs)
-    assert outputs[-1].state == STATE_FAULT and "non-finite" in outputs[-1].reason.lower() or \
-        "not finite" in outputs[-1].reason
+    assert outputs[-1].state == STATE_FAULT and "policy output is not finite" in outputs[-1].reason

@@ -335,11 +335,13 @@ def is_bag(path):
 
 
 def find_bags(root):
-    """All bag directories (holding a metadata.yaml) at or below `root`, sorted."""
+    """All bag directories (holding a metadata.yaml) at or below `root`, sorted; hidden
+    directories (such as a campaign's bags in progress) are skipped."""
     root = Path(root)
     if is_bag(root):
         return [root]
-    return sorted(p.parent for p in root.rglob("metadata.yaml"))
+    found = (p.parent for p in root.rglob("metadata.yaml"))
+    return sorted(p for p in found if not any(part.startswith(".") for part in p.relative_to(root).parts))
 
 
 def bag_files(path):

@@ -67,6 +67,7 @@ NOISE_FREQUENCIES = ("1Hz", "5Hz", "stochastic")
 FIRST_SESSION = datetime(2026, 3, 2, 9, 0, tzinfo=UTC)  # epoch of day 0's stamps
 PAUSE = 30.0  # [s] between episodes of a session (stamps only)
 HOLD = 1.0  # [s] recorded after the trajectory ends
+PARTIAL_DIR = ".partial"  # bags being written
 
 
 @dataclass(frozen=True)
@@ -233,9 +234,11 @@ def run_one(spec, out_dir, storage="mcap"):
     from tdcr_training.rollout import run_episode
 
     final = Path(out_dir) / spec.bag
-    partial = final.with_name(final.name + ".partial")
+    # Written under a hidden directory (which find_bags skips) and moved into place when complete.
+    partial = Path(out_dir) / PARTIAL_DIR / spec.name
     shutil.rmtree(partial, ignore_errors=True)
     partial.parent.mkdir(parents=True, exist_ok=True)
+    final.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     row = {"name": spec.name, "bag": spec.bag, "planned_steps": spec.steps}
     sink = None

@@ -10,8 +10,8 @@ r_t = window[0] of the reference stamped with tick t (the target for o_{t+1}). M
 matched by header stamp within `stamp_tolerance`, never by arrival order. A tick that lacks
 any of the three is not a row; the episode is cut there, as it is where consecutive ticks are
 more than 1.5 DT (or less than 0.5 DT) apart (a driver that missed ticks), and pieces shorter
-than `min_length` rows are left out. Every such tick, every message that matches no tick and every duplicate stamp is counted
-in the bag's AlignmentReport, and build_dataset prints the counts.
+than `min_length` rows are left out. Every such tick, every message that matches no tick and
+every duplicate stamp is counted in the bag's AlignmentReport; build_dataset prints the counts.
 
 Cache: <cache>/episodes.npz (arrays) + <cache>/dataset.json (tags, reports, per-bag sha256 over
 the bag's files). On load the hashes are recomputed; bags that changed, appeared or vanished are

@@ -86,7 +86,11 @@ def validate_config(config):
             raise ValueError(f"train.{key} must be positive, got {train[key]!r}")
     if set(train["loss_weights"]) != set(LOSS_WEIGHTS):
         raise ValueError(f"train.loss_weights must name {sorted(LOSS_WEIGHTS)}, got {sorted(train['loss_weights'])}")
-    build_model(config["model"], train["n_warmup"])  # refuses unknown variants and bad sizes
+    model = config["model"]
+    build_model({**model, "hidden": 1, "layers": 1}, train["n_warmup"])  # refuses unknown variants and keys
+    for key in ("hidden", "layers"):
+        if not isinstance(model[key], int) or model[key] < 1:
+            raise ValueError(f"model.{key} must be a positive integer, got {model[key]!r}")
 
 
 def flatten(config, prefix=""):
@@ -146,7 +150,7 @@ class Distributed:
                               "cpu" if device == "auto" else device)
         if device.type == "cuda" and self.world > 1:
             device = torch.device("cuda", local)
-        if device.type == "cuda":
+        if device.index is not None:
             torch.cuda.set_device(device)
         self.device = device
         if self.world > 1 and not dist.is_initialized():
@@ -293,7 +297,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
     if resume:
         if not last_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
-        checkpoint = load_checkpoint(last_path, dd.device)
+        checkpoint = load_checkpoint(last_path)  # on the CPU: RNG states must stay CPU tensors
         changed = sorted(k for k, v in flatten(config).items()
                          if flatten(checkpoint["config"]).get(k) != v and k not in RESUMABLE_CHANGES)
         if changed:

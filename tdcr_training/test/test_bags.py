@@ -236,5 +236,6 @@ def test_find_bags_lists_bag_directories_only(tmp_path):
     for name in ("a", "day1/b"):
         write_bag(tmp_path / name, sample_ticks(2))
     (tmp_path / "notes").mkdir()
+    write_bag(tmp_path / ".partial" / "c", sample_ticks(2))
     shutil.copy(tmp_path / "a" / "metadata.yaml", tmp_path / "notes" / "copy.yaml")
     assert bags.find_bags(tmp_path) == [tmp_path / "a", tmp_path / "day1" / "b"]

@@ -79,7 +79,7 @@ KILLABLE = textwrap.dedent(
 
 
 def test_resume_after_kill(linear_splits, tmp_path):
-    overrides = TINY + ["train.epochs=3", "train.windows_per_epoch=2048"]
+    overrides = TINY + ["train.windows_per_epoch=2048"]
     script = tmp_path / "run.py"
     script.write_text(KILLABLE.format(test_dir=str(TEST_DIR), overrides=overrides))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -98,7 +98,7 @@ def test_resume_after_kill(linear_splits, tmp_path):
         if process.poll() is None:
             process.kill()
     killed_at = load_checkpoint(run / "last.pt")["epoch"]
-    assert killed_at < 3
+    assert killed_at == 1
     subprocess.run([sys.executable, str(script), str(run), "--resume"], env=env, check=True,
                    capture_output=True, timeout=120)
     train(load_config("cpu", overrides), linear_splits, tmp_path / "full", progress=False, log=quiet)

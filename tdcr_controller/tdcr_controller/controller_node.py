@@ -1,0 +1,155 @@
+"""ROS plumbing every controller node shares: topics, enable service, status, safety timer.
+
+A controller node is `ControllerNode(name, kind, make_core)`: it declares the parameters of
+tdcr_controller.controller_loop (timeouts, workspace), builds the core with `make_core(node)`
+and runs a ControllerLoop on the graph:
+
+    subscribes  motor_state (MotorState), tip_pose (PoseStamped), reference (ReferenceWindow)
+    publishes   motor_command (MotorCommand, stamped with the tick it answers), controller_status
+    service     ~/enable (std_srvs/SetBool): true starts motion (and clears a fault), false stops
+
+All decisions live in the loop; this class only converts messages and keeps time.
+"""
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import SetBool
+
+from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
+from tdcr_controller.conversions import pose_to_arrays, reference_to_array
+from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
+
+# motor_command as the driver subscribes it: the newest command only, reliable.
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                         durability=DurabilityPolicy.VOLATILE)
+# Inputs: best effort matches reliable and best-effort publishers alike.
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
+STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+STAMPS_KEPT = 16
+
+LOOP_PARAMETERS = {
+    "pose_timeout": LoopConfig.pose_timeout,
+    "input_timeout": LoopConfig.input_timeout,
+    "reference_timeout": LoopConfig.reference_timeout,
+    "check_period": 0.02,
+    "workspace.shape": Workspace.shape,
+    "workspace.center": list(Workspace.center),
+    "workspace.radius": Workspace.radius,
+    "workspace.z_min": Workspace.z_min,
+    "workspace.z_max": Workspace.z_max,
+    "workspace.box_min": list(Workspace.box_min),
+    "workspace.box_max": list(Workspace.box_max),
+}
+
+
+def _seconds(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class ControllerNode(Node):
+    def __init__(self, name, kind, make_core):
+        super().__init__(name)
+        for key, default in LOOP_PARAMETERS.items():
+            self.declare_parameter(key, default)
+        value = lambda key: self.get_parameter(key).value  # noqa: E731
+        workspace = Workspace(
+            shape=value("workspace.shape"), center=tuple(value("workspace.center")),
+            radius=float(value("workspace.radius")), z_min=float(value("workspace.z_min")),
+            z_max=float(value("workspace.z_max")), box_min=tuple(value("workspace.box_min")),
+            box_max=tuple(value("workspace.box_max")))
+        config = LoopConfig(pose_timeout=float(value("pose_timeout")), input_timeout=float(value("input_timeout")),
+                            reference_timeout=float(value("reference_timeout")), workspace=workspace)
+        self.kind = kind
+        self.loop = ControllerLoop(make_core(self), config)
+        self._stamps = {}  # tick time [s] -> the motor_state stamp message, to stamp answers exactly
+        self._last_status = None
+        self._command_pub = self.create_publisher(MotorCommand, "motor_command", COMMAND_QOS)
+        self._status_pub = self.create_publisher(ControllerStatus, "controller_status", STATUS_QOS)
+        self.create_subscription(MotorState, "motor_state", self._on_motor_state, INPUT_QOS)
+        self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
+        self.create_subscription(ReferenceWindow, "reference", self._on_reference, INPUT_QOS)
+        self.create_service(SetBool, "~/enable", self._on_enable)
+        self.create_timer(float(value("check_period")), self._on_check)
+        self.get_logger().info(f"{kind} controller ready, workspace {workspace.describe()}; "
+                               f"zero velocity until {self.resolve_service_name('~/enable')} is called with true")
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    # ---------------------------------------------------------------- callbacks
+    def _on_motor_state(self, msg):
+        stamp = _seconds(msg.header.stamp)
+        self._stamps[stamp] = msg.header.stamp
+        if len(self._stamps) > STAMPS_KEPT:
+            del self._stamps[min(self._stamps)]
+        self._send(self.loop.on_motor_state(stamp, msg.position, msg.velocity, self._now()))
+
+    def _on_tip_pose(self, msg):
+        position, rotvec = pose_to_arrays(msg.pose)
+        self._send(self.loop.on_tip_pose(_seconds(msg.header.stamp), position, rotvec, self._now()))
+
+    def _on_reference(self, msg):
+        try:
+            self.loop.on_reference(_seconds(msg.header.stamp), reference_to_array(msg))
+        except ValueError as error:
+            self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
+
+    def _on_check(self):
+        self._send(self.loop.check(self._now()))
+
+    def _on_enable(self, request, response):
+        response.success, response.message = self.loop.enable() if request.data else self.loop.disable()
+        self.get_logger().info(f"{'enable' if request.data else 'disable'} requested: {response.message}")
+        return response
+
+    # ---------------------------------------------------------------- output
+    def send_zero(self):
+        stop = MotorCommand()
+        stop.header.stamp = self.get_clock().now().to_msg()
+        self._command_pub.publish(stop)
+
+    def _send(self, outputs):
+        for out in outputs:
+            command = MotorCommand()
+            if out.stamp is not None and out.stamp in self._stamps:
+                command.header.stamp = self._stamps[out.stamp]
+            else:
+                command.header.stamp = self.get_clock().now().to_msg()
+            command.velocity = [float(v) for v in out.command]
+            self._command_pub.publish(command)
+            self._publish_status(out, command.header.stamp)
+
+    def _publish_status(self, out, stamp):
+        status = ControllerStatus()
+        status.header.stamp = stamp
+        status.controller = self.kind
+        status.active = out.active
+        status.state = out.state
+        status.reason = out.reason
+        status.position_error = out.position_error
+        status.rotation_error = out.rotation_error
+        if (out.state, out.reason) != self._last_status:
+            log = self.get_logger().info if out.state <= ControllerStatus.STATE_RUNNING else self.get_logger().warning
+            log(f"state {out.state}: {out.reason or 'running'}")
+            self._last_status = (out.state, out.reason)
+        self._status_pub.publish(status)
+
+
+def run(make_node, args=None):
+    """Spin a controller node until Ctrl-C; on the way out send zero velocity once."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if rclpy.ok():
+                node.send_zero()
+            node.destroy_node()
+        rclpy.try_shutdown()
