@@ -1,6 +1,6 @@
 """Timing of the driver node in sim mode over a real ROS graph (Fast DDS, localhost).
 
-    python benchmarks/driver_jitter.py [--seconds 20] [--watchdog-trials 5] [--backend sim|plc]
+    python benchmarks/driver_jitter.py [--seconds 20] [--watchdog-trials 5] [--backend sim|plc] [--plc-timeout S]
 
 Starts driver_node (config/driver.yaml, autostart) in its own process and domain; a controller
 stand-in in this process answers every motor_state with a motor_command, as the controllers do.
@@ -11,12 +11,14 @@ Prints, in ms:
 - watchdog reaction: from the last command sent to the driver_status saying "watchdog", and
   until every motor velocity reads below 0.5 mm/s;
 - the driver's own summary of how late its ticks started (from its log).
-With --backend plc a plc_simulator process on a free loopback port stands in for the PLC.
+With --backend plc a plc_simulator process on a free loopback port stands in for the PLC; a
+Modbus request slower than the register map's timeout latches a backend error (printed).
 """
 
 import argparse
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -40,6 +42,8 @@ def main():
     parser.add_argument("--seconds", type=float, default=20.0, help="measured streaming time")
     parser.add_argument("--watchdog-trials", type=int, default=5)
     parser.add_argument("--backend", choices=("sim", "plc"), default="sim")
+    parser.add_argument("--plc-timeout", type=float, default=None,
+                        help="Modbus request timeout [s] (default: config/plc_registers.yaml)")
     args = parser.parse_args()
 
     import rclpy
@@ -60,6 +64,11 @@ def main():
     if args.backend == "plc":
         plc = PlcSimulatorProcess(workdir / "plc_simulator.log").start()
         params += ["-p", f"plc_port:={plc.port}"]
+        if args.plc_timeout is not None:
+            registers = workdir / "plc_registers.yaml"
+            text = config_path("tdcr_driver", "plc_registers.yaml").read_text()
+            registers.write_text(re.sub(r"(?m)^(  timeout:)\s*[0-9.]+", rf"\1 {args.plc_timeout}", text))
+            params += ["-p", f"plc_registers:={registers}"]
     log_path = workdir / "driver.log"
     driver = subprocess.Popen(
         [sys.executable, "-m", "tdcr_driver.driver_node", "--ros-args", "-r", f"__ns:={NS}",
@@ -143,9 +152,12 @@ def main():
         driver.wait(10.0)
         if plc is not None:
             plc.stop()
-    timing = [line for line in log_path.read_text().splitlines() if "tick timing" in line]
+    lines = log_path.read_text().splitlines()
+    timing = [line for line in lines if "tick timing" in line]
     if timing:
         print("  driver's log:", timing[-1].split("]: ", 1)[-1])
+    for line in [line for line in lines if line.startswith("[ERROR]")][:3]:
+        print("  driver error:", line.split("]: ", 1)[-1])
 
 
 if __name__ == "__main__":

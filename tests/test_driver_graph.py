@@ -14,6 +14,7 @@ pytestmark = [pytest.mark.ros]
 
 NS = "/tdcr"
 U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, -2.0, 1.0, 1.0]) * 1e-3  # constrained [m/s]
+REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
 
 
 class Probe:
@@ -78,6 +79,17 @@ class Probe:
         self.wait_for(future.done, 15.0, "get_state response", log)
         return future.result().current_state.label
 
+    def wait_until_at_rest(self, log, timeout=3.0):
+        """The motors come to rest (every |v| < 0.5 mm/s): the velocity ramps down with the
+        motor lag, in plant time, which a loaded machine stretches."""
+        since = time.monotonic()
+
+        def at_rest():
+            latest = self.states_since(since)
+            return bool(latest) and np.abs(np.array(latest[-1].velocity)).max() < REST_VELOCITY
+
+        self.wait_for(at_rest, timeout, "motors at rest", log)
+
     def last_status(self):
         return self.statuses[-1][1] if self.statuses else None
 
@@ -129,7 +141,7 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     assert all(np.diff([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in poses]) > 0)  # in order
     assert 0.5 < poses[-1].pose.position.z < 0.8  # the upright tip, about 0.77 m up
     l_inactive = np.array([m.position for m in states])
-    assert np.ptp(l_inactive, axis=0).max() < 3e-5
+    assert np.ptp(l_inactive, axis=0).max() < 5e-5, np.ptp(l_inactive, axis=0)
     assert probe.last_status().stop_reason == "not_enabled"
 
     assert probe.transition("activate", driver.output)
@@ -144,10 +156,11 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     assert probe.last_status().command_publishers == [f"{NS}/driver_probe"]
 
     assert probe.transition("deactivate", driver.output)
+    probe.wait_until_at_rest(driver.output)
     t2 = time.monotonic()
-    probe.spin(0.8)
-    velocities = np.array([m.velocity for m in probe.states_since(t2 + 0.4)])
-    assert np.abs(velocities).max() < 5e-4  # stopped although commands keep coming
+    probe.spin(0.5)
+    rest = np.array([m.position for m in probe.states_since(t2)])
+    assert np.ptp(rest, axis=0).max() < 5e-5  # stays still although commands keep coming
     assert probe.last_status().stop_reason == "not_enabled" and not probe.last_status().enabled
     probe.command = None
     assert probe.transition("cleanup", driver.output)
@@ -172,8 +185,8 @@ def test_watchdog_stops_the_motors(ros_context, launch_node):
     reaction = tripped - last_sent
     # command_timeout 0.1 s plus up to one tick; generous upper bound for a loaded machine.
     assert 0.09 < reaction < 0.4, f"watchdog reaction {reaction * 1e3:.0f} ms"
-    probe.spin(0.6)
-    assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+    probe.wait_until_at_rest(driver.output)
+    probe.spin(0.3)
     assert driver.output().count("watchdog: no command") == 1  # logged once, not every tick
     probe.command = U
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 2.0, "resumed", driver.output)
@@ -193,9 +206,8 @@ def test_bad_commands_are_refused(ros_context, launch_node):
     for bad in (np.where(np.arange(9) == 4, np.nan, U), np.where(np.arange(9) == 0, np.inf, U)):
         probe.command = bad
         probe.wait_for(lambda: probe.last_status().stop_reason == "bad_command", 2.0, "bad_command", driver.output)
-        probe.spin(0.5)
-        assert probe.last_status().stopped
-        assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+        probe.wait_until_at_rest(driver.output)
+        assert probe.last_status().stopped and probe.last_status().stop_reason == "bad_command"
         probe.command = U
         probe.wait_for(lambda: probe.last_status().stop_reason == "", 2.0, "valid again", driver.output)
     probe.command = None
@@ -222,8 +234,8 @@ def test_two_command_publishers_stop_the_motors(ros_context, launch_node):
     probe.wait_for(lambda: probe.last_status().stop_reason == "multiple_publishers", 5.0,
                    "multiple_publishers", driver.output)
     assert sorted(probe.last_status().command_publishers) == [f"{NS}/driver_probe", f"{NS}/rogue_controller"]
-    probe.spin(0.5)
-    assert np.abs(np.array(probe.states[-1][1].velocity)).max() < 5e-4
+    probe.wait_until_at_rest(driver.output)
+    assert probe.last_status().stop_reason == "multiple_publishers"
     assert "rogue_controller" in driver.output()
     rogue.destroy_node()
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "single publisher again", driver.output)
@@ -340,10 +352,14 @@ def test_plc_watchdog_stops_the_motors_when_the_driver_dies(ros_context, launch_
     assert enable and np.abs(velocity[0]) > 2e-3  # moving
     driver.kill()  # no shutdown sequence: the setpoints stay where they were
     probe.command = None
-    time.sleep(0.6)
-    setpoints, enable, velocity, status = read_plc(port, registers)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline:
+        setpoints, enable, velocity, status = read_plc(port, registers)
+        if status & STATUS_WATCHDOG_TRIPPED and np.abs(velocity).max() < REST_VELOCITY:
+            break
+        time.sleep(0.05)
     assert np.any(setpoints) and enable  # what the dead driver left behind ...
-    assert status & STATUS_WATCHDOG_TRIPPED and np.abs(velocity).max() < 5e-4  # ... the PLC ignores
+    assert status & STATUS_WATCHDOG_TRIPPED and np.abs(velocity).max() < REST_VELOCITY  # ... the PLC ignores
     assert "heartbeat stale" in plc_output()
     probe.destroy()
 

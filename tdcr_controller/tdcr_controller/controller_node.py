@@ -11,6 +11,7 @@ and runs a ControllerLoop on the graph:
 All decisions live in the loop; this class only converts messages and keeps time.
 """
 
+import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
@@ -19,7 +20,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import SetBool
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
-from tdcr_controller.conversions import pose_to_arrays, reference_to_array
+from tdcr_controller.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
+from tdcr_controller.observation import N_MOTORS
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 # motor_command as the driver subscribes it: the newest command only, reliable.
@@ -43,10 +45,6 @@ LOOP_PARAMETERS = {
     "workspace.box_min": list(Workspace.box_min),
     "workspace.box_max": list(Workspace.box_max),
 }
-
-
-def _seconds(stamp):
-    return stamp.sec + stamp.nanosec * 1e-9
 
 
 class ControllerNode(Node):
@@ -81,7 +79,7 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- callbacks
     def _on_motor_state(self, msg):
-        stamp = _seconds(msg.header.stamp)
+        stamp = stamp_to_seconds(msg.header.stamp)
         self._stamps[stamp] = msg.header.stamp
         if len(self._stamps) > STAMPS_KEPT:
             del self._stamps[min(self._stamps)]
@@ -89,11 +87,11 @@ class ControllerNode(Node):
 
     def _on_tip_pose(self, msg):
         position, rotvec = pose_to_arrays(msg.pose)
-        self._send(self.loop.on_tip_pose(_seconds(msg.header.stamp), position, rotvec, self._now()))
+        self._send(self.loop.on_tip_pose(stamp_to_seconds(msg.header.stamp), position, rotvec, self._now()))
 
     def _on_reference(self, msg):
         try:
-            self.loop.on_reference(_seconds(msg.header.stamp), reference_to_array(msg))
+            self.loop.on_reference(stamp_to_seconds(msg.header.stamp), reference_to_array(msg))
         except ValueError as error:
             self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
 
@@ -107,18 +105,12 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- output
     def send_zero(self):
-        stop = MotorCommand()
-        stop.header.stamp = self.get_clock().now().to_msg()
-        self._command_pub.publish(stop)
+        self._command_pub.publish(make_motor_command(np.zeros(N_MOTORS), self.get_clock().now().to_msg()))
 
     def _send(self, outputs):
         for out in outputs:
-            command = MotorCommand()
-            if out.stamp is not None and out.stamp in self._stamps:
-                command.header.stamp = self._stamps[out.stamp]
-            else:
-                command.header.stamp = self.get_clock().now().to_msg()
-            command.velocity = [float(v) for v in out.command]
+            stamp = self._stamps.get(out.stamp) if out.stamp is not None else None
+            command = make_motor_command(out.command, stamp or self.get_clock().now().to_msg())
             self._command_pub.publish(command)
             self._publish_status(out, command.header.stamp)
 

@@ -11,10 +11,13 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
     a = (W J)^+ W v,   u = apply_constraint(a)
 
 - e = (r_p - p, log(R_r R^T)): position error and rotation error (rotation vector of the
-  rotation from the tip to the target, base frame) towards the window's first pose r_t[0],
-  which is the target of the next observation o_{t+1}.
-- r_dot = (r_t[1] - r_t[0]) / dt (angular part log(R_1 R_0^T) / dt): the reference velocity one
-  tick ahead, which leads the command by one tick against the motors' lag.
+  rotation from the tip to the target, base frame) between the pose measured at tick t and
+  the reference at the same time t. The window starts one tick later (r_t[0] is the target of
+  o_{t+1}), so r(t) is its first pose moved back one tick along the window's velocity; it is
+  exact on straight and constant-turn stretches and needs no memory of earlier windows.
+- r_dot = (r_t[1] - r_t[0]) / dt (angular part log(R_1 R_0^T) / dt): the reference velocity
+  from t + dt to t + 2 dt, the interval in which a command answering tick t acts (the driver
+  applies it from the next tick on).
 - e_dot = (e_t - e_{t-1}) / dt (zero at the first step after reset).
 - J (6 x 9): the analytic PCC Jacobian (tdcr_controller.pcc.jacobian: rows p_dot and angular
   velocity) at the configuration estimated from the measured motor lengths l.
@@ -54,6 +57,16 @@ def reference_velocity(window, dt=DT):
         raise ValueError("a feedforward term needs a reference window of at least two poses")
     rotation = Rotation.from_rotvec(window[1, 3:]) * Rotation.from_rotvec(window[0, 3:]).inv()
     return np.concatenate([window[1, :3] - window[0, :3], rotation.as_rotvec()]) / dt
+
+
+def reference_now(window):
+    """(6,) reference at the tick the window answers: its first pose moved back by one tick."""
+    window = np.asarray(window, float)
+    if window.shape[0] < 2:
+        return window[0]
+    first, second = Rotation.from_rotvec(window[0, 3:]), Rotation.from_rotvec(window[1, 3:])
+    rotation = first * second.inv() * first
+    return np.concatenate([2.0 * window[0, :3] - window[1, :3], rotation.as_rotvec()])
 
 
 class JacobianController:
@@ -103,7 +116,7 @@ class JacobianController:
             raise ValueError(f"reference window must have shape (n, {POSE_DIM}), got {window.shape}")
         if not (np.all(np.isfinite(o)) and np.all(np.isfinite(window))):
             raise ValueError("observation or reference contains NaN or infinite values")
-        error = pose_error(window[0], o[P], o[PHI])
+        error = pose_error(reference_now(window), o[P], o[PHI])
         velocity = self.k_p * error
         if self.k_ff > 0:
             velocity = velocity + self.k_ff * reference_velocity(window, self.dt)

@@ -433,3 +433,63 @@ def load_csv(path, approach=True, geometry=None, start_pose=None):
     g = geometry if geometry is not None else pcc.nominal_geometry()
     start = straight_pose(g) if start_pose is None else np.asarray(start_pose, float)
     return _assemble(path.stem, times, poses, start, BASE_SPEED)
+
+
+# -- running a reference on the ticks of the graph ---------------------------------------------
+
+START_MODES = ("controller", "immediately")
+CONTROLLER_RUNNING = 1  # tdcr_msgs/ControllerStatus.STATE_RUNNING
+CONTROLLER_HOLD = 2  # tdcr_msgs/ControllerStatus.STATE_HOLD
+
+
+class ReferenceSchedule:
+    """When a reference trajectory runs, on the clock of the driver's ticks (no ROS).
+
+    build(start_pose) returns the Trajectory to run, approaching from start_pose (6,) or, for
+    None, from the straight pose. The trajectory starts at a tick: with start_on="controller"
+    at the first tick after a controller turns RUNNING from idle or fault (an enable; a
+    controller that resumes from HOLD continues the running trajectory), with "immediately"
+    at the first tick; request_start() (re)starts it at the next tick. It approaches from the
+    newest measured tip pose when there is one. Before it starts, the window holds that pose
+    (or the trajectory's start), so an enabled controller stays where it is.
+    """
+
+    def __init__(self, build, start_on="controller"):
+        if start_on not in START_MODES:
+            raise ValueError(f"start_on must be one of {START_MODES}, got {start_on!r}")
+        self._build = build
+        self.start_on = start_on
+        self.trajectory = None
+        self.start_stamp = None
+        self._start_pending = start_on == "immediately"
+        self._tip = None
+        self._controller_state = None
+        self._idle_pose = build(None).sample(0.0)
+
+    def request_start(self):
+        self._start_pending = True
+
+    def on_controller_state(self, state):
+        if state == CONTROLLER_RUNNING and self._controller_state not in (CONTROLLER_RUNNING, CONTROLLER_HOLD):
+            self._start_pending = True
+        self._controller_state = state
+
+    def on_tip_pose(self, pose):
+        pose = np.asarray(pose, float)
+        if pose.shape == (POSE_DIM,) and np.all(np.isfinite(pose)):
+            self._tip = pose
+
+    def window(self, stamp, n_f=N_F, dt=DT):
+        """The window (n_f, 6) to publish with the tick `stamp` [s]: poses at stamp + dt ... + n_f dt."""
+        if self._start_pending:
+            self.trajectory = self._build(self._tip)
+            self.start_stamp = float(stamp)
+            self._start_pending = False
+        if self.trajectory is None:
+            hold = self._tip if self._tip is not None else self._idle_pose
+            return np.repeat(hold[None], n_f, axis=0)
+        return self.trajectory.window(float(stamp) - self.start_stamp, n_f=n_f, dt=dt)
+
+    def finished(self, stamp):
+        """True once the running trajectory has reached its final pose."""
+        return self.trajectory is not None and float(stamp) - self.start_stamp >= self.trajectory.duration

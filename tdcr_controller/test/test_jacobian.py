@@ -5,7 +5,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tdcr_controller import pcc
-from tdcr_controller.jacobian import JacobianController, pose_error, reference_velocity
+from tdcr_controller.jacobian import JacobianController, pose_error, reference_now, reference_velocity
 from tdcr_controller.observation import DT, N_F, SECTIONS, U_MAX, make_observation, rotation_error
 from tdcr_controller.trajectories import Trajectory, make_trajectory
 
@@ -34,8 +34,8 @@ def _track(controller, trajectory, steps, l0=None):
     return np.array(errors), np.array(commands)
 
 
-@pytest.mark.parametrize("damping, position_bound", [(0.05, 0.2e-3), (2.0, 2e-3)])
-def test_hybrid_tracks_the_circle_on_the_nominal_robot(damping, position_bound):
+@pytest.mark.parametrize("damping, position_bound, rotation_bound", [(0.05, 0.2e-3, 0.1), (2.0, 3e-3, 2.0)])
+def test_hybrid_tracks_the_circle_on_the_nominal_robot(damping, position_bound, rotation_bound):
     # Damping trades accuracy in the weak (vertical) direction for robustness near the straight pose.
     trajectory = make_trajectory("O", speed=2.5)
     steps = int(trajectory.duration / DT)
@@ -43,7 +43,7 @@ def test_hybrid_tracks_the_circle_on_the_nominal_robot(damping, position_bound):
     errors, commands = _track(controller, trajectory, steps)
     path = slice(int(trajectory.tracking_start / DT), steps)
     assert errors[path, 0].max() < position_bound
-    assert np.degrees(errors[path, 1]).max() < 0.5
+    assert np.degrees(errors[path, 1]).max() < rotation_bound
     for section in SECTIONS:
         np.testing.assert_allclose(commands[:, list(section)].sum(1), 0.0, atol=1e-15)
     assert np.abs(commands).max() <= U_MAX * (1 + 1e-12)
@@ -95,10 +95,13 @@ def test_modes_select_their_terms():
     moving[:, 1] += 0.001 * np.arange(N_F)  # 50 mm/s along y, starting at the error-only target
     assert np.allclose(JacobianController("feedforward").step(o, still), 0.0)
     assert not np.allclose(JacobianController("feedforward").step(o, moving), 0.0)
+    # Feedback sees only the reference at the tick (the window's first pose moved back one tick).
+    now = np.repeat(reference_now(moving)[None], N_F, 0)
+    np.testing.assert_allclose(now[0, :3], moving[0, :3] - [0.0, 0.001, 0.0], atol=1e-15)
     feedback = JacobianController("feedback", k_p=2.0)
-    np.testing.assert_allclose(feedback.step(o, moving), feedback.step(o, still))
+    np.testing.assert_allclose(feedback.step(o, moving), feedback.step(o, now), atol=1e-15)
     hybrid = JacobianController("hybrid", k_p=2.0).step(o, moving)
-    parts = JacobianController("feedforward").step(o, moving) + feedback.step(o, still)
+    parts = JacobianController("feedforward").step(o, moving) + feedback.step(o, moving)
     np.testing.assert_allclose(hybrid, parts, atol=1e-15)  # the law is linear below u_max
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tdcr_controller import pcc
+from tdcr_controller import pcc, trajectories
 from tdcr_controller.observation import DT, N_F
 from tdcr_controller.trajectories import (BASE_SPEED, DEFAULT_HEIGHT, DEFAULT_SIZE, STRUCTURED_FAMILIES,
                                           TEST_SHAPES, Trajectory, arc_orientation, load_csv,
@@ -182,3 +182,51 @@ def test_csv_missing_file_and_column_order(tmp_path):
     trajectory = load_csv(path, approach=False)
     np.testing.assert_allclose(trajectory.sample(0.5), [0.015, 0.0, 0.7, 0.1, 0.0, 0.0])
     assert trajectory.duration == pytest.approx(1.0)
+
+
+def _schedule(start_on="controller"):
+    built = []
+
+    def build(start_pose):
+        built.append(start_pose)
+        return make_trajectory("line", start_pose=start_pose)
+
+    return trajectories.ReferenceSchedule(build, start_on), built
+
+
+def test_schedule_holds_until_a_controller_is_enabled_then_starts_from_the_tip():
+    schedule, built = _schedule()
+    np.testing.assert_allclose(schedule.window(10.0, n_f=3), np.repeat(straight_pose()[None], 3, 0))
+    tip = np.array([0.01, 0.0, 0.767, 0.0, 0.02, 0.0])
+    schedule.on_tip_pose(tip)
+    np.testing.assert_allclose(schedule.window(10.02, n_f=3), np.repeat(tip[None], 3, 0))
+    schedule.on_controller_state(0)  # idle
+    assert schedule.trajectory is None
+    schedule.on_controller_state(trajectories.CONTROLLER_RUNNING)
+    window = schedule.window(10.04, n_f=3)
+    assert schedule.start_stamp == pytest.approx(10.04)
+    np.testing.assert_allclose(built[-1], tip)
+    np.testing.assert_allclose(window, schedule.trajectory.window(0.0, n_f=3))
+    np.testing.assert_allclose(schedule.window(12.04, n_f=3), schedule.trajectory.window(2.0, n_f=3))
+    # A hold and back does not restart; an enable after a fault does.
+    schedule.on_controller_state(trajectories.CONTROLLER_HOLD)
+    schedule.on_controller_state(trajectories.CONTROLLER_RUNNING)
+    schedule.window(12.06)
+    assert schedule.start_stamp == pytest.approx(10.04)
+    schedule.on_controller_state(3)  # fault
+    schedule.on_controller_state(trajectories.CONTROLLER_RUNNING)
+    schedule.window(13.0)
+    assert schedule.start_stamp == pytest.approx(13.0)
+    assert not schedule.finished(13.5) and schedule.finished(13.0 + schedule.trajectory.duration)
+
+
+def test_schedule_immediately_and_restart():
+    schedule, _ = _schedule("immediately")
+    schedule.window(5.0)
+    assert schedule.start_stamp == pytest.approx(5.0)
+    schedule.on_tip_pose(np.full(6, np.nan))  # ignored
+    schedule.request_start()
+    schedule.window(7.0)
+    assert schedule.start_stamp == pytest.approx(7.0)
+    with pytest.raises(ValueError, match="start_on"):
+        trajectories.ReferenceSchedule(lambda pose: make_trajectory("O"), "later")

@@ -30,6 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 
 from tdcr_controller.constraint import MODES
+from tdcr_controller.conversions import make_motor_state
 from tdcr_controller.observation import DT, N_MOTORS, U_MAX
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
@@ -277,10 +278,7 @@ class DriverNode(LifecycleNode):
         if frames and self._mocap_pub is not None:
             self._publish_mocap(frames, plant_time, stamp_ns)
         if state is not None:
-            msg = MotorState()
-            msg.header.stamp = _stamp(stamp_ns)
-            msg.position, msg.velocity = np.asarray(state[0], float), np.asarray(state[1], float)
-            self._state_pub.publish(msg)
+            self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
         if status_changed:
             self._publish_status()
 
@@ -297,7 +295,8 @@ class DriverNode(LifecycleNode):
 
     def _publish_mocap(self, frames, plant_time, tick_ns):
         # Plant time plant_time is this tick; a frame that arrived at plant time a gets the stamp
-        # tick + (a - plant_time). Frames stay in order even when the ticks jitter.
+        # tick + (a - plant_time). Frames stay in order even when the ticks jitter. The frames
+        # carry quaternions, so they are copied into the message as they are.
         for frame in frames:
             stamp_ns = max(tick_ns + round((frame.stamp - plant_time) * 1e9), self._last_mocap_stamp + 1)
             self._last_mocap_stamp = stamp_ns

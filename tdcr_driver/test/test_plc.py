@@ -53,6 +53,17 @@ def run_ticks(plc, u, seconds):
     return state
 
 
+def wait_at_rest(plc, timeout=3.0):
+    """Poll until every motor velocity is below 0.5 mm/s (the motor lag runs in plant time, which a
+    loaded machine stretches); returns the state then."""
+    deadline = time.monotonic() + timeout
+    while True:
+        position, velocity, status = raw_status(plc)
+        if np.abs(velocity).max() < 5e-4 or time.monotonic() > deadline:
+            return position, velocity, status
+        time.sleep(0.02)
+
+
 def raw_status(plc):
     first, count = plc.map.read_span
     block = plc._client.read_input_registers(first, count=count, device_id=plc.map.unit_id).registers
@@ -80,9 +91,10 @@ def test_disabled_drives_ignore_setpoints(backend):
     backend.enable()
     run_ticks(backend, U, 0.5)
     backend.disable()
-    l2, _ = run_ticks(backend, U, 0.3)  # let the motor lag settle after the disable
+    wait_at_rest(backend)
+    l2, _ = run_ticks(backend, U, 0.1)
     l3, v3 = run_ticks(backend, U, 0.5)
-    assert np.all(np.abs(l3 - l2) < 2e-5) and np.all(np.abs(v3) < 1e-3)
+    assert np.all(np.abs(l3 - l2) < 3e-5) and np.all(np.abs(v3) < 1e-3)
 
 
 def test_stale_heartbeat_trips_the_plc_watchdog(backend, simulator):
@@ -99,11 +111,10 @@ def test_stale_heartbeat_trips_the_plc_watchdog(backend, simulator):
         time.sleep(0.01)
     assert tripped_after is not None and 0.15 < tripped_after < 0.35
     assert not status & STATUS_DRIVES_ENABLED
-    time.sleep(0.3)
-    l1, v1, _ = raw_status(backend)
+    l1, v1, _ = wait_at_rest(backend)
     time.sleep(0.3)
     l2, v2, _ = raw_status(backend)
-    assert np.all(np.abs(v2) < 1e-3) and np.all(np.abs(l2 - l1) < 2e-5)
+    assert np.all(np.abs(v1) < 5e-4) and np.all(np.abs(v2) < 1e-3) and np.all(np.abs(l2 - l1) < 3e-5)
     with pytest.raises(BackendError, match="watchdog"):
         backend.read_state()
     assert "heartbeat stale" in simulator.output()

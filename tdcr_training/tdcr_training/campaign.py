@@ -218,16 +218,9 @@ def _init_worker(progress):
     _progress = progress
 
 
-def _excitation(spec):
-    if spec.noise["kind"] == "none":
-        return None
-    from tdcr_controller import excitation
-
-    return excitation.from_tags(spec.noise, seed=spec.seed)
-
-
 def run_one(spec, out_dir, storage="mcap"):
     """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
+    from tdcr_controller.excitation import from_tags
     from tdcr_controller.jacobian import JacobianController
     from tdcr_driver.plant import PlantDivergedError
     from tdcr_training.recorder import Recorder, TickSink
@@ -245,10 +238,11 @@ def run_one(spec, out_dir, storage="mcap"):
     try:
         controller = JacobianController(**spec.controller)
         trajectory = make_trajectory(spec.trajectory, spec.speed, spec.path_duration)
+        excitation = from_tags(spec.noise, seed=spec.seed)
         with Recorder(partial, storage=storage, tags=spec.tags()) as recorder:
             sink = _ProgressSink(TickSink(recorder, spec.start_ns))
             result = run_episode(controller, trajectory, duration=spec.duration, payload=spec.payload,
-                                 day=spec.day, seed=spec.seed, sink=sink, excitation=_excitation(spec))
+                                 day=spec.day, seed=spec.seed, sink=sink, excitation=excitation)
             sink.flush()
             counts = recorder.counts
         partial.rename(final)

@@ -96,10 +96,11 @@ class DatasetError(ValueError):
     """A bag whose content cannot form dataset rows (the message names the bag)."""
 
 
-def align(recording, config=AlignConfig()):
-    """Episodes and AlignmentReport of one Recording (see module docstring)."""
-    name = recording.path.name
-    report = AlignmentReport(bag=str(recording.path), tags_source=recording.tags_source)
+def align(recording, config=AlignConfig(), name=None):
+    """Episodes and AlignmentReport of one Recording (see module docstring); `name` (default: the
+    bag directory's name) identifies the bag in the episodes' tags ("bag", "name")."""
+    name = name or recording.path.name
+    report = AlignmentReport(bag=name, tags_source=recording.tags_source)
     report.messages = sum(len(s) for s in recording.streams.values())
     tolerance = int(round(config.stamp_tolerance * 1e9))
     if not 0 <= tolerance < bags.TICK_NS // 2:
@@ -227,11 +228,10 @@ def bag_hash(path):
 
 
 def _read_one(job):
-    path, config = job
-    started = time.perf_counter()
+    path, name, config = job
     recording = bags.read_bag(path, namespace=config.namespace)
-    episodes, report = align(recording, config)
-    return path, episodes, report, time.perf_counter() - started
+    episodes, report = align(recording, config, name)
+    return name, episodes, report
 
 
 @dataclass
@@ -270,19 +270,19 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
         for name, digest in hashes.items():
             if cached.hashes.get(name) == digest:
                 reuse[name] = ([e for e in cached.episodes if e.tags["bag"] == name],
-                               next(r for r in cached.reports if Path(r.bag).name == name))
-    todo = [(p, config) for name, p in zip(names, paths) if name not in reuse]
+                               next(r for r in cached.reports if r.bag == name))
+    todo = [(p, name, config) for name, p in zip(names, paths) if name not in reuse]
     started = time.perf_counter()
     results = {}
     if todo:
         if workers > 1 and len(todo) > 1:
             with multiprocessing.get_context("spawn").Pool(min(workers, len(todo))) as pool:
-                for path, episodes, report, _ in pool.imap_unordered(_read_one, todo):
-                    results[_bag_name(root, path)] = (episodes, report)
+                for name, episodes, report in pool.imap_unordered(_read_one, todo):
+                    results[name] = (episodes, report)
         else:
             for job in todo:
-                path, episodes, report, _ = _read_one(job)
-                results[_bag_name(root, path)] = (episodes, report)
+                name, episodes, report = _read_one(job)
+                results[name] = (episodes, report)
     seconds = time.perf_counter() - started
     episodes, reports = [], []
     for name in names:
@@ -297,12 +297,12 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     dataset = Dataset(root=root.resolve(), episodes=episodes, reports=reports, hashes=hashes, build=summary)
     _write_cache(cache_dir, dataset, config)
     for report in reports:
-        if report.problems() and Path(report.bag).name in {Path(p).name for p, _ in todo}:
-            log(f"{report.bag}: {'; '.join(report.problems())}")
+        if report.problems() and report.bag in results:
+            log(f"{root / report.bag}: {'; '.join(report.problems())}")
     untagged = [r.bag for r in reports if r.tags_source == "defaults"]
     if untagged:
         log(f"{len(untagged)} bag(s) carry no tags and use the defaults (put a {bags.TAGS_FILE} in the bag "
-            f"directory to set trajectory, day, noise, ...): {', '.join(Path(b).name for b in untagged)}")
+            f"directory to set trajectory, day, noise, ...): {', '.join(untagged)}")
     if results:
         log(f"read {len(results)} bag(s), {read_messages} messages in {seconds:.2f} s: "
             f"{summary['messages_per_second']:.0f} messages/s ({workers} worker(s)); "

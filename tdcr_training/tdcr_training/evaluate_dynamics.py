@@ -302,7 +302,7 @@ def _plot_long(truth, traces, phases, path):
             ax.plot(time, 1e3 * predicted[:, P][:, k], lw=0.9, label=name)
         ax.set_ylabel(f"tip {'xy'[k]} [mm]")
     for name, (_, error) in traces.items():
-        axes[2].plot(time, 1e3 * error, lw=0.9, label=name)
+        axes[2].plot(time[1:], 1e3 * error[1:], lw=0.9, label=name)  # row 0 is given, not predicted
     axes[2].set_yscale("log")
     axes[2].set_ylabel("position error [mm]")
     axes[2].set_xlabel("time [s]")

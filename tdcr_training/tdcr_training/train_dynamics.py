@@ -314,9 +314,9 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
             torch.manual_seed(tcfg["seed"] + 7919 * checkpoint["epoch"] + dd.rank)
         state = {k: checkpoint[k] for k in state}
         log(f"resumed {last_path} after epoch {state['epoch']}")
+    elif last_path.exists():  # checked on every rank, so all of them stop
+        raise FileExistsError(f"{out_dir} already holds a run; use --resume or another --out")
     elif dd.main:
-        if last_path.exists():
-            raise FileExistsError(f"{out_dir} already holds a run; use --resume or another --out")
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
     dd.barrier()

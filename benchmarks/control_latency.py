@@ -1,0 +1,189 @@
+"""Control-step latency of the neural controller (prints figures; never run in CI).
+
+    python benchmarks/control_latency.py                    # cpu and paper sizes, in-process
+    python benchmarks/control_latency.py --graph --model tdcr_training/models/cpu --seconds 30
+
+In-process: one NeuralController step (policy forward, constraint, dynamics update, with the
+numpy <-> torch conversions the node does) on ONE thread, median and p99 over --steps steps after
+the warm-up, for models of the cpu and paper preset sizes (random weights: the arithmetic is
+the same as for trained ones). Each is also given as a ratio to the time needed just to read
+the float32 weights of both networks once from main memory, at the bandwidth of a large numpy
+copy measured here (bytes read + written per second) - a lower bound for a batch-1 forward
+pass whose weights do not fit in the caches.
+
+--graph: the end-to-end tick latency on a real ROS graph (simulated driver, mocap bridge,
+reference node, neural controller as separate processes over Fast DDS): for each tick, the
+time from the motor_state header stamp (taken by the driver at the tick) to the arrival of the
+motor_command answering it in a separate observer process, p50 and p99.
+"""
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from tdcr_controller.resources import config_path
+
+
+def memory_bandwidth(megabytes=512, repeats=5):
+    """Bytes per second moved by np.copyto of a large array (read + write), best of `repeats`."""
+    src = np.ones(megabytes * (1 << 20) // 8)
+    dst = np.empty_like(src)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        np.copyto(dst, src)
+        best = min(best, time.perf_counter() - start)
+    return 2 * src.nbytes / best
+
+
+def build_model_dir(preset, directory):
+    """An exported model directory of the preset's sizes with random weights."""
+    from tdcr_training.export import export_dynamics, export_policy
+    from tdcr_training.models import build_model
+    from tdcr_training.policy import Policy, PolicyConfig
+
+    dyn_cfg = yaml.safe_load(config_path("tdcr_training", f"dynamics_{preset}.yaml").read_text())
+    pol_cfg = yaml.safe_load(config_path("tdcr_training", f"policy_{preset}.yaml").read_text())
+    torch.manual_seed(0)
+    dynamics = build_model(dyn_cfg["model"], dyn_cfg["train"]["n_warmup"]).eval()
+    export_dynamics(dynamics, directory)
+    norm = dynamics.normalizer
+    policy = Policy(PolicyConfig(**pol_cfg["policy"]), dynamics.hidden_shape, norm.obs_mean.numpy(),
+                    norm.obs_std.numpy())
+    export_policy(policy, directory, {"train": {"n_warmup": dyn_cfg["train"]["n_warmup"]}})
+    return sum(p.numel() for p in dynamics.parameters()), sum(p.numel() for p in policy.parameters())
+
+
+def step_latency(model_dir, steps):
+    from tdcr_controller.neural import NeuralController
+    from tdcr_controller.trajectories import make_trajectory
+
+    controller = NeuralController(model_dir)
+    trajectory = make_trajectory("O")
+    rng = np.random.default_rng(0)
+    o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
+    for k in range(controller.n_warmup):
+        controller.step(o, trajectory.window(k * 0.02))
+    times = np.empty(steps)
+    for k in range(steps):
+        o_k = o + rng.normal(0, 1e-4, 24)
+        window = trajectory.window(8.0 + k * 0.02)
+        start = time.perf_counter_ns()
+        controller.step(o_k, window)
+        times[k] = (time.perf_counter_ns() - start) * 1e-6
+    return times
+
+
+def in_process(presets, steps):
+    torch.set_num_threads(1)
+    bandwidth = memory_bandwidth()
+    print(f"memory bandwidth (numpy copy, read + write): {bandwidth / 1e9:.1f} GB/s; torch threads: "
+          f"{torch.get_num_threads()}")
+    print(f"{'preset':>6} {'dynamics':>11} {'policy':>11} {'weights':>9} {'stream':>8} "
+          f"{'median':>8} {'p99':>8} {'median/stream':>14}")
+    for preset in presets:
+        with tempfile.TemporaryDirectory() as directory:
+            n_dyn, n_pol = build_model_dir(preset, directory)
+            times = step_latency(directory, steps)
+        weight_bytes = 4 * (n_dyn + n_pol)
+        stream_ms = 1e3 * weight_bytes / bandwidth
+        median, p99 = np.median(times), np.percentile(times, 99)
+        print(f"{preset:>6} {n_dyn:>11,} {n_pol:>11,} {weight_bytes / 2**20:>7.1f}MB {stream_ms:>6.3f}ms "
+              f"{median:>6.3f}ms {p99:>6.3f}ms {median / stream_ms:>14.1f}")
+    print(f"({steps} steps each after the warm-up; one step = policy + constraint + dynamics update)")
+
+
+def on_graph(model_dir, seconds, startup_timeout=60.0):
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool
+
+    from tdcr_msgs.msg import MotorCommand, MotorState
+    from tdcr_training.graphs import GraphProcesses, load_graph
+
+    rclpy.init()
+    node = rclpy.create_node("latency_observer")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
+    ticks, latencies = set(), []
+    recording = {"on": False}
+
+    def stamp_ns(header):
+        return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+    def on_state(msg):
+        if recording["on"]:
+            ticks.add(stamp_ns(msg.header))
+
+    def on_command(msg):
+        stamp = stamp_ns(msg.header)
+        if recording["on"] and stamp in ticks:
+            latencies.append((node.get_clock().now().nanoseconds - stamp) * 1e-6)
+
+    node.create_subscription(MotorState, "/tdcr/motor_state", on_state, qos)
+    node.create_subscription(MotorCommand, "/tdcr/motor_command", on_command, qos)
+    overrides = {"driver_sim": {"autostart": True}, "reference": {"trajectory": "O", "speed": 1.0},
+                 "neural_controller": {"model_dir": str(Path(model_dir).resolve())}}
+    log_dir = Path(tempfile.mkdtemp(prefix="control_latency_"))
+    processes = GraphProcesses(load_graph("sim_neural"), log_dir=log_dir, overrides=overrides)
+    processes.start()
+    try:
+        client = node.create_client(SetBool, "/tdcr/neural_controller/enable")
+        deadline = time.monotonic() + startup_timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline or processes.dead():
+                raise RuntimeError(f"graph did not come up (logs in {log_dir})")
+            executor.spin_once(timeout_sec=0.1)
+        future = client.call_async(SetBool.Request(data=True))
+        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        recording["on"] = True
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        recording["on"] = False
+    finally:
+        processes.stop()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    if not latencies:
+        raise RuntimeError(f"no motor_command matched a tick (logs in {log_dir})")
+    values = np.array(latencies)
+    print(f"graph: {len(values)} of {len(ticks)} ticks answered in {seconds:.0f} s; motor_state stamp -> "
+          f"motor_command arrival: p50 {np.median(values):.2f} ms, p99 {np.percentile(values, 99):.2f} ms, "
+          f"max {values.max():.2f} ms")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["cpu", "paper"], choices=["cpu", "paper"])
+    parser.add_argument("--steps", type=int, default=2000, help="timed control steps per preset (>= 1000)")
+    parser.add_argument("--graph", action="store_true", help="also measure the tick latency on a ROS graph")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="model directory for --graph (default: random weights of the cpu size)")
+    parser.add_argument("--seconds", type=float, default=30.0, help="--graph measuring time")
+    parser.add_argument("--no-in-process", action="store_true")
+    args = parser.parse_args()
+    if args.steps < 1000:
+        parser.error("--steps must be at least 1000")
+    if not args.no_in_process:
+        in_process(args.presets, args.steps)
+    if args.graph:
+        if args.model is not None:
+            on_graph(args.model, args.seconds)
+        else:
+            with tempfile.TemporaryDirectory() as directory:
+                build_model_dir("cpu", directory)
+                on_graph(directory, args.seconds)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Jacobian baseline controller node (feedback, feedforward, hybrid or pd; see tdcr_controller.jacobian).
+
+Same topics, ~/enable service and safety rules as the neural controller
+(tdcr_controller.controller_node / controller_loop). Parameters (config/jacobian_controller.yaml):
+mode, the gains k_p, k_ff, k_d, rotation_weight, damping, constraint_mode, geometry_file (a
+YAML file with a `geometry` section for the nominal PCC model; empty: the simulated robot's),
+and the loop's timeouts and workspace.
+
+    ros2 run tdcr_controller jacobian_controller --ros-args -p mode:=feedback -p k_p:=3.0
+"""
+
+import sys
+
+from tdcr_controller import jacobian, pcc
+from tdcr_controller.controller_node import ControllerNode, run
+
+PARAMETERS = {
+    "mode": "hybrid",
+    "k_p": jacobian.DEFAULT_K_P,
+    "k_ff": jacobian.DEFAULT_K_FF,
+    "k_d": jacobian.DEFAULT_K_D,
+    "rotation_weight": jacobian.DEFAULT_ROTATION_WEIGHT,
+    "damping": jacobian.DEFAULT_DAMPING,
+    "constraint_mode": "rescale",
+    "geometry_file": "",
+}
+
+
+def make_core(node):
+    for key, default in PARAMETERS.items():
+        node.declare_parameter(key, default)
+    value = lambda key: node.get_parameter(key).value  # noqa: E731
+    geometry_file = value("geometry_file")
+    geometry = pcc.load_geometry(geometry_file) if geometry_file else pcc.nominal_geometry()
+    core = jacobian.JacobianController(
+        mode=value("mode"), k_p=float(value("k_p")), k_ff=float(value("k_ff")), k_d=float(value("k_d")),
+        rotation_weight=float(value("rotation_weight")), damping=float(value("damping")), geometry=geometry,
+        constraint_mode=value("constraint_mode"))
+    node.kind = core.name  # controller_status names the mode, e.g. jacobian_hybrid
+    node.get_logger().info(
+        f"{core.name}: k_p {core.k_p} 1/s, k_ff {core.k_ff}, k_d {core.k_d}, rotation weight "
+        f"{core.rotation_weight} m/rad, damping {core.damping}; PCC length {geometry.total_length:.3f} m")
+    return core
+
+
+def main(args=None):
+    try:
+        run(lambda: ControllerNode("jacobian_controller", "jacobian", make_core), args)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"jacobian_controller: {error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""Reference node: publishes the reference window at every driver tick.
+
+Subscribes motor_state (the tick), tip_pose (where the approach starts) and controller_status
+(when to start); publishes reference (tdcr_msgs/ReferenceWindow) stamped with each motor_state
+stamp, holding the next n_f desired tip poses after that tick. Service ~/restart
+(std_srvs/Trigger) restarts the trajectory at the next tick. Parameters: config/reference.yaml.
+
+    ros2 run tdcr_controller reference_node --ros-args -p trajectory:=B -p speed:=1.7
+"""
+
+import sys
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from tdcr_controller import trajectories
+from tdcr_controller.conversions import make_reference, pose_to_arrays, stamp_to_seconds
+from tdcr_controller.observation import DT, N_F
+from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
+
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
+OUTPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+
+PARAMETERS = {
+    "trajectory": "O",  # R, O, B, T, line, a structured family, structured, random
+    "csv_file": "",  # a user trajectory (t,x,y,z,rx,ry,rz); overrides `trajectory` when set
+    "speed": 1.0,
+    "seed": 0,
+    "duration": 60.0,
+    "height": trajectories.DEFAULT_HEIGHT,
+    "center": list(trajectories.DEFAULT_CENTER),
+    "size": trajectories.DEFAULT_SIZE,
+    "n_f": N_F,
+    "dt": DT,
+    "start_on": "controller",
+    "approach_from_tip": True,
+}
+
+
+class ReferenceNode(Node):
+    def __init__(self):
+        super().__init__("reference")
+        for key, default in PARAMETERS.items():
+            self.declare_parameter(key, default)
+        value = lambda key: self.get_parameter(key).value  # noqa: E731
+        self.n_f = int(value("n_f"))
+        self.dt = float(value("dt"))
+        if self.n_f < 1 or not self.dt > 0:
+            raise ValueError(f"n_f must be >= 1 and dt > 0, got {self.n_f}, {self.dt}")
+        csv_file = value("csv_file")
+        name = value("trajectory")
+
+        def build(start_pose):
+            if csv_file:
+                return trajectories.load_csv(csv_file, start_pose=start_pose)
+            return trajectories.make_trajectory(
+                name, speed=float(value("speed")), seed=int(value("seed")), height=float(value("height")),
+                center=tuple(value("center")), size=float(value("size")), duration=float(value("duration")),
+                start_pose=start_pose)
+
+        self.schedule = trajectories.ReferenceSchedule(build, value("start_on"))
+        self._approach_from_tip = bool(value("approach_from_tip"))
+        self._finished_logged = False
+        self._publisher = self.create_publisher(ReferenceWindow, "reference", OUTPUT_QOS)
+        self.create_subscription(MotorState, "motor_state", self._on_tick, INPUT_QOS)
+        self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
+        self.create_subscription(ControllerStatus, "controller_status", self._on_status, 10)
+        self.create_service(Trigger, "~/restart", self._on_restart)
+        source = csv_file or f"{name} at {value('speed')}x"
+        when = "at the first tick" if value("start_on") == "immediately" else "when a controller is enabled"
+        self.get_logger().info(f"reference {source}: starts {when}; {self.n_f} poses every {self.dt} s")
+
+    def _on_tick(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
+        started = self.schedule.trajectory
+        window = self.schedule.window(stamp, self.n_f, self.dt)
+        if self.schedule.trajectory is not started:
+            self._finished_logged = False
+            self.get_logger().info(f"trajectory {self.schedule.trajectory.name} started "
+                                   f"({self.schedule.trajectory.duration:.1f} s)")
+        if not self._finished_logged and self.schedule.finished(stamp):
+            self._finished_logged = True
+            self.get_logger().info("trajectory finished: holding its final pose")
+        self._publisher.publish(make_reference(window, msg.header.stamp, self.dt))
+
+    def _on_tip_pose(self, msg):
+        if self._approach_from_tip:
+            self.schedule.on_tip_pose(np.concatenate(pose_to_arrays(msg.pose)))
+
+    def _on_status(self, msg):
+        self.schedule.on_controller_state(msg.state)
+
+    def _on_restart(self, request, response):
+        self.schedule.request_start()
+        response.success, response.message = True, "trajectory restarts at the next tick"
+        return response
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ReferenceNode()
+        rclpy.spin(node)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"reference_node: {error}", file=sys.stderr)
+        return 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""The data campaign: a tiny one end to end (2 workers -> bags -> dataset splits), plan and reproducibility."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tdcr_training import bags, campaign, dataset
+
+# Two days (day 1 held out), four 2-s episodes: one "T", one on day 1, two on day 0.
+TINY = campaign.Scale(steps=200, path_duration=(20.0, 20.0), days=2, max_duration=2.0)
+
+
+def quiet(*_):
+    pass
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_tiny_campaign_builds_into_the_expected_splits(tmp_path):
+    specs = campaign.plan(TINY, seed=3)
+    assert [s.split for s in specs].count("traj") == 1 and [s.split for s in specs].count("date") == 1
+    manifest = campaign.run_campaign(tmp_path, TINY, seed=3, workers=2, progress=False)
+    assert manifest["totals"]["ok"] == len(specs) == 4, manifest["totals"]
+    assert manifest["totals"]["steps"] == sum(s.steps for s in specs) == 4 * 101
+    assert (tmp_path / "manifest.json").is_file()
+    assert sorted(str(p.relative_to(tmp_path)) for p in bags.find_bags(tmp_path)) == sorted(s.bag for s in specs)
+
+    rec = bags.read_bag(tmp_path / specs[0].bag)
+    assert rec.tags["day"] == specs[0].day and rec.tags["trajectory"] == specs[0].trajectory
+    assert rec.tags["controller"].startswith("jacobian_")
+    assert len(rec.streams["motor_state"]) == specs[0].steps
+
+    splits = dataset.load_splits(tmp_path, log=quiet)
+    by_split = {name: {e.tags["bag"] for e in episodes} for name, episodes in splits.items()}
+    assert by_split["traj"] == {s.bag for s in specs if s.family == "T"}
+    assert by_split["date"] == {s.bag for s in specs if s.day == 1 and s.family != "T"}
+    assert by_split["train"] | by_split["test"] == {s.bag for s in specs if s.split is None}
+    assert by_split["train"] and by_split["test"]
+    assert all(e.obs.shape[1] == 24 and np.all(np.isfinite(e.obs)) for e in splits["train"])
+
+    again = campaign.run_campaign(tmp_path, TINY, seed=3, workers=2, progress=False)
+    assert all(e["status"] == "ok (earlier run)" for e in again["episodes"])
+
+
+def test_plan_is_reproducible_and_covers_the_paper_design():
+    small = campaign.plan(campaign.SCALES["small"], seed=0)
+    assert small == campaign.plan(campaign.SCALES["small"], seed=0)
+    assert small != campaign.plan(campaign.SCALES["small"], seed=1)
+    assert {s.trajectory for s in small} == set(campaign.TRAJECTORIES) and len(campaign.TRAJECTORIES) == 16
+    assert {s.day for s in small} == set(range(6))
+    assert all(s.split == "traj" for s in small if s.family == "T")
+    assert all(s.split == "date" for s in small if s.day == 5)
+    assert all(s.day < 5 for s in small if s.family == "T")
+    kinds = {s.noise["kind"] for s in small}
+    assert kinds == {"none", "control", "reference"}
+    assert {s.noise.get("frequency") for s in small if s.noise["kind"] != "none"} == {"1Hz", "5Hz", "stochastic"}
+    assert {s.controller["mode"] for s in small} == {"hybrid", "pd"}
+    assert len({s.controller["k_p"] for s in small}) == len(small)
+    steps = sum(s.steps for s in small)
+    assert abs(steps - campaign.SCALES["small"].steps) < 0.1 * campaign.SCALES["small"].steps
+    starts = [s.start_ns for s in small]
+    assert len(set(starts)) == len(starts)
+
+
+def test_same_seed_records_the_same_bytes(tmp_path):
+    spec = replace(campaign.plan(TINY, seed=5)[0], duration=0.5, steps=26)
+    rows = [campaign.run_one(spec, tmp_path / name) for name in ("a", "b")]
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    files = [next((tmp_path / name / spec.bag).glob("*.mcap")).read_bytes() for name in ("a", "b")]
+    assert files[0] == files[1]

@@ -1,0 +1,107 @@
+"""Reference node and Jacobian controller node over a real ROS graph (the test plays driver and bridge)."""
+
+import numpy as np
+import pytest
+
+from tdcr_controller import pcc
+from tdcr_controller.controller_loop import STATE_HOLD, STATE_IDLE, STATE_RUNNING
+from tdcr_controller.observation import N_F, SECTIONS, U_MAX
+from tdcr_controller.resources import config_path
+from tdcr_controller.trajectories import straight_pose
+from tests.ros_fixtures import spin_until
+
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
+
+
+def _key(stamp):
+    return stamp.sec, stamp.nanosec
+
+
+def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node):
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from std_srvs.srv import SetBool
+
+    from tdcr_controller.conversions import (command_to_array, make_motor_state, make_pose_stamped,
+                                             reference_to_array)
+    from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
+
+    reference = launch_node("tdcr_controller.reference_node", namespace="/tdcr",
+                            params_file=config_path("tdcr_controller", "reference.yaml"),
+                            params={"trajectory": "line", "speed": 2.5})
+    controller = launch_node("tdcr_controller.jacobian_node", namespace="/tdcr",
+                             params_file=config_path("tdcr_controller", "jacobian_controller.yaml"))
+    node = rclpy.create_node("baseline_tester", namespace="/tdcr", context=ros_context)
+    state_pub = node.create_publisher(MotorState, "motor_state", 10)
+    tip_pub = node.create_publisher(PoseStamped, "tip_pose", 10)
+    windows, commands, statuses = {}, {}, []
+    node.create_subscription(ReferenceWindow, "reference", lambda m: windows.setdefault(_key(m.header.stamp), m), 10)
+    node.create_subscription(MotorCommand, "motor_command", lambda m: commands.setdefault(_key(m.header.stamp), m),
+                             10)
+    node.create_subscription(ControllerStatus, "controller_status", statuses.append, 10)
+    enable = node.create_client(SetBool, "jacobian_controller/enable")
+    ready = spin_until(ros_context, node, lambda: state_pub.get_subscription_count() >= 2
+                       and tip_pub.get_subscription_count() >= 2 and enable.service_is_ready(), timeout=40.0)
+    assert ready, f"nodes not on the graph:\n{reference.output()}\n{controller.output()}"
+
+    # A kinematic PCC robot plays the driver and the bridge: the tip pose follows the commands.
+    robot = {"l": np.zeros(9), "u": np.zeros(9), "send_pose": True}
+    ticks = []
+
+    def tick():
+        robot["l"] = robot["l"] + robot["u"] * 0.02
+        stamp = node.get_clock().now().to_msg()
+        state_pub.publish(make_motor_state(robot["l"], robot["u"], stamp))
+        if robot["send_pose"]:
+            p, phi = pcc.forward_kinematics(robot["l"])
+            tip_pub.publish(make_pose_stamped(p, phi, stamp))
+        ticks.append(stamp)
+
+    def on_command(msg):
+        robot["u"] = command_to_array(msg)
+
+    node.create_subscription(MotorCommand, "motor_command", on_command, 10)
+    node.create_timer(0.02, tick)
+    # Both answers flowing (discovery completes in both directions), then 20 more ticks.
+    flowing = spin_until(ros_context, node, lambda: bool(set(windows) & set(commands)), timeout=20.0)
+    assert flowing, f"no answers:\n{reference.output()}\n{controller.output()}"
+    start = len(ticks)
+    spin_until(ros_context, node, lambda: len(ticks) >= start + 25, timeout=10.0)
+    idle = [_key(t) for t in ticks[start:start + 20]]
+    assert all(k in windows and k in commands for k in idle), ([k in windows for k in idle], [k in commands for k in idle])
+    for k in idle:  # not enabled: zero velocity; the reference holds the measured pose
+        np.testing.assert_array_equal(command_to_array(commands[k]), 0.0)
+        window = reference_to_array(windows[k])
+        assert window.shape == (N_F, 6)
+        np.testing.assert_allclose(window, np.repeat(straight_pose()[None], N_F, 0), atol=1e-9)
+    assert statuses[-1].state == STATE_IDLE and statuses[-1].controller == "jacobian_hybrid"
+
+    future = enable.call_async(SetBool.Request(data=True))
+    spin_until(ros_context, node, future.done, timeout=10.0)
+    assert future.result().success
+    enabled_at = len(ticks)
+    spin_until(ros_context, node, lambda: len(ticks) >= enabled_at + 150, timeout=20.0)
+    running = [_key(t) for t in ticks[enabled_at + 10:enabled_at + 140]]
+    missing = [i for i, k in enumerate(running) if k not in commands]
+    open("/tmp/graph_debug.txt", "w").write(controller.output() + reference.output() + str(missing))
+    assert not missing
+    moving = np.array([command_to_array(commands[k]) for k in running])
+    assert np.abs(moving).max() > 1e-4  # it moves the robot along the approach
+    assert np.abs(moving).max() <= U_MAX * (1 + 1e-12)
+    for section in SECTIONS:
+        np.testing.assert_allclose(moving[:, list(section)].sum(1), 0.0, atol=1e-12)
+    first = reference_to_array(windows[running[0]])
+    later = reference_to_array(windows[running[-1]])
+    assert np.linalg.norm(later[0, :3] - first[0, :3]) > 5e-3  # the trajectory started
+    assert any(s.state == STATE_RUNNING for s in statuses)
+
+    # The bridge falls silent: the controller holds with zero velocity.
+    robot["send_pose"] = False
+    silent_at = len(ticks)
+    spin_until(ros_context, node, lambda: len(ticks) >= silent_at + 25, timeout=10.0)
+    held = [_key(t) for t in ticks[silent_at + 5:silent_at + 20]]
+    assert all(k in commands for k in held)
+    for k in held:
+        np.testing.assert_array_equal(command_to_array(commands[k]), 0.0)
+    assert statuses[-1].state == STATE_HOLD and "stale" in statuses[-1].reason
+    node.destroy_node()
