@@ -14,8 +14,14 @@ import itertools
 
 import numpy as np
 
-from tdcr_controller.jacobian import (DEFAULT_DAMPING, DEFAULT_K_D, DEFAULT_K_FF, DEFAULT_K_P,
-                                      DEFAULT_ROTATION_WEIGHT, JacobianController)
+from tdcr_controller.jacobian import (
+    DEFAULT_DAMPING,
+    DEFAULT_K_D,
+    DEFAULT_K_FF,
+    DEFAULT_K_P,
+    DEFAULT_ROTATION_WEIGHT,
+    JacobianController,
+)
 from tdcr_controller.trajectories import TEST_SHAPES, make_trajectory
 from tdcr_driver.plant import PlantDivergedError
 from tdcr_training.rollout import run_episode, tracking_summary

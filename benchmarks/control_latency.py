@@ -14,7 +14,9 @@ pass whose weights do not fit in the caches.
 --graph: the end-to-end tick latency on a real ROS graph (simulated driver, mocap bridge,
 reference node, neural controller as separate processes over Fast DDS): for each tick, the
 time from the motor_state header stamp (taken by the driver at the tick) to the arrival of the
-motor_command answering it in a separate observer process, p50 and p99.
+motor_command answering it in a separate observer process, p50 and p99; the same for the tip
+pose of that tick, which the controller has to wait for (mocap frame after the tick, latency,
+bridge), so the controller's own share is the difference.
 """
 
 import argparse
@@ -102,6 +104,7 @@ def in_process(presets, steps):
 def on_graph(model_dir, seconds, startup_timeout=60.0):
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
+    from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import SetBool
@@ -114,7 +117,7 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
-    ticks, latencies = set(), []
+    ticks, latencies, pose_latencies = set(), [], []
     recording = {"on": False}
 
     def stamp_ns(header):
@@ -129,7 +132,13 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
         if recording["on"] and stamp in ticks:
             latencies.append((node.get_clock().now().nanoseconds - stamp) * 1e-6)
 
+    def on_pose(msg):
+        stamp = stamp_ns(msg.header)
+        if recording["on"] and stamp in ticks:
+            pose_latencies.append((node.get_clock().now().nanoseconds - stamp) * 1e-6)
+
     node.create_subscription(MotorState, "/tdcr/motor_state", on_state, qos)
+    node.create_subscription(PoseStamped, "/tdcr/tip_pose", on_pose, qos)
     node.create_subscription(MotorCommand, "/tdcr/motor_command", on_command, qos)
     overrides = {"driver_sim": {"autostart": True}, "reference": {"trajectory": "O", "speed": 1.0},
                  "neural_controller": {"model_dir": str(Path(model_dir).resolve())}}
@@ -156,10 +165,11 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
         rclpy.try_shutdown()
     if not latencies:
         raise RuntimeError(f"no motor_command matched a tick (logs in {log_dir})")
-    values = np.array(latencies)
-    print(f"graph: {len(values)} of {len(ticks)} ticks answered in {seconds:.0f} s; motor_state stamp -> "
-          f"motor_command arrival: p50 {np.median(values):.2f} ms, p99 {np.percentile(values, 99):.2f} ms, "
-          f"max {values.max():.2f} ms")
+    print(f"graph: {len(ticks)} ticks in {seconds:.0f} s; from the motor_state stamp to the arrival of")
+    for label, values in (("tip_pose (bridge)", pose_latencies), ("motor_command", latencies)):
+        values = np.array(values)
+        print(f"  {label:<18} {len(values):5d} ticks  p50 {np.median(values):6.2f} ms  "
+              f"p99 {np.percentile(values, 99):6.2f} ms  max {values.max():6.2f} ms")
 
 
 def main():

@@ -3,11 +3,11 @@
 jacobian_controller:
   ros__parameters:
     mode: hybrid               # feedback, feedforward, hybrid, or pd (the data-collection law)
-    k_p: 2.0                   # [1/s] feedback gain on the pose error
+    k_p: 4.0                   # [1/s] feedback gain on the pose error
     k_ff: 1.0                  # [-] feedforward gain on the reference velocity
     k_d: 0.0                   # [-] derivative gain on the error rate (pd only)
-    rotation_weight: 0.0       # [m/rad] weight of rotation against position (0.057: 1 deg ~ 1 mm; 0: position only)
-    damping: 2.0               # [-] damped least-squares inverse of the PCC Jacobian
+    rotation_weight: 0.057     # [m/rad] weight of rotation against position (0.057: 1 deg ~ 1 mm; 0: position only)
+    damping: 1.0               # [-] damped least-squares inverse of the PCC Jacobian
     constraint_mode: rescale   # rescale (keeps both invariants exactly) or clip (the paper's literal clip)
     geometry_file: ""          # YAML with a `geometry` section for the PCC model; empty: the simulated robot's
 

@@ -13,7 +13,9 @@ graph's messages into exactly one command per motor_state tick:
   come back (the driver's watchdog stops the motors as well);
 - motion only after enable(); a non-finite command (or an error of the core) and a tip outside
   the configured workspace are faults: zero velocity until the controller is enabled again;
-- after any hold or fault the core is reset, so it never continues from a state that missed ticks.
+- a core never continues from a state that missed ticks: on a tick answered with zero, a core
+  with `hold(l, v)` takes the tick in (the neural core does, with its model's predicted tip
+  pose); other cores, and every core after a fault or a motor_state gap, are reset first.
 
 Times: `now` is the node's clock [s] when a message arrived or a check ran; stamps identify
 ticks only (they are compared for equality and order, never against `now`).
@@ -149,9 +151,9 @@ class ControllerLoop:
         """Periodic timeouts; returns the Outputs to send now."""
         outputs = []
         while self._pending and now - self._pending[0][1] > self.config.pose_timeout:
-            stamp = self._pending.pop(0)[0]
+            tick = self._pending.pop(0)
             outputs.append(self._hold(f"tip_pose stale: no pose within {self.config.pose_timeout:.3f} s "
-                                      "of the tick", stamp))
+                                      "of the tick", tick[0], tick))
         if self._last_state_time is None or now - self._last_state_time > self.config.input_timeout:
             age = "never received" if self._last_state_time is None else f"{now - self._last_state_time:.3f} s old"
             if self.enabled and self.state != STATE_FAULT:
@@ -164,7 +166,8 @@ class ControllerLoop:
     def _complete(self, stamp):
         outputs = []
         while self._pending[0][0] < stamp:  # poses arrive in tick order: these will never get one
-            outputs.append(self._hold("tip_pose stale: no pose for a tick", self._pending.pop(0)[0]))
+            tick = self._pending.pop(0)
+            outputs.append(self._hold("tip_pose stale: no pose for a tick", tick[0], tick))
         outputs.append(self._answer(self._pending.pop(0)))
         return outputs
 
@@ -183,7 +186,8 @@ class ControllerLoop:
             return self._fault(f"tip at {np.round(1e3 * p, 1).tolist()} mm is outside the workspace "
                                f"({self.config.workspace.describe()})", stamp)
         if window is None:
-            return self._hold(f"reference stale: no window within {self.config.reference_timeout:.3f} s", stamp)
+            return self._hold(f"reference stale: no window within {self.config.reference_timeout:.3f} s",
+                              stamp, tick)
         if self._needs_reset:
             self.core.reset()
             self._needs_reset = False
@@ -207,10 +211,19 @@ class ControllerLoop:
             return ""
         return f"warming up the dynamics model ({self.core.ticks_observed}/{self.core.n_warmup} ticks)"
 
-    def _hold(self, reason, stamp):
+    def _hold(self, reason, stamp, tick=None):
+        """Zero velocity for a tick the core did not answer. A core with hold(l, v) takes the tick
+        in (its state stays consistent with what was sent); any other core is reset before the
+        next answer."""
         if self.enabled and self.state != STATE_FAULT:
             self._set(STATE_HOLD, reason)
-            self._needs_reset = True
+            if tick is not None and hasattr(self.core, "hold") and not self._needs_reset:
+                try:
+                    self.core.hold(tick[2], tick[3])
+                except (ValueError, RuntimeError) as error:
+                    return self._fault(f"controller error: {error}", stamp)
+            else:
+                self._needs_reset = True
         return self._output(np.zeros(N_MOTORS), stamp)
 
     def _fault(self, reason, stamp):

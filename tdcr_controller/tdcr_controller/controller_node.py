@@ -124,8 +124,11 @@ class ControllerNode(Node):
         status.position_error = out.position_error
         status.rotation_error = out.rotation_error
         if (out.state, out.reason) != self._last_status:
-            log = self.get_logger().info if out.state <= ControllerStatus.STATE_RUNNING else self.get_logger().warning
-            log(f"state {out.state}: {out.reason or 'running'}")
+            # One call site per severity: rclpy refuses to change the severity of a call site.
+            if out.state <= ControllerStatus.STATE_RUNNING:
+                self.get_logger().info(f"state {out.state}: {out.reason or 'running'}")
+            else:
+                self.get_logger().warning(f"state {out.state}: {out.reason or 'running'}")
             self._last_status = (out.state, out.reason)
         self._status_pub.publish(status)
 

@@ -32,15 +32,15 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_controller import pcc
 from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, L, N_MOTORS, OBS_DIM, P, PHI, POSE_DIM, U_MAX
+from tdcr_controller.observation import DT, N_MOTORS, OBS_DIM, PHI, POSE_DIM, U_MAX, L, P
 
 MODES = ("feedback", "feedforward", "hybrid", "pd")
 # Gains tuned on the simulated robot (docs/baselines.md).
-DEFAULT_K_P = 2.0  # [1/s]
+DEFAULT_K_P = 4.0  # [1/s]
 DEFAULT_K_FF = 1.0  # [-]
 DEFAULT_K_D = 0.0  # [-] (pd mode only)
-DEFAULT_ROTATION_WEIGHT = 0.0  # [m/rad]
-DEFAULT_DAMPING = 2.0  # [-]
+DEFAULT_ROTATION_WEIGHT = 0.057  # [m/rad]: 1 deg of rotation error weighs like 1 mm
+DEFAULT_DAMPING = 1.0  # [-]
 
 
 def pose_error(target, position, rotvec):

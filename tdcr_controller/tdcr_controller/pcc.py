@@ -122,10 +122,10 @@ def _matrices(geometry):
     return a, np.linalg.pinv(a)
 
 
-def configuration_from_lengths(l, geometry=None):
+def configuration_from_lengths(lengths, geometry=None):
     """Least-squares configuration q (..., 6) from motor lengths l (..., 9)."""
     _, a_pinv = _matrices(_geometry(geometry))
-    return np.asarray(l, float) @ a_pinv.T
+    return np.asarray(lengths, float) @ a_pinv.T
 
 
 def lengths_from_configuration(q, geometry=None):
@@ -183,9 +183,9 @@ def forward_kinematics_configuration(q, geometry=None):
     return pos, rot
 
 
-def forward_kinematics(l, geometry=None):
+def forward_kinematics(lengths, geometry=None):
     """Tip position p (..., 3) [m] and rotation vector phi (..., 3) [rad] from motor lengths l (..., 9)."""
-    pos, rot = forward_kinematics_configuration(configuration_from_lengths(l, geometry), geometry)
+    pos, rot = forward_kinematics_configuration(configuration_from_lengths(lengths, geometry), geometry)
     return pos, Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec().reshape(pos.shape)
 
 
@@ -208,11 +208,11 @@ def configuration_jacobian(q, geometry=None):
     return jac
 
 
-def jacobian(l, geometry=None):
+def jacobian(lengths, geometry=None):
     """Analytic 6 x 9 Jacobian at motor lengths l (9,): rows (p_dot [m/s], omega [rad/s]) per u [m/s]."""
     g = _geometry(geometry)
     _, a_pinv = _matrices(g)
-    return configuration_jacobian(configuration_from_lengths(l, g), g) @ a_pinv
+    return configuration_jacobian(configuration_from_lengths(lengths, g), g) @ a_pinv
 
 
 def damped_pinv(jac, damping):

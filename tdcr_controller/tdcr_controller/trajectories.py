@@ -447,8 +447,8 @@ class ReferenceSchedule:
 
     build(start_pose) returns the Trajectory to run, approaching from start_pose (6,) or, for
     None, from the straight pose. The trajectory starts at a tick: with start_on="controller"
-    at the first tick after a controller turns RUNNING from idle or fault (an enable; a
-    controller that resumes from HOLD continues the running trajectory), with "immediately"
+    at the first tick after a controller reports RUNNING for the first time since it was idle
+    or faulted (an enable; one that resumes from HOLD continues the running trajectory), with "immediately"
     at the first tick; request_start() (re)starts it at the next tick. It approaches from the
     newest measured tip pose when there is one. Before it starts, the window holds that pose
     (or the trajectory's start), so an enabled controller stays where it is.
@@ -463,16 +463,18 @@ class ReferenceSchedule:
         self.start_stamp = None
         self._start_pending = start_on == "immediately"
         self._tip = None
-        self._controller_state = None
+        self._armed = start_on == "controller"  # the next RUNNING status starts the trajectory
         self._idle_pose = build(None).sample(0.0)
 
     def request_start(self):
         self._start_pending = True
 
     def on_controller_state(self, state):
-        if state == CONTROLLER_RUNNING and self._controller_state not in (CONTROLLER_RUNNING, CONTROLLER_HOLD):
+        if state == CONTROLLER_RUNNING and self._armed:
             self._start_pending = True
-        self._controller_state = state
+            self._armed = False
+        elif state not in (CONTROLLER_RUNNING, CONTROLLER_HOLD):  # idle or fault: the next run is a new start
+            self._armed = True
 
     def on_tip_pose(self, pose):
         pose = np.asarray(pose, float)

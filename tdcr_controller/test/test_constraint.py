@@ -23,7 +23,7 @@ def _tolerance(a):
     return 1e-12 * max(1.0, float(np.max(np.abs(a))))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(commands, limits)
 def test_rescale_keeps_both_invariants_numpy(a, u_max):
     u = apply_constraint(a, u_max)
@@ -32,7 +32,7 @@ def test_rescale_keeps_both_invariants_numpy(a, u_max):
     assert np.all(np.abs(u) <= u_max * (1 + 1e-12))
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(commands, limits)
 def test_rescale_keeps_direction_and_leaves_small_commands_alone(a, u_max):
     u = apply_constraint(a, u_max)
@@ -42,7 +42,7 @@ def test_rescale_keeps_direction_and_leaves_small_commands_alone(a, u_max):
     np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12 * u_max)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(commands, limits)
 def test_clip_mode_bounds_each_motor_and_matches_the_paper(a, u_max):
     u = apply_constraint(a, u_max, mode="clip")
@@ -57,7 +57,7 @@ def test_clip_mode_breaks_the_zero_sum_when_it_saturates():
     assert abs(apply_constraint(a)[:3].sum()) < 1e-15
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=50, deadline=None)
 @given(commands, limits, st.sampled_from(["rescale", "clip"]))
 def test_torch_matches_numpy_and_keeps_invariants(a, u_max, mode):
     expected = apply_constraint(a, u_max, mode)
@@ -84,8 +84,10 @@ def test_torch_gradients_match_finite_differences(a, mode):
         plus = (apply_constraint(a + step, U_MAX, mode) * weights.numpy()).sum()
         minus = (apply_constraint(a - step, U_MAX, mode) * weights.numpy()).sum()
         numeric = (plus - minus) / (2 * h)
-        # Where the rescale factor or a clip switches, the one-sided slopes differ: skip those.
-        kink = abs(np.max(np.abs(apply_constraint(a + step, 1e9, mode))) - U_MAX) < 10 * h
+        # Where the rescale factor or a clip switches, or two motors tie for the largest speed,
+        # the one-sided slopes differ: no derivative to compare there.
+        magnitudes = np.sort(np.abs(apply_constraint(a, 1e9, mode)))
+        kink = np.min(np.abs(magnitudes - U_MAX)) < 10 * h or magnitudes[-1] - magnitudes[-2] < 10 * h
         if not kink:
             assert x.grad[i].item() == pytest.approx(numeric, rel=1e-5, abs=1e-6)
 

@@ -10,24 +10,24 @@ from tdcr_controller.observation import DT, N_F, SECTIONS, U_MAX, make_observati
 from tdcr_controller.trajectories import Trajectory, make_trajectory
 
 
-def _observe(l):
-    p, phi = pcc.forward_kinematics(l)
-    return make_observation(l, np.zeros(9), p, phi)
+def _observe(lengths):
+    p, phi = pcc.forward_kinematics(lengths)
+    return make_observation(lengths, np.zeros(9), p, phi)
 
 
 def _track(controller, trajectory, steps, l0=None):
-    """Kinematic PCC robot: l integrates the command; the pose is the PCC pose of l. As on the
-    graph, the command answering tick k acts from tick k + 1 to k + 2."""
+    """Kinematic PCC robot: the motor lengths integrate the command; the pose is their PCC pose.
+    As on the graph, the command answering tick k acts from tick k + 1 to k + 2."""
     controller.reset()
-    l = np.zeros(9) if l0 is None else np.array(l0, float)
+    lengths = np.zeros(9) if l0 is None else np.array(l0, float)
     acting = np.zeros(9)
     errors, commands = [], []
     for k in range(steps):
         window = trajectory.window(k * DT)
-        u = controller.step(_observe(l), window)
-        l = l + acting * DT
+        u = controller.step(_observe(lengths), window)
+        lengths = lengths + acting * DT
         acting = u
-        reached = _observe(l)
+        reached = _observe(lengths)
         errors.append((np.linalg.norm(reached[18:21] - window[0, :3]),
                        rotation_error(reached[21:24], window[0, 3:])[0]))
         commands.append(u)
@@ -88,8 +88,8 @@ def test_reference_velocity_and_pose_error():
 
 
 def test_modes_select_their_terms():
-    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
-    o = _observe(l)
+    lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(lengths)
     still = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
     moving = still.copy()
     moving[:, 1] += 0.001 * np.arange(N_F)  # 50 mm/s along y, starting at the error-only target
@@ -106,8 +106,8 @@ def test_modes_select_their_terms():
 
 
 def test_pd_derivative_term_and_reset():
-    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
-    o = _observe(l)
+    lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(lengths)
     target = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
     closer = target.copy()
     closer[:, 0] -= 0.001
@@ -122,8 +122,8 @@ def test_pd_derivative_term_and_reset():
 
 
 def test_position_only_ignores_the_rotation_reference():
-    l = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
-    o = _observe(l)
+    lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
+    o = _observe(lengths)
     window = np.repeat(np.concatenate([o[18:21] + [0.001, 0, 0], o[21:24]])[None], N_F, 0)
     tilted = window.copy()
     tilted[:, 3:] += [0.1, -0.1, 0.0]

@@ -151,3 +151,54 @@ def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, 
     assert len(outputs) == N_WARMUP + 2
     assert all(np.array_equal(out.command, np.zeros(9)) for out in outputs)
     assert outputs[-1].state == STATE_FAULT and "policy output is not finite" in outputs[-1].reason
+
+
+def test_hold_takes_in_a_tick_with_the_predicted_pose_and_zero_command(model_dir):
+    controller = NeuralController(model_dir)
+    dynamics, policy, _ = load_controller_model(model_dir)
+    controller.hold(np.zeros(9), np.zeros(9))  # nothing predicted yet: a fresh start
+    assert controller.ticks_observed == 0
+    h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
+    as_tensor = lambda x: torch.tensor(x, dtype=torch.float32)[None]  # noqa: E731
+    with torch.no_grad():
+        for k in range(N_WARMUP + 3):
+            u = controller.step(observation(k), window(k))
+            if k >= N_WARMUP:
+                _, g = policy(h, u_prev, as_tensor(observation(k)), as_tensor(window(k)), g)
+            u_prev = as_tensor(u)
+            o_hat, h = dynamics(as_tensor(observation(k)), u_prev, h)
+        # the held tick: measured motor state, the tip pose the model predicted, zero command
+        l_k, v_k = observation(50)[0:9], observation(50)[9:18]
+        held_o = torch.cat([as_tensor(np.concatenate([l_k, v_k])), o_hat[:, 18:24]], dim=1)
+        _, h = dynamics(held_o, torch.zeros(1, 9), h)
+        controller.hold(l_k, v_k)
+        assert controller.ready
+        # the next tick continues the policy from u_prev = 0 with that hidden state
+        a, _ = policy(h, torch.zeros(1, 9), as_tensor(observation(51)), as_tensor(window(51)), g)
+    expected = apply_constraint(a.double().numpy()[0])
+    np.testing.assert_allclose(controller.step(observation(51), window(51)), expected, rtol=0, atol=1e-7)
+    assert np.any(expected), "the policy continues without a new warm-up"
+
+
+def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
+    loop = ControllerLoop(NeuralController(model_dir))
+    loop.enable()
+
+    def tick(k, pose=True):
+        stamp = 100.0 + 0.02 * k
+        loop.on_reference(stamp, window(k))
+        o = observation(k)
+        out = loop.on_motor_state(stamp, o[0:9], o[9:18], 0.02 * k)
+        if pose:
+            out += loop.on_tip_pose(stamp, o[18:21], o[21:24], 0.02 * k + 0.005)
+        else:
+            out += loop.check(0.02 * k + 0.06)
+        return out
+
+    for k in range(N_WARMUP + 2):
+        (out,) = tick(k)
+    assert np.any(out.command)
+    (held,) = tick(N_WARMUP + 2, pose=False)
+    assert held.state == 2 and "tip_pose stale" in held.reason and not np.any(held.command)
+    (back,) = tick(N_WARMUP + 3)
+    assert back.state == 1 and np.any(back.command), "the policy answers the next tick at once"

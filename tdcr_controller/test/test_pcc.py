@@ -15,13 +15,13 @@ GEOMETRY = pcc.PCCGeometry(
 )
 
 
-def _numeric_jacobian(l, h=1e-7):
+def _numeric_jacobian(lengths, h=1e-7):
     numeric = np.zeros((6, 9))
     for i in range(9):
         step = np.zeros(9)
         step[i] = h
-        p_plus, phi_plus = pcc.forward_kinematics(l + step, GEOMETRY)
-        p_minus, phi_minus = pcc.forward_kinematics(l - step, GEOMETRY)
+        p_plus, phi_plus = pcc.forward_kinematics(lengths + step, GEOMETRY)
+        p_minus, phi_minus = pcc.forward_kinematics(lengths - step, GEOMETRY)
         numeric[0:3, i] = (p_plus - p_minus) / (2 * h)
         # Angular velocity rows: rotation from the minus to the plus pose, in the base frame.
         turn = Rotation.from_rotvec(phi_plus) * Rotation.from_rotvec(phi_minus).inv()
@@ -45,10 +45,11 @@ def test_single_section_bends_towards_the_pulled_tendon():
     # keep sections 1 and 2 straight: one arc of angle beta in the xz-plane.
     beta = 0.3
     q = np.array([beta, 0.0, 0.0, 0.0, 0.0, 0.0])
-    l = pcc.lengths_from_configuration(q, GEOMETRY)
-    assert l[0] == pytest.approx(GEOMETRY.routing_radius * beta)
-    np.testing.assert_allclose(l[3:], GEOMETRY.routing_radius * beta * np.cos(np.array(GEOMETRY.tendon_angles[1:]).ravel()))
-    p, phi = pcc.forward_kinematics(l, GEOMETRY)
+    lengths = pcc.lengths_from_configuration(q, GEOMETRY)
+    assert lengths[0] == pytest.approx(GEOMETRY.routing_radius * beta)
+    distal_angles = np.array(GEOMETRY.tendon_angles[1:]).ravel()
+    np.testing.assert_allclose(lengths[3:], GEOMETRY.routing_radius * beta * np.cos(distal_angles))
+    p, phi = pcc.forward_kinematics(lengths, GEOMETRY)
     length = 0.256
     arc_end = length / beta * np.array([1 - np.cos(beta), 0.0, np.sin(beta)])
     straight = 2 * length * np.array([np.sin(beta), 0.0, np.cos(beta)])
@@ -59,19 +60,19 @@ def test_single_section_bends_towards_the_pulled_tendon():
 def test_tendon_lengths_sum_to_zero_per_section_and_round_trip():
     rng = np.random.default_rng(1)
     q = rng.normal(0.0, 0.4, (20, 6))
-    l = pcc.lengths_from_configuration(q, GEOMETRY)
+    lengths = pcc.lengths_from_configuration(q, GEOMETRY)
     for section in SECTIONS:
-        np.testing.assert_allclose(l[:, list(section)].sum(-1), 0.0, atol=1e-15)
-    np.testing.assert_allclose(pcc.configuration_from_lengths(l, GEOMETRY), q, atol=1e-12)
+        np.testing.assert_allclose(lengths[:, list(section)].sum(-1), 0.0, atol=1e-15)
+    np.testing.assert_allclose(pcc.configuration_from_lengths(lengths, GEOMETRY), q, atol=1e-12)
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_jacobian_matches_finite_differences(seed):
     rng = np.random.default_rng(seed)
     scale = [1e-5, 1e-3, 4e-3, 8e-3, 1.2e-2, 2e-2][seed]  # from nearly straight to strongly bent
-    l = rng.normal(0.0, scale, 9)
-    analytic = pcc.jacobian(l, GEOMETRY)
-    np.testing.assert_allclose(analytic, _numeric_jacobian(l), atol=1e-5 * np.abs(analytic).max())
+    lengths = rng.normal(0.0, scale, 9)
+    analytic = pcc.jacobian(lengths, GEOMETRY)
+    np.testing.assert_allclose(analytic, _numeric_jacobian(lengths), atol=1e-5 * np.abs(analytic).max())
 
 
 def test_even_function_series_and_closed_form_agree_at_the_switch():
@@ -82,10 +83,10 @@ def test_even_function_series_and_closed_form_agree_at_the_switch():
 
 def test_batched_forward_kinematics_matches_single_calls():
     rng = np.random.default_rng(3)
-    l = rng.normal(0.0, 5e-3, (4, 9))
-    p, phi = pcc.forward_kinematics(l, GEOMETRY)
+    lengths = rng.normal(0.0, 5e-3, (4, 9))
+    p, phi = pcc.forward_kinematics(lengths, GEOMETRY)
     for i in range(4):
-        p_i, phi_i = pcc.forward_kinematics(l[i], GEOMETRY)
+        p_i, phi_i = pcc.forward_kinematics(lengths[i], GEOMETRY)
         np.testing.assert_allclose(p[i], p_i, atol=1e-15)
         np.testing.assert_allclose(phi[i], phi_i, atol=1e-15)
 

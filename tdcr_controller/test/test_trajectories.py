@@ -6,9 +6,18 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_controller import pcc, trajectories
 from tdcr_controller.observation import DT, N_F
-from tdcr_controller.trajectories import (BASE_SPEED, DEFAULT_HEIGHT, DEFAULT_SIZE, STRUCTURED_FAMILIES,
-                                          TEST_SHAPES, Trajectory, arc_orientation, load_csv,
-                                          make_trajectory, straight_pose)
+from tdcr_controller.trajectories import (
+    BASE_SPEED,
+    DEFAULT_HEIGHT,
+    DEFAULT_SIZE,
+    STRUCTURED_FAMILIES,
+    TEST_SHAPES,
+    Trajectory,
+    arc_orientation,
+    load_csv,
+    make_trajectory,
+    straight_pose,
+)
 
 
 def _path(trajectory, dt=DT):
@@ -208,12 +217,13 @@ def test_schedule_holds_until_a_controller_is_enabled_then_starts_from_the_tip()
     np.testing.assert_allclose(built[-1], tip)
     np.testing.assert_allclose(window, schedule.trajectory.window(0.0, n_f=3))
     np.testing.assert_allclose(schedule.window(12.04, n_f=3), schedule.trajectory.window(2.0, n_f=3))
-    # A hold and back does not restart; an enable after a fault does.
+    # A hold and back does not restart; an enable after a fault does, even through a hold.
     schedule.on_controller_state(trajectories.CONTROLLER_HOLD)
     schedule.on_controller_state(trajectories.CONTROLLER_RUNNING)
     schedule.window(12.06)
     assert schedule.start_stamp == pytest.approx(10.04)
     schedule.on_controller_state(3)  # fault
+    schedule.on_controller_state(trajectories.CONTROLLER_HOLD)
     schedule.on_controller_state(trajectories.CONTROLLER_RUNNING)
     schedule.window(13.0)
     assert schedule.start_stamp == pytest.approx(13.0)

@@ -243,11 +243,8 @@ def _float9(values, name):
 
 
 class BagWriter:
-    """Write one recording. Topics are added on first use (or explicitly, with offered QoS).
-
-    write() takes serialized CDR bytes (as a raw rclpy subscription delivers them);
-    write_message() takes a rosbags message (see the *_msg builders above).
-    """
+    """Write one recording: add_topic() (with the offered QoS), then write() serialized CDR
+    bytes (as a raw rclpy subscription delivers them, or as the *_cdr builders above make them)."""
 
     def __init__(self, path, storage="mcap", tags=None, compress=False):
         if storage not in STORAGES:
@@ -291,13 +288,6 @@ class BagWriter:
             raise BagError(f"{self.path}: topic {topic} was not added") from None
         self._writer.write(connection, int(log_time_ns), data)
         self.counts[topic] += 1
-
-    def write_message(self, topic, log_time_ns, message):
-        """Serialize and write a rosbags message; adds the topic (default QoS) on first use."""
-        msgtype = message.__msgtype__
-        if topic not in self._connections:
-            self.add_topic(topic, msgtype)
-        self.write(topic, log_time_ns, typestore().serialize_cdr(message, msgtype))
 
     def close(self):
         self._writer.close()

@@ -12,6 +12,10 @@ any of the three is not a row; the episode is cut there, as it is where consecut
 more than 1.5 DT (or less than 0.5 DT) apart (a driver that missed ticks), and pieces shorter
 than `min_length` rows are left out. Every such tick, every message that matches no tick and
 every duplicate stamp is counted in the bag's AlignmentReport; build_dataset prints the counts.
+Short runs of ticks without a tip pose (mocap gaps: the bridge publishes nothing for a stale
+tick) are bridged instead of cut when every other message is there: up to `max_fill` ticks,
+the tip pose is interpolated between the measured neighbours (linear position, slerp rotation);
+the report counts them and each episode's tag `filled_tip_poses` says how many rows it has.
 
 Cache: <cache>/episodes.npz (arrays) + <cache>/dataset.json (tags, reports, per-bag sha256 over
 the bag's files). On load the hashes are recomputed; bags that changed, appeared or vanished are
@@ -37,6 +41,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_controller.observation import BASE_FRAME, DT, quat_to_rotvec
 from tdcr_training import bags
@@ -53,6 +58,7 @@ class AlignConfig:
     namespace: str = bags.DEFAULT_NAMESPACE
     stamp_tolerance: float = 1e-3  # [s] header stamps closer than this are the same tick
     min_length: int = 2  # [rows] shorter pieces are left out (and counted)
+    max_fill: int = 10  # [ticks] longest run without a tip pose that is interpolated (0: none)
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,7 @@ class AlignmentReport:
     unmatched: dict = field(default_factory=dict)  # topic -> messages whose stamp is no tick
     duplicates: dict = field(default_factory=dict)  # topic -> messages repeating a stamp
     gaps: int = 0  # places where consecutive ticks are not DT apart
+    filled: int = 0  # ticks whose tip pose was interpolated (counted in missing too)
     pieces: int = 0  # episodes made from this bag
     short_rows: int = 0  # complete rows left out in pieces shorter than min_length
 
@@ -87,6 +94,8 @@ class AlignmentReport:
             out += [f"{n} {label} {topic}" for topic, n in counts.items() if n]
         if self.gaps:
             out.append(f"{self.gaps} gaps between ticks")
+        if self.filled:
+            out.append(f"{self.filled} ticks without tip_pose bridged by interpolation")
         if self.short_rows:
             out.append(f"{self.short_rows} rows in pieces shorter than the minimum length")
         return out
@@ -114,13 +123,11 @@ def align(recording, config=AlignConfig(), name=None):
     report.ticks = len(ticks)
     report.duplicates["motor_state"] = len(state) - len(ticks)
 
-    matched = {}
-    complete = np.ones(len(ticks), bool)
+    matched, hits = {}, {}
     for key in ("tip_pose", "motor_command", "reference"):
         stream = recording.streams[key]
         index, hit, unmatched, duplicates = _match(ticks, stream.stamps, tolerance)
-        matched[key] = index
-        complete &= hit
+        matched[key], hits[key] = index, hit
         report.missing[key] = int((~hit).sum())
         report.unmatched[key] = unmatched
         report.duplicates[key] = duplicates
@@ -130,6 +137,15 @@ def align(recording, config=AlignConfig(), name=None):
     step = np.diff(ticks)
     breaks = (step > 1.5 * bags.TICK_NS) | (step < 0.5 * bags.TICK_NS)
     report.gaps = int(breaks.sum())
+
+    tip = recording.streams["tip_pose"].fields
+    tip_p = np.zeros((len(ticks), 3))
+    tip_q = np.tile([0.0, 0.0, 0.0, 1.0], (len(ticks), 1))
+    tip_p[hits["tip_pose"]] = tip["position"][matched["tip_pose"][hits["tip_pose"]]]
+    tip_q[hits["tip_pose"]] = tip["quaternion"][matched["tip_pose"][hits["tip_pose"]]]
+    filled = _bridge_tip_gaps(tip_p, tip_q, hits, breaks, config.max_fill)
+    report.filled = int(filled.sum())
+    complete = (hits["tip_pose"] | filled) & hits["motor_command"] & hits["reference"]
 
     poses = recording.streams["reference"].fields["poses"]
     if poses.ndim != 3 or poses.shape[1] == 0:
@@ -145,24 +161,51 @@ def align(recording, config=AlignConfig(), name=None):
             continue
         rows = slice(start, stop)
         s_idx = keep[rows]
-        t_idx = matched["tip_pose"][rows]
         c_idx = matched["motor_command"][rows]
         r_idx = matched["reference"][rows]
-        tip = recording.streams["tip_pose"].fields
         target = poses[r_idx, 0, :]
         obs = np.concatenate([
             state.fields["position"][s_idx], state.fields["velocity"][s_idx],
-            tip["position"][t_idx], quat_to_rotvec(tip["quaternion"][t_idx]).reshape(-1, 3)], axis=1)
+            tip_p[rows], quat_to_rotvec(tip_q[rows]).reshape(-1, 3)], axis=1)
         ref = np.concatenate([target[:, :3], quat_to_rotvec(target[:, 3:]).reshape(-1, 3)], axis=1)
         cmd = recording.streams["motor_command"].fields["velocity"][c_idx]
         piece = len(episodes)
         tags = {**_json_tags(recording.tags), "bag": name, "piece": piece, "tags_source": recording.tags_source,
-                "start_stamp_ns": int(ticks[start])}
+                "start_stamp_ns": int(ticks[start]), "filled_tip_poses": int(filled[rows].sum())}
         tags["name"] = f"{name}#{piece}"
         episodes.append(Episode(obs=obs, cmd=cmd, ref=ref, tags=tags))
         report.rows += stop - start
     report.pieces = len(episodes)
     return episodes, report
+
+
+def _bridge_tip_gaps(tip_p, tip_q, hits, breaks, max_fill):
+    """Interpolate the tip pose over runs of at most `max_fill` ticks without one (in place).
+
+    Only runs between two measured poses, with every other message present and no missed tick,
+    are bridged: position linearly, rotation by slerp, both in the tick index. Returns the mask
+    of the filled ticks.
+    """
+    filled = np.zeros(len(tip_p), bool)
+    have, others = hits["tip_pose"], hits["motor_command"] & hits["reference"]
+    t = 0
+    while t < len(tip_p):
+        if have[t]:
+            t += 1
+            continue
+        end = t
+        while end < len(tip_p) and not have[end]:
+            end += 1
+        before, after = t - 1, end  # the measured neighbours
+        if (0 <= before and after < len(tip_p) and end - t <= max_fill and others[t:end].all()
+                and not breaks[before:after].any()):
+            fraction = (np.arange(t, end) - before) / (after - before)
+            tip_p[t:end] = tip_p[before] + fraction[:, None] * (tip_p[after] - tip_p[before])
+            slerp = Slerp([0.0, 1.0], Rotation.from_quat(tip_q[[before, after]]))
+            tip_q[t:end] = slerp(fraction).as_quat()
+            filled[t:end] = True
+        t = end
+    return filled
 
 
 def _check_frames(recording):
@@ -272,6 +315,9 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
                 reuse[name] = ([e for e in cached.episodes if e.tags["bag"] == name],
                                next(r for r in cached.reports if r.bag == name))
     todo = [(p, name, config) for name, p in zip(names, paths) if name not in reuse]
+    if cached is not None and not todo and set(cached.hashes) == set(hashes):
+        log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
+        return cached
     started = time.perf_counter()
     results = {}
     if todo:
@@ -308,7 +354,7 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
             f"{summary['messages_per_second']:.0f} messages/s ({workers} worker(s)); "
             f"{len(reuse)} bag(s) unchanged, from the cache")
     else:
-        log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
+        log(f"{len(hashes)} bag(s) unchanged, {len(cached.hashes) - len(reuse)} gone: cache {cache_dir} updated")
     return dataset
 
 
@@ -482,13 +528,15 @@ def main(argv=None):
     parser.add_argument("--namespace", default=bags.DEFAULT_NAMESPACE)
     parser.add_argument("--stamp-tolerance", type=float, default=AlignConfig.stamp_tolerance, metavar="SECONDS")
     parser.add_argument("--min-length", type=int, default=AlignConfig.min_length, metavar="ROWS")
+    parser.add_argument("--max-fill", type=int, default=AlignConfig.max_fill, metavar="TICKS",
+                        help="interpolate the tip pose over runs of at most this many ticks without one (0: cut)")
     parser.add_argument("--test-fraction", type=float, default=SplitConfig.test_fraction)
     parser.add_argument("--held-out-day", type=int, default=SplitConfig.held_out_day)
     parser.add_argument("--held-out-family", default=SplitConfig.held_out_family)
     parser.add_argument("--two-days", type=int, nargs=2, default=None, metavar="DAY")
     parser.add_argument("--seed", type=int, default=SplitConfig.seed)
     args = parser.parse_args(argv)
-    align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length)
+    align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length, args.max_fill)
     split_config = SplitConfig(args.held_out_family, args.held_out_day, args.test_fraction,
                                two_days=tuple(args.two_days or ()), seed=args.seed)
     try:

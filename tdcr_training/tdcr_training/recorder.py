@@ -35,9 +35,6 @@ class Recorder:
         """Messages written per topic key."""
         return {key: self._writer.counts[name] for key, name in self._names.items() if name in self._writer.counts}
 
-    def set_tags(self, tags):
-        self._writer.set_tags(tags)
-
     def add_topic(self, key, offered_qos=(bags.DEFAULT_OFFERED_QOS,)):
         """Declare a topic with the QoS its publishers offered (the node knows them from discovery)."""
         if key not in bags.TOPICS:
@@ -46,27 +43,24 @@ class Recorder:
 
     def write_serialized(self, key, log_time_ns, data):
         """One serialized (CDR) message on topic `key`, received at `log_time_ns`."""
-        self._write(key, log_time_ns, data)
-
-    def _write(self, key, log_time_ns, data):
         topic = self._names[key]
         if not self._writer.has_topic(topic):
             self.add_topic(key)
         self._writer.write(topic, log_time_ns, data)
 
-    def motor_state(self, stamp_ns, position, velocity, log_time_ns=None):
-        self._write("motor_state", _log(stamp_ns, log_time_ns), bags.motor_state_cdr(stamp_ns, position, velocity))
+    # Messages from arrays, logged at their stamp (an in-process run receives them at the tick).
+    def motor_state(self, stamp_ns, position, velocity):
+        self.write_serialized("motor_state", stamp_ns, bags.motor_state_cdr(stamp_ns, position, velocity))
 
-    def tip_pose(self, stamp_ns, position, quat_xyzw, log_time_ns=None):
-        self._write("tip_pose", _log(stamp_ns, log_time_ns),
-                    bags.tip_pose_cdr(stamp_ns, position, quat_xyzw, BASE_FRAME))
+    def tip_pose(self, stamp_ns, position, quat_xyzw):
+        self.write_serialized("tip_pose", stamp_ns, bags.tip_pose_cdr(stamp_ns, position, quat_xyzw, BASE_FRAME))
 
-    def motor_command(self, stamp_ns, velocity, log_time_ns=None):
-        self._write("motor_command", _log(stamp_ns, log_time_ns), bags.motor_command_cdr(stamp_ns, velocity))
+    def motor_command(self, stamp_ns, velocity):
+        self.write_serialized("motor_command", stamp_ns, bags.motor_command_cdr(stamp_ns, velocity))
 
-    def reference(self, stamp_ns, window, dt=DT, log_time_ns=None):
+    def reference(self, stamp_ns, window, dt=DT):
         """window (N, 6): the next N desired tip poses [p (m), rotvec (rad)] after this tick."""
-        self._write("reference", _log(stamp_ns, log_time_ns), bags.reference_cdr(stamp_ns, window, dt, BASE_FRAME))
+        self.write_serialized("reference", stamp_ns, bags.reference_cdr(stamp_ns, window, dt, BASE_FRAME))
 
     def tick(self, stamp_ns, position, velocity, tip_pose, reference, command):
         """Everything the graph publishes at one tick, from arrays: motor_state (l, v); tip_pose
@@ -101,10 +95,6 @@ class Recorder:
         else:
             self.abort()
         return False
-
-
-def _log(stamp_ns, log_time_ns):
-    return stamp_ns if log_time_ns is None else log_time_ns
 
 
 class TickSink:

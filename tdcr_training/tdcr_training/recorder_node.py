@@ -5,6 +5,8 @@ metadata. Each topic is subscribed once a publisher appears, with a QoS that mat
 its publishers (reliable only if every publisher is reliable, as rosbag2 adapts it), and the
 publishers' offered QoS profiles are stored with the connection so `ros2 bag play` offers the
 same. Messages are written as received (raw CDR), stamped with their reception time.
+Publishers of another type, or of the same type built from other definitions (another type
+hash), are not recorded: the error log names them.
 
 Parameters:
   output_dir (string, "bags"): directory the bag is created in
@@ -33,6 +35,7 @@ from tdcr_training.recorder import Recorder
 
 DISCOVERY_PERIOD = 0.2  # [s] how often topics without a subscription look for publishers
 QUEUE_DEPTH = 100  # deep enough to ride out a slow disk write at 50 Hz
+UNKNOWN_HASH = "RIHS01_" + "0" * 64
 
 
 def parse_tags(text):
@@ -113,12 +116,17 @@ class RecorderNode(Node):
     def _discover(self):
         for key, name in list(self._pending.items()):
             msgtype = bags.TOPICS[key].msgtype
+            expected = bags.typestore().hash_rihs01(msgtype)
             publishers = self.get_publishers_info_by_topic(name)
-            matching = [p for p in publishers if p.topic_type == msgtype]
+            # A publisher built from other definitions than ours would be stored under a wrong
+            # definition; publishers that report no hash (all zeros) are taken on trust.
+            matching = [p for p in publishers if p.topic_type == msgtype
+                        and str(p.topic_type_hash) in (expected, UNKNOWN_HASH)]
             if len(matching) != len(publishers) and name not in self._warned:
                 self._warned.add(name)
-                others = sorted({p.topic_type for p in publishers} - {msgtype})
-                self.get_logger().error(f"{name}: publishers of type {others} ignored, expected {msgtype}")
+                others = sorted({f"{p.topic_type} ({p.topic_type_hash})" for p in publishers} -
+                                {f"{p.topic_type} ({p.topic_type_hash})" for p in matching})
+                self.get_logger().error(f"{name}: publishers of {others} ignored, expected {msgtype} ({expected})")
             if not matching:
                 continue
             offers = [p.qos_profile for p in matching]

@@ -25,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
@@ -129,8 +130,6 @@ def make_plant(payload=0.0, day=0, seed=0, plant_config=None):
 def _resampler_config(plant, resampler_config):
     """The bridge's configuration with the mocap transform that matches the plant's mocap."""
     config = resampler_config if resampler_config is not None else ResamplerConfig.load()
-    from scipy.spatial.transform import Rotation
-
     mocap = plant.config["mocap"]
     world_from_base = Rotation.from_quat(mocap["world_from_base_quaternion"])
     base_from_world = world_from_base.inv()
@@ -191,6 +190,8 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             if answer.pose is None:
                 u = np.zeros(N_MOTORS)
                 tip = None
+                if hasattr(controller, "hold"):  # as the node's ControllerLoop does on a stale tick
+                    controller.hold(l_j, v_j)
             else:
                 tip = np.concatenate([answer.pose.p, answer.pose.rotvec])
                 o_j = make_observation(l_j, v_j, tip[:3], tip[3:])

@@ -69,7 +69,7 @@ def test_missing_messages_cut_the_episode_and_are_counted(tmp_path):
     write_episode(tmp_path / "ep", steps=60,
                   drop=[("motor_command", 20), ("tip_pose", 40), ("reference", 41), ("motor_state", 55)],
                   extra=[("motor_command", stray), ("reference", START + 5 * bags.TICK_NS)])
-    episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"), dataset.AlignConfig(min_length=5))
+    episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"), dataset.AlignConfig(min_length=5, max_fill=0))
     assert report.ticks == 59
     assert report.missing == {"tip_pose": 1, "motor_command": 1, "reference": 1}
     assert report.unmatched == {"tip_pose": 1, "motor_command": 2, "reference": 1}  # tick 55 had no motor_state
@@ -81,6 +81,19 @@ def test_missing_messages_cut_the_episode_and_are_counted(tmp_path):
     assert [e.tags["piece"] for e in episodes] == [0, 1, 2]
     assert episodes[1].tags["start_stamp_ns"] == START + 21 * bags.TICK_NS
     assert any("1 ticks without motor_command" in p for p in report.problems())
+
+
+def test_short_mocap_gaps_are_bridged_and_counted(tmp_path):
+    obs, _, _ = write_episode(tmp_path / "ep", steps=60, drop=[("tip_pose", t) for t in (10, 11, 12, *range(30, 42))])
+    episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"), dataset.AlignConfig(max_fill=10))
+    assert report.missing["tip_pose"] == 15 and report.filled == 3
+    assert [len(e) for e in episodes] == [30, 18]  # the 12-tick gap is too long: cut
+    assert [e.tags["filled_tip_poses"] for e in episodes] == [3, 0]
+    fraction = (np.arange(10, 13) - 9) / 4
+    expected = obs[9, 18:21] + fraction[:, None] * (obs[13, 18:21] - obs[9, 18:21])
+    assert np.allclose(episodes[0].obs[10:13, 18:21], expected)
+    assert np.allclose(episodes[0].obs[:10, 18:21], obs[:10, 18:21])
+    assert any("3 ticks without tip_pose bridged" in p for p in report.problems())
 
 
 def test_tip_pose_in_another_frame_is_refused(tmp_path):

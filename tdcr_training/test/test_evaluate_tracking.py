@@ -1,0 +1,78 @@
+"""The tracking evaluation: in-process episodes of the real cores, tables, plots and the CSV path."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tdcr_controller.trajectories import make_trajectory
+from tdcr_training import evaluate_tracking
+from tdcr_training.evaluate_tracking import main, payload_table, plan, speed_table
+from tests.tiny_model import tiny_model_dir
+
+
+def test_plan_covers_both_studies_without_repeating_episodes():
+    specs = plan(["neural", "hybrid"], ["O", "T"], [1.0, 2.5], [0.0, 0.1])
+    speed = [s for s in specs if s.study == "speed"]
+    payload = [s for s in specs if s.study == "payload"]
+    assert len(speed) == 2 * 2 * 2
+    # the 0 g payload row at 1.0x is the speed study's episode
+    assert len(payload) == 2 * 1 * 2 and {s.payload for s in payload} == {0.1}
+    assert len({(s.controller, s.trajectory, s.speed, s.payload) for s in specs}) == len(specs)
+    csv = plan(["hybrid"], ["O"], [1.0], [0.0, 0.05, 0.1], csv="path.csv")
+    assert [(s.study, s.payload) for s in csv] == [("csv", 0.0), ("csv", 0.05), ("csv", 0.1)]
+
+
+def test_tables_average_over_shapes_and_mark_divergence():
+    rows = [
+        {"study": "speed", "controller": "hybrid", "trajectory": "O", "speed": 1.0, "payload": 0.0, "status": "ok",
+         "position_mean_mm": 4.0, "rotation_mean_deg": 10.0, "oscillation_rms_mm": 0.2, "oscillation_hz": 1.5,
+         "position_max_mm": 8.0},
+        {"study": "speed", "controller": "hybrid", "trajectory": "T", "speed": 1.0, "payload": 0.0, "status": "ok",
+         "position_mean_mm": 6.0, "rotation_mean_deg": 20.0, "oscillation_rms_mm": 0.4, "oscillation_hz": 1.7,
+         "position_max_mm": 9.0},
+        {"study": "payload", "controller": "hybrid", "trajectory": "O", "speed": 1.0, "payload": 0.1,
+         "status": "diverged"},
+    ]
+    table = speed_table(rows, ["hybrid"], [1.0])
+    assert "| 1.0x | 5.0 / 15.0° |" in table
+    payloads = payload_table(rows, ["hybrid"], [0.0, 0.1])
+    assert "| 0 g | hybrid | 5.0 / 15.0° | 0.30 | 1.60 | 9.0 |" in payloads
+    assert "| 100 g | hybrid | diverged (1/1) |" in payloads
+
+
+@pytest.mark.timeout(300)
+def test_csv_trajectory_with_a_payload_writes_a_report(tmp_path, tmp_path_factory):
+    model_dir = tiny_model_dir(tmp_path_factory)
+    path = make_trajectory("line", speed=2.5)
+    csv = tmp_path / "short_line.csv"
+    # the path part only (the evaluation adds its own approach from the straight pose)
+    times = np.arange(0.0, path.duration - path.tracking_start, 0.02)
+    with open(csv, "w") as f:
+        f.write("t,x,y,z,rx,ry,rz\n")
+        for t, pose in zip(times, path.sample(path.tracking_start + times)):
+            f.write(",".join(f"{v:.9g}" for v in [t, *pose]) + "\n")
+    out = tmp_path / "report"
+    assert main(["--model", str(model_dir), "--out", str(out), "--controllers", "neural", "hybrid",
+                 "--csv", str(csv), "--payloads", "0.05", "--no-progress"]) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert {(r["controller"], r["payload"]) for r in rows} == {("neural", 0.05), ("hybrid", 0.05)}
+    for row in rows:
+        assert row["status"] == "ok"
+        assert np.isfinite(row["position_mean_mm"]) and np.isfinite(row["oscillation_rms_mm"])
+        assert len(row["tip_xy"]) == len(row["reference_xy"]) > 50
+    hybrid = [r for r in rows if r["controller"] == "hybrid"][0]
+    assert hybrid["position_mean_mm"] < 20.0, "the hybrid baseline tracks a slow line"
+    report = (out / "report.md").read_text()
+    assert "short_line.csv" in report and "| 50 g | neural |" in report
+    assert (out / "xy_csv.png").stat().st_size > 10_000
+
+
+def test_bad_inputs_are_refused_before_any_episode(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y\n0,1,2\n")
+    with pytest.raises(ValueError, match="header must name the columns"):
+        main(["--controllers", "hybrid", "--csv", str(bad), "--out", str(tmp_path / "o")])
+    assert main(["--controllers", "neural", "--model", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
+    assert "not a model directory" in capsys.readouterr().err
+    assert evaluate_tracking.CONTROLLERS == ("neural", "feedforward", "feedback", "hybrid")

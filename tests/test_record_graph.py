@@ -1,0 +1,138 @@
+"""A recording through the real ROS graph and an in-process recording of the same scenario agree.
+
+The record_sim graph (driver in sim mode, mocap bridge, reference node, Jacobian hybrid
+controller, recorder) records a few seconds of the "line" trajectory into a bag; the in-process
+rollout records the same scenario (plant seed, day, trajectory, gains) through the recorder core.
+Both bags must have the same format (topics, types, message definitions, one message per topic per
+tick) and the tip must follow the same path once both are aligned on the trajectory's time.
+"""
+
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from tdcr_training import bags
+from tdcr_training.graphs import load_graph
+from tests.ros_fixtures import spin_until
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
+
+TRAJECTORY, SPEED = "line", 1.0
+RECORD = 6.0  # [s] recorded after the controller is enabled
+GAINS = {"mode": "hybrid", "k_p": 2.0, "k_ff": 1.0}
+TAGS = {"trajectory": TRAJECTORY, "speed": SPEED, "controller": "jacobian_hybrid", "day": 0}
+
+
+def _record_through_graph(tmp_path, ros_context, launch_node):
+    import rclpy
+    from std_srvs.srv import SetBool
+
+    tags_file = tmp_path / "tags.yaml"
+    tags_file.write_text(yaml.safe_dump(TAGS))
+    overrides = {
+        "driver_sim": {"autostart": True, "seed": 0, "day": 0, "payload": 0.0},
+        "reference": {"trajectory": TRAJECTORY, "speed": SPEED, "start_on": "controller",
+                      "approach_from_tip": False},
+        "jacobian_controller": GAINS,
+        "recorder": {"output_dir": str(tmp_path), "bag_name": "graph", "tags": str(tags_file)},
+    }
+    nodes = {spec.key: launch_node(spec.module, *spec.ros_args(overrides.get(spec.key))[1:])
+             for spec in load_graph("record_sim")}
+    recorder = nodes["recorder"]
+    node = rclpy.create_node("record_tester", context=ros_context)
+    client = node.create_client(SetBool, "/tdcr/jacobian_controller/enable")
+    subscribed = lambda: all(f"subscribed to /tdcr/{k}" in recorder.output() for k in bags.REQUIRED_TOPICS)  # noqa: E731
+    ready = spin_until(ros_context, node, lambda: client.service_is_ready() and subscribed(), timeout=90.0)
+    logs = "\n".join(f"--- {key}\n{n.output()[-2000:]}" for key, n in nodes.items())
+    assert ready, f"graph did not come up:\n{logs}"
+    time.sleep(1.0)  # some idle ticks before the start
+    future = client.call_async(SetBool.Request(data=True))
+    spin_until(ros_context, node, future.done, timeout=10.0)
+    assert future.done() and future.result().success, "controller refused to enable"
+    spin_until(ros_context, node, lambda: False, timeout=RECORD)
+    code = recorder.stop()
+    assert code == 0, recorder.log_path.read_text()
+    node.destroy_node()
+    return tmp_path / "graph"
+
+
+def _record_in_process(tmp_path):
+    from tdcr_controller.jacobian import JacobianController
+    from tdcr_controller.trajectories import make_trajectory
+    from tdcr_training.recorder import Recorder, TickSink
+    from tdcr_training.rollout import run_episode
+
+    with Recorder(tmp_path / "in_process", tags=TAGS) as recorder:
+        run_episode(JacobianController(**GAINS), make_trajectory(TRAJECTORY, speed=SPEED), duration=RECORD,
+                    seed=0, day=0, sink=TickSink(recorder, 1_767_254_400_000_000_000))
+    return tmp_path / "in_process"
+
+
+def _per_tick_counts(recording):
+    ticks = recording.streams["motor_state"].stamps
+    counts = {}
+    for key in ("tip_pose", "reference", "motor_command"):
+        stamps = recording.streams[key].stamps
+        counts[key] = np.array([np.count_nonzero(stamps == t) for t in ticks])
+    return counts
+
+
+def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_node):
+    graph_bag = _record_through_graph(tmp_path, ros_context, launch_node)
+    local_bag = _record_in_process(tmp_path)
+    graph = bags.read_bag(graph_bag, optional=("controller_status", "driver_status"))
+    local = bags.read_bag(local_bag)
+
+    # Format: topics, types, definitions and frames are the same; tags came through the parameter.
+    assert graph.tags["trajectory"] == TRAJECTORY and graph.tags_source == "bag metadata"
+    from rosbags.rosbag2 import Reader
+
+    definitions = []
+    for path in (graph_bag, local_bag):
+        with Reader(path) as reader:
+            definitions.append({c.topic: (c.msgtype, c.msgdef.data, c.digest) for c in reader.connections
+                                if c.topic in {bags.topic_name(k) for k in bags.REQUIRED_TOPICS}})
+    assert definitions[0] == definitions[1]
+    for key in bags.REQUIRED_TOPICS:
+        assert graph.streams[key].frame_ids == local.streams[key].frame_ids, key
+        offered = {(q.reliability, q.durability) for q in graph.streams[key].offered_qos}
+        assert offered == {(bags.DEFAULT_OFFERED_QOS.reliability, bags.DEFAULT_OFFERED_QOS.durability)}, key
+    assert len(graph.streams["controller_status"]) > 0
+
+    # At most one message per topic per tick, and nearly always one; a tick has no tip pose where
+    # the mocap had a gap (and, on a loaded machine, where the bridge decided a tick stale).
+    for recording in (graph, local):
+        counts = _per_tick_counts(recording)
+        assert max(c.max() for c in counts.values()) == 1
+        interior = slice(5, -5)
+        assert np.mean(counts["reference"][interior] == 1) > 0.98
+        assert np.mean(counts["motor_command"][interior] == 1) > 0.98
+        assert np.mean(counts["tip_pose"][interior] == 1) > 0.75
+    assert np.all(np.diff(local.streams["motor_state"].stamps) == bags.TICK_NS)
+
+    # Same path. The graph runs in real time: on a loaded machine its driver skips late ticks and
+    # its controller holds on stale poses, so the two runs drift apart in time, not in space:
+    # every tip position of the graph after the trajectory's start must lie on the in-process path.
+    graph_tip = _tip_after_start(graph)
+    local_tip = _tip_after_start(local)
+    travelled = np.linalg.norm(graph_tip[-1] - graph_tip[0])
+    assert travelled > 0.02, f"the graph's tip moved {travelled * 1e3:.1f} mm only"
+    distance = np.min(np.linalg.norm(graph_tip[:, None, :] - local_tip[None, :, :], axis=2), axis=1)
+    print(f"graph tip off the in-process path: mean {distance.mean() * 1e3:.2f} mm, max {distance.max() * 1e3:.2f} mm "
+          f"({len(graph_tip)} ticks, {travelled * 1e3:.0f} mm travelled)")
+    assert distance.mean() < 2e-3 and distance.max() < 6e-3, \
+        f"tip paths differ: mean {distance.mean() * 1e3:.2f} mm, max {distance.max() * 1e3:.2f} mm"
+
+
+def _tip_after_start(recording):
+    """Tip positions from the tick the trajectory starts: the first reference window that is not
+    a constant hold (before a controller is enabled the reference node holds one pose)."""
+    reference = recording.streams["reference"]
+    poses = reference.fields["poses"]
+    moving = np.linalg.norm(poses[:, -1, :3] - poses[:, 0, :3], axis=1) > 1e-5
+    assert moving.any(), "the trajectory never started"
+    start = reference.stamps[np.argmax(moving)]
+    tip = recording.streams["tip_pose"]
+    return tip.fields["position"][tip.stamps >= start]
