@@ -1,0 +1,103 @@
+"""Run the whole pipeline for a preset: campaign, dynamics, policy, evaluation reports.
+
+    python -m tdcr_training.reproduce --preset cpu --out runs/cpu
+
+Steps (each one is the project's own command, so any of them can be rerun by hand):
+  1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
+  2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
+  3. train_dynamics     MultiResGRU on train (exported), on small / 2days / clean (Table I),
+                        and every ablation variant on train (error-vs-step curves)
+  4. evaluate_dynamics  Table I, the error-vs-step curves, the long-trajectory test
+  5. train_policy       the policy through the frozen MultiResGRU, exported next to it
+  6. evaluate_tracking  Table II analog and the payload study
+A step whose result already exists is skipped, so an interrupted run continues where it
+stopped (training steps resume from their last checkpoint).
+"""
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
+SUBSETS = ["small", "2days", "clean"]
+CAMPAIGN_SCALE = {"cpu": "small", "paper": "paper"}
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", choices=sorted(CAMPAIGN_SCALE), default="cpu")
+    parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/<preset>)")
+    parser.add_argument("--device", default="cpu", help="device for training (cpu, cuda, auto)")
+    parser.add_argument("--workers", type=int, default=2, help="parallel processes for campaign and evaluation")
+    parser.add_argument("--skip-ablations", action="store_true", help="train only MultiResGRU and the subsets")
+    parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
+    parser.add_argument("--policy-epochs", type=int, default=None, help="override the preset's epochs")
+    return parser.parse_args(argv)
+
+
+def _run(title, args, done_marker=None):
+    if done_marker is not None and Path(done_marker).exists():
+        print(f"[reproduce] {title}: done already ({done_marker})")
+        return
+    print(f"[reproduce] {title}: {' '.join(str(a) for a in args)}", flush=True)
+    start = time.monotonic()
+    result = subprocess.run([sys.executable, "-m", *map(str, args)])
+    if result.returncode != 0:
+        raise SystemExit(f"[reproduce] {title} failed with exit code {result.returncode}")
+    print(f"[reproduce] {title}: finished in {time.monotonic() - start:.0f} s", flush=True)
+
+
+def _train(out, preset, device, data, name, split, epochs, variant=None, export=None):
+    run = out / "dynamics" / name
+    args = ["tdcr_training.train_dynamics", "--config", preset, "--out", run, "--device", device,
+            f"data.path={data}", f"data.train_split={split}"]
+    if variant:
+        args.append(f"model.variant={variant}")
+    if epochs:
+        args.append(f"train.epochs={epochs}")
+    if export:
+        args += ["--export", export]
+    if (run / "last.pt").exists():
+        args.append("--resume")
+    _run(f"train_dynamics {name}", args, done_marker=(export / "dynamics.pt") if export else run / "best.pt")
+    return run
+
+
+def main(argv=None):
+    opts = parse_args(argv)
+    out = (opts.out or Path("runs") / opts.preset).resolve()
+    bags_dir, model_dir, reports = out / "bags", out / "model", out / "reports"
+    out.mkdir(parents=True, exist_ok=True)
+
+    _run("campaign", ["tdcr_training.campaign", "--out", bags_dir, "--scale", CAMPAIGN_SCALE[opts.preset],
+                      "--workers", opts.workers], done_marker=bags_dir / "manifest.json")
+    _run("build_dataset", ["tdcr_training.dataset", bags_dir, "--workers", opts.workers])
+
+    epochs = opts.dynamics_epochs
+    runs = [_train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir)]
+    for subset in SUBSETS:
+        # The paper trains twice the epochs on the half-size subsets, for the same number of steps.
+        runs.append(_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
+                           epochs * 2 if epochs else None))
+    if not opts.skip_ablations:
+        for variant in VARIANTS[1:]:
+            runs.append(_train(out, opts.preset, opts.device, bags_dir, variant, "train", epochs, variant=variant))
+    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
+                               "--out", reports / "dynamics"])
+
+    policy_args = ["tdcr_training.train_policy", "--model", model_dir, "--config", opts.preset,
+                   "--out", out / "policy", f"data.path={bags_dir}"]
+    if opts.policy_epochs:
+        policy_args.append(f"train.epochs={opts.policy_epochs}")
+    if (out / "policy" / "last.pt").exists():
+        policy_args.append("--resume")
+    _run("train_policy", policy_args, done_marker=model_dir / "policy.pt")
+    _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
+                               "--workers", opts.workers])
+    print(f"[reproduce] done: model in {model_dir}, reports in {reports}")
+
+
+if __name__ == "__main__":
+    main()
