@@ -15,6 +15,7 @@
   <exec_depend>tdcr_controller</exec_depend>
   <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>

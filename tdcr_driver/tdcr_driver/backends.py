@@ -449,11 +449,3 @@ class PlcBackend(Backend):
         except (ModbusException, OSError):
             pass
 
-
-def make_backend(kind, **options):
-    """Backend by name: "sim" (SimBackend options) or "plc" (registers=path, host, port)."""
-    if kind == "sim":
-        return SimBackend(**options)
-    if kind == "plc":
-        return PlcBackend(PlcRegisterMap.load(options.get("registers")), options.get("host"), options.get("port"))
-    raise ValueError(f"unknown backend {kind!r}; expected 'sim' or 'plc'")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from tdcr_controller.observation import DT
-from tdcr_driver.backends import BackendError, SimBackend, make_backend
+from tdcr_driver.backends import BackendError, SimBackend
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -61,13 +61,11 @@ def test_wrong_step_and_bad_velocity_are_backend_errors(backend):
         backend.write_velocity(np.zeros(8))
 
 
-def test_mocap_off_and_unknown_backend():
-    sim = make_backend("sim", mocap=False)
+def test_mocap_off():
+    sim = SimBackend(mocap=False)
     sim.connect()
     sim.step(DT)
     assert sim.mocap is None and sim.take_mocap_samples() == []
     sim.close()
     with pytest.raises(BackendError):
         sim.read_state()
-    with pytest.raises(ValueError, match="unknown backend"):
-        make_backend("can")
