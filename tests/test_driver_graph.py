@@ -8,13 +8,13 @@ import time
 import numpy as np
 import pytest
 
+from tests.graph_helpers import REST_VELOCITY
 from tests.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros]
 
 NS = "/tdcr"
 U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, -2.0, 1.0, 1.0]) * 1e-3  # constrained [m/s]
-REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
 
 
 class Probe:

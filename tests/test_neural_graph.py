@@ -10,49 +10,10 @@ import numpy as np
 import pytest
 
 from tdcr_controller.resources import config_path
-from tests.ros_fixtures import spin_until
+from tests.graph_helpers import NS, Observer
 from tests.tiny_model import tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
-
-NS = "/tdcr"
-
-
-def stamp_ns(header):
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-
-class Observer:
-    def __init__(self, context):
-        import rclpy
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from std_srvs.srv import SetBool
-
-        from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState
-
-        self.context = context
-        self.node = rclpy.create_node("neural_graph_observer", namespace=NS, context=context)
-        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
-        self.ticks, self.commands, self.statuses = [], [], []
-        self.node.create_subscription(MotorState, "motor_state", lambda m: self.ticks.append(stamp_ns(m.header)), qos)
-        self.node.create_subscription(
-            MotorCommand, "motor_command",
-            lambda m: self.commands.append((time.monotonic(), stamp_ns(m.header), np.array(m.velocity))), qos)
-        self.node.create_subscription(ControllerStatus, "controller_status",
-                                      lambda m: self.statuses.append((time.monotonic(), m)), qos)
-        self.enable_client = self.node.create_client(SetBool, "neural_controller/enable")
-
-    def wait_for(self, condition, timeout, what, logs):
-        ok = spin_until(self.context, self.node, condition, timeout)
-        assert ok, f"timed out waiting for {what}\n" + "\n".join(f"--- {n.module}\n{n.output()[-3000:]}" for n in logs)
-
-    def enable(self, logs):
-        from std_srvs.srv import SetBool
-
-        self.wait_for(self.enable_client.service_is_ready, 60.0, "the enable service", logs)
-        future = self.enable_client.call_async(SetBool.Request(data=True))
-        self.wait_for(future.done, 10.0, "the enable response", logs)
-        return future.result()
 
 
 def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_context, launch_node,
@@ -70,14 +31,14 @@ def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_co
                     params={"model_dir": str(model_dir)}),
     ]
     driver, bridge, _, controller = nodes
-    observer = Observer(ros_context)
+    observer = Observer(ros_context, "neural_graph_observer")
 
     # before enable: zero velocity answering the ticks, IDLE
     observer.wait_for(lambda: len(observer.commands) >= 20 and observer.statuses, 90.0, "idle commands", nodes)
     assert all(not np.any(u) for _, _, u in observer.commands)
     assert observer.statuses[-1][1].state == observer.statuses[-1][1].STATE_IDLE
 
-    response = observer.enable(nodes)
+    response = observer.enable("neural_controller", nodes)
     assert response.success, response.message
     observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands), 30.0, "a non-zero command", nodes)
     # one command per tick, stamped with the tick, over the next second and a half

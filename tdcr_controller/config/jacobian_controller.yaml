@@ -1,6 +1,7 @@
 # Jacobian baseline controller parameters (SI units). Write floats as floats (0.0, not 0).
 # Gains tuned on the simulated robot: docs/baselines.md.
-jacobian_controller:
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
+/**/jacobian_controller:
   ros__parameters:
     mode: hybrid               # feedback, feedforward, hybrid, or pd (the data-collection law)
     k_p: 4.0                   # [1/s] feedback gain on the pose error

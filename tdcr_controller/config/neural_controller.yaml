@@ -1,5 +1,6 @@
 # Neural controller node parameters (SI units). Write floats as floats (0.0, not 0).
-neural_controller:
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
+/**/neural_controller:
   ros__parameters:
     # Exported model directory (tdcr_training.export): dynamics.pt, policy.pt, metadata.json.
     # Empty: the node refuses to start. The demo and launch files set it.

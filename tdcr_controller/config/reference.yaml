@@ -1,5 +1,6 @@
 # Reference node parameters (SI units). Write floats as floats (1.0, not 1): ROS parameters are typed.
-reference:
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
+/**/reference:
   ros__parameters:
     trajectory: O              # R, O, B, T, line (paper's test shapes), a structured family
                                # (circle, lissajous, spiral, star, wave, polygon), structured, random

@@ -36,7 +36,27 @@ def apply_constraint(a, u_max=U_MAX, mode="rescale"):
         raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("command contains NaN or infinite values")
+    peak = np.max(np.abs(a), axis=-1, keepdims=True)
+    if np.any(peak > _OVERFLOW_SAFE):
+        return _constrain_huge(a, u_max, mode, peak)
     return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _NUMPY_OPS)
+
+
+# Above this magnitude the section mean of a finite command can overflow to inf (and then NaN).
+_OVERFLOW_SAFE = 1e100
+
+
+def _constrain_huge(a, u_max, mode, peak):
+    """The constraint of a command with absurdly large entries, computed on a copy scaled by s:
+    centring is linear, so centred(a) = centred(s a) / s, and both modes saturate there."""
+    s = np.where(peak > _OVERFLOW_SAFE, 1.0 / peak, 1.0)
+    scaled = a * s
+    sections = scaled.reshape(*a.shape[:-1], 3, 3)
+    centred = (sections - sections.mean(-1, keepdims=True)).reshape(a.shape)
+    if mode == "clip":
+        with np.errstate(over="ignore"):  # an overflow to +-inf is clipped to +-u_max
+            return np.clip(centred / s, -u_max, u_max)
+    return centred * (u_max / np.maximum(np.max(np.abs(centred), axis=-1, keepdims=True), u_max * s))
 
 
 class _NUMPY_OPS:

@@ -20,3 +20,15 @@ def config_path(package: str, name: str) -> Path:
     if source.exists():
         return source
     raise FileNotFoundError(f"config file {name!r} of package {package!r} not found")
+
+
+def node_parameters(document: dict, node_name: str) -> dict:
+    """The `ros__parameters` of `node_name` in a ROS 2 parameter file already parsed from YAML.
+
+    Accepts the keys ROS accepts for a node: `/**/<name>` (any namespace), `/<ns>/<name>` and
+    `<name>`; raises KeyError naming the node if none is there.
+    """
+    for key, entry in document.items():
+        if key.rsplit("/", 1)[-1] == node_name and isinstance(entry, dict) and "ros__parameters" in entry:
+            return entry["ros__parameters"]
+    raise KeyError(f"no `/**/{node_name}: ros__parameters:` section (keys: {', '.join(map(str, document))})")

@@ -9,9 +9,9 @@ itself begins, so evaluations can leave the approach out.
 Test shapes (paper, "Experiments"): the letters "R", "O", "B", "T" and a straight line "line"
 (the paper's "--") drawn in the horizontal plane z = `DEFAULT_HEIGHT`, `DEFAULT_SIZE` tall,
 centred at `DEFAULT_CENTER`. The centre sits off the backbone axis so the whole letter is
-reached by a mildly S-corrected C-shaped robot (about 5-8 mm of tendon travel): a plane far
-below the straight tip would need strongly S-shaped sections whose tendon forces approach
-the motors' stall force on the simulated robot. Speed factor 1.0 is `BASE_SPEED` = 23 mm/s
+reached by a mildly S-corrected C-shaped robot (5-9 mm of tendon travel): a plane far below
+the straight tip needs strongly S-shaped sections whose tendon forces exceed the simulated
+motors' stall force (docs/baselines.md). Speed factor 1.0 is `BASE_SPEED` = 23 mm/s
 along the path (the paper's 1.0x); 1.7 and 2.5 give about 39 and 58 mm/s.
 
 Orientation model (all task-space paths): the tip orientation is that of one constant-

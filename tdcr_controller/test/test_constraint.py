@@ -51,6 +51,26 @@ def test_clip_mode_bounds_each_motor_and_matches_the_paper(a, u_max):
     assert np.all(np.abs(u) <= u_max)
 
 
+any_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=80, deadline=None)
+@given(arrays(np.float64, (N_MOTORS,), elements=any_finite), st.sampled_from(["rescale", "clip"]))
+def test_the_whole_float_range_gives_finite_bounded_commands(a, mode):
+    u = apply_constraint(a, U_MAX, mode)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= U_MAX * (1 + 1e-12))
+    if mode == "rescale":
+        assert np.all(np.abs(_section_sums(u)) <= 1e-12 * U_MAX)
+
+
+def test_huge_commands_keep_the_direction_of_their_scaled_copy():
+    a = np.array([3.0, -1.0, -2.0, 1.0, 1.0, -2.0, 0.5, 0.0, 0.0])
+    for factor in (1e200, 1e307):
+        np.testing.assert_allclose(apply_constraint(a * factor), apply_constraint(a), rtol=1e-12, atol=1e-18)
+        np.testing.assert_array_equal(apply_constraint(a * factor, mode="clip"),
+                                      np.clip(np.sign(apply_constraint(a)) * np.inf, -U_MAX, U_MAX))
+
+
 def test_clip_mode_breaks_the_zero_sum_when_it_saturates():
     a = np.array([3.0, -1.0, -2.0, 0, 0, 0, 0, 0, 0]) * U_MAX
     assert abs(apply_constraint(a, mode="clip")[:3].sum()) > 0.1 * U_MAX

@@ -3,12 +3,12 @@
 import pytest
 import yaml
 
-from tdcr_controller.resources import config_path
+from tdcr_controller.resources import config_path, node_parameters
 
 
 def _parameters(name, node):
     with open(config_path("tdcr_controller", name)) as stream:
-        return yaml.safe_load(stream)[node]["ros__parameters"]
+        return node_parameters(yaml.safe_load(stream), node)
 
 
 def test_reference_yaml_matches_the_node():

@@ -1,6 +1,7 @@
 # Driver node parameters (SI units). Write floats as floats (0.0, not 0): ROS parameters are typed.
 # Read at every configure transition; change them while the node is unconfigured.
-driver:
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
+/**/driver:
   ros__parameters:
     backend: sim              # sim: MuJoCo robot in this process; plc: motor PLC over Modbus/TCP
     rate: 50.0                # [Hz] tick rate; the simulated robot runs at 50 Hz only

@@ -72,7 +72,7 @@ mocap:
   latency: 0.004                # [s] mean delay from exposure to the pose stamp's arrival
   latency_jitter: 0.001         # [s] std of that delay (samples stay in order)
   dropout_probability: 0.01     # [-] chance a single frame is missing (marker occlusion)
-  gap_probability: 0.002        # [-] chance per frame that a short tracking gap starts
+  gap_probability: 0.0003       # [-] chance per frame that a short tracking gap starts (one every ~30 s)
   gap_duration: [0.03, 0.15]    # [s] uniform range of a gap's length
   # Static transform that maps tdcr_base into the mocap world frame: p_world = R p_base + t.
   world_from_base_translation: [0.0, 0.0, 0.0]   # [m]

@@ -10,8 +10,9 @@ ROS graph and without sleeping:
   arrives;
 - every accepted command passes the zero-net-extension constraint again (defence in depth);
 - no fresh command for more than `command_timeout` (receive time, not the stamp) stops them;
-- more than one node publishing commands stops them until only one is left, and commands
-  received during the conflict are discarded;
+- more than one publisher of commands stops them until only one is left, and commands
+  received during the conflict are discarded (publishers are counted, not node names: two
+  processes started under one name conflict as well);
 - a backend failure stops them until the next enable (latched: an operator re-activates);
 - after shutdown they never move again.
 
@@ -111,6 +112,8 @@ class DriverCore:
             bad = [i for i in range(N_MOTORS) if not np.isfinite(values[i])]
             return self._refuse(NOT_FINITE, f"command has non-finite velocities at motors {bad}")
         constrained = apply_constraint(values, self.u_max, self.constraint_mode)
+        if not np.all(np.isfinite(constrained)):  # defence in depth: never store what cannot be applied
+            return self._refuse(NOT_FINITE, "command could not be constrained to finite velocities")
         if self._bad_command is not None:
             self._events.append(Event("info", "valid commands again after a refused command"))
             self._bad_command = None
@@ -130,8 +133,9 @@ class DriverCore:
         self._enabled = enabled
 
     def set_command_publishers(self, names):
-        """The nodes currently publishing motor_command (fully qualified names)."""
-        names = tuple(sorted(set(names)))
+        """The publishers of motor_command: one fully qualified node name per publisher, so a name
+        listed twice (two processes started under one name) is a conflict too."""
+        names = tuple(sorted(names))
         if names == self._publishers:
             return
         was_conflict = len(self._publishers) > 1

@@ -324,8 +324,10 @@ class DriverNode(LifecycleNode):
                 throttle_duration_sec=LOG_THROTTLE)
 
     def _on_status_timer(self):
-        names = sorted({f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                        for info in self.get_publishers_info_by_topic(self._command_topic)})
+        # One entry per publisher endpoint: two processes started under the same node name are
+        # two publishers, not one.
+        names = sorted(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+                       for info in self.get_publishers_info_by_topic(self._command_topic))
         with self._lock:
             if self._core is not None:
                 self._core.set_command_publishers(names)

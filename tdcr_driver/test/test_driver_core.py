@@ -154,8 +154,26 @@ def test_same_publishers_in_another_order_is_no_event():
     core = running_core()
     core.set_command_publishers(["/b", "/a"])
     core.tick(0.01)
-    core.set_command_publishers(["/a", "/b", "/a"])
+    core.set_command_publishers(["/a", "/b"])
     assert not core.tick(0.02).events
+
+
+def test_two_publishers_under_one_node_name_conflict():
+    core = running_core()
+    core.set_command_publishers(["/tdcr/jacobian_controller", "/tdcr/jacobian_controller"])
+    out = core.tick(0.01)
+    assert out.stop_reason == dc.MULTIPLE_PUBLISHERS and not np.any(out.velocity)
+    assert core.command_publishers == ("/tdcr/jacobian_controller", "/tdcr/jacobian_controller")
+
+
+def test_a_command_near_the_float_limit_is_constrained_to_finite_velocities():
+    core = running_core()
+    assert core.submit_command(np.array([1.7e308, 1.7e308, -1.7e308] * 3), 0.01).accepted
+    out = core.tick(0.02)
+    assert not out.stopped and np.all(np.isfinite(out.velocity))
+    assert np.max(np.abs(out.velocity)) == pytest.approx(U_MAX)
+    for section in SECTIONS:
+        assert abs(out.velocity[list(section)].sum()) <= 1e-12 * U_MAX
 
 
 def test_backend_error_latches_until_reenabled():

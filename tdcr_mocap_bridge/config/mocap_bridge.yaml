@@ -1,5 +1,6 @@
 # Mocap bridge parameters (SI units). Write floats as floats (0.0, not 0): ROS parameters are typed.
-mocap_bridge:
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
+/**/mocap_bridge:
   ros__parameters:
     # Which mocap driver message arrives on mocap/pose:
     #   pose_stamped - geometry_msgs/PoseStamped of one rigid body (vrpn_mocap and most drivers)

@@ -61,7 +61,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from tdcr_controller.resources import config_path
+from tdcr_controller.resources import config_path, node_parameters
 
 QUAT_NORM_TOLERANCE = 1e-3  # a mocap quaternion whose norm is further from 1 is corrupt
 MAX_PENDING_TICKS = 50  # queued ticks beyond this are answered stale, oldest first
@@ -151,7 +151,7 @@ class ResamplerConfig:
 
     @classmethod
     def load(cls, path=None):
-        """Read a `mocap_bridge: ros__parameters:` YAML file (default: the package's config)."""
+        """Read a `/**/mocap_bridge: ros__parameters:` YAML file (default: the package's config)."""
         return cls.from_parameters(load_parameters(path))
 
     def parameters(self):
@@ -169,9 +169,9 @@ def load_parameters(path=None):
     with open(path) as f:
         document = yaml.safe_load(f) or {}
     try:
-        parameters = document[NODE_NAME]["ros__parameters"]
-    except (KeyError, TypeError) as error:
-        raise ValueError(f"{path}: expected '{NODE_NAME}: ros__parameters:' at the top") from error
+        parameters = node_parameters(document, NODE_NAME)
+    except KeyError as error:
+        raise ValueError(f"{path}: expected '/**/{NODE_NAME}: ros__parameters:' at the top") from error
 
     def flatten(mapping, prefix=""):
         for key, value in mapping.items():

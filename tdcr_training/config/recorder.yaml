@@ -1,5 +1,5 @@
 # Recorder node parameters (tdcr_training recorder). One bag per run of the node.
-# The key matches the node in any namespace (rcl matches fully qualified node names).
+# "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
 /**/recorder:
   ros__parameters:
     # The bag is created as <output_dir>/<bag_name>; an empty bag_name gives tdcr_<date>_<time>.

@@ -182,6 +182,7 @@ def plan(scale, seed=0):
             path_duration = None if shape else round(float(rng.uniform(*scale.path_duration)), 1)
             duration = min(make_trajectory(trajectory, speed, path_duration).duration + HOLD, scale.max_duration)
             steps = int(round(duration / DT)) + 1
+            duration = round((steps - 1) * DT, 2)  # a whole number of ticks: run_episode records `steps`
             # Stop before an episode that would overshoot the budget by more than half of itself.
             if used and used + steps / 2 > budget:
                 break
@@ -189,7 +190,7 @@ def plan(scale, seed=0):
             clean = (phase + 0.6180339887 * len(episodes)) % 1.0 < scale.clean_fraction
             episodes.append(dict(
                 day=day, trajectory=trajectory, family=TRAJECTORIES[trajectory][0], speed=speed,
-                path_duration=path_duration, duration=round(duration, 2), controller=_controller(rng),
+                path_duration=path_duration, duration=duration, controller=_controller(rng),
                 noise=_noise(rng, clean), payload=0.0, seed=int(rng.integers(2**31)),
                 split="traj" if category == "traj" else ("date" if category == "date" else None), steps=steps))
             used += steps
@@ -346,7 +347,8 @@ def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", prog
                      "storage": storage, "trajectories": {k: v[0] for k, v in TRAJECTORIES.items()}},
         "episodes": [{**asdict(s), "tags": s.tags(), **rows[s.name]} for s in specs],
         "totals": {"episodes": len(specs), "ok": sum(r["status"].startswith("ok") for r in ordered),
-                   "failed": [r["name"] for r in ordered if not r["status"].startswith("ok")],
+                   "diverged": [r["name"] for r in ordered if r["status"] == "diverged"],
+                   "failed": [r["name"] for r in ordered if r["status"] == "failed"],
                    "steps": recorded, "robot_time_h": round(recorded * DT / 3600, 3),
                    "wall_s": round(wall, 1), "workers": workers},
     }
@@ -386,6 +388,9 @@ def main(argv=None):
     print(f"{totals['ok']}/{totals['episodes']} episodes, {totals['steps']} steps "
           f"({totals['robot_time_h']:.3f} h of robot time) in {totals['wall_s']:.0f} s with {totals['workers']} "
           f"worker(s) -> {args.out}")
+    if totals["diverged"]:
+        # A runaway baseline is an outcome of random gains, not an error; its bag is left out.
+        print(f"diverged (physics failed, no bag): {', '.join(totals['diverged'])}", file=sys.stderr)
     if totals["failed"]:
         print(f"failed: {', '.join(totals['failed'])} (see {args.out / 'manifest.json'})", file=sys.stderr)
         return 1

@@ -317,6 +317,8 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     todo = [(p, name, config) for name, p in zip(names, paths) if name not in reuse]
     if cached is not None and not todo and set(cached.hashes) == set(hashes):
         log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
+        cached.build = {"bags": len(names), "bags_read": 0, "bags_from_cache": len(names), "messages_read": 0,
+                        "seconds": 0.0, "messages_per_second": None, "workers": workers}
         return cached
     started = time.perf_counter()
     results = {}

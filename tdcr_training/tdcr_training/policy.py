@@ -73,7 +73,6 @@ class Policy(nn.Module):
         shape = tuple(int(s) for s in dynamics_hidden_shape)
         if len(shape) != 2:
             raise ValueError(f"dynamics hidden state must be (layers, width) per sample, got {shape}")
-        self.n_f = N_F
         self.use_all_layers = config.hidden_input == "all"
         self.hidden_size = config.hidden
         self.u_max = float(u_max)

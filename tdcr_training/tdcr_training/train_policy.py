@@ -24,6 +24,7 @@ optimizer, RNG states, history) is written atomically to last.pt, the best to be
 
 import argparse
 import copy
+import functools
 import json
 import math
 import shutil
@@ -111,12 +112,14 @@ def validate_config(config):
 
 
 # ----------------------------------------------------------------------------- training windows
+@functools.lru_cache(maxsize=4)
 def reference_library(seed, count=LIBRARY_SIZE):
-    """Seeded data-collection paths (structured families and random walks), never the test shapes."""
+    """Seeded data-collection paths (structured families and random walks), never the test shapes.
+    A tuple of read-only Trajectory objects, built once per seed."""
     rng = np.random.default_rng(seed)
     names = list(STRUCTURED_FAMILIES) + ["random"]
-    return [make_trajectory(names[k % len(names)], speed=float(rng.uniform(*LIBRARY_SPEEDS)),
-                            seed=int(rng.integers(2**31)), duration=30.0) for k in range(count)]
+    return tuple(make_trajectory(names[k % len(names)], speed=float(rng.uniform(*LIBRARY_SPEEDS)),
+                                 seed=int(rng.integers(2**31)), duration=30.0) for k in range(count))
 
 
 class WindowSource:
@@ -169,9 +172,8 @@ class WindowSource:
             o0.append(episode.obs[t0])
             u_prev0.append(episode.cmd[t0 - 1] if t0 > 0 else np.zeros_like(episode.cmd[0]))
             refs.append(sliding_windows(self._reference(episode, t0, source, rng), self.n_rollout))
-        as_tensor = lambda arrays: torch.from_numpy(np.stack(arrays)).float()  # noqa: E731
-        return {"warm_obs": as_tensor(warm_obs), "warm_cmd": as_tensor(warm_cmd), "o0": as_tensor(o0),
-                "u_prev0": as_tensor(u_prev0), "refs": as_tensor(refs)}
+        parts = {"warm_obs": warm_obs, "warm_cmd": warm_cmd, "o0": o0, "u_prev0": u_prev0, "refs": refs}
+        return {key: torch.from_numpy(np.stack(arrays)).float() for key, arrays in parts.items()}
 
     def fixed(self, count, seed):
         """The same `count` evenly spaced samples (and reference draws) on every call."""

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, Writer
 
 from tdcr_controller.observation import quat_to_rotvec, rotvec_to_quat
-from tdcr_training import bags
+from tdcr_training import bags, dataset
 from tdcr_training.recorder import Recorder
 
 START = 1_767_254_400_000_000_000  # 2026-01-01 08:00 UTC [ns]
@@ -215,6 +215,9 @@ def test_bag_recorded_by_ros2_bag_record_is_accepted(tmp_path):
     assert np.all(rec.streams["reference"].log_times > rec.streams["reference"].stamps)
     assert np.allclose(rec.streams["reference"].fields["poses"][5, :, :3], ticks[5][3][:, :3])
     assert np.array_equal(rec.streams["motor_command"].fields["velocity"][7], ticks[7][2])
+    episodes, report = dataset.align(rec)
+    assert [len(e) for e in episodes] == [20] and not report.problems()
+    assert episodes[0].tags["tags_source"] == "defaults" and episodes[0].tags["day"] is None
     (path / bags.TAGS_FILE).write_text("trajectory: O\nday: 2\nnoise: {kind: none}\n")
     tags, source = bags.read_tags(path)
     assert source == bags.TAGS_FILE and tags["trajectory"] == "O" and tags["day"] == 2

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from tdcr_controller.resources import node_parameters
 from tdcr_training.graphs import graph_names, load_graph
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -30,9 +31,9 @@ def test_every_node_of_the_graph_exists(graph):
             f"{spec.package}/{spec.executable} is not registered as a console script for {spec.module}")
         assert importlib.util.find_spec(spec.module) is not None, f"module {spec.module} missing"
         for path in spec.parameter_files:
-            params = yaml.safe_load(Path(path).read_text())
-            assert spec.name in params and "ros__parameters" in params[spec.name], (
-                f"{path} must hold `{spec.name}: ros__parameters:`")
+            document = yaml.safe_load(Path(path).read_text())
+            assert f"/**/{spec.name}" in document, f"{path} must hold `/**/{spec.name}: ros__parameters:`"
+            node_parameters(document, spec.name)
 
 
 def test_ros_args_carry_name_namespace_files_and_overrides():

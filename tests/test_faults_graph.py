@@ -1,0 +1,356 @@
+"""Faults injected into the real graph on the simulated robot: crashed, restarted and swapped nodes,
+a lost mocap stream, late and out-of-order tip poses. Each fault must end in zero velocity, soon,
+with the reason on the status topics, and motion only after an explicit enable.
+
+The reaction times are printed (run with -s to see them); the bounds asserted here are the design
+ones plus one 20 ms tick (the driver's command_timeout and the controllers' timeouts are 0.1 s or
+less), measured inside the node that reacts where the message says so (DriverStatus.command_age).
+"""
+
+import heapq
+import signal
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tdcr_controller import pcc
+from tdcr_controller.controller_loop import LoopConfig
+from tdcr_controller.conversions import make_pose_stamped
+from tdcr_training.graphs import load_graph
+from tests.graph_helpers import (
+    NS,
+    REST_VELOCITY,
+    Observer,
+    command_violations,
+    graph_spec,
+    launch_graph,
+    launch_spec,
+    logs_of,
+    stamp_ns,
+)
+from tests.tiny_model import copy_of_tiny_model, tiny_model_dir
+
+pytestmark = [pytest.mark.ros]
+
+COMMAND_TIMEOUT = 0.1  # [s] the driver's default (config/driver.yaml)
+ONE_TICK = 0.04  # [s] tolerance: the tick that notices, and one more on a loaded machine
+OVERRIDES = {"driver_sim": {"autostart": True, "seed": 1}, "reference": {"trajectory": "O", "speed": 1.0}}
+CONTROLLER = f"{NS}/jacobian_controller"
+
+
+def enabled_and_moving(observer, nodes, controller="jacobian_controller"):
+    """Wait for the graph, enable the controller and wait until the driver moves the motors."""
+    observer.wait_for(lambda: observer.statuses and observer.driver_status() is not None
+                      and observer.driver_status().enabled, 90.0, "the graph", nodes)
+    response = observer.enable(controller, nodes)
+    assert response.success, response.message
+    observer.wait_for(lambda: observer.driver_status().stop_reason == "" and observer.moving(), 30.0,
+                      "motion after enable", nodes)
+    observer.spin(1.0)  # mid-trajectory
+
+
+def first_after(items, t, condition):
+    return next(((r, m) for r, m in items if r > t and condition(m)), (None, None))
+
+
+def first_zero_command_after(observer, t):
+    return next((r for r, _, u in observer.commands if r > t and not np.any(u)), None)
+
+
+@pytest.mark.timeout(150)
+def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros_context, launch_node):
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    observer = Observer(ros_context)
+    logs = nodes.values()
+    enabled_and_moving(observer, logs)
+
+    nodes["jacobian_controller"].kill()
+    killed = time.monotonic()
+    observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")[0],
+                      5.0, "the watchdog", logs)
+    tripped, status = first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")
+    last_command = max(r for r, _, _ in observer.commands if r < tripped)
+    print(f"\ncontroller killed: last motor_command -> driver zero velocity (watchdog) "
+          f"{status.command_age * 1e3:.0f} ms in the driver, {(tripped - last_command) * 1e3:.0f} ms as seen here")
+    assert status.stopped
+    assert COMMAND_TIMEOUT < status.command_age <= COMMAND_TIMEOUT + ONE_TICK
+    observer.wait_for(lambda: observer.at_rest(tripped), 5.0, "motors at rest", logs)
+    rest = time.monotonic()
+
+    # The restarted controller publishes zero velocity until it is enabled; the driver also refuses
+    # while the dead process's publisher is still known (until DDS drops it).
+    restarted = time.monotonic()
+    controller = launch_spec(launch_node, graph_spec("sim_jacobian", "jacobian_controller"))
+    logs = [*nodes.values(), controller]
+    observer.wait_for(lambda: len(observer.commands_since(restarted)) >= 25, 60.0,
+                      "commands of the restarted controller", logs)
+    conflicts = [m.command_publishers for r, m in observer.driver_statuses if r > restarted
+                 and m.stop_reason == "multiple_publishers"]
+    assert all(list(names) == [CONTROLLER, CONTROLLER] for names in conflicts)
+    observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [CONTROLLER], 40.0,
+                      "the dead publisher to be forgotten", logs)
+    observer.spin(1.0)  # the driver accepts the restarted controller's (zero) commands
+    enabling = time.monotonic()
+    idle = observer.commands_since(restarted)
+    assert idle and not any(np.any(u) for _, _, u in idle), "the restarted controller moved before enable"
+    assert all(m.state == m.STATE_IDLE for m in observer.statuses_since(restarted + 0.5))
+    still = [v for r, _, v in observer.states if rest <= r <= enabling]
+    assert len(still) > 50 and np.abs(still).max() < REST_VELOCITY, "the motors moved before enable"
+    assert observer.driver_status().stop_reason == ""  # the driver follows it: zero
+
+    assert observer.enable("jacobian_controller", logs).success
+    observer.wait_for(lambda: observer.moving(enabling), 20.0, "motion after the explicit enable", logs)
+    assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
+
+
+@pytest.mark.timeout(120)
+def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ros_context, launch_node):
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import qos_profile_sensor_data
+
+    # The driver's simulated mocap goes to mocap/raw; the test relays it to mocap/pose and can cut it.
+    specs = {spec.key: spec for spec in load_graph("sim_jacobian")}
+    specs["driver_sim"] = replace(specs["driver_sim"], remappings={"mocap/pose": "mocap/raw"})
+    nodes = {key: launch_spec(launch_node, spec, OVERRIDES.get(key)) for key, spec in specs.items()}
+    logs = nodes.values()
+    observer = Observer(ros_context)
+    relay = {"on": True}
+    relay_pub = observer.node.create_publisher(PoseStamped, "mocap/pose", qos_profile_sensor_data)
+
+    def forward(msg):
+        if relay["on"]:
+            relay_pub.publish(msg)
+
+    observer.node.create_subscription(PoseStamped, "mocap/raw", forward, 50)
+    enabled_and_moving(observer, logs)
+
+    def zero_with_reason(cut, what):
+        observer.wait_for(lambda: first_zero_command_after(observer, cut), 5.0, f"zero velocity after {what}", logs)
+        zero = first_zero_command_after(observer, cut)
+        observer.spin(0.5)
+        later = observer.commands_since(zero)
+        status = observer.statuses_since(zero)[-1]
+        print(f"\n{what}: controller's first zero command after {(zero - cut) * 1e3:.0f} ms ({status.reason})")
+        assert zero - cut <= COMMAND_TIMEOUT + ONE_TICK
+        assert len(later) >= 15 and not any(np.any(u) for _, _, u in later)
+        assert status.state == status.STATE_HOLD and "tip_pose stale" in status.reason and not status.active
+        observer.wait_for(lambda: observer.at_rest(zero), 5.0, f"motors at rest after {what}", logs)
+
+    relay["on"] = False
+    zero_with_reason(time.monotonic(), "mocap stream stopped")
+    # A stale tip pose is a hold, not a fault: the controller goes on once poses come back.
+    relay["on"] = True
+    back = time.monotonic()
+    observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands_since(back)), 10.0,
+                      "commands once the mocap stream is back", logs)
+    observer.spin(0.5)
+    nodes["mocap_bridge"].kill()
+    zero_with_reason(time.monotonic(), "mocap bridge killed")
+    assert nodes["jacobian_controller"].alive() and nodes["driver_sim"].alive()
+    assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
+
+
+class TipPoseInjector:
+    """Plays the mocap bridge: answers each motor_state tick with the PCC tip pose of its motor
+    lengths, delivered after `delay`, optionally swapped with the next tick's, plus decoys: poses
+    outside the workspace stamped with an old tick or far in the future, which a controller that
+    used them would fault on."""
+
+    def __init__(self, observer):
+        from geometry_msgs.msg import PoseStamped
+
+        from tdcr_msgs.msg import MotorState
+
+        self.node = observer.node
+        self.publisher = self.node.create_publisher(PoseStamped, "tip_pose", 10)
+        self.delay, self.swap, self.decoys = 0.0, False, None
+        self.queue = []  # (due, order, message)
+        self.sent = {}  # stamp ns -> monotonic send time of its true pose
+        self.phase_of = {}  # stamp ns -> phase name at its tick
+        self.phase = "on time"
+        self.held = None
+        self.ticks = []
+        self._order = 0
+        self.node.create_subscription(MotorState, "motor_state", self._on_tick, 10)
+        self.node.create_timer(0.002, self._flush)
+
+    def _push(self, due, msg):
+        self._order += 1
+        heapq.heappush(self.queue, (due, self._order, msg))
+
+    def _on_tick(self, msg):
+        stamp = stamp_ns(msg.header)
+        self.ticks.append(stamp)
+        self.phase_of[stamp] = self.phase
+        p, phi = pcc.forward_kinematics(np.array(msg.position))
+        pose = make_pose_stamped(p, phi, msg.header.stamp)
+        now = time.monotonic()
+        if self.swap and self.held is None:
+            self.held = pose  # this tick's pose goes out after the next tick's
+        elif self.swap:
+            self._push(now + self.delay, pose)
+            self._push(now + self.delay, self.held)
+            self.held = None
+        else:
+            self._push(now + self.delay, pose)
+        if self.decoys == "old" and len(self.ticks) > 3:
+            self._push(now, self._decoy(self.ticks[-4]))
+        elif self.decoys == "future":
+            self._push(now, self._decoy(stamp + 1000 * 10**9 + len(self.ticks)))
+
+    @staticmethod
+    def _decoy(stamp):
+        from tdcr_controller.conversions import seconds_to_stamp
+
+        return make_pose_stamped(np.array([0.6, 0.0, 2.0]), np.zeros(3), seconds_to_stamp(stamp * 1e-9))
+
+    def _flush(self):
+        now = time.monotonic()
+        while self.queue and self.queue[0][0] <= now:
+            _, _, msg = heapq.heappop(self.queue)
+            stamp = stamp_ns(msg.header)
+            if msg.pose.position.z < 1.0:
+                self.sent[stamp] = now
+            self.publisher.publish(msg)
+
+    def set_phase(self, name, delay=0.0, swap=False, decoys=None):
+        self.phase, self.delay, self.swap, self.decoys, self.held = name, delay, swap, decoys, None
+
+
+@pytest.mark.timeout(120)
+def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_context, launch_node):
+    nodes = launch_graph(launch_node, "sim_jacobian", {**OVERRIDES, "driver_sim": {"autostart": True, "mocap": False}},
+                         skip=("mocap_bridge",))
+    logs = nodes.values()
+    observer = Observer(ros_context)
+    injector = TipPoseInjector(observer)
+    observer.wait_for(lambda: observer.statuses and observer.driver_status() is not None
+                      and observer.driver_status().enabled, 90.0, "the graph", logs)
+    assert observer.enable("jacobian_controller", logs).success
+    observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands), 30.0, "motion", logs)
+    pose_timeout = LoopConfig().pose_timeout
+    phases = [("on time", {}), ("late 30 ms", {"delay": 0.03}),
+              ("too late", {"delay": pose_timeout + 0.1}), ("on time again", {}),
+              ("out of order", {"swap": True}), ("old decoys", {"decoys": "old"}),
+              ("future decoys", {"decoys": "future"}), ("after decoys", {})]
+    for name, options in phases:
+        injector.set_phase(name, **options)
+        observer.spin(1.5)
+    injector.set_phase("end")
+    observer.spin(0.3)
+    assert nodes["jacobian_controller"].alive(), logs_of(logs)
+
+    answered = {}
+    for received, stamp, u in observer.commands:
+        assert stamp not in answered, "a tick was answered twice"
+        answered[stamp] = (received, u)
+    ticks = [t for t in injector.ticks if t in answered]
+    assert len(ticks) > 0.8 * len(injector.ticks)
+
+    def moving_share(phase, parity=None):
+        chosen = [t for i, t in enumerate(injector.ticks) if injector.phase_of[t] == phase and t in answered
+                  and (parity is None or i % 2 == parity)][5:]  # the first ticks may predate the switch
+        return np.mean([np.any(answered[t][1]) for t in chosen]), len(chosen)
+
+    shares = {name: moving_share(name) for name, _ in phases}
+    print("\nshare of ticks answered with motion: " + ", ".join(f"{k} {v:.2f} ({n})" for k, (v, n) in shares.items()))
+    for name in ("on time", "late 30 ms", "on time again", "old decoys", "after decoys"):
+        assert shares[name][0] > 0.6, f"{name}: {shares[name]}"
+    # Poses later than pose_timeout: every such tick is answered with zero, never from the late pose.
+    assert shares["too late"][1] > 30 and shares["too late"][0] == 0.0
+    # Every command with motion came after the pose of its own tick was sent.
+    for stamp, (received, u) in answered.items():
+        if np.any(u):
+            assert stamp in injector.sent and injector.sent[stamp] < received
+    held = [m for m in observer.statuses if m.state == m.STATE_HOLD]
+    assert any("no pose within" in m.reason for m in held)
+    assert not any(m.state == m.STATE_FAULT for m in observer.statuses), "a decoy pose was used"
+    assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
+
+
+@pytest.mark.timeout(120)
+def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    observer = Observer(ros_context)
+    enabled_and_moving(observer, nodes.values())
+    input_timeout, check_period = LoopConfig().input_timeout, 0.02
+
+    nodes["driver_sim"].kill()
+    killed = time.monotonic()
+    observer.wait_for(lambda: any("motor_state stale" in m.reason for m in observer.statuses_since(killed)), 5.0,
+                      "the controller to notice", nodes.values())
+    zero = first_zero_command_after(observer, killed)
+    noticed = next(r for r, m in observer.statuses if r > killed and "motor_state stale" in m.reason)
+    print(f"\ndriver killed: controller's first zero command after {(zero - killed) * 1e3:.0f} ms, "
+          f"'motor_state stale' after {(noticed - killed) * 1e3:.0f} ms")
+    assert zero - killed <= COMMAND_TIMEOUT + ONE_TICK
+    assert noticed - killed <= input_timeout + check_period + ONE_TICK
+    observer.spin(0.5)
+    outage = observer.commands_since(zero)
+    assert len(outage) >= 15 and not any(np.any(u) for _, _, u in outage)
+    status = observer.statuses[-1][1]
+    assert status.state == status.STATE_HOLD and not status.active
+
+    restarted = time.monotonic()
+    driver = launch_spec(launch_node, graph_spec("sim_jacobian", "driver_sim"), OVERRIDES["driver_sim"])
+    logs = [*nodes.values(), driver]
+    observer.wait_for(lambda: first_after(observer.driver_statuses, restarted, lambda m: m.enabled)[0], 60.0,
+                      "the restarted driver", logs)
+    # A driver restart is a hold, not a fault: commands answer the new driver's ticks once its tip
+    # pose flows, and every command sent in between was zero.
+    observer.wait_for(lambda: observer.moving(restarted), 30.0, "motion on the restarted driver", logs)
+    first_new_tick = next(s for r, s, _ in observer.states if r > restarted)
+    between = [u for r, s, u in observer.commands if r > zero and s < first_new_tick]
+    assert between and not any(np.any(u) for u in between)
+    assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
+
+
+@pytest.mark.timeout(180)
+def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_context, launch_node,
+                                                                        tmp_path_factory, tmp_path):
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    model_dir = tiny_model_dir(tmp_path_factory)
+    observer = Observer(ros_context)
+    enabled_and_moving(observer, nodes.values())
+    neural_spec = graph_spec("sim_neural", "neural_controller")
+
+    # A model whose file does not match its metadata checksum is refused at start.
+    tampered = copy_of_tiny_model(tmp_path_factory, tmp_path / "tampered")
+    with open(tampered / "policy.pt", "ab") as f:
+        f.write(b"\0")
+    refused = launch_spec(launch_node, neural_spec, {"model_dir": str(tampered)})
+    assert refused.proc.wait(60.0) == 1
+    assert "policy.pt: sha256" in refused.output() and "does not match" in refused.output()
+
+    started = time.monotonic()
+    neural = launch_spec(launch_node, neural_spec, {"model_dir": str(model_dir)})
+    logs = [*nodes.values(), neural]
+    observer.wait_for(lambda: first_after(observer.driver_statuses, started,
+                                          lambda m: m.stop_reason == "multiple_publishers")[0], 60.0,
+                      "multiple_publishers", logs)
+    conflict, status = first_after(observer.driver_statuses, started, lambda m: m.stop_reason == "multiple_publishers")
+    print(f"\nsecond controller: driver refuses {(conflict - started):.1f} s after its start")
+    assert sorted(status.command_publishers) == [CONTROLLER, f"{NS}/neural_controller"] and status.stopped
+    observer.wait_for(lambda: observer.at_rest(conflict), 5.0, "motors at rest", logs)
+    observer.spin(0.5)
+    assert observer.driver_status().stop_reason == "multiple_publishers" and observer.at_rest()
+    jacobian_moving = [u for r, _, u in observer.commands_since(conflict) if np.any(u)]
+    assert jacobian_moving, "the Jacobian controller kept commanding motion: the driver refused it"
+
+    assert nodes["jacobian_controller"].stop(signal.SIGINT) == 0
+    observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [f"{NS}/neural_controller"], 10.0,
+                      "a single publisher", logs)
+    single = time.monotonic()
+    observer.spin(1.0)
+    assert observer.driver_status().stop_reason == "" and observer.at_rest()  # follows the idle neural: zero
+    assert observer.enable("neural_controller", logs).success
+    observer.wait_for(lambda: observer.moving(single) and observer.driver_status().stop_reason == "", 30.0,
+                      "the driver to follow the neural controller", logs)
+    assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
