@@ -104,7 +104,6 @@ class JacobianController:
     def reset(self):
         """Forget the previous error (pd's derivative term)."""
         self._previous_error = None
-        self.last_error = np.full(POSE_DIM, np.nan)
 
     def step(self, o, ref_window):
         """Constrained motor velocity command u (9,) [m/s] for observation o (24,) and the window (n, 6)."""
@@ -123,7 +122,6 @@ class JacobianController:
         if self.k_d > 0 and self._previous_error is not None:
             velocity = velocity + self.k_d * (error - self._previous_error) / self.dt
         self._previous_error = error
-        self.last_error = error
         weighted = self._weights[:, None] * pcc.jacobian(o[L], self.geometry)
         raw = pcc.damped_pinv(weighted, self.damping) @ (self._weights * velocity)
         return apply_constraint(raw, self.u_max, self.constraint_mode)

@@ -25,6 +25,9 @@ from tdcr_msgs.msg import MotorState
 STALE_ERROR_TICKS = 50  # one second of ticks without a pose turns the diagnostic from WARN to ERROR
 RESOLVE_PERIOD = 0.01  # [s] how often pending ticks are checked against decision_timeout
 LOG_THROTTLE = 2.0  # [s]
+# Samples and ticks stamped further ahead of this node's clock are refused: the resampler takes
+# stamps in increasing order only, so one far-future stamp would block every later one.
+MAX_STAMP_AHEAD = 1.0  # [s]
 
 
 def _message_class(type_name):
@@ -50,6 +53,7 @@ class MocapBridge(Node):
         self._rigid_body_name = self.get_parameter("rigid_body_name").value
         self._adapter = get_adapter(self.get_parameter("input_adapter").value, self._rigid_body_name)
         self._health = None
+        self._future_stamps = 0
 
         tick_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                               reliability=ReliabilityPolicy.BEST_EFFORT)  # matches any publisher
@@ -73,17 +77,30 @@ class MocapBridge(Node):
             self.get_logger().warning(f"rigid body {self._rigid_body_name!r} missing from a mocap message",
                                       throttle_duration_sec=LOG_THROTTLE)
         for stamp, position, quat in samples:
+            if self._ahead_of_clock(stamp, "mocap sample"):
+                continue
             if not self._resampler.add_sample(stamp, position, quat):
                 self.get_logger().warning(self._resampler.last_rejection, throttle_duration_sec=LOG_THROTTLE)
         self._resolve()
 
     def _on_tick(self, message):
         tick = stamp_seconds(message.header.stamp)
+        if self._ahead_of_clock(tick, "motor_state tick"):
+            return
         try:
             self._resampler.add_tick(tick, message.header.stamp)
         except ValueError as error:  # a tick not newer than the previous one (clock jump, replay)
             self.get_logger().warning(f"motor_state tick ignored: {error}", throttle_duration_sec=LOG_THROTTLE)
         self._resolve()
+
+    def _ahead_of_clock(self, stamp, what):
+        ahead = stamp - self._now()
+        if ahead > MAX_STAMP_AHEAD:
+            self._future_stamps += 1
+            self.get_logger().warning(f"{what} ignored: stamped {ahead:.3f} s ahead of this node's clock",
+                                      throttle_duration_sec=LOG_THROTTLE)
+            return True
+        return False
 
     def _resolve(self):
         if not self._resampler.pending_ticks:
@@ -124,8 +141,8 @@ class MocapBridge(Node):
         level, text = self._level()
         status = DiagnosticStatus(level=level, name=f"{self.get_name()}: tip pose", message=text,
                                   hardware_id="mocap")
-        status.values = [KeyValue(key=key, value=str(value))
-                         for key, value in self._resampler.diagnostics().items()]
+        values = {**self._resampler.diagnostics(), "future_stamps": self._future_stamps}
+        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
         array.status = [status]

@@ -51,7 +51,7 @@ def load_runs(paths, device="cpu"):
             "name": f"{model.variant} ({config['data']['train_split']})",
             "variant": model.variant,
             "train_split": config["data"]["train_split"],
-            "epochs": checkpoint["epoch"],
+            "epoch": checkpoint["epoch"],
             "n_rollout": config["train"]["n_rollout"],
             "parameters": model.describe()["parameters"],
             "checkpoint": str(file),
@@ -258,9 +258,9 @@ def _markdown(results):
             lines.append(f"| {name} | " + " | ".join(
                 "-" if mm is None else f"{mm:.2f} mm / {deg:.2f}°" for mm, deg in zip(v["mm"], v["deg"])) + " |")
         lines.append("")
-    lines += ["## Models", "", "| model | epochs | parameters | checkpoint |", "|---|---|---|---|"]
+    lines += ["## Models", "", "| model | epoch of the checkpoint | parameters | checkpoint |", "|---|---|---|---|"]
     for m in results["models"]:
-        lines.append(f"| {m['name']} | {m['epochs']} | {m['parameters']:,} | `{m['checkpoint']}` |")
+        lines.append(f"| {m['name']} | {m['epoch']} | {m['parameters']:,} | `{m['checkpoint']}` |")
     return "\n".join(lines) + "\n"
 
 

@@ -171,7 +171,9 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     answered = 0
 
     o = plant.reset()
-    for k in range(n_ticks + 2):  # two extra steps let the last ticks be answered
+    # Extra steps let the last ticks be answered (at the latest, stale after decision_timeout).
+    extra = int(np.ceil(resampler.config.decision_timeout / DT)) + 1
+    for k in range(n_ticks + extra):
         if k > 0:
             o = plant.step(applied)
         samples = tuple(mocap.update(*plant.tip_samples())) if k > 0 else ()
@@ -212,6 +214,8 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
                 sink(TickRecord(j, j * DT, l_j, v_j, tip, window, u.copy(), true_j, samples_j))
         if answered >= n_ticks:
             break
+    if answered < n_ticks:
+        raise RuntimeError(f"the resampler left ticks {answered}..{n_ticks - 1} unanswered")
 
     info = {
         "trajectory": trajectory.name, "payload": plant.payload, "day": plant.day, "seed": plant.seed,

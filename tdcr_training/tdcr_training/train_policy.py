@@ -183,10 +183,10 @@ class WindowSource:
 
 
 # ----------------------------------------------------------------------------- the closed loop
-def frozen_dynamics(model_dir):
+def frozen_dynamics(model_dir, device="cpu"):
     """The exported dynamics module (weights frozen, eval mode) and the model directory's metadata."""
     dynamics, metadata = load_dynamics(model_dir)
-    dynamics.eval()
+    dynamics.to(device).eval()
     for parameter in dynamics.parameters():
         parameter.requires_grad_(False)
     return dynamics, metadata
@@ -195,13 +195,15 @@ def frozen_dynamics(model_dir):
 def warm_up(dynamics, warm_obs, warm_cmd):
     """Hidden state after the true warm-up steps, from h = 0, without a graph."""
     with torch.no_grad():
-        h = dynamics.initial_state(warm_obs.shape[0])
+        h = dynamics.initial_state(warm_obs.shape[0]).to(warm_obs.device)
         for k in range(warm_obs.shape[1]):
             _, h = dynamics(warm_obs[:, k], warm_cmd[:, k], h)
     return h
 
 
 def closed_loop_loss(policy, dynamics, batch, loss_config, constraint_mode):
+    device = policy.obs_mean.device
+    batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
     o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode)
     return policy_loss(o_hat, u, batch["u_prev0"], batch["refs"][:, :, 0], loss_config)
@@ -242,8 +244,8 @@ def build_policy(config, metadata):
                   norm["obs_mean"], norm["obs_std"], metadata["u_max"])
 
 
-def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=print):
-    """Train per `config` through the dynamics of `model_dir`; returns the run's summary dict."""
+def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=print, device="cpu"):
+    """Train per `config` through the dynamics of `model_dir` on `device`; returns the run's summary dict."""
     validate_config(config)
     config = copy.deepcopy(config)
     out_dir = Path(out_dir)
@@ -251,7 +253,9 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
     for name in (dcfg["train_split"], dcfg["val_split"]):
         if not splits.get(name):
             raise ValueError(f"split {name!r} is missing or empty; available: {sorted(splits)}")
-    dynamics, metadata = frozen_dynamics(model_dir)
+    device = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
+                          "cpu" if device == "auto" else device)
+    dynamics, metadata = frozen_dynamics(model_dir, device)
     if tcfg["n_warmup"] is None:
         tcfg["n_warmup"] = int(metadata["dynamics"]["n_warmup"])
     loss_config = LossConfig(**config["loss"])
@@ -265,7 +269,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
 
     torch.manual_seed(tcfg["seed"])
     rng = np.random.default_rng(tcfg["seed"])
-    policy = build_policy(config, metadata)
+    policy = build_policy(config, metadata).to(device)
     optimizer = torch.optim.Adam(policy.parameters(), lr=float(tcfg["lr"]), weight_decay=float(tcfg["weight_decay"]))
     state = {"epoch": 0, "history": [], "best": None, "skipped_batches": 0,
              "train_data": summarize(train_episodes), "dynamics_sha256": metadata["dynamics"]["sha256"]}
@@ -285,7 +289,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
                              f"(sha256 {checkpoint['dynamics_sha256'][:12]}, {model_dir} has "
                              f"{state['dynamics_sha256'][:12]})")
         policy.load_state_dict(checkpoint["policy"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
+        optimizer.load_state_dict(checkpoint["optimizer"])  # moves its state to the parameters' device
         rng.bit_generator.state = checkpoint["sample_rng"]
         torch.set_rng_state(checkpoint["torch_rng"])
         state = {k: checkpoint[k] for k in state}
@@ -302,7 +306,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
         f" N_i {tcfg['n_warmup']}, N_r {tcfg['n_rollout']}; {len(train_set):,} training starts from "
         f"{len(train_set.episodes)} episodes" + (f" ({train_set.skipped_episodes} too short)"
                                                   if train_set.skipped_episodes else "")
-        + f"; {sum(b['o0'].shape[0] for b in val_batches)} validation windows")
+        + f"; {sum(b['o0'].shape[0] for b in val_batches)} validation windows; on {device}")
 
     policy.train()
     mode = tcfg["constraint_mode"]
@@ -392,6 +396,7 @@ def main(argv=None):
     parser.add_argument("--export", type=Path, default=None,
                         help="write policy.pt into this directory (a copy of --model) instead of --model itself")
     parser.add_argument("--no-export", action="store_true", help="train only; do not write policy.pt")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--no-progress", action="store_true")
     parser.add_argument("overrides", nargs="*", metavar="key=value")
@@ -409,7 +414,8 @@ def main(argv=None):
         from tdcr_training.dataset import load_splits
 
         splits = load_splits(config["data"]["path"])
-        result = train(config, splits, args.model, args.out, resume=args.resume, progress=not args.no_progress)
+        result = train(config, splits, args.model, args.out, resume=args.resume, progress=not args.no_progress,
+                       device=args.device)
         best = result["best"]
         print(f"best epoch {best['epoch']}: val {best['val_loss']:.4g}, tracking {best['val_pos_mm']:.2f} mm "
               f"{best['val_rot_deg']:.2f} deg -> {args.out / 'best.pt'}")

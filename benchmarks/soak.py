@@ -1,0 +1,205 @@
+"""Soak run of the full simulated graph at 50 Hz (prints figures; never run in CI).
+
+    python -m benchmarks.soak                                   # sim_jacobian, 10 minutes
+    python -m benchmarks.soak --duration 120 --graph sim_neural --model-dir tdcr_training/models/cpu
+    python -m benchmarks.soak --graph sim_neural               # with the tiny test model (tests/tiny_model.py)
+
+Starts the graph's nodes as processes (tdcr_training.graphs, the description the launch files
+read), enables the controller on a structured reference trajectory as long as the run, and
+watches from an observer node in this process:
+
+- missed ticks: gaps in the motor_state stamps (the driver skips a tick it cannot run in time),
+  and ticks no motor_command answered;
+- tick latency: motor_state stamp (the driver's clock at the tick) -> arrival of the command that
+  answers it here, p50 / p99 / max;
+- resident memory (VmRSS from /proc/<pid>/status) of every node process: after the warm-up, at the
+  end and the peak, and the growth from the warm-up to the end;
+- commands that are not finite, exceed u_max or break a section's zero sum (must be zero);
+- nodes that died, the longest gap between two commands, the controller states and the driver's
+  stop reasons seen.
+"""
+
+import argparse
+import os
+import random
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from tdcr_controller.observation import DT
+from tests.graph_helpers import NS, command_violations, stamp_ns
+
+WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
+MEMORY_PERIOD = 5.0  # [s]
+
+
+def resident_memory(pid):
+    """VmRSS of a process [bytes], None once it is gone."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None
+
+
+class _TempDirs:
+    """The mktemp() of pytest's tmp_path_factory, for tests/tiny_model.py outside pytest."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+
+    def mktemp(self, name):
+        return Path(tempfile.mkdtemp(prefix=f"{name}_", dir=self.root))
+
+
+def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log_dir=None, startup_timeout=120.0,
+             progress=print):
+    """Run the graph for `duration` seconds after enabling its controller; returns the figures (a dict)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool
+
+    from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand, MotorState
+    from tdcr_training.graphs import GraphProcesses, load_graph
+
+    env = dict(env or os.environ)
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    log_dir = Path(log_dir or tempfile.mkdtemp(prefix="soak_"))
+    controller = "neural_controller" if graph == "sim_neural" else "jacobian_controller"
+    overrides = {"driver_sim": {"autostart": True},
+                 "reference": {"trajectory": "structured", "seed": 0, "duration": float(duration) + WARMUP}}
+    if graph == "sim_neural":
+        if model_dir is None:
+            from tests.tiny_model import tiny_model_dir
+
+            model_dir = tiny_model_dir(_TempDirs(log_dir))
+        overrides["neural_controller"] = {"model_dir": str(Path(model_dir).resolve())}
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
+    node = rclpy.create_node("soak_observer", namespace=NS, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+    ticks, commands, states, reasons = [], [], Counter(), Counter()
+    violations = []
+
+    def on_command(msg):
+        u = np.array(msg.velocity)
+        commands.append((time.time_ns(), stamp_ns(msg.header), bool(np.any(u))))
+        violations.extend(command_violations([u]))
+
+    node.create_subscription(MotorState, "motor_state", lambda m: ticks.append(stamp_ns(m.header)), qos)
+    node.create_subscription(MotorCommand, "motor_command", on_command, qos)
+    node.create_subscription(ControllerStatus, "controller_status", lambda m: states.update([m.state]), qos)
+    node.create_subscription(DriverStatus, "driver_status", lambda m: reasons.update([m.stop_reason or "running"]),
+                             qos)
+    processes = GraphProcesses(load_graph(graph), env=env, log_dir=log_dir, overrides=overrides)
+    processes.start()
+    memory = {key: [] for key in processes.processes}
+    try:
+        client = node.create_client(SetBool, f"{controller}/enable")
+        deadline = time.monotonic() + startup_timeout
+        while not (client.service_is_ready() and ticks):
+            if time.monotonic() > deadline or processes.dead():
+                raise RuntimeError(f"graph did not come up (dead: {processes.dead()}; logs in {log_dir})")
+            executor.spin_once(timeout_sec=0.1)
+        future = client.call_async(SetBool.Request(data=True))
+        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        if not (future.done() and future.result().success):
+            raise RuntimeError(f"{controller} refused to enable (logs in {log_dir})")
+        enabled = time.monotonic()
+        counted_from = time.time_ns() + int(min(WARMUP, duration / 2) * 1e9)
+        end = enabled + duration
+        next_sample, next_report = enabled + min(WARMUP, duration / 2), enabled + 60.0
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+            now = time.monotonic()
+            if now >= next_sample:
+                for key, proc in processes.processes.items():
+                    memory[key].append(resident_memory(proc.pid))
+                next_sample = now + MEMORY_PERIOD
+            if now >= next_report:
+                progress(f"  {now - enabled:5.0f} s: {len(commands)} commands, dead: {processes.dead() or 'none'}")
+                next_report = now + 60.0
+        dead = processes.dead()
+    finally:
+        processes.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons, log_dir)
+
+
+def _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons, log_dir):
+    ticks = np.array(sorted(set(ticks)), np.int64)
+    ticks = ticks[ticks >= counted_from]
+    answered = {}
+    for received, stamp, _ in commands:
+        answered.setdefault(stamp, received)
+    gaps = np.diff(ticks) * 1e-9 if len(ticks) > 1 else np.zeros(0)
+    skipped = int(np.sum(np.maximum(np.round(gaps / DT) - 1, 0)))
+    latency = np.array([answered[t] - t for t in ticks if t in answered]) * 1e-6  # [ms]
+    received = np.array([r for r, _, _ in commands if r >= counted_from], np.int64)
+    command_gap = float(np.diff(received).max() * 1e-9) if len(received) > 1 else float("inf")
+    rss = {}
+    for key, samples in memory.items():
+        values = [v for v in samples if v is not None]
+        if values:
+            rss[key] = {"start_mb": values[0] / 2**20, "end_mb": values[-1] / 2**20, "peak_mb": max(values) / 2**20,
+                        "growth_mb": (values[-1] - values[0]) / 2**20}
+    return {
+        "graph": graph, "duration_s": duration, "ticks": len(ticks), "skipped_ticks": skipped,
+        "unanswered_ticks": int(sum(t not in answered for t in ticks[:-5])),
+        "latency_ms": {"p50": float(np.median(latency)), "p99": float(np.percentile(latency, 99)),
+                       "max": float(latency.max())} if len(latency) else None,
+        "commands": len(commands), "moving_commands": int(sum(m for _, _, m in commands)),
+        "longest_command_gap_s": command_gap, "bad_commands": len(violations), "dead_nodes": dead,
+        "rss": rss, "controller_states": dict(states), "driver_stop_reasons": dict(reasons), "log_dir": str(log_dir),
+    }
+
+
+def report(figures):
+    f = figures
+    lines = [f"soak {f['graph']}: {f['duration_s']:.0f} s at 50 Hz (figures from {WARMUP:.0f} s after enable)",
+             f"  ticks {f['ticks']}, skipped by the driver {f['skipped_ticks']}, unanswered {f['unanswered_ticks']}"]
+    if f["latency_ms"]:
+        lat = f["latency_ms"]
+        lines.append(f"  tick latency (motor_state stamp -> motor_command here): p50 {lat['p50']:.2f} ms, "
+                     f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms")
+    lines.append(f"  commands {f['commands']} ({f['moving_commands']} non-zero), longest gap "
+                 f"{f['longest_command_gap_s'] * 1e3:.0f} ms; non-finite or out-of-limit: {f['bad_commands']}")
+    lines.append(f"  dead nodes: {', '.join(f['dead_nodes']) or 'none'}")
+    for key, m in f["rss"].items():
+        lines.append(f"  RSS {key:<20} {m['start_mb']:7.1f} -> {m['end_mb']:7.1f} MB (peak {m['peak_mb']:.1f}, "
+                     f"growth {m['growth_mb']:+.1f} MB)")
+    names = {0: "idle", 1: "running", 2: "hold", 3: "fault"}
+    lines.append("  controller states: " + ", ".join(f"{names.get(k, k)} {v}" for k, v in
+                                                   sorted(f["controller_states"].items())))
+    lines.append("  driver stop reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items())))
+    lines.append(f"  logs: {f['log_dir']}")
+    return "\n".join(lines)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--graph", default="sim_jacobian", choices=["sim_jacobian", "sim_neural"])
+    parser.add_argument("--duration", type=float, default=600.0, help="[s] after the controller is enabled")
+    parser.add_argument("--model-dir", type=Path, default=None,
+                        help="exported model for sim_neural (default: the tiny test model, built here)")
+    parser.add_argument("--log-dir", type=Path, default=None)
+    args = parser.parse_args()
+    figures = run_soak(args.graph, args.duration, args.model_dir, log_dir=args.log_dir)
+    print(report(figures))
+    return 1 if figures["bad_commands"] or figures["dead_nodes"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
