@@ -193,25 +193,39 @@ def payload_table(rows, controllers, payloads):
 
 
 def plot_xy(rows, controllers, payloads, trajectory, path):
-    """Grid of xy paths: one row per payload, one column per controller (mm)."""
+    """Grid of xy paths (mm): one row per payload, one column per controller. Every panel shows
+    the reference's extent plus a margin, so a path that runs away leaves the frame (the title
+    gives its largest error)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    selected = {(payload, controller): _select(rows, controller=controller, payload=payload,
+                                               trajectory=trajectory, speed=1.0)
+                for payload, controller in itertools.product(payloads, controllers)}
+    refs = [1e3 * np.asarray(sel[0]["reference_xy"]) for sel in selected.values() if sel and sel[0]["status"] == "ok"]
     fig, axes = plt.subplots(len(payloads), len(controllers), figsize=(3.2 * len(controllers), 3.0 * len(payloads)),
-                             squeeze=False, sharex=True, sharey=True)
+                             squeeze=False)
+    if refs:
+        low, high = np.min([r.min(0) for r in refs], 0), np.max([r.max(0) for r in refs], 0)
+        margin = max(20.0, 0.25 * float(np.max(high - low)))
+        centre, half = (low + high) / 2, float(np.max(high - low)) / 2 + margin
     for (i, payload), (j, controller) in itertools.product(enumerate(payloads), enumerate(controllers)):
         ax = axes[i][j]
-        sel = _select(rows, controller=controller, payload=payload, trajectory=trajectory, speed=1.0)
+        sel = selected[(payload, controller)]
         if sel and sel[0]["status"] == "ok":
             ref = 1e3 * np.asarray(sel[0]["reference_xy"])
             tip = 1e3 * np.asarray(sel[0]["tip_xy"])
             ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference")
             ax.plot(tip[:, 0], tip[:, 1], lw=1.2, label="tip")
-            ax.set_title(f"{controller}, {payload * 1e3:.0f} g: {sel[0]['position_mean_mm']:.1f} mm", fontsize=9)
+            ax.set_title(f"{controller}, {payload * 1e3:.0f} g: {sel[0]['position_mean_mm']:.1f} mm "
+                         f"(max {sel[0]['position_max_mm']:.0f})", fontsize=9)
         elif sel:
             ax.set_title(f"{controller}, {payload * 1e3:.0f} g: diverged", fontsize=9)
+        if refs:
+            ax.set_xlim(centre[0] - half, centre[0] + half)
+            ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_aspect("equal", adjustable="box")
         ax.grid(alpha=0.3)
         if i == len(payloads) - 1:
@@ -219,7 +233,7 @@ def plot_xy(rows, controllers, payloads, trajectory, path):
         if j == 0:
             ax.set_ylabel("y [mm]")
     axes[0][0].legend(fontsize=8, loc="best")
-    fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, 1.0x")
+    fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, 1.0x (mean / max position error)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -288,10 +302,18 @@ def main(argv=None):
     parser.add_argument("--day", type=int, default=0, help="plant day (parameter drift)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
+    parser.add_argument("--replot", action="store_true",
+                        help="rewrite report.md and the plots from --out/results.json without running episodes")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
     model_dir = args.model
+    if args.replot:
+        rows = json.loads((args.out / "results.json").read_text())
+        report = write_report(rows, args.out, [c for c in args.controllers if any(r["controller"] == c for r in rows)],
+                              args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, args.seed)
+        print(f"report: {report}")
+        return 0
     if "neural" in args.controllers:
         model_dir = model_dir or (DEFAULT_MODEL if (DEFAULT_MODEL / "metadata.json").exists() else None)
         if model_dir is None:

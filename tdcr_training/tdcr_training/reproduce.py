@@ -5,11 +5,12 @@
 Steps (each one is the project's own command, so any of them can be rerun by hand):
   1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
-  3. train_dynamics     MultiResGRU on train (exported), on small / 2days / clean (Table I),
-                        and every ablation variant on train (error-vs-step curves)
-  4. evaluate_dynamics  Table I, the error-vs-step curves, the long-trajectory test
-  5. train_policy       the policy through the frozen MultiResGRU, exported next to it
-  6. evaluate_tracking  Table II analog and the payload study
+  3. train_dynamics     MultiResGRU on train, exported to <out>/model
+  4. train_policy       the policy through the frozen MultiResGRU, exported next to it
+  5. evaluate_tracking  Table II analog and the payload study
+  6. train_dynamics     MultiResGRU on small / 2days / clean (Table I) and every ablation
+                        variant on train (error-vs-step curves)
+  7. evaluate_dynamics  Table I, the error-vs-step curves, the long-trajectory test
 A step whose result already exists is skipped, so an interrupted run continues where it
 stopped (training steps resume from their last checkpoint).
 """
@@ -33,6 +34,8 @@ def parse_args(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="parallel processes for campaign and evaluation")
     parser.add_argument("--skip-ablations", action="store_true", help="train only MultiResGRU and the subsets")
     parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
+    parser.add_argument("--ablation-epochs", type=int, default=None,
+                        help="epochs of the ablation variants (default: as --dynamics-epochs)")
     parser.add_argument("--policy-epochs", type=int, default=None, help="override the preset's epochs")
     return parser.parse_args(argv)
 
@@ -76,16 +79,7 @@ def main(argv=None):
     _run("build_dataset", ["tdcr_training.dataset", bags_dir, "--workers", opts.workers])
 
     epochs = opts.dynamics_epochs
-    runs = [_train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir)]
-    for subset in SUBSETS:
-        # The paper trains twice the epochs on the half-size subsets, for the same number of steps.
-        runs.append(_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
-                           epochs * 2 if epochs else None))
-    if not opts.skip_ablations:
-        for variant in VARIANTS[1:]:
-            runs.append(_train(out, opts.preset, opts.device, bags_dir, variant, "train", epochs, variant=variant))
-    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
-                               "--out", reports / "dynamics"])
+    main_run = _train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir)
 
     policy_args = ["tdcr_training.train_policy", "--model", model_dir, "--config", opts.preset,
                    "--out", out / "policy", f"data.path={bags_dir}"]
@@ -95,7 +89,18 @@ def main(argv=None):
         policy_args.append("--resume")
     _run("train_policy", policy_args, done_marker=model_dir / "policy.pt")
     _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
-                               "--workers", opts.workers])
+                               "--workers", opts.workers], done_marker=reports / "tracking" / "report.md")
+
+    # An epoch is a fixed number of windows, so the half-size subsets get as many updates as
+    # train with the same epoch count (the paper doubled the epochs for the same purpose).
+    runs = [main_run] + [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset, epochs)
+                         for subset in SUBSETS]
+    if not opts.skip_ablations:
+        for variant in VARIANTS[1:]:
+            runs.append(_train(out, opts.preset, opts.device, bags_dir, variant, "train",
+                               opts.ablation_epochs or epochs, variant=variant))
+    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
+                               "--out", reports / "dynamics"])
     print(f"[reproduce] done: model in {model_dir}, reports in {reports}")
 
 
