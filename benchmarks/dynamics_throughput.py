@@ -1,7 +1,7 @@
 """Dynamics training throughput (windows/s) and where a training step spends its time.
 
     python benchmarks/dynamics_throughput.py [--presets cpu paper] [--iterations 5] [--device cpu]
-        [--paper-batch 8] [--threads 1]
+        [--paper-batch 8] [--threads 1] [section.key=value ...]
 
 Each iteration is one training step exactly as train_dynamics runs it: gather a batch of
 windows (N_i + N_r + 1 steps) from the episode tensor, forward (warm-up + auto-regressive
@@ -35,8 +35,8 @@ def random_episodes(count=4, steps=3000, seed=0):
     return episodes
 
 
-def measure(preset, batch_size, iterations, device):
-    config = load_config(preset)
+def measure(preset, batch_size, iterations, device, overrides=()):
+    config = load_config(preset, overrides)
     tcfg = config["train"]
     batch_size = batch_size or tcfg["batch_size"]
     episodes = random_episodes()
@@ -94,14 +94,16 @@ def main():
     parser.add_argument("--paper-batch", type=int, default=8, help="batch for the paper preset on a CPU")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("overrides", nargs="*", metavar="section.key=value", help="applied to every preset")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    print(f"torch {torch.__version__}, device {device}, {torch.get_num_threads()} thread(s)")
+    print(f"torch {torch.__version__}, device {device}, {torch.get_num_threads()} thread(s)"
+          + (f", overrides {' '.join(args.overrides)}" if args.overrides else ""))
     for preset in args.presets:
         on_cpu_paper = preset == "paper" and device.type == "cpu"
         r = measure(preset, args.paper_batch if on_cpu_paper else None,
-                    args.paper_iterations if on_cpu_paper else args.iterations, device)
+                    args.paper_iterations if on_cpu_paper else args.iterations, device, args.overrides)
         print(f"{r['preset']:>6}: {r['parameters']:>10,} parameters, window {r['window']}, batch {r['batch']}: "
               f"{r['windows_per_s']:8.1f} windows/s ({r['step_s'] * 1e3:.0f} ms/step: data {r['data_s'] * 1e3:.1f}, "
               f"forward {r['forward_s'] * 1e3:.0f}, backward {r['backward_s'] * 1e3:.0f}, "

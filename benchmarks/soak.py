@@ -5,8 +5,9 @@
     python -m benchmarks.soak --graph sim_neural               # with the tiny test model (tests/tiny_model.py)
 
 Starts the graph's nodes as processes (tdcr_training.graphs, the description the launch files
-read), enables the controller on a structured reference trajectory as long as the run, and
-watches from an observer node in this process:
+read) on a ROS domain where no other node is seen (--domain-id to choose one), enables the
+controller on a structured reference trajectory as long as the run, and watches from an
+observer node in this process:
 
 - missed ticks: gaps in the motor_state stamps (the driver skips a tick it cannot run in time),
   and ticks no motor_command answered;
@@ -53,16 +54,41 @@ class _TempDirs:
 
     def __init__(self, root):
         self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
 
     def mktemp(self, name):
         return Path(tempfile.mkdtemp(prefix=f"{name}_", dir=self.root))
 
 
-def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log_dir=None, startup_timeout=120.0,
-             progress=print):
-    """Run the graph for `duration` seconds after enabling its controller; returns the figures (a dict)."""
+def _empty_domain(domain_id=None, tries=10, listen=2.0):
+    """(context, observer node, executor) on a ROS domain where no other node is seen: the given
+    one, or a random one of 1..100 (graphs of other users on this host would mix into the figures)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+
+    for _ in range(tries if domain_id is None else 1):
+        domain = domain_id if domain_id is not None else random.randint(1, 100)
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain)
+        node = rclpy.create_node("soak_observer", namespace=NS, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        end = time.monotonic() + listen
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+        others = [name for name in node.get_node_names() if name != "soak_observer"]
+        if not others:
+            return context, node, executor
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    raise RuntimeError(f"ROS domain {domain} is in use by {others}; choose a free one")
+
+
+def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log_dir=None, startup_timeout=120.0,
+             progress=print, domain_id=None):
+    """Run the graph for `duration` seconds after enabling its controller; returns the figures (a dict).
+    `domain_id`: the ROS domain (default: a random free one); `env`: the nodes' environment."""
+    import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import SetBool
 
@@ -70,7 +96,6 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     from tdcr_training.graphs import GraphProcesses, load_graph
 
     env = dict(env or os.environ)
-    env.setdefault("ROS_DOMAIN_ID", str(random.randint(1, 100)))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     log_dir = Path(log_dir or tempfile.mkdtemp(prefix="soak_"))
     controller = "neural_controller" if graph == "sim_neural" else "jacobian_controller"
@@ -83,11 +108,8 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
             model_dir = tiny_model_dir(_TempDirs(log_dir))
         overrides["neural_controller"] = {"model_dir": str(Path(model_dir).resolve())}
 
-    context = rclpy.Context()
-    rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
-    node = rclpy.create_node("soak_observer", namespace=NS, context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
+    context, node, executor = _empty_domain(domain_id)
+    env["ROS_DOMAIN_ID"] = str(context.get_domain_id())
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
     ticks, commands, states, reasons = [], [], Counter(), Counter()
     violations = []
@@ -195,8 +217,9 @@ def main():
     parser.add_argument("--model-dir", type=Path, default=None,
                         help="exported model for sim_neural (default: the tiny test model, built here)")
     parser.add_argument("--log-dir", type=Path, default=None)
+    parser.add_argument("--domain-id", type=int, default=None, help="ROS domain (default: a random free one)")
     args = parser.parse_args()
-    figures = run_soak(args.graph, args.duration, args.model_dir, log_dir=args.log_dir)
+    figures = run_soak(args.graph, args.duration, args.model_dir, log_dir=args.log_dir, domain_id=args.domain_id)
     print(report(figures))
     return 1 if figures["bad_commands"] or figures["dead_nodes"] else 0
 

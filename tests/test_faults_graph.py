@@ -173,6 +173,7 @@ class TipPoseInjector:
         self.phase_of = {}  # stamp ns -> phase name at its tick
         self.phase = "on time"
         self.held = None
+        self.held_ticks = []
         self.ticks = []
         self._order = 0
         self.node.create_subscription(MotorState, "motor_state", self._on_tick, 10)
@@ -191,6 +192,7 @@ class TipPoseInjector:
         now = time.monotonic()
         if self.swap and self.held is None:
             self.held = pose  # this tick's pose goes out after the next tick's
+            self.held_ticks.append(stamp)
         elif self.swap:
             self._push(now + self.delay, pose)
             self._push(now + self.delay, self.held)
@@ -266,9 +268,13 @@ def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_contex
     for stamp, (received, u) in answered.items():
         if np.any(u):
             assert stamp in injector.sent and injector.sent[stamp] < received
-    held = [m for m in observer.statuses if m.state == m.STATE_HOLD]
-    assert any("no pose within" in m.reason for m in held)
-    assert not any(m.state == m.STATE_FAULT for m in observer.statuses), "a decoy pose was used"
+    # Out of order: a tick whose pose comes after the next tick's is answered with zero.
+    swapped = [t for t in injector.held_ticks if t in answered][3:]
+    assert len(swapped) > 15 and not any(np.any(answered[t][1]) for t in swapped)
+    statuses = [m for _, m in observer.statuses]
+    assert any(m.state == m.STATE_HOLD and "no pose within" in m.reason for m in statuses)
+    assert any(m.state == m.STATE_HOLD and "no pose for a tick" in m.reason for m in statuses)
+    assert not any(m.state == m.STATE_FAULT for m in statuses), "a decoy pose was used"
     assert not command_violations(u for _, _, u in observer.commands)
     observer.destroy()
 

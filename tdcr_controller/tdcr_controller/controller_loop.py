@@ -142,8 +142,11 @@ class ControllerLoop:
         """Returns the Outputs this pose completes: zero for older ticks that never got a pose,
         then the answer of its own tick."""
         self._poses[stamp] = (np.asarray(position, float), np.asarray(rotvec, float))
-        self._poses = dict(sorted(self._poses.items())[-KEEP:])
-        if any(tick[0] == stamp for tick in self._pending):
+        # Keep the oldest few not older than the oldest waiting tick: poses stamped ahead (early, or
+        # far in the future) must not push out the pose of a tick that is waiting for it.
+        oldest = self._pending[0][0] if self._pending else -np.inf
+        self._poses = dict(sorted(item for item in self._poses.items() if item[0] >= oldest)[:KEEP])
+        if stamp in self._poses and any(tick[0] == stamp for tick in self._pending):
             return self._complete(stamp)
         return []
 

@@ -14,3 +14,6 @@
     tags: ""
     # Topics, relative to the node's namespace (/tdcr); the last two are recorded when present.
     topics: [motor_state, tip_pose, motor_command, reference, controller_status, driver_status]
+    # [bytes] that must stay free on the output's file system: below it the recorder does not
+    # start, and a running recording stops with its bag closed (0: no check).
+    min_free_space: 67108864

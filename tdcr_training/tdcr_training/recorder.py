@@ -10,6 +10,7 @@ types and definitions, header stamps = the tick's stamp, tip pose and reference 
     # or by hand, per tick k: recorder.tick(start_ns + k * bags.TICK_NS, l, v, tip_pose, window, u)
 """
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,15 @@ class Recorder:
         else:
             self.abort()
         return False
+
+
+def free_space(path):
+    """Bytes this process may still write on the file system that holds `path` (or would hold it:
+    the nearest existing parent is asked)."""
+    path = Path(path).absolute()
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return shutil.disk_usage(path).free
 
 
 class TickSink:

@@ -15,7 +15,10 @@ Parameters:
   compress (bool, true): zstd chunk compression (mcap) or per-message compression (sqlite3)
   tags (string, ""): the episode's tags, as YAML text or the path of a YAML file
   topics (string[]): topic names relative to the node's namespace (default: all DESIGN.md topics)
-SIGINT and SIGTERM close the bag cleanly.
+  min_free_space (int, 64 MiB): bytes that must stay free on the output's file system: below it
+    the node refuses to start, and a recording stops (bag closed, exit status 1) so the bag can
+    still be finished; 0 turns the check off
+SIGINT and SIGTERM close the bag cleanly. A failed write stops the recording with exit status 1.
 """
 
 import importlib
@@ -31,11 +34,17 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from tdcr_training import bags
-from tdcr_training.recorder import Recorder
+from tdcr_training.recorder import Recorder, free_space
 
 DISCOVERY_PERIOD = 0.2  # [s] how often topics without a subscription look for publishers
+DISK_CHECK_PERIOD = 1.0  # [s] how often the free space is checked
+DEFAULT_MIN_FREE_SPACE = 64 * 2**20  # [bytes] room to finish the bag: the open chunk, summary, metadata
 QUEUE_DEPTH = 100  # deep enough to ride out a slow disk write at 50 Hz
 UNKNOWN_HASH = "RIHS01_" + "0" * 64
+
+
+class RecordingStopped(Exception):
+    """The recording cannot go on (disk almost full, a failed write); the message says why."""
 
 
 def parse_tags(text):
@@ -95,6 +104,7 @@ class RecorderNode(Node):
         self.declare_parameter("compress", True)
         self.declare_parameter("tags", "")
         self.declare_parameter("topics", list(bags.TOPICS))
+        self.declare_parameter("min_free_space", DEFAULT_MIN_FREE_SPACE)
         param = self.get_parameter
         topics = list(param("topics").value)
         unknown = [t for t in topics if t not in bags.TOPICS]
@@ -103,6 +113,10 @@ class RecorderNode(Node):
         tags = parse_tags(param("tags").value)
         name = param("bag_name").value or time.strftime("tdcr_%Y%m%d_%H%M%S")
         path = Path(param("output_dir").value).expanduser() / name
+        self._min_free_space = int(param("min_free_space").value)
+        low = self._low_disk(path.parent)
+        if low:
+            raise bags.BagError(f"{low}: not recording")
         # Resolved names (namespace and remappings applied) are the names the bag records.
         self._pending = {key: self.resolve_topic_name(key) for key in topics}
         self.recorder = Recorder(path, storage=param("storage").value, tags=tags, compress=param("compress").value,
@@ -112,6 +126,22 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {', '.join(self._pending.values())} into {path}")
         self._discover()
         self._timer = self.create_timer(DISCOVERY_PERIOD, self._discover)
+        self._disk_timer = self.create_timer(DISK_CHECK_PERIOD, self._check_disk)
+
+    def _low_disk(self, directory):
+        """A message when less than min_free_space is free where `directory` is, else None."""
+        if self._min_free_space <= 0:
+            return None
+        free = free_space(directory)
+        if free >= self._min_free_space:
+            return None
+        return (f"only {free / 2**20:.1f} MiB free on the file system of {directory} "
+                f"(min_free_space {self._min_free_space / 2**20:.1f} MiB)")
+
+    def _check_disk(self):
+        low = self._low_disk(self.recorder.path)
+        if low:
+            raise RecordingStopped(f"disk almost full: {low}; recording stopped, closing the bag with what was written")
 
     def _discover(self):
         for key, name in list(self._pending.items()):
@@ -138,7 +168,10 @@ class RecorderNode(Node):
             self.get_logger().info(f"subscribed to {name} ({len(matching)} publisher(s))")
 
     def _on_message(self, key, data):
-        self.recorder.write_serialized(key, self.get_clock().now().nanoseconds, data)
+        try:
+            self.recorder.write_serialized(key, self.get_clock().now().nanoseconds, data)
+        except Exception as error:  # OSError from mcap, sqlite3.Error from sqlite3: either way the recording ends
+            raise RecordingStopped(f"writing {self.recorder.path} failed ({error}); recording stopped") from error
 
     def close(self):
         counts = self.recorder.close()
@@ -160,9 +193,18 @@ def main(args=None):
     except (ValueError, bags.BagError) as error:
         rclpy.logging.get_logger("recorder").fatal(str(error))
         status = 1
+    except RecordingStopped as error:
+        rclpy.logging.get_logger("recorder").error(str(error))
+        status = 1
     finally:
         if node is not None:
-            node.close()
+            try:
+                node.close()
+            except Exception as error:  # the storage's own error types (OSError, sqlite3.Error)
+                rclpy.logging.get_logger("recorder").fatal(
+                    f"bag {node.recorder.path} could not be finished ({error}): it is incomplete and may not read "
+                    "back (keep min_free_space above the storage's open chunk)")
+                status = 1
             node.destroy_node()
         rclpy.try_shutdown()
     return status

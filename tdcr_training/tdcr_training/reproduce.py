@@ -64,7 +64,8 @@ def _train(out, preset, device, data, name, split, epochs, variant=None, export=
         args += ["--export", export]
     if (run / "last.pt").exists():
         args.append("--resume")
-    _run(f"train_dynamics {name}", args, done_marker=(export / "dynamics.pt") if export else run / "best.pt")
+    # Resuming a finished run only re-reads its last checkpoint, so each run is called again.
+    _run(f"train_dynamics {name}", args, done_marker=(export / "dynamics.pt") if export else None)
     return run
 
 
