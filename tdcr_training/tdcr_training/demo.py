@@ -54,7 +54,12 @@ def graph_for(args):
 
 
 class Monitor:
-    """In-process observer: pairs each tick's tip pose with the target the reference set for it."""
+    """In-process observer: pairs each tick's tip pose with the target the reference set for it.
+
+    The window published at tick k holds the desired poses from the next tick on, so the tip
+    pose of a tick is compared with poses[0] of the newest window stamped before it (tick
+    stamps jitter, so they are matched by order, not by adding dt).
+    """
 
     def __init__(self, node, controller_name):
         from geometry_msgs.msg import PoseStamped
@@ -64,7 +69,7 @@ class Monitor:
 
         self._pose_to_arrays = pose_to_arrays
         self._reference_to_array = reference_to_array
-        self.targets = {}  # tick stamp [ns] -> target pose (6,)
+        self.windows = []  # (tick stamp [ns], target pose (6,)) of recent reference windows
         self.rows = []  # (t, p (3,), phi (3,), target (6,))
         self.status = None
         self.tracking = False
@@ -79,16 +84,14 @@ class Monitor:
     def _on_reference(self, msg):
         window = self._reference_to_array(msg)
         if len(window):
-            tick = self._stamp_ns(msg.header) + int(round(msg.dt * 1e9))
-            self.targets[tick] = window[0]
+            self.windows = self.windows[-9:] + [(self._stamp_ns(msg.header), window[0])]
 
     def _on_tip(self, msg):
         tick = self._stamp_ns(msg.header)
-        target = self.targets.pop(tick, None)
-        for old in [k for k in self.targets if k < tick]:
-            del self.targets[old]
-        if target is None or not self.tracking:
+        earlier = [target for stamp, target in self.windows if stamp < tick]
+        if not earlier or not self.tracking:
             return
+        target = earlier[-1]
         p, phi = self._pose_to_arrays(msg.pose)
         self.rows.append((tick * 1e-9, p, phi, target))
 
