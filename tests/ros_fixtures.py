@@ -1,12 +1,14 @@
 """Fixtures shared by all tests (registered in the root conftest.py): isolated ROS 2 graphs.
 
 Every test that touches ROS gets its own ROS_DOMAIN_ID and localhost-only discovery, so tests
-running at the same time (or another graph on this machine) cannot see each other's topics.
+running at the same time (or another graph on this machine) cannot see each other's topics: the
+domain is one that no DDS participant on this host listens on yet.
 """
 
 import os
 import random
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -15,15 +17,31 @@ from pathlib import Path
 import pytest
 
 _used_domains = set()
+# RTPS well-known ports (DDSI-RTPS 9.6.1.1, as Fast DDS binds them): participant p of domain d
+# takes the discovery (metatraffic unicast) port 7400 + 250 d + 10 + 2 p.
+PARTICIPANTS_CHECKED = 16
+
+
+def _domain_in_use(domain):
+    """True when a DDS participant on this host (another test run, a demo) is on `domain`."""
+    for participant in range(PARTICIPANTS_CHECKED):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("", 7400 + 250 * domain + 10 + 2 * participant))
+            except OSError:
+                return True
+    return False
 
 
 def _free_domain_id():
     # 1..100 stays inside the range for which Fast DDS computes valid ports on Linux.
-    while True:
-        domain = random.Random(os.getpid() * 1000 + len(_used_domains) + time.time_ns()).randint(1, 100)
-        if domain not in _used_domains:
+    candidates = [domain for domain in range(1, 101) if domain not in _used_domains]
+    random.Random(os.getpid() * 1000 + time.time_ns()).shuffle(candidates)
+    for domain in candidates:
+        if not _domain_in_use(domain):
             _used_domains.add(domain)
             return domain
+    raise RuntimeError("no ROS domain in 1..100 is free on this host")
 
 
 @pytest.fixture

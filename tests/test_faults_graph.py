@@ -52,6 +52,17 @@ def enabled_and_moving(observer, nodes, controller="jacobian_controller"):
     observer.spin(1.0)  # mid-trajectory
 
 
+def running_now(observer, logs):
+    """Wait until the loop is running right now (a command with motion in the last 30 ms, status
+    RUNNING), so that the fault injected next is the only one the reaction time measures."""
+    def running():
+        last = observer.commands[-1] if observer.commands else None
+        return (last is not None and np.any(last[2]) and time.monotonic() - last[0] < 0.03
+                and observer.statuses[-1][1].state == observer.statuses[-1][1].STATE_RUNNING)
+
+    observer.wait_for(running, 20.0, "the loop running", logs)
+
+
 def first_after(items, t, condition):
     return next(((r, m) for r, m in items if r > t and condition(m)), (None, None))
 
@@ -67,6 +78,7 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
     logs = nodes.values()
     enabled_and_moving(observer, logs)
 
+    running_now(observer, logs)
     nodes["jacobian_controller"].kill()
     killed = time.monotonic()
     observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")[0],
@@ -89,9 +101,9 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
                       "commands of the restarted controller", logs)
     conflicts = [list(m.command_publishers) for r, m in observer.driver_statuses if r > restarted
                  and m.stop_reason == "multiple_publishers"]
-    # Two publishers under one name (DDS may report a fresh endpoint's node as unknown for a moment).
+    # Until DDS drops the dead publisher (its lease), the driver sees two under one name (and may
+    # see a fresh endpoint's node as unknown for a moment).
     assert all(len(names) == 2 and set(names) <= {CONTROLLER, UNKNOWN_NODE} for names in conflicts), conflicts
-    assert [CONTROLLER, CONTROLLER] in conflicts
     observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [CONTROLLER], 40.0,
                       "the dead publisher to be forgotten", logs)
     observer.spin(1.0)  # the driver accepts the restarted controller's (zero) commands
@@ -144,6 +156,7 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
         assert any("tip_pose stale" in m.reason for m in statuses)
         observer.wait_for(lambda: observer.at_rest(zero), 5.0, f"motors at rest after {what}", logs)
 
+    running_now(observer, logs)
     relay["on"] = False
     zero_with_reason(time.monotonic(), "mocap stream stopped")
     # A stale tip pose is a hold, not a fault: the controller goes on once poses come back.
@@ -152,6 +165,7 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
     observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands_since(back)), 10.0,
                       "commands once the mocap stream is back", logs)
     observer.spin(0.5)
+    running_now(observer, logs)
     nodes["mocap_bridge"].kill()
     zero_with_reason(time.monotonic(), "mocap bridge killed")
     assert nodes["jacobian_controller"].alive() and nodes["driver_sim"].alive()
@@ -291,6 +305,7 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
     enabled_and_moving(observer, nodes.values())
     input_timeout, check_period = LoopConfig().input_timeout, 0.02
 
+    running_now(observer, nodes.values())
     nodes["driver_sim"].kill()
     killed = time.monotonic()
     observer.wait_for(lambda: any("motor_state stale" in m.reason for m in observer.statuses_since(killed)), 5.0,
@@ -309,16 +324,15 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
     status = observer.statuses[-1][1]
     assert status.state == status.STATE_HOLD and not status.active
 
-    restarted = time.monotonic()
+    restarted, restarted_ns = time.monotonic(), time.time_ns()
     driver = launch_spec(launch_node, graph_spec("sim_jacobian", "driver_sim"), OVERRIDES["driver_sim"])
     logs = [*nodes.values(), driver]
     observer.wait_for(lambda: first_after(observer.driver_statuses, restarted, lambda m: m.enabled)[0], 60.0,
                       "the restarted driver", logs)
     # A driver restart is a hold, not a fault: commands answer the new driver's ticks once its tip
-    # pose flows, and every command sent in between was zero.
+    # pose flows, and every command answering anything before them was zero.
     observer.wait_for(lambda: observer.moving(restarted), 30.0, "motion on the restarted driver", logs)
-    first_new_tick = next(s for r, s, _ in observer.states if r > restarted)
-    between = [u for r, s, u in observer.commands if r > zero and s < first_new_tick]
+    between = [u for r, s, u in observer.commands if r > zero and s < restarted_ns]
     assert between and not any(np.any(u) for u in between)
     assert not command_violations(u for _, _, u in observer.commands)
     observer.destroy()

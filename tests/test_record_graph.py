@@ -101,11 +101,17 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
         assert offered == {(bags.DEFAULT_OFFERED_QOS.reliability, bags.DEFAULT_OFFERED_QOS.durability)}, key
     assert len(graph.streams["controller_status"]) > 0
 
+    # One driver stamps the ticks: they strictly increase (a second graph on the same ROS domain
+    # would interleave its ticks with these, and its nodes would answer these ticks too).
+    ticks = graph.streams["motor_state"].stamps
+    assert np.all(np.diff(ticks) > 0), \
+        f"motor_state ticks not strictly increasing ({np.sum(np.diff(ticks) <= 0)} steps back): more than one driver?"
     # At most one message per topic per tick, and nearly always one; a tick has no tip pose where
     # the mocap had a gap (and, on a loaded machine, where the bridge decided a tick stale).
     for recording in (graph, local):
         counts = _per_tick_counts(recording)
-        assert max(c.max() for c in counts.values()) == 1
+        for key, count in counts.items():
+            assert count.max() == 1, f"{recording.path.name}: {np.sum(count > 1)} ticks with several {key} messages"
         interior = slice(5, -5)
         assert np.mean(counts["reference"][interior] == 1) > 0.98
         assert np.mean(counts["motor_command"][interior] == 1) > 0.98

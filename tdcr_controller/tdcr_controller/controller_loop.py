@@ -104,6 +104,7 @@ class ControllerLoop:
         self._poses = {}  # stamp -> (p, rotvec) of poses whose tick is not answered yet
         self._windows = []  # (stamp, window) newest last, a few ticks deep
         self._last_state_time = None
+        self._last_tick = -np.inf  # newest motor_state stamp taken in
         self._target = None  # r[0] of the last answered tick: the target of the next measurement
         self._errors = (float("nan"), float("nan"))
         self._needs_reset = True
@@ -130,9 +131,10 @@ class ControllerLoop:
 
     def on_motor_state(self, stamp, position, velocity, now):
         """A new tick; returns the Outputs it completes (its answer, if its pose came first)."""
+        if stamp <= self._last_tick:
+            return []  # a repeated or out-of-order tick, answered or not: each tick is answered once
+        self._last_tick = stamp
         self._last_state_time = now
-        if self._pending and stamp <= self._pending[-1][0]:
-            return []  # a repeated or out-of-order tick: each tick is answered once
         self._pending.append((stamp, now, np.asarray(position, float), np.asarray(velocity, float)))
         if stamp in self._poses:
             return self._complete(stamp)

@@ -101,6 +101,20 @@ def test_a_later_pose_answers_older_ticks_with_zero():
     assert not np.any(outputs[0].command) and np.any(outputs[1].command)
 
 
+def test_a_tick_that_comes_again_after_its_answer_is_not_answered_twice():
+    graph = Graph(make_loop(pose_timeout=0.03))
+    graph.loop.enable()
+    graph.tick()
+    (answered,) = graph.tick()
+    earlier = answered.stamp - 0.02
+    for stamp in (answered.stamp, earlier):  # the same tick again, then an older one
+        assert graph.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), graph.now + 0.01) == []
+        assert graph.loop.on_tip_pose(stamp, TIP, ROT, graph.now + 0.01) == []
+    assert graph.loop.check(graph.now + 0.06) == []
+    (next_tick,) = graph.tick()
+    assert next_tick.stamp > answered.stamp and next_tick.active
+
+
 def test_stale_motor_state_gives_zero_and_hold():
     graph = Graph(make_loop(input_timeout=0.1))
     graph.loop.enable()

@@ -2,19 +2,19 @@
 # paper preset, narrower and shorter, with a larger learning rate.
 model:
   variant: MultiResGRU
-  hidden: 64
+  hidden: 128
   layers: 2
   dropout: 0.1
 train:
-  n_warmup: 20
-  n_rollout: 20
+  n_warmup: 50
+  n_rollout: 50
   batch_size: 64
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 15
+  epochs: 20
   seed: 0
-  windows_per_epoch: 2048
+  windows_per_epoch: 4096
   window_stride: 1
   max_bad_batches: 20
   loss_weights:
