@@ -5,9 +5,10 @@ package parameter files; the test calls their subscription callbacks directly, i
 valid traffic, and records what they publish or apply (a pass-through recorder in front of the
 publisher or the backend). Bad input: NaN, inf, huge values, wrong array lengths (a fixed-size
 array takes any length in Python; only in-process callers can deliver one, see docs/driver.md),
-zero or non-unit quaternions, wrong frame_id, stamps far in the future or past. Properties: no callback raises (a raise would end
-the node's spin), every motor command applied or published is finite with |u_i| <= u_max and
-zero sum per section, and the node still works on valid input afterwards.
+zero or non-unit quaternions, wrong frame_id, stamps far in the future or past. Properties: no
+callback raises (a raise would end the node's spin), every motor command applied or published
+is finite with |u_i| <= u_max and zero sum per section, and the node still works on valid input
+afterwards.
 """
 
 import time

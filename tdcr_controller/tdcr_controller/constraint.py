@@ -38,8 +38,19 @@ def apply_constraint(a, u_max=U_MAX, mode="rescale"):
         raise ValueError("command contains NaN or infinite values")
     peak = np.max(np.abs(a), axis=-1, keepdims=True)
     if np.any(peak > _OVERFLOW_SAFE):
-        return _constrain_huge(a, u_max, mode, peak)
-    return _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _NUMPY_OPS)
+        u = _constrain_huge(a, u_max, mode, peak)
+    else:
+        u = _constrain(a, u_max, mode, a.reshape(*a.shape[:-1], 3, 3), _NUMPY_OPS)
+    return _exact_zero_sum(u, u_max) if mode == "rescale" else u
+
+
+def _exact_zero_sum(u, u_max):
+    """Centre a rescaled command once more, and bound it again. The first centring rounds to
+    eps * |a|; when |a| is far above the centred values (a command of huge, nearly equal entries),
+    the rescaling magnifies that rounding up to u_max and the section sums are no longer zero."""
+    sections = u.reshape(*u.shape[:-1], 3, 3)
+    u = (sections - sections.mean(-1, keepdims=True)).reshape(u.shape)
+    return u * (u_max / np.maximum(np.max(np.abs(u), axis=-1, keepdims=True), u_max))
 
 
 # Above this magnitude the section mean of a finite command can overflow to inf (and then NaN).

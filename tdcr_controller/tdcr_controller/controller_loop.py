@@ -131,7 +131,7 @@ class ControllerLoop:
 
     def on_motor_state(self, stamp, position, velocity, now):
         """A new tick; returns the Outputs it completes (its answer, if its pose came first)."""
-        if stamp <= self._last_tick:
+        if stamp <= self._last_tick and not self._tick_order_lapsed(now):
             return []  # a repeated or out-of-order tick, answered or not: each tick is answered once
         self._last_tick = stamp
         self._last_state_time = now
@@ -139,6 +139,11 @@ class ControllerLoop:
         if stamp in self._poses:
             return self._complete(stamp)
         return []
+
+    def _tick_order_lapsed(self, now):
+        """No tick accepted for input_timeout: the order starts again from the next tick, so that one
+        tick stamped far ahead (or a driver whose clock restarted) cannot block every later one."""
+        return self._last_state_time is not None and now - self._last_state_time > self.config.input_timeout
 
     def on_tip_pose(self, stamp, position, rotvec, now):
         """Returns the Outputs this pose completes: zero for older ticks that never got a pose,

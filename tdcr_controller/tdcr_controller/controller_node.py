@@ -11,12 +11,17 @@ and runs a ControllerLoop on the graph:
 All decisions live in the loop; this class only converts messages and keeps time.
 """
 
+import signal
+import threading
+import time
+
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
@@ -133,18 +138,38 @@ class ControllerNode(Node):
         self._status_pub.publish(status)
 
 
+def spin_until_signal(node):
+    """Spin `node` until SIGINT or SIGTERM (or an external shutdown), leaving the context up so the
+    caller can still publish on the way out. Initialise rclpy with
+    signal_handler_options=SignalHandlerOptions.NO: rclpy's own handler shuts the context down from
+    the signal, which races the executor (taking a message can then raise RuntimeError) and leaves
+    nothing to publish a last message on."""
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not stop.is_set() and node.context.ok():
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.remove_node(node)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 def run(make_node, args=None):
-    """Spin a controller node until Ctrl-C; on the way out send zero velocity once."""
-    rclpy.init(args=args)
+    """Spin a controller node until SIGINT or SIGTERM; on the way out send zero velocity once."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = make_node()
-        rclpy.spin(node)
+        spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
             if rclpy.ok():
                 node.send_zero()
+                time.sleep(0.1)  # let DDS deliver it before the publisher goes
             node.destroy_node()
         rclpy.try_shutdown()

@@ -1,5 +1,7 @@
 """Property tests of the zero-net-extension constraint (numpy and torch, both modes)."""
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 import torch
@@ -19,6 +21,15 @@ def _section_sums(u):
     return np.stack([u[..., list(s)].sum(-1) for s in SECTIONS], -1)
 
 
+def _exact_centred(a):
+    """a minus its section means, in exact rational arithmetic, rounded once."""
+    rows = []
+    for row in a.reshape(-1, 3, 3):
+        values = [[Fraction(float(x)) for x in section] for section in row]
+        rows.append([float(x - sum(section) / 3) for section in values for x in section])
+    return np.array(rows).reshape(a.shape)
+
+
 def _tolerance(a):
     return 1e-12 * max(1.0, float(np.max(np.abs(a))))
 
@@ -36,7 +47,7 @@ def test_rescale_keeps_both_invariants_numpy(a, u_max):
 @given(commands, limits)
 def test_rescale_keeps_direction_and_leaves_small_commands_alone(a, u_max):
     u = apply_constraint(a, u_max)
-    centred = a - np.repeat(a.reshape(-1, 3, 3).mean(-1), 3, axis=-1).reshape(a.shape)
+    centred = _exact_centred(a)
     scale = np.max(np.abs(centred), axis=-1, keepdims=True)
     expected = np.where(scale > u_max, centred * u_max / np.maximum(scale, 1e-300), centred)
     np.testing.assert_allclose(u, expected, rtol=1e-12, atol=1e-12 * u_max)

@@ -31,8 +31,10 @@ import yaml
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
+from tdcr_controller.controller_node import spin_until_signal
 from tdcr_training import bags
 from tdcr_training.recorder import Recorder, free_space
 
@@ -176,18 +178,18 @@ class RecorderNode(Node):
     def close(self):
         counts = self.recorder.close()
         summary = ", ".join(f"{k}: {n}" for k, n in counts.items()) or "no messages"
-        # After SIGTERM the context is already shut down and the node logger's rosout publisher with it.
+        # After an external shutdown the context is gone, and the node logger's rosout publisher with it.
         logger = self.get_logger() if self.context.ok() else rclpy.logging.get_logger("recorder_shutdown")
         logger.info(f"bag {self.recorder.path} closed ({summary})")
 
 
 def main(args=None):
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     status = 0
     try:
         node = RecorderNode()
-        rclpy.spin(node)
+        spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, bags.BagError) as error:
