@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from tdcr_training import bags
-from tdcr_training.graphs import load_graph
+from tests.graph_helpers import launch_graph
 from tests.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
@@ -38,8 +38,7 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
         "jacobian_controller": GAINS,
         "recorder": {"output_dir": str(tmp_path), "bag_name": "graph", "tags": str(tags_file)},
     }
-    nodes = {spec.key: launch_node(spec.module, *spec.ros_args(overrides.get(spec.key))[1:])
-             for spec in load_graph("record_sim")}
+    nodes = launch_graph(launch_node, "record_sim", overrides)
     recorder = nodes["recorder"]
     node = rclpy.create_node("record_tester", context=ros_context)
     client = node.create_client(SetBool, "/tdcr/jacobian_controller/enable")
