@@ -2,7 +2,7 @@
 
     python -m benchmarks.soak                                   # sim_jacobian, 10 minutes
     python -m benchmarks.soak --duration 120 --graph sim_neural --model-dir tdcr_training/models/cpu
-    python -m benchmarks.soak --graph sim_neural               # with the tiny test model (tests/tiny_model.py)
+    python -m benchmarks.soak --graph sim_neural               # the shipped model (else the tiny test model)
 
 Starts the graph's nodes as processes (tdcr_training.graphs, the description the launch files
 read) on a ROS domain where no other node is seen (--domain-id to choose one), enables the
@@ -35,6 +35,7 @@ from tdcr_controller.observation import DT
 from tests.graph_helpers import NS, command_violations, stamp_ns
 
 WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
+SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "tdcr_training" / "models" / "cpu"
 MEMORY_PERIOD = 5.0  # [s]
 
 
@@ -102,7 +103,9 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     overrides = {"driver_sim": {"autostart": True},
                  "reference": {"trajectory": "structured", "seed": 0, "duration": float(duration) + WARMUP}}
     if graph == "sim_neural":
-        if model_dir is None:
+        if model_dir is None and (SHIPPED_MODEL / "metadata.json").is_file():
+            model_dir = SHIPPED_MODEL
+        elif model_dir is None:
             from tests.tiny_model import tiny_model_dir
 
             model_dir = tiny_model_dir(_TempDirs(log_dir))
@@ -215,7 +218,8 @@ def main():
     parser.add_argument("--graph", default="sim_jacobian", choices=["sim_jacobian", "sim_neural"])
     parser.add_argument("--duration", type=float, default=600.0, help="[s] after the controller is enabled")
     parser.add_argument("--model-dir", type=Path, default=None,
-                        help="exported model for sim_neural (default: the tiny test model, built here)")
+                        help="exported model for sim_neural (default: tdcr_training/models/cpu, else the tiny "
+                             "test model, built here)")
     parser.add_argument("--log-dir", type=Path, default=None)
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain (default: a random free one)")
     args = parser.parse_args()

@@ -78,7 +78,10 @@ def test_sigterm_and_sigint_leave_bags_that_read_back_up_to_the_stop(tmp_path, r
     def subscribed():
         return all(f"subscribed to {NS}/{key}" in r.output() for r in recorders for key in bags.REQUIRED_TOPICS)
 
-    ready = spin_until(ros_context, node, lambda: client.service_is_ready() and subscribed(), 90.0)
+    def flowing():  # this node hears every topic too, so the whole recording can be compared
+        return all(published.stamps[key] for key in ("motor_state", "tip_pose", "reference"))
+
+    ready = spin_until(ros_context, node, lambda: client.service_is_ready() and subscribed() and flowing(), 90.0)
     assert ready, logs_of(nodes.values())
     future = client.call_async(SetBool.Request(data=True))
     spin_until(ros_context, node, future.done, 10.0)
