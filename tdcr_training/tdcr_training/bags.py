@@ -242,7 +242,21 @@ def _float9(values, name):
     return array
 
 
-class BagWriter:
+class FinishOnExit:
+    """A context manager for writers: close() after a clean block, abort() after an exception."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+        return False
+
+
+class BagWriter(FinishOnExit):
     """Write one recording: add_topic() (with the offered QoS), then write() serialized CDR
     bytes (as a raw rclpy subscription delivers them, or as the *_cdr builders above make them)."""
 
@@ -295,16 +309,6 @@ class BagWriter:
     def abort(self):
         """Stop without finishing the files (after an error)."""
         self._writer.abort()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 def _plain(value):

@@ -19,7 +19,7 @@ from tdcr_controller.observation import BASE_FRAME, DT, rotvec_to_quat
 from tdcr_training import bags
 
 
-class Recorder:
+class Recorder(bags.FinishOnExit):
     """Writes one bag. Topic keys are the DESIGN.md names; in the bag they live under `namespace`
     unless `topic_names` maps a key to another name (a remapped topic)."""
 
@@ -86,16 +86,6 @@ class Recorder:
         if not self._closed:
             self._closed = True
             self._writer.abort()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-        return False
 
 
 def free_space(path):

@@ -45,19 +45,25 @@ RESUMABLE_CHANGES = {"train.epochs"}
 # ----------------------------------------------------------------------------- configuration
 def load_config(source="cpu", overrides=()):
     """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides."""
+    config = read_config(source, overrides, PRESETS)
+    validate_config(config)
+    return config
+
+
+def read_config(source, overrides, presets):
+    """The unvalidated config from a key of `presets` (file names), a YAML path or a dict, with overrides."""
     if isinstance(source, dict):
         config = copy.deepcopy(source)
     else:
-        path = config_path("tdcr_training", PRESETS[source]) if source in PRESETS else Path(source)
+        path = config_path("tdcr_training", presets[source]) if source in presets else Path(source)
         if not Path(path).is_file():
-            raise FileNotFoundError(f"config {source!r} is neither a preset {sorted(PRESETS)} nor a file")
+            raise FileNotFoundError(f"config {source!r} is neither a preset {sorted(presets)} nor a file")
         config = yaml.safe_load(Path(path).read_text())
     for item in overrides:
         key, sep, text = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} must look like section.key=value")
         set_key(config, key, yaml.safe_load(text))
-    validate_config(config)
     return config
 
 
@@ -91,6 +97,15 @@ def validate_config(config):
     for key in ("hidden", "layers"):
         if not isinstance(model[key], int) or model[key] < 1:
             raise ValueError(f"model.{key} must be a positive integer, got {model[key]!r}")
+
+
+def check_resumable(config, checkpoint_config, resumable_changes):
+    """Refuses a resumed run whose config differs from its checkpoint's in keys outside `resumable_changes`."""
+    saved = flatten(checkpoint_config)
+    changed = sorted(k for k, v in flatten(config).items() if saved.get(k) != v and k not in resumable_changes)
+    if changed:
+        raise ValueError(f"--resume: config differs from the checkpoint in {changed}; only "
+                         f"{sorted(resumable_changes)} may change when resuming")
 
 
 def flatten(config, prefix=""):
@@ -298,11 +313,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
         if not last_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
         checkpoint = load_checkpoint(last_path)  # on the CPU: RNG states must stay CPU tensors
-        changed = sorted(k for k, v in flatten(config).items()
-                         if flatten(checkpoint["config"]).get(k) != v and k not in RESUMABLE_CHANGES)
-        if changed:
-            raise ValueError(f"--resume: config differs from the checkpoint in {changed}; only "
-                             f"{sorted(RESUMABLE_CHANGES)} may change when resuming")
+        check_resumable(config, checkpoint["config"], RESUMABLE_CHANGES)
         model.load_state_dict(checkpoint["model"])
         optimizer.load_state_dict(checkpoint["optimizer"])
         order_rng.bit_generator.state = checkpoint["order_rng"]

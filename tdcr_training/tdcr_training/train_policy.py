@@ -39,7 +39,6 @@ import yaml
 from tqdm import tqdm
 
 from tdcr_controller.observation import DT, N_F, POSE
-from tdcr_controller.resources import config_path
 from tdcr_controller.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tdcr_training.episode import summarize
 from tdcr_training.export import ARTIFACT_FILES, METADATA, export_policy, load_dynamics
@@ -53,7 +52,7 @@ from tdcr_training.policy import (
     shift_reference,
     sliding_windows,
 )
-from tdcr_training.train_dynamics import flatten, save_atomic, set_key
+from tdcr_training.train_dynamics import check_resumable, read_config, save_atomic
 
 PRESETS = {"paper": "policy_paper.yaml", "cpu": "policy_cpu.yaml"}
 CHECKPOINT_FORMAT = "tdcr-policy-checkpoint/1"
@@ -66,18 +65,7 @@ LIBRARY_SPEEDS = (0.5, 3.0)  # range of their speed factors
 # ----------------------------------------------------------------------------- configuration
 def load_config(source="cpu", overrides=()):
     """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides."""
-    if isinstance(source, dict):
-        config = copy.deepcopy(source)
-    else:
-        path = config_path("tdcr_training", PRESETS[source]) if source in PRESETS else Path(source)
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"config {source!r} is neither a preset {sorted(PRESETS)} nor a file")
-        config = yaml.safe_load(Path(path).read_text())
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r} must look like section.key=value")
-        set_key(config, key, yaml.safe_load(text))
+    config = read_config(source, overrides, PRESETS)
     validate_config(config)
     return config
 
@@ -279,11 +267,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
         if not last_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
         checkpoint = load_checkpoint(last_path)
-        changed = sorted(k for k, v in flatten(config).items()
-                         if flatten(checkpoint["config"]).get(k) != v and k not in RESUMABLE_CHANGES)
-        if changed:
-            raise ValueError(f"--resume: config differs from the checkpoint in {changed}; only "
-                             f"{sorted(RESUMABLE_CHANGES)} may change when resuming")
+        check_resumable(config, checkpoint["config"], RESUMABLE_CHANGES)
         if checkpoint["dynamics_sha256"] != state["dynamics_sha256"]:
             raise ValueError(f"--resume: the checkpoint was trained through another dynamics model "
                              f"(sha256 {checkpoint['dynamics_sha256'][:12]}, {model_dir} has "
