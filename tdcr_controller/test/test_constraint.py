@@ -95,7 +95,8 @@ def test_torch_matches_numpy_and_keeps_invariants(a, u_max, mode):
     tensor = torch.tensor(a, dtype=torch.float64)
     u = apply_constraint(tensor, u_max, mode)
     assert isinstance(u, torch.Tensor)
-    np.testing.assert_allclose(u.numpy(), expected, rtol=1e-12, atol=1e-12 * u_max)
+    # Centring inputs of magnitude |a| leaves rounding of about eps * |a| in either implementation.
+    np.testing.assert_allclose(u.numpy(), expected, rtol=1e-12, atol=1e-12 * u_max + _tolerance(a))
     if mode == "rescale":
         assert np.all(np.abs(_section_sums(u.numpy())) <= _tolerance(a) + 1e-15)
     assert torch.all(u.abs() <= u_max * (1 + 1e-12))
