@@ -12,6 +12,7 @@ All decisions live in the loop; this class only converts messages and keeps time
 """
 
 import signal
+import sys
 import threading
 import time
 
@@ -157,8 +158,12 @@ def spin_until_signal(node):
             signal.signal(sig, handler)
 
 
-def run(make_node, args=None):
-    """Spin a controller node until SIGINT or SIGTERM; on the way out send zero velocity once."""
+def run(make_node, name, args=None):
+    """Spin a controller node until SIGINT or SIGTERM; on the way out send zero velocity once.
+
+    Returns the process exit code: 1, with the reason on stderr, when the node cannot be set up
+    (bad parameters, a missing or mismatching model).
+    """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
@@ -166,6 +171,9 @@ def run(make_node, args=None):
         spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ValueError, FileNotFoundError) as error:
+        print(f"{name}: {error}", file=sys.stderr)
+        return 1
     finally:
         if node is not None:
             if rclpy.ok():
@@ -173,3 +181,4 @@ def run(make_node, args=None):
                 time.sleep(0.1)  # let DDS deliver it before the publisher goes
             node.destroy_node()
         rclpy.try_shutdown()
+    return 0

@@ -44,12 +44,7 @@ def make_core(node):
 
 
 def main(args=None):
-    try:
-        run(lambda: ControllerNode("jacobian_controller", "jacobian", make_core), args)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"jacobian_controller: {error}", file=sys.stderr)
-        return 1
-    return 0
+    return run(lambda: ControllerNode("jacobian_controller", "jacobian", make_core), "jacobian_controller", args)
 
 
 if __name__ == "__main__":

@@ -34,12 +34,7 @@ def make_core(node):
 
 
 def main(args=None):
-    try:
-        run(lambda: ControllerNode("neural_controller", NeuralController.name, make_core), args)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"neural_controller: {error}", file=sys.stderr)
-        return 1
-    return 0
+    return run(lambda: ControllerNode("neural_controller", NeuralController.name, make_core), "neural_controller", args)
 
 
 if __name__ == "__main__":

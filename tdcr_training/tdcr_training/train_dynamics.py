@@ -200,6 +200,15 @@ class Distributed:
 
 
 # ----------------------------------------------------------------------------- checkpoints
+def save_epoch(checkpoint, record, out_dir, is_best):
+    """End of an epoch: last.pt (and best.pt when it improved) written atomically, one history line."""
+    save_atomic(checkpoint, out_dir / "last.pt")
+    if is_best:
+        save_atomic(checkpoint, out_dir / "best.pt")
+    with open(out_dir / "history.jsonl", "a") as f:
+        f.write(json.dumps(record) + "\n")
+
+
 def save_atomic(obj, path):
     """torch.save to a temporary file in the same directory, fsync, then rename over `path`."""
     path = Path(path)
@@ -308,7 +317,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
     state = {"epoch": 0, "history": [], "best": None, "skipped_batches": 0,
              "train_data": summarize(train_episodes)}
 
-    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+    last_path = out_dir / "last.pt"
     if resume:
         if not last_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
@@ -396,11 +405,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
             checkpoint = {"format": CHECKPOINT_FORMAT, "config": config, "model": model.state_dict(),
                           "optimizer": optimizer.state_dict(), "order_rng": order_rng.bit_generator.state,
                           "rng": rng, "world_size": dd.world, **state}
-            save_atomic(checkpoint, last_path)
-            if is_best:
-                save_atomic(checkpoint, best_path)
-            with open(out_dir / "history.jsonl", "a") as f:
-                f.write(json.dumps(record) + "\n")
+            save_epoch(checkpoint, record, out_dir, is_best)
             log(f"epoch {epoch:4d}/{tcfg['epochs']}  train {record['train_loss']:.4g}  val {record['val_loss']:.4g}"
                 f"  first step {record['first_step_mm']:.3f} mm {record['first_step_deg']:.3f} deg"
                 f"  step {tcfg['n_rollout']} {record['last_step_mm']:.2f} mm {record['last_step_deg']:.2f} deg"

@@ -25,7 +25,6 @@ optimizer, RNG states, history) is written atomically to last.pt, the best to be
 import argparse
 import copy
 import functools
-import json
 import math
 import shutil
 import sys
@@ -52,7 +51,7 @@ from tdcr_training.policy import (
     shift_reference,
     sliding_windows,
 )
-from tdcr_training.train_dynamics import check_resumable, read_config, save_atomic
+from tdcr_training.train_dynamics import check_resumable, read_config, save_epoch
 
 PRESETS = {"paper": "policy_paper.yaml", "cpu": "policy_cpu.yaml"}
 CHECKPOINT_FORMAT = "tdcr-policy-checkpoint/1"
@@ -262,7 +261,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
     state = {"epoch": 0, "history": [], "best": None, "skipped_batches": 0,
              "train_data": summarize(train_episodes), "dynamics_sha256": metadata["dynamics"]["sha256"]}
 
-    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
+    last_path = out_dir / "last.pt"
     if resume:
         if not last_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
@@ -334,11 +333,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
         checkpoint = {"format": CHECKPOINT_FORMAT, "config": config, "policy": policy.state_dict(),
                       "optimizer": optimizer.state_dict(), "sample_rng": rng.bit_generator.state,
                       "torch_rng": torch.get_rng_state(), **state}
-        save_atomic(checkpoint, last_path)
-        if is_best:
-            save_atomic(checkpoint, best_path)
-        with open(out_dir / "history.jsonl", "a") as f:
-            f.write(json.dumps(record) + "\n")
+        save_epoch(checkpoint, record, out_dir, is_best)
         log(f"epoch {epoch:4d}/{tcfg['epochs']}  train {record['train_loss']:.4g}  val {record['val_loss']:.4g}"
             f"  tracking {record['val_pos_mm']:.2f} mm {record['val_rot_deg']:.2f} deg"
             f"  du {record['val_du_mm_s']:.3f} mm/s  {record['seconds']:.1f} s"
