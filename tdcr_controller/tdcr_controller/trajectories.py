@@ -454,7 +454,7 @@ class ReferenceSchedule:
     (or the trajectory's start), so an enabled controller stays where it is.
     """
 
-    def __init__(self, build, start_on="controller"):
+    def __init__(self, build, start_on="controller", reach=None):
         if start_on not in START_MODES:
             raise ValueError(f"start_on must be one of {START_MODES}, got {start_on!r}")
         self._build = build
@@ -465,6 +465,9 @@ class ReferenceSchedule:
         self._tip = None
         self._armed = start_on == "controller"  # the next RUNNING status starts the trajectory
         self._idle_pose = build(None).sample(0.0)
+        # A tip pose farther from the base than the robot is long is a measurement error, not a
+        # place to plan an approach from.
+        self.reach = float(reach) if reach is not None else pcc.nominal_geometry().total_length
 
     def request_start(self):
         self._start_pending = True
@@ -478,7 +481,7 @@ class ReferenceSchedule:
 
     def on_tip_pose(self, pose):
         pose = np.asarray(pose, float)
-        if pose.shape == (POSE_DIM,) and np.all(np.isfinite(pose)):
+        if pose.shape == (POSE_DIM,) and np.all(np.isfinite(pose)) and np.linalg.norm(pose[:3]) <= self.reach:
             self._tip = pose
 
     def window(self, stamp, n_f=N_F, dt=DT):

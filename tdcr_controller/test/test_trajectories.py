@@ -240,3 +240,10 @@ def test_schedule_immediately_and_restart():
     assert schedule.start_stamp == pytest.approx(7.0)
     with pytest.raises(ValueError, match="start_on"):
         trajectories.ReferenceSchedule(lambda pose: make_trajectory("O"), "later")
+
+
+def test_schedule_ignores_tip_poses_the_robot_cannot_reach():
+    schedule, _ = _schedule("immediately")
+    schedule.on_tip_pose(np.array([1e6, 0.0, 1e6, 0.0, 0.0, 0.0]))
+    window = schedule.window(0.0)
+    assert np.all(np.isfinite(window)) and np.all(np.linalg.norm(window[:, :3], axis=1) <= schedule.reach)
