@@ -1,6 +1,6 @@
 # The four commands of README.md. Each one runs `setup` first, which is idempotent and fast
 # once the workspace is set up.
-.PHONY: setup demo test reproduce
+.PHONY: setup demo test reproduce fuzz
 
 setup:
 	@bash scripts/setup.sh
@@ -13,3 +13,7 @@ test: setup
 
 reproduce: setup
 	@bash -c 'source scripts/env.sh && python -m tdcr_training.reproduce $(ARGS)'
+
+# Development: the property tests with new random examples, ROUNDS times (CI runs them derandomized).
+fuzz: setup
+	@bash scripts/fuzz.sh $(ROUNDS) $(ARGS)

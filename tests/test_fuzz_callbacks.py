@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tdcr_controller import pcc
@@ -29,8 +29,7 @@ from tests.tiny_model import tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow],
-                derandomize=False, database=None)
+FUZZ = settings(max_examples=60)  # randomness, deadline and database come from the profile (conftest.py)
 PARAMETER_FILES = [("tdcr_driver", "driver.yaml"), ("tdcr_mocap_bridge", "mocap_bridge.yaml"),
                    ("tdcr_controller", "jacobian_controller.yaml"), ("tdcr_controller", "neural_controller.yaml"),
                    ("tdcr_controller", "reference.yaml"), ("tdcr_training", "recorder.yaml")]
@@ -335,6 +334,59 @@ def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
 
 
 LOOP_TIMEOUT = 0.15  # [s] longer than the loop's pose_timeout and input_timeout
+
+# Found by the randomized fuzz: a tip pose whose quaternion is NaN (or inf, or zero) used to reach
+# the loop as a NaN rotation vector, and scipy raised "Found zero norm quaternions" while the tick's
+# error was computed, ending the node's spin. Such a pose is now refused where it is converted.
+UNUSABLE_ORIENTATIONS = [[np.nan, 0.0, 0.0, 1.0], [0.0, np.inf, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0],
+                         [1e300, -1.7e308, np.nan, 5e-324]]
+
+
+def unusable_tip_orientation_holds(make_node, orientation):
+    """A tick whose tip pose has an unusable quaternion: no raise, zero velocity for that tick, and
+    the controller moves again on valid input."""
+    node = make_node()
+    try:
+        feed = ControllerFeed(node)
+        feed.valid(3)
+        node.loop.enable()
+        feed.valid(3)  # the loop has a target: the next answer computes a rotation error
+        now = feed.next_stamp()
+        pose = {"position": [0.0, 0.0, 0.7], "orientation": orientation, "stamp": 0.0, "frame_id": "tdcr_base"}
+        stamp = seconds_to_stamp(now)
+        node._on_motor_state(make_motor_state(np.zeros(9), np.zeros(9), stamp))
+        node._on_reference(make_reference(np.repeat(feed.target[None], N_F, axis=0), stamp))
+        node._on_tip_pose(make_pose_message(pose, now))
+        time.sleep(LOOP_TIMEOUT)
+        node._on_check()
+        assert not np.any(feed.published()[-1]), "the tick without a usable pose was answered with motion"
+        node.loop.enable()
+        before = len(feed.commands.items)
+        feed.valid(12)
+        assert any(np.any(u) for u in feed.published()[before:]), f"{node.loop.state} {node.loop.reason}"
+        assert not command_violations(feed.published())
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize("orientation", UNUSABLE_ORIENTATIONS)
+def test_jacobian_controller_refuses_an_unusable_tip_orientation(in_process, orientation):
+    from tdcr_controller import jacobian_node
+    from tdcr_controller.controller_node import ControllerNode
+
+    in_process()
+    unusable_tip_orientation_holds(lambda: ControllerNode("jacobian_controller", "jacobian", jacobian_node.make_core),
+                                   orientation)
+
+
+@pytest.mark.parametrize("orientation", UNUSABLE_ORIENTATIONS[:1])
+def test_neural_controller_refuses_an_unusable_tip_orientation(in_process, tmp_path_factory, orientation):
+    from tdcr_controller import neural_node
+    from tdcr_controller.controller_node import ControllerNode
+
+    in_process({"neural_controller": {"model_dir": str(tiny_model_dir(tmp_path_factory))}})
+    unusable_tip_orientation_holds(lambda: ControllerNode("neural_controller", "neural", neural_node.make_core),
+                                   orientation)
 
 
 def test_jacobian_controller_callbacks(in_process):

@@ -92,7 +92,11 @@ class ControllerNode(Node):
         self._send(self.loop.on_motor_state(stamp, msg.position, msg.velocity, self._now()))
 
     def _on_tip_pose(self, msg):
-        position, rotvec = pose_to_arrays(msg.pose)
+        try:
+            position, rotvec = pose_to_arrays(msg.pose)
+        except ValueError as error:  # the tick then goes without a pose: the loop holds
+            self.get_logger().warning(f"tip_pose ignored: {error}", throttle_duration_sec=2.0)
+            return
         self._send(self.loop.on_tip_pose(stamp_to_seconds(msg.header.stamp), position, rotvec, self._now()))
 
     def _on_reference(self, msg):

@@ -51,14 +51,22 @@ def make_motor_state(position, velocity, stamp=None):
 
 
 def pose_to_arrays(pose):
-    """(p (3,) [m], rotvec (3,) [rad]) of a geometry_msgs/Pose. The quaternion is normalised; one
-    that is zero or not finite gives a NaN rotation vector (callers refuse non-finite input)."""
+    """(p (3,) [m], rotvec (3,) [rad]) of a geometry_msgs/Pose, the quaternion normalised.
+
+    ValueError for a non-finite position or a quaternion that is not finite or has (near) zero
+    norm: such a pose is refused here, where the message is converted, so no caller ever turns
+    it into a rotation.
+    """
     p = np.array([pose.position.x, pose.position.y, pose.position.z], float)
     q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w], float)
-    norm = np.linalg.norm(q)
-    if not (np.isfinite(norm) and norm > 1e-9):
-        return p, np.full(3, np.nan)
-    return p, quat_to_rotvec(q / norm)
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"pose.position is not finite: {p.tolist()}")
+    # Scaled by the largest component first, so huge finite components cannot overflow the norm.
+    scale = np.max(np.abs(q)) if np.all(np.isfinite(q)) else np.nan
+    if not scale > 1e-9:
+        raise ValueError(f"pose.orientation is not a usable quaternion: {q.tolist()}")
+    q = q / scale
+    return p, quat_to_rotvec(q / np.linalg.norm(q))
 
 
 def make_pose(position, rotvec):
@@ -85,10 +93,13 @@ def reference_to_array(msg):
         raise ValueError(f"reference dt must be positive, got {msg.dt}")
     if msg.header.frame_id not in ("", BASE_FRAME):
         raise ValueError(f"reference must be in {BASE_FRAME}, got frame {msg.header.frame_id!r}")
-    window = np.array([np.concatenate(pose_to_arrays(pose)) for pose in msg.poses], float).reshape(-1, POSE_DIM)
-    if not np.all(np.isfinite(window)):
-        raise ValueError("reference window contains non-finite values or zero quaternions")
-    return window
+    poses = []
+    for k, pose in enumerate(msg.poses):
+        try:
+            poses.append(np.concatenate(pose_to_arrays(pose)))
+        except ValueError as error:
+            raise ValueError(f"reference poses[{k}]: {error}") from None
+    return np.array(poses, float).reshape(-1, POSE_DIM)
 
 
 def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):

@@ -89,8 +89,12 @@ class ReferenceNode(Node):
         self._publisher.publish(make_reference(window, msg.header.stamp, self.dt))
 
     def _on_tip_pose(self, msg):
-        if self._approach_from_tip:
+        if not self._approach_from_tip:
+            return
+        try:
             self.schedule.on_tip_pose(np.concatenate(pose_to_arrays(msg.pose)))
+        except ValueError as error:
+            self.get_logger().warning(f"tip_pose ignored: {error}", throttle_duration_sec=2.0)
 
     def _on_status(self, msg):
         self.schedule.on_controller_state(msg.state)
