@@ -7,8 +7,6 @@ Both bags must have the same format (topics, types, message definitions, one mes
 tick) and the tip must follow the same path once both are aligned on the trajectory's time.
 """
 
-import time
-
 import numpy as np
 import pytest
 import yaml
@@ -21,13 +19,22 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
 
 TRAJECTORY, SPEED = "line", 1.0
 RECORD = 6.0  # [s] recorded after the controller is enabled
+IDLE_TICKS = 25  # messages of every topic seen before the controller is enabled
 GAINS = {"mode": "hybrid", "k_p": 2.0, "k_ff": 1.0}
 TAGS = {"trajectory": TRAJECTORY, "speed": SPEED, "controller": "jacobian_hybrid", "day": 0}
 
 
 def _record_through_graph(tmp_path, ros_context, launch_node):
     import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.qos import qos_profile_sensor_data
     from std_srvs.srv import SetBool
+
+    from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
+
+    MESSAGE_CLASSES = {"motor_state": MotorState, "tip_pose": PoseStamped, "motor_command": MotorCommand,
+                       "reference": ReferenceWindow}
+    assert set(MESSAGE_CLASSES) == set(bags.REQUIRED_TOPICS)
 
     tags_file = tmp_path / "tags.yaml"
     tags_file.write_text(yaml.safe_dump(TAGS))
@@ -43,10 +50,18 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
     node = rclpy.create_node("record_tester", context=ros_context)
     client = node.create_client(SetBool, "/tdcr/jacobian_controller/enable")
     subscribed = lambda: all(f"subscribed to /tdcr/{k}" in recorder.output() for k in bags.REQUIRED_TOPICS)  # noqa: E731
-    ready = spin_until(ros_context, node, lambda: client.service_is_ready() and subscribed(), timeout=90.0)
+    # Ready: the recorder subscribes to every topic and every topic has been flowing for a while
+    # (some idle ticks before the start, whatever the machine's load).
+    received = {key: 0 for key in MESSAGE_CLASSES}
+    for key, message_class in MESSAGE_CLASSES.items():
+        node.create_subscription(message_class, bags.topic_name(key),
+                                 lambda _, key=key: received.__setitem__(key, received[key] + 1),
+                                 qos_profile_sensor_data)  # best effort: matches every publisher
+    flowing = lambda: min(received.values()) >= IDLE_TICKS  # noqa: E731
+    ready = spin_until(ros_context, node, lambda: client.service_is_ready() and subscribed() and flowing(),
+                       timeout=90.0)
     logs = "\n".join(f"--- {key}\n{n.output()[-2000:]}" for key, n in nodes.items())
-    assert ready, f"graph did not come up:\n{logs}"
-    time.sleep(1.0)  # some idle ticks before the start
+    assert ready, f"graph did not come up ({received} messages seen):\n{logs}"
     future = client.call_async(SetBool.Request(data=True))
     spin_until(ros_context, node, future.done, timeout=10.0)
     assert future.done() and future.result().success, "controller refused to enable"
@@ -111,7 +126,10 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
         counts = _per_tick_counts(recording)
         for key, count in counts.items():
             assert count.max() == 1, f"{recording.path.name}: {np.sum(count > 1)} ticks with several {key} messages"
-        interior = slice(5, -5)
+        # From the first tick that every node answered (the recorder may start before the other
+        # nodes publish) to the end, less a few ticks still in flight when the recording stopped.
+        answered = (counts["reference"] == 1) & (counts["motor_command"] == 1) & (counts["tip_pose"] == 1)
+        interior = slice(int(np.argmax(answered)), -5)
         assert np.mean(counts["reference"][interior] == 1) > 0.98
         assert np.mean(counts["motor_command"][interior] == 1) > 0.98
         assert np.mean(counts["tip_pose"][interior] == 1) > 0.75
