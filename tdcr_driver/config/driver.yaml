@@ -21,5 +21,5 @@
     day: 0                    # parameter drift of day N (0 = nominal robot)
     seed: 0                   # noise seed of encoders and mocap
     mocap: true               # publish simulated motion capture on mocap/pose
-    mocap_rate: 120.0         # [Hz] camera frame rate
+    mocap_rate: 0.0           # [Hz] camera frame rate; 0: mocap.rate of the plant YAML (120 Hz by default)
     mocap_frame: mocap        # frame_id of mocap/pose (mocap world frame)

@@ -55,7 +55,7 @@ PARAMETERS = {
     "day": (0, "day of the simulated robot's parameter drift (0 = nominal)"),
     "seed": (0, "seed of the simulated robot's and mocap's noise"),
     "mocap": (True, "sim only: publish the simulated motion capture on mocap/pose"),
-    "mocap_rate": (120.0, "[Hz] frame rate of the simulated motion capture"),
+    "mocap_rate": (0.0, "[Hz] frame rate of the simulated motion capture (0: mocap.rate of the plant YAML)"),
     "mocap_frame": ("mocap", "frame_id of mocap/pose (the mocap world frame)"),
     "autostart": (False, "configure and activate on start (demos); otherwise wait for lifecycle requests"),
 }
@@ -168,12 +168,14 @@ class DriverNode(LifecycleNode):
         if p["backend"] == "sim":
             if abs(rate * DT - 1.0) > 1e-9:
                 raise ValueError(f"the simulated robot steps {DT} s per tick: rate must be {1.0 / DT:g} Hz")
-            if not float(p["mocap_rate"]) > 0 or not float(p["payload"]) >= 0:
-                raise ValueError("mocap_rate must be positive and payload >= 0")
+            if not float(p["mocap_rate"]) >= 0 or not float(p["payload"]) >= 0:
+                raise ValueError("mocap_rate must be >= 0 (0: the plant YAML's mocap.rate) and payload >= 0")
+            # A parameter set here wins over the plant YAML; mocap_rate 0 leaves the YAML's mocap.rate.
             backend = SimBackend(p["plant_config"] or None, float(p["payload"]), int(p["day"]), int(p["seed"]),
-                                 bool(p["mocap"]), float(p["mocap_rate"]))
+                                 bool(p["mocap"]), float(p["mocap_rate"]) or None)
+            rate_text = f"{float(p['mocap_rate']):g} Hz" if float(p["mocap_rate"]) else "at the plant YAML's rate"
             where = f"simulated robot (payload {float(p['payload']) * 1e3:.0f} g, day {p['day']}, seed {p['seed']}" + (
-                f", mocap {float(p['mocap_rate']):g} Hz)" if p["mocap"] else ", no mocap)")
+                f", mocap {rate_text})" if p["mocap"] else ", no mocap)")
         elif p["backend"] == "plc":
             register_map = PlcRegisterMap.load(p["plc_registers"] or None)
             backend = PlcBackend(register_map, p["plc_host"] or None, int(p["plc_port"]) or None)

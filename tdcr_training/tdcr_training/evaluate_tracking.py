@@ -2,7 +2,8 @@
 
     evaluate_tracking --model models/cpu --out outputs/tracking                 # both studies
     evaluate_tracking --model models/cpu --out outputs/o --shapes O --speeds 1.0 --no-payload-study
-    evaluate_tracking --model models/cpu --out outputs/csv --csv my_path.csv --payloads 0 0.075
+    evaluate_tracking --model models/cpu --out outputs/csv --csv my_path.csv --payloads 0 0.075 --speeds 1 2
+    evaluate_tracking --out outputs/stiff --controllers hybrid --set friction.base=0.5 --no-payload-study
 
 Every episode runs the controller cores the nodes run (tdcr_controller.neural.NeuralController,
 tdcr_controller.jacobian.JacobianController with the gains of docs/baselines.md) through the
@@ -18,7 +19,10 @@ Studies:
 - payload (paper Fig. 7): every controller at 1.0x with tip payloads 0, 50, 100 g (never seen in
   training), with the oscillation measure and xy paths;
 - --csv FILE: a user trajectory (tdcr_controller.trajectories.load_csv) instead of the test
-  shapes, for every controller and payload.
+  shapes, for every controller, speed and payload; a speed factor s plays the file's path s
+  times faster (its times divided by s; the approach to its start is not scaled).
+A plant variant (--plant-config FILE, --set section.key=value; tdcr_training.plant_options)
+replaces the nominal simulated robot in every episode.
 The report is report.md plus results.json and PNG plots in --out.
 """
 
@@ -33,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr_controller.trajectories import TEST_SHAPES, load_csv, make_trajectory
+from tdcr_controller.trajectories import TEST_SHAPES, Trajectory, load_csv, make_trajectory
+from tdcr_training.plant_options import PlantOptionError, add_plant_arguments, is_default, plant_config_from_args
 
 CONTROLLERS = ("neural", "feedforward", "feedback", "hybrid")
 SPEEDS = (1.0, 1.7, 2.5)
@@ -62,13 +67,20 @@ def make_controller(name, model_dir):
     return JacobianController(name)
 
 
+def time_scaled(trajectory, speed):
+    """The trajectory with its path (from tracking_start on) played `speed` times faster."""
+    start = trajectory.tracking_start
+    times = np.where(trajectory.times > start, start + (trajectory.times - start) / speed, trajectory.times)
+    return Trajectory(times, trajectory.poses, name=trajectory.name, tracking_start=start)
+
+
 def make_reference(spec):
     if spec.study == "csv":
-        return load_csv(spec.trajectory)
+        return time_scaled(load_csv(spec.trajectory), spec.speed)
     return make_trajectory(spec.trajectory, speed=spec.speed)
 
 
-def run_one(spec, model_dir):
+def run_one(spec, model_dir, plant_config=None):
     """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
     import torch
 
@@ -80,7 +92,7 @@ def run_one(spec, model_dir):
     started = time.perf_counter()
     try:
         result = run_episode(make_controller(spec.controller, model_dir), make_reference(spec),
-                             payload=spec.payload, day=spec.day, seed=spec.seed)
+                             payload=spec.payload, day=spec.day, seed=spec.seed, plant_config=plant_config)
     except PlantDivergedError as error:
         row.update(status="diverged", reason=str(error), wall_time=time.perf_counter() - started)
         return row
@@ -105,10 +117,11 @@ def _run_star(args):
     return run_one(*args)
 
 
-def run_all(specs, model_dir, workers=1, progress=True):
+def run_all(specs, model_dir, workers=1, progress=True, plant_config=None):
+    """Run the episodes (in `workers` processes); plant_config: a PlantConfig for every episode, or None."""
     from tqdm import tqdm
 
-    jobs = [(spec, str(model_dir) if model_dir else None) for spec in specs]
+    jobs = [(spec, str(model_dir) if model_dir else None, plant_config) for spec in specs]
     bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, dynamic_ncols=True)
     rows = []
     if workers > 1:
@@ -128,8 +141,8 @@ def plan(controllers, shapes, speeds, payloads, csv=None, speed_study=True, payl
     """The episodes of the requested studies."""
     specs = []
     if csv is not None:
-        for controller, payload in itertools.product(controllers, payloads):
-            specs.append(EpisodeSpec("csv", controller, str(csv), 1.0, payload, day, seed))
+        for controller, speed, payload in itertools.product(controllers, speeds, payloads):
+            specs.append(EpisodeSpec("csv", controller, str(csv), speed, payload, day, seed))
         return specs
     if speed_study:
         for controller, speed, shape in itertools.product(controllers, speeds, shapes):
@@ -175,9 +188,9 @@ def per_shape_table(rows, controllers, speeds, shapes):
     return "\n".join(lines)
 
 
-def payload_table(rows, controllers, payloads):
-    """Mean error and oscillation per controller and payload (1.0x, mean over the shapes)."""
-    at_1x = [r for r in rows if r["speed"] == 1.0]
+def payload_table(rows, controllers, payloads, speed=1.0):
+    """Mean error and oscillation per controller and payload (at `speed`, mean over the shapes)."""
+    at_1x = [r for r in rows if r["speed"] == speed]
     lines = ["| Payload | Controller | error mm / deg | oscillation RMS mm | dominant Hz | max error mm |",
              "|---|---|---|---|---|---|"]
     for payload, controller in itertools.product(payloads, controllers):
@@ -192,7 +205,7 @@ def payload_table(rows, controllers, payloads):
     return "\n".join(lines)
 
 
-def plot_xy(rows, controllers, payloads, trajectory, path):
+def plot_xy(rows, controllers, payloads, trajectory, path, speed=1.0):
     """Grid of xy paths (mm): one row per payload, one column per controller. Every panel shows
     the reference's extent plus a margin, so a path that runs away leaves the frame (the title
     gives its largest error)."""
@@ -202,7 +215,7 @@ def plot_xy(rows, controllers, payloads, trajectory, path):
     import matplotlib.pyplot as plt
 
     selected = {(payload, controller): _select(rows, controller=controller, payload=payload,
-                                               trajectory=trajectory, speed=1.0)
+                                               trajectory=trajectory, speed=speed)
                 for payload, controller in itertools.product(payloads, controllers)}
     refs = [1e3 * np.asarray(sel[0]["reference_xy"]) for sel in selected.values() if sel and sel[0]["status"] == "ok"]
     fig, axes = plt.subplots(len(payloads), len(controllers), figsize=(3.2 * len(controllers), 3.0 * len(payloads)),
@@ -233,7 +246,7 @@ def plot_xy(rows, controllers, payloads, trajectory, path):
         if j == 0:
             ax.set_ylabel("y [mm]")
     axes[0][0].legend(fontsize=8, loc="best")
-    fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, 1.0x (mean / max position error)")
+    fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, {speed:g}x (mean / max position error)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -252,18 +265,22 @@ def model_description(model_dir):
             f"{dyn.get('training_data', {}).get('steps', '?')} steps")
 
 
-def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, csv=None, day=0, seed=0):
+def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, csv=None, day=0, seed=0,
+                 plant="the nominal plant"):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(rows) + "\n")
     lines = ["# Tracking on the simulated robot", "",
-             f"{model_description(model_dir)}; plant day {day}, seed {seed}. Errors of the true tip against the "
+             f"{model_description(model_dir)}; {plant}, day {day}, seed {seed}. Errors of the true tip against the "
              "reference over the path (approach left out), mean position error mm / mean rotation error deg.", ""]
     plots = []
     if csv is not None:
-        lines += [f"## Trajectory `{csv}`", "", payload_table(rows, controllers, payloads), ""]
-        plot_xy(rows, controllers, payloads, str(csv), out / "xy_csv.png")
-        plots.append("xy_csv.png")
+        lines += [f"## Trajectory `{csv}`", ""]
+        for speed in speeds:
+            name = "xy_csv.png" if len(speeds) == 1 else f"xy_csv_{speed:g}x.png"
+            lines += [f"### {speed:g}x", "", payload_table(rows, controllers, payloads, speed), ""]
+            plot_xy(rows, controllers, payloads, str(csv), out / name, speed)
+            plots.append(name)
     else:
         if any(r["study"] == "speed" for r in rows):
             lines += ["## Average tracking errors of the controllers (Table II analog)", "",
@@ -294,7 +311,8 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=Path("outputs/tracking"), help="report directory")
     parser.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
     parser.add_argument("--shapes", nargs="+", default=list(TEST_SHAPES), choices=TEST_SHAPES)
-    parser.add_argument("--speeds", nargs="+", type=float, default=list(SPEEDS), help="speed factors")
+    parser.add_argument("--speeds", nargs="+", type=float, default=None,
+                        help=f"speed factors (default {' '.join(map(str, SPEEDS))}; 1.0 with --csv)")
     parser.add_argument("--payloads", nargs="+", type=float, default=list(PAYLOADS), help="tip payloads [kg]")
     parser.add_argument("--csv", type=Path, default=None, help="a user trajectory (t,x,y,z,rx,ry,rz; SI)")
     parser.add_argument("--no-speed-study", action="store_true")
@@ -305,13 +323,24 @@ def main(argv=None):
     parser.add_argument("--replot", action="store_true",
                         help="rewrite report.md and the plots from --out/results.json without running episodes")
     parser.add_argument("--no-progress", action="store_true")
+    add_plant_arguments(parser)
     args = parser.parse_args(argv)
+    if args.speeds is None:
+        args.speeds = [1.0] if args.csv is not None else list(SPEEDS)
+    try:
+        plant_config = None if is_default(args) else plant_config_from_args(args)
+    except PlantOptionError as error:
+        print(f"evaluate_tracking: {error}", file=sys.stderr)
+        return 1
+    plant = "the nominal plant" if plant_config is None else (
+        f"plant `{args.plant_config or 'plant.yaml'}`" + "".join(f", `{s}`" for s in args.plant_set))
 
     model_dir = args.model
     if args.replot:
         rows = json.loads((args.out / "results.json").read_text())
         report = write_report(rows, args.out, [c for c in args.controllers if any(r["controller"] == c for r in rows)],
-                              args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, args.seed)
+                              args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, args.seed,
+                              plant)
         print(f"report: {report}")
         return 0
     if "neural" in args.controllers:
@@ -324,16 +353,20 @@ def main(argv=None):
             print(f"evaluate_tracking: {error}", file=sys.stderr)
             return 1
     if args.csv is not None:
-        load_csv(args.csv)  # clear error for a malformed file before any episode runs
+        try:
+            load_csv(args.csv)  # clear error for a malformed file before any episode runs
+        except (ValueError, FileNotFoundError) as error:
+            print(f"evaluate_tracking: {error}", file=sys.stderr)
+            return 1
     if any(p < 0 for p in args.payloads) or any(s <= 0 for s in args.speeds):
         parser.error("payloads must be >= 0 kg and speeds > 0")
     specs = plan(args.controllers, args.shapes, args.speeds, args.payloads, args.csv,
                  not args.no_speed_study, not args.no_payload_study, args.day, args.seed)
     if not specs:
         parser.error("nothing to run")
-    rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress)
+    rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress, plant_config=plant_config)
     report = write_report(rows, args.out, args.controllers, args.shapes, args.speeds, args.payloads, model_dir,
-                          args.csv, args.day, args.seed)
+                          args.csv, args.day, args.seed, plant)
     print(report.read_text().split("![")[0])
     print(f"report: {report}")
     return 0

@@ -71,8 +71,44 @@ def test_csv_trajectory_with_a_payload_writes_a_report(tmp_path, tmp_path_factor
 def test_bad_inputs_are_refused_before_any_episode(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y\n0,1,2\n")
-    with pytest.raises(ValueError, match="header must name the columns"):
-        main(["--controllers", "hybrid", "--csv", str(bad), "--out", str(tmp_path / "o")])
+    assert main(["--controllers", "hybrid", "--csv", str(bad), "--out", str(tmp_path / "o")]) == 1
+    assert "header must name the columns" in capsys.readouterr().err
+    assert main(["--controllers", "hybrid", "--set", "friction.nonsense=1", "--out", str(tmp_path / "o")]) == 1
+    assert "has no parameter friction.nonsense" in capsys.readouterr().err
+    assert main(["--controllers", "hybrid", "--plant-config", str(bad), "--out", str(tmp_path / "o")]) == 1
+    assert str(bad) in capsys.readouterr().err
     assert main(["--controllers", "neural", "--model", str(tmp_path), "--out", str(tmp_path / "o")]) == 1
     assert "not a model directory" in capsys.readouterr().err
     assert evaluate_tracking.CONTROLLERS == ("neural", "feedforward", "feedback", "hybrid")
+
+
+def test_time_scaled_plays_the_path_faster_and_keeps_the_approach():
+    trajectory = make_trajectory("line", speed=1.0)
+    start, path = trajectory.tracking_start, trajectory.duration - trajectory.tracking_start
+    fast = evaluate_tracking.time_scaled(trajectory, 2.5)
+    assert fast.tracking_start == start
+    assert np.isclose(fast.duration - start, path / 2.5)
+    approach = np.linspace(0.0, start, 20)
+    assert np.allclose(fast.sample(approach), trajectory.sample(approach))
+    along = np.linspace(0.0, path, 30)
+    assert np.allclose(fast.sample(start + along / 2.5), trajectory.sample(start + along), atol=1e-9)
+    csv = plan(["hybrid"], ["O"], [1.0, 2.5], [0.0], csv="path.csv")
+    assert [(s.study, s.speed) for s in csv] == [("csv", 1.0), ("csv", 2.5)]
+
+
+@pytest.mark.timeout(300)
+def test_csv_speeds_and_a_plant_variant_reach_the_episodes(tmp_path):
+    path = make_trajectory("line", speed=2.5)
+    csv = tmp_path / "line.csv"
+    path.to_csv(csv)
+    out = tmp_path / "report"
+    assert main(["--controllers", "hybrid", "--out", str(out), "--csv", str(csv), "--payloads", "0",
+                 "--speeds", "1", "2", "--set", "friction.base=0.0", "--no-progress"]) == 0
+    rows = {r["speed"]: r for r in json.loads((out / "results.json").read_text())}
+    assert set(rows) == {1.0, 2.0} and all(r["status"] == "ok" for r in rows.values())
+    # the path at 2x takes half the ticks of the path at 1x (both end with the same 1 s hold, 50 ticks)
+    path_ticks = {speed: len(row["tip_xy"]) - 50 for speed, row in rows.items()}
+    assert abs(2 * path_ticks[2.0] - path_ticks[1.0]) <= 4
+    report = (out / "report.md").read_text()
+    assert "`friction.base=0.0`" in report and "### 2x" in report
+    assert (out / "xy_csv_2x.png").is_file()
