@@ -18,8 +18,6 @@ Data parallel: under torchrun every process takes a disjoint share of each globa
 """
 
 import argparse
-import copy
-import json
 import math
 import os
 import sys
@@ -32,11 +30,12 @@ import torch.distributed as dist
 import yaml
 from tqdm import tqdm
 
-from tdcr_controller.resources import config_path
+from tdcr_training import checkpoints, training_config
+from tdcr_training.checkpoints import save_epoch
 from tdcr_training.episode import summarize
-from tdcr_training.models import LOSS_WEIGHTS, Normalizer, build_model, pose_errors, prediction_loss
+from tdcr_training.models import Normalizer, build_model, pose_errors, prediction_loss
 
-PRESETS = {"paper": "dynamics_paper.yaml", "cpu": "dynamics_cpu.yaml"}
+PRESETS = training_config.DYNAMICS_PRESETS
 CHECKPOINT_FORMAT = "tdcr-dynamics-checkpoint/1"
 # Keys a resumed run may change; anything else would make it a different experiment.
 RESUMABLE_CHANGES = {"train.epochs"}
@@ -44,59 +43,14 @@ RESUMABLE_CHANGES = {"train.epochs"}
 
 # ----------------------------------------------------------------------------- configuration
 def load_config(source="cpu", overrides=()):
-    """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides."""
-    config = read_config(source, overrides, PRESETS)
-    validate_config(config)
-    return config
-
-
-def read_config(source, overrides, presets):
-    """The unvalidated config from a key of `presets` (file names), a YAML path or a dict, with overrides."""
-    if isinstance(source, dict):
-        config = copy.deepcopy(source)
-    else:
-        path = config_path("tdcr_training", presets[source]) if source in presets else Path(source)
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"config {source!r} is neither a preset {sorted(presets)} nor a file")
-        config = yaml.safe_load(Path(path).read_text())
-    for item in overrides:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r} must look like section.key=value")
-        set_key(config, key, yaml.safe_load(text))
-    return config
-
-
-def set_key(config, dotted, value):
-    *parents, leaf = dotted.split(".")
-    node = config
-    for part in parents:
-        if not isinstance(node.get(part), dict):
-            raise KeyError(f"unknown config key {dotted!r} (no section {part!r})")
-        node = node[part]
-    if leaf not in node:
-        raise KeyError(f"unknown config key {dotted!r}; known in this section: {sorted(node)}")
-    node[leaf] = value
+    """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides,
+    checked against the schema (tdcr_training.training_config.DYNAMICS)."""
+    return training_config.load_config(source, overrides, training_config.DYNAMICS, PRESETS)
 
 
 def validate_config(config):
-    for section in ("model", "train", "data"):
-        if not isinstance(config.get(section), dict):
-            raise ValueError(f"config needs a {section!r} section")
-    train = config["train"]
-    for key in ("n_warmup", "n_rollout", "batch_size", "epochs", "window_stride", "max_bad_batches"):
-        if not isinstance(train[key], int) or train[key] < 1:
-            raise ValueError(f"train.{key} must be a positive integer, got {train[key]!r}")
-    for key in ("lr", "grad_clip"):
-        if not float(train[key]) > 0:
-            raise ValueError(f"train.{key} must be positive, got {train[key]!r}")
-    if set(train["loss_weights"]) != set(LOSS_WEIGHTS):
-        raise ValueError(f"train.loss_weights must name {sorted(LOSS_WEIGHTS)}, got {sorted(train['loss_weights'])}")
-    model = config["model"]
-    build_model({**model, "hidden": 1, "layers": 1}, train["n_warmup"])  # refuses unknown variants and keys
-    for key in ("hidden", "layers"):
-        if not isinstance(model[key], int) or model[key] < 1:
-            raise ValueError(f"model.{key} must be a positive integer, got {model[key]!r}")
+    """The checked config dict with defaults filled in (ConfigError names the bad field)."""
+    return training_config.check(config, training_config.DYNAMICS)
 
 
 def check_resumable(config, checkpoint_config, resumable_changes):
@@ -200,31 +154,9 @@ class Distributed:
 
 
 # ----------------------------------------------------------------------------- checkpoints
-def save_epoch(checkpoint, record, out_dir, is_best):
-    """End of an epoch: last.pt (and best.pt when it improved) written atomically, one history line."""
-    save_atomic(checkpoint, out_dir / "last.pt")
-    if is_best:
-        save_atomic(checkpoint, out_dir / "best.pt")
-    with open(out_dir / "history.jsonl", "a") as f:
-        f.write(json.dumps(record) + "\n")
-
-
-def save_atomic(obj, path):
-    """torch.save to a temporary file in the same directory, fsync, then rename over `path`."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def load_checkpoint(path, device="cpu"):
-    checkpoint = torch.load(path, map_location=device, weights_only=True)
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a dynamics checkpoint (format {checkpoint.get('format')!r})")
-    return checkpoint
+    """A dynamics checkpoint (CheckpointError naming the file if it is missing, truncated or another kind)."""
+    return checkpoints.load_checkpoint(path, CHECKPOINT_FORMAT, device)
 
 
 def load_checkpoint_model(path, device="cpu"):
@@ -286,7 +218,7 @@ def batches_of_epoch(order, batch_size, world, rank):
 
 def train(config, splits, out_dir, resume=False, device="cpu", progress=True, log=print):
     """Train per `config` on `splits` (name -> list of Episode); returns the run's summary dict."""
-    validate_config(config)
+    config = validate_config(config)
     out_dir = Path(out_dir)
     dd = Distributed(device)
     try:
@@ -436,35 +368,35 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-
-    if args.resume and args.config is None:
-        source = load_checkpoint(args.out / "last.pt")["config"]
-    else:
-        source = args.config or "cpu"
-    try:
-        config = load_config(source, args.overrides)
-    except (ValueError, KeyError, FileNotFoundError) as error:
-        parser.error(str(error))
-    if not config["data"]["path"]:
-        parser.error("no dataset: set data.path=DIR")
+    from tdcr_training.bags import BagError
     from tdcr_training.dataset import load_splits
 
-    splits = load_splits(config["data"]["path"])
     try:
+        if args.resume and args.config is None:
+            source = load_checkpoint(args.out / "last.pt")["config"]
+        else:
+            source = args.config or "cpu"
+        config = load_config(source, args.overrides)
+        if not config["data"]["path"]:
+            raise training_config.ConfigError("data.path", "no dataset: set data.path=DIR")
+        checkpoints.check_output_dir(args.out, "--out")
+        if args.export:
+            checkpoints.check_output_dir(args.export, "--export")
+        splits = load_splits(config["data"]["path"])
         result = train(config, splits, args.out, resume=args.resume, device=args.device,
                        progress=not args.no_progress)
-    except (ValueError, RuntimeError, FileExistsError, FileNotFoundError, KeyError) as error:
-        print(f"train_dynamics: {error}", file=sys.stderr)
-        return 1
-    if int(os.environ.get("RANK", "0")) == 0:
-        best = result["best"]
-        print(f"best epoch {best['epoch']}: val {best['val_loss']:.4g}, first step {best['first_step_mm']:.3f} mm "
-              f"{best['first_step_deg']:.3f} deg -> {args.out / 'best.pt'}")
-        if args.export:
-            from tdcr_training.export import export_checkpoint
+        if int(os.environ.get("RANK", "0")) == 0:
+            best = result["best"]
+            print(f"best epoch {best['epoch']}: val {best['val_loss']:.4g}, first step {best['first_step_mm']:.3f} mm "
+                  f"{best['first_step_deg']:.3f} deg -> {args.out / 'best.pt'}")
+            if args.export:
+                from tdcr_training.export import export_checkpoint
 
-            export_checkpoint(args.out / "best.pt", args.export)
-            print(f"exported to {args.export}")
+                export_checkpoint(args.out / "best.pt", args.export)
+                print(f"exported to {args.export}")
+    except (ValueError, RuntimeError, OSError, KeyError, BagError) as error:
+        print(f"train_dynamics: {checkpoints.error_line(error)}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -23,13 +23,11 @@ optimizer, RNG states, history) is written atomically to last.pt, the best to be
 """
 
 import argparse
-import copy
 import functools
 import math
 import shutil
 import sys
 import time
-from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +37,8 @@ from tqdm import tqdm
 
 from tdcr_controller.observation import DT, N_F, POSE
 from tdcr_controller.trajectories import STRUCTURED_FAMILIES, make_trajectory
+from tdcr_training import checkpoints, training_config
+from tdcr_training.checkpoints import save_epoch
 from tdcr_training.episode import summarize
 from tdcr_training.export import ARTIFACT_FILES, METADATA, export_policy, load_dynamics
 from tdcr_training.policy import (
@@ -51,51 +51,26 @@ from tdcr_training.policy import (
     shift_reference,
     sliding_windows,
 )
-from tdcr_training.train_dynamics import check_resumable, read_config, save_epoch
+from tdcr_training.train_dynamics import check_resumable
+from tdcr_training.training_config import REFERENCE_SOURCES
 
-PRESETS = {"paper": "policy_paper.yaml", "cpu": "policy_cpu.yaml"}
+PRESETS = training_config.POLICY_PRESETS
 CHECKPOINT_FORMAT = "tdcr-policy-checkpoint/1"
 RESUMABLE_CHANGES = {"train.epochs"}
-REFERENCE_SOURCES = ("recorded", "measured", "library")
 LIBRARY_SIZE = 48  # random data-collection paths drawn once per run
 LIBRARY_SPEEDS = (0.5, 3.0)  # range of their speed factors
 
 
 # ----------------------------------------------------------------------------- configuration
 def load_config(source="cpu", overrides=()):
-    """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides."""
-    config = read_config(source, overrides, PRESETS)
-    validate_config(config)
-    return config
-
-
-def _section(config, name, cls):
-    known = {f.name for f in fields(cls)}
-    unknown = set(config[name]) - known
-    if unknown:
-        raise ValueError(f"unknown {name} config keys {sorted(unknown)}; expected {sorted(known)}")
-    return cls(**config[name])
+    """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides,
+    checked against the schema (tdcr_training.training_config.POLICY)."""
+    return training_config.load_config(source, overrides, training_config.POLICY, PRESETS)
 
 
 def validate_config(config):
-    for section in ("policy", "loss", "shift", "train", "data"):
-        if not isinstance(config.get(section), dict):
-            raise ValueError(f"config needs a {section!r} section")
-    _section(config, "policy", PolicyConfig)
-    _section(config, "loss", LossConfig)
-    _section(config, "shift", ShiftConfig)
-    train = config["train"]
-    for key in ("n_rollout", "batch_size", "epochs", "batches_per_epoch", "max_bad_batches"):
-        if not isinstance(train[key], int) or train[key] < 1:
-            raise ValueError(f"train.{key} must be a positive integer, got {train[key]!r}")
-    if train["n_warmup"] is not None and (not isinstance(train["n_warmup"], int) or train["n_warmup"] < 0):
-        raise ValueError(f"train.n_warmup must be null or a non-negative integer, got {train['n_warmup']!r}")
-    for key in ("lr", "grad_clip"):
-        if not float(train[key]) > 0:
-            raise ValueError(f"train.{key} must be positive, got {train[key]!r}")
-    mix = train["reference_mix"]
-    if set(mix) != set(REFERENCE_SOURCES) or min(mix.values()) < 0 or sum(mix.values()) <= 0:
-        raise ValueError(f"train.reference_mix must give non-negative weights to exactly {REFERENCE_SOURCES}")
+    """The checked config dict with defaults filled in (ConfigError names the bad field)."""
+    return training_config.check(config, training_config.POLICY)
 
 
 # ----------------------------------------------------------------------------- training windows
@@ -219,10 +194,8 @@ def _split_batches(batch, size):
 
 # ----------------------------------------------------------------------------- training
 def load_checkpoint(path):
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a policy checkpoint (format {checkpoint.get('format')!r})")
-    return checkpoint
+    """A policy checkpoint (CheckpointError naming the file if it is missing, truncated or another kind)."""
+    return checkpoints.load_checkpoint(path, CHECKPOINT_FORMAT)
 
 
 def build_policy(config, metadata):
@@ -233,8 +206,7 @@ def build_policy(config, metadata):
 
 def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=print, device="cpu"):
     """Train per `config` through the dynamics of `model_dir` on `device`; returns the run's summary dict."""
-    validate_config(config)
-    config = copy.deepcopy(config)
+    config = validate_config(config)
     out_dir = Path(out_dir)
     tcfg, dcfg = config["train"], config["data"]
     for name in (dcfg["train_split"], dcfg["val_split"]):
@@ -382,6 +354,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    from tdcr_training.bags import BagError
+    from tdcr_training.dataset import load_splits
+
     try:
         if args.resume and args.config is None:
             source = load_checkpoint(args.out / "last.pt")["config"]
@@ -389,9 +364,12 @@ def main(argv=None):
             source = args.config or "cpu"
         config = load_config(source, args.overrides)
         if not config["data"]["path"]:
-            parser.error("no dataset: set data.path=DIR")
-        from tdcr_training.dataset import load_splits
-
+            raise training_config.ConfigError("data.path", "no dataset: set data.path=DIR")
+        checkpoints.check_output_dir(args.out, "--out")
+        if args.export and not args.no_export:
+            checkpoints.check_output_dir(args.export, "--export")
+        elif not args.no_export and args.model.is_dir():
+            checkpoints.check_output_dir(args.model, "--model (policy.pt is written there)")
         splits = load_splits(config["data"]["path"])
         result = train(config, splits, args.model, args.out, resume=args.resume, progress=not args.no_progress,
                        device=args.device)
@@ -401,8 +379,8 @@ def main(argv=None):
         if not args.no_export:
             section = export_best(args.out, args.model, args.export)
             print(f"exported {section['file']} (sha256 {section['sha256'][:12]}) to {args.export or args.model}")
-    except (ValueError, RuntimeError, FileExistsError, FileNotFoundError, KeyError) as error:
-        print(f"train_policy: {error}", file=sys.stderr)
+    except (ValueError, RuntimeError, OSError, KeyError, BagError) as error:
+        print(f"train_policy: {checkpoints.error_line(error)}", file=sys.stderr)
         return 1
     return 0
 

@@ -16,6 +16,7 @@ from tdcr_training import train_dynamics
 from tdcr_training.episode import Episode
 from tdcr_training.models import pose_errors
 from tdcr_training.train_dynamics import WindowSampler, load_checkpoint, load_config, train
+from tdcr_training.training_config import ConfigError
 
 TEST_DIR = Path(__file__).resolve().parent
 TINY = ["model.hidden=16", "model.layers=1", "model.dropout=0.1", "train.n_warmup=5", "train.n_rollout=5",
@@ -195,9 +196,9 @@ def test_windows_never_cross_episode_boundaries():
 
 
 def test_config_errors_are_clear(linear_splits, tmp_path):
-    with pytest.raises(KeyError, match="unknown config key 'train.learning_rate'"):
+    with pytest.raises(ConfigError, match="unknown config key 'train.learning_rate'"):
         tiny("train.learning_rate=1")
-    with pytest.raises(ValueError, match="unknown dynamics variant"):
+    with pytest.raises(ConfigError, match="model.variant must be one of"):
         tiny("model.variant=Transformer")
     with pytest.raises(ValueError, match="split 'date' is missing"):
         train(tiny("data.val_split=date"), linear_splits, tmp_path / "a", progress=False, log=quiet)
