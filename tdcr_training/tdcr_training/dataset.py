@@ -43,7 +43,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from tdcr_controller.observation import BASE_FRAME, DT, quat_to_rotvec
+from tdcr_controller import pcc
+from tdcr_controller.observation import BASE_FRAME, DT, SECTIONS, U_MAX, quat_to_rotvec
 from tdcr_training import bags
 from tdcr_training.episode import Episode
 
@@ -51,6 +52,20 @@ CACHE_FORMAT = 1
 DEFAULT_CACHE = "dataset_cache"
 SPLITS = ("train", "test", "traj", "date", "small", "2days", "clean")
 HINTS = ("train", "test", "traj", "date")
+BAD_EPISODE_POLICIES = ("fail", "skip", "cut")
+# A tip farther from the base than the backbone is long is not in metres (mm: 1000x); the
+# margin leaves room for the mocap calibration and noise.
+REACH = 1.2 * pcc.nominal_geometry().total_length
+U_MAX_TOLERANCE = 1e-6 * U_MAX  # [m/s] float rounding of a saturated command
+ZERO_SUM_TOLERANCE = 1e-3 * U_MAX  # [m/s] largest section sum of a constrained command
+PERIOD_TOLERANCE = 0.1  # the median tick period may differ from DT by this fraction
+CHECKS = {  # plausibility check -> what a failing tick holds
+    "finite": "NaN or infinite values (or a zero-norm tip quaternion)",
+    "u_max": f"commands beyond u_max = {U_MAX * 1e3:.2f} mm/s",
+    "zero_sum": "commands whose section sums are not zero (the constraint)",
+    "tip_units": f"tip positions farther than {REACH:.2f} m from the base (not in metres?)",
+    "stamps": "tick stamps that are unset or not DT apart",
+}
 
 
 @dataclass(frozen=True)
@@ -59,6 +74,7 @@ class AlignConfig:
     stamp_tolerance: float = 1e-3  # [s] header stamps closer than this are the same tick
     min_length: int = 2  # [rows] shorter pieces are left out (and counted)
     max_fill: int = 10  # [ticks] longest run without a tip pose that is interpolated (0: none)
+    on_bad_episode: str = "fail"  # an implausible bag: fail (refuse it), skip it, or cut its bad ticks out
 
 
 @dataclass(frozen=True)
@@ -85,6 +101,9 @@ class AlignmentReport:
     filled: int = 0  # ticks whose tip pose was interpolated (counted in missing too)
     pieces: int = 0  # episodes made from this bag
     short_rows: int = 0  # complete rows left out in pieces shorter than min_length
+    implausible: dict = field(default_factory=dict)  # plausibility check -> ticks failing it
+    skipped: bool = False  # the whole bag was left out (--on-bad-episode skip, or a bag-wide check)
+    cut: int = 0  # ticks left out by --on-bad-episode cut
 
     def problems(self):
         """Human-readable list of everything that did not become a row."""
@@ -98,6 +117,11 @@ class AlignmentReport:
             out.append(f"{self.filled} ticks without tip_pose bridged by interpolation")
         if self.short_rows:
             out.append(f"{self.short_rows} rows in pieces shorter than the minimum length")
+        out += [f"{n} ticks with {CHECKS[check]}" for check, n in self.implausible.items() if n]
+        if self.skipped:
+            out.append("bag skipped as implausible")
+        elif self.cut:
+            out.append(f"{self.cut} implausible ticks cut out")
         return out
 
 
@@ -114,6 +138,8 @@ def align(recording, config=AlignConfig(), name=None):
     tolerance = int(round(config.stamp_tolerance * 1e9))
     if not 0 <= tolerance < bags.TICK_NS // 2:
         raise ValueError(f"stamp_tolerance must be in [0, {DT / 2}) s, got {config.stamp_tolerance}")
+    if config.on_bad_episode not in BAD_EPISODE_POLICIES:
+        raise ValueError(f"on_bad_episode must be one of {BAD_EPISODE_POLICIES}, got {config.on_bad_episode!r}")
     _check_frames(recording)
 
     state = recording.streams["motor_state"]
@@ -143,13 +169,30 @@ def align(recording, config=AlignConfig(), name=None):
     tip_q = np.tile([0.0, 0.0, 0.0, 1.0], (len(ticks), 1))
     tip_p[hits["tip_pose"]] = tip["position"][matched["tip_pose"][hits["tip_pose"]]]
     tip_q[hits["tip_pose"]] = tip["quaternion"][matched["tip_pose"][hits["tip_pose"]]]
-    filled = _bridge_tip_gaps(tip_p, tip_q, hits, breaks, config.max_fill)
-    report.filled = int(filled.sum())
-    complete = (hits["tip_pose"] | filled) & hits["motor_command"] & hits["reference"]
-
     poses = recording.streams["reference"].fields["poses"]
     if poses.ndim != 3 or poses.shape[1] == 0:
         raise DatasetError(f"{recording.path}: reference windows are empty")
+
+    failing, first = _plausibility(recording, ticks, keep, matched, hits, tip_p, tip_q, poses)
+    report.implausible = {check: int(mask.sum()) for check, mask in failing.items() if mask.any()}
+    bad = np.zeros(len(ticks), bool)
+    for mask in failing.values():
+        bad |= mask
+    if bad.any():
+        check = next(c for c in CHECKS if c in report.implausible)
+        if config.on_bad_episode == "fail":
+            raise DatasetError(
+                f"{recording.path}: implausible bag, check {check}: {report.implausible[check]} ticks with "
+                f"{CHECKS[check]} ({first[check]}); --on-bad-episode skip or cut goes on without them")
+        if config.on_bad_episode == "skip" or failing["stamps"].all():
+            report.skipped = True
+            return [], report
+        report.cut = int(bad.sum())
+        hits = {**hits, "tip_pose": hits["tip_pose"] & ~bad, "motor_command": hits["motor_command"] & ~bad}
+        tip_p[bad], tip_q[bad] = 0.0, [0.0, 0.0, 0.0, 1.0]
+    filled = _bridge_tip_gaps(tip_p, tip_q, hits, breaks, config.max_fill)
+    report.filled = int(filled.sum())
+    complete = (hits["tip_pose"] | filled) & hits["motor_command"] & hits["reference"]
     dts = recording.streams["reference"].fields["dt"]
     if len(dts) and np.any(np.abs(dts - DT) > 1e-9):
         raise DatasetError(f"{recording.path}: reference dt {np.unique(dts)} differs from the control period {DT} s")
@@ -177,6 +220,40 @@ def align(recording, config=AlignConfig(), name=None):
         report.rows += stop - start
     report.pieces = len(episodes)
     return episodes, report
+
+
+def _plausibility(recording, ticks, keep, matched, hits, tip_p, tip_q, poses):
+    """Per check of CHECKS, the mask of the ticks failing it, and a description of the first one.
+
+    Only messages matched to a tick are judged. A bag whose stamps are unset or whose median
+    tick period is not DT fails "stamps" as a whole (every tick).
+    """
+    state = recording.streams["motor_state"].fields
+    command = np.zeros((len(ticks), 9))
+    command[hits["motor_command"]] = recording.streams["motor_command"].fields["velocity"][
+        matched["motor_command"][hits["motor_command"]]]
+    target = np.zeros((len(ticks), poses.shape[2]))
+    target[hits["reference"]] = poses[matched["reference"][hits["reference"]], 0]
+    quat_norm = np.linalg.norm(tip_q, axis=1)
+    with np.errstate(invalid="ignore"):
+        finite = (np.isfinite(state["position"][keep]).all(1) & np.isfinite(state["velocity"][keep]).all(1)
+                  & np.isfinite(tip_p).all(1) & np.isfinite(tip_q).all(1) & (quat_norm > 0.5)
+                  & np.isfinite(command).all(1) & np.isfinite(target).all(1))
+        peak = np.where(finite, np.abs(command).max(1), 0.0)
+        sums = np.where(finite, np.abs(command[:, np.asarray(SECTIONS)].sum(-1)).max(1), 0.0)
+        distance = np.where(finite, np.linalg.norm(tip_p, axis=1), 0.0)
+    period = np.median(np.diff(ticks)) / 1e9 if len(ticks) > 1 else DT
+    stamps_bad = bool(np.any(ticks <= 0)) or abs(period - DT) > PERIOD_TOLERANCE * DT
+    failing = {"finite": ~finite, "u_max": peak > U_MAX + U_MAX_TOLERANCE, "zero_sum": sums > ZERO_SUM_TOLERANCE,
+               "tip_units": distance > REACH, "stamps": np.full(len(ticks), stamps_bad)}
+    detail = {"finite": lambda t: f"first at tick index {t}",
+              "u_max": lambda t: f"first at tick index {t}: {peak[t] * 1e3:.2f} mm/s",
+              "zero_sum": lambda t: f"first at tick index {t}: a section sums to {sums[t] * 1e3:.3f} mm/s",
+              "tip_units": lambda t: f"first at tick index {t}: {distance[t]:.3g} from the base",
+              "stamps": lambda t: f"first stamp {ticks[0]} ns, median period {period * 1e3:.2f} ms, "
+                                  f"expected {DT * 1e3:.0f} ms"}
+    first = {check: detail[check](int(np.argmax(mask))) for check, mask in failing.items() if mask.any()}
+    return failing, first
 
 
 def _bridge_tip_gaps(tip_p, tip_q, hits, breaks, max_fill):
@@ -318,7 +395,8 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     if cached is not None and not todo and set(cached.hashes) == set(hashes):
         log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
         cached.build = {"bags": len(names), "bags_read": 0, "bags_from_cache": len(names), "messages_read": 0,
-                        "seconds": 0.0, "messages_per_second": None, "workers": workers}
+                        "seconds": 0.0, "messages_per_second": None, "workers": workers,
+                        "bad_episodes": bad_episode_counts(cached.reports, config.on_bad_episode)}
         return cached
     started = time.perf_counter()
     results = {}
@@ -341,7 +419,7 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     summary = {"bags": len(names), "bags_read": len(results), "bags_from_cache": len(reuse),
                "messages_read": read_messages, "seconds": round(seconds, 3),
                "messages_per_second": round(read_messages / seconds, 1) if seconds > 0 and read_messages else None,
-               "workers": workers}
+               "workers": workers, "bad_episodes": bad_episode_counts(reports, config.on_bad_episode)}
     dataset = Dataset(root=root.resolve(), episodes=episodes, reports=reports, hashes=hashes, build=summary)
     _write_cache(cache_dir, dataset, config)
     for report in reports:
@@ -358,6 +436,17 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     else:
         log(f"{len(hashes)} bag(s) unchanged, {len(cached.hashes) - len(reuse)} gone: cache {cache_dir} updated")
     return dataset
+
+
+def bad_episode_counts(reports, policy):
+    """What --on-bad-episode did: bags skipped, bags cut and ticks cut out, ticks failing each check."""
+    failing = {}
+    for report in reports:
+        for check, n in report.implausible.items():
+            failing[check] = failing.get(check, 0) + n
+    return {"policy": policy, "bags_skipped": sum(r.skipped for r in reports),
+            "bags_cut": sum(bool(r.cut) and not r.skipped for r in reports),
+            "ticks_cut": sum(r.cut for r in reports if not r.skipped), "failing_ticks": failing}
 
 
 def _bag_name(root, path):
@@ -532,13 +621,17 @@ def main(argv=None):
     parser.add_argument("--min-length", type=int, default=AlignConfig.min_length, metavar="ROWS")
     parser.add_argument("--max-fill", type=int, default=AlignConfig.max_fill, metavar="TICKS",
                         help="interpolate the tip pose over runs of at most this many ticks without one (0: cut)")
+    parser.add_argument("--on-bad-episode", choices=BAD_EPISODE_POLICIES, default=AlignConfig.on_bad_episode,
+                        help="an implausible bag (NaN, commands beyond u_max or off the zero-sum rule, tip not in "
+                             "metres, bad stamps): fail (default), skip the bag, or cut its implausible ticks out")
     parser.add_argument("--test-fraction", type=float, default=SplitConfig.test_fraction)
     parser.add_argument("--held-out-day", type=int, default=SplitConfig.held_out_day)
     parser.add_argument("--held-out-family", default=SplitConfig.held_out_family)
     parser.add_argument("--two-days", type=int, nargs=2, default=None, metavar="DAY")
     parser.add_argument("--seed", type=int, default=SplitConfig.seed)
     args = parser.parse_args(argv)
-    align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length, args.max_fill)
+    align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length, args.max_fill,
+                               args.on_bad_episode)
     split_config = SplitConfig(args.held_out_family, args.held_out_day, args.test_fraction,
                                two_days=tuple(args.two_days or ()), seed=args.seed)
     try:
@@ -551,6 +644,11 @@ def main(argv=None):
     ticks = sum(r.ticks for r in dataset.reports)
     print(f"{len(dataset.episodes)} episodes, {rows} rows from {ticks} ticks in {len(dataset.reports)} bags "
           f"({rows * DT / 3600:.3f} h)")
+    bad = dataset.build["bad_episodes"]
+    if bad["failing_ticks"]:
+        print(f"implausible data (--on-bad-episode {bad['policy']}): {bad['bags_skipped']} bag(s) skipped, "
+              f"{bad['ticks_cut']} ticks cut from {bad['bags_cut']} bag(s); failing ticks per check: "
+              + ", ".join(f"{check} {n}" for check, n in bad["failing_ticks"].items()))
     print(describe_splits(splits))
     return 0
 

@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.observation import U_MAX
 from tdcr_training import bags, dataset
 from tdcr_training.episode import content_hash
 from tdcr_training.recorder import Recorder
@@ -15,17 +17,20 @@ def tick_data(steps, seed):
     obs = rng.normal(0.0, 0.01, (steps, 24))
     obs[:, 20] += 0.76
     obs[:, 21:24] = rng.normal(0.0, 0.2, (steps, 3))
-    cmd = rng.normal(0.0, 0.005, (steps, 9))
+    cmd = apply_constraint(rng.normal(0.0, 0.005, (steps, 9)))
     windows = obs[:, None, 18:24] + rng.normal(0.0, 1e-3, (steps, 50, 6))
     return obs, cmd, windows
 
 
-def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, extra=(), jitter=0):
+def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, extra=(), jitter=0, edit=None):
     """A bag of `steps` ticks; drop: (topic key, tick) pairs left out; extra: (topic key, stamp);
-    jitter [ns]: uniform noise on the tick stamps, as a driver stamping with its clock has."""
+    jitter [ns]: uniform noise on the tick stamps, as a driver stamping with its clock has;
+    edit(obs, cmd, stamps): changes the data in place before it is written."""
     obs, cmd, windows = tick_data(steps, seed)
     stamps = START + np.arange(steps) * bags.TICK_NS
     stamps += np.random.default_rng(seed).integers(-jitter, jitter + 1, steps)
+    if edit:
+        edit(obs, cmd, stamps)
     messages = []
     for t, stamp in enumerate(stamps.tolist()):
         parts = {"motor_state": lambda r, s, t=t: r.motor_state(s, obs[t, :9], obs[t, 9:18]),
@@ -199,3 +204,49 @@ def test_build_dataset_command_prints_rate_and_splits(campaign_dir, capsys):
     out = capsys.readouterr().out
     assert "messages/s" in out and "traj" in out and "2days" in out
 
+
+
+IMPLAUSIBLE = {  # check -> edit making a bag fail it
+    "u_max": lambda obs, cmd, stamps: cmd.__imul__(4 * U_MAX / np.abs(cmd).max()),
+    "zero_sum": lambda obs, cmd, stamps: cmd.__setitem__((slice(10, 20), 0), cmd[10:20, 0] + 0.2 * U_MAX),
+    "tip_units": lambda obs, cmd, stamps: obs.__setitem__((slice(None), slice(18, 21)), obs[:, 18:21] * 1e3),
+    "stamps": lambda obs, cmd, stamps: stamps.__isub__(np.arange(len(stamps)) * bags.TICK_NS // 2),
+    "finite": lambda obs, cmd, stamps: obs.__setitem__((slice(5, 36), 18), np.nan),
+}
+
+
+@pytest.mark.parametrize("check", sorted(IMPLAUSIBLE))
+def test_an_implausible_bag_is_refused_naming_the_bag_and_the_check(tmp_path, check):
+    write_episode(tmp_path / "bags" / "good", steps=60, seed=1)
+    write_episode(tmp_path / "bags" / "bad", steps=60, seed=2, edit=IMPLAUSIBLE[check])
+    with pytest.raises(dataset.DatasetError, match=f"bags/bad: implausible bag, check {check}: "):
+        dataset.build(tmp_path / "bags", log=quiet)
+    skipped = dataset.build(tmp_path / "bags", config=dataset.AlignConfig(on_bad_episode="skip"), log=quiet)
+    assert {e.tags["bag"] for e in skipped.episodes} == {"good"}
+    counts = skipped.build["bad_episodes"]
+    assert counts["bags_skipped"] == 1 and counts["ticks_cut"] == 0 and counts["failing_ticks"][check] > 0
+
+
+def test_nan_tip_poses_are_skipped_or_cut_and_counted(tmp_path, capsys):
+    """One bag with 31 NaN tip poses among good ones: skip or cut, not abort everything."""
+    root = tmp_path / "bags"
+    for k in range(3):
+        write_episode(root / f"good{k}", steps=60, seed=k)
+    obs, _, _ = write_episode(root / "nan", steps=90, seed=7, edit=IMPLAUSIBLE["finite"])
+    assert dataset.main([str(root)]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "nan: implausible bag, check finite: 31 ticks" in err
+
+    cut = dataset.build(root, config=dataset.AlignConfig(on_bad_episode="cut"), log=quiet)
+    pieces = [e for e in cut.episodes if e.tags["bag"] == "nan"]
+    assert [len(e) for e in pieces] == [5, 54]  # ticks 5-35 cut out
+    assert all(np.isfinite(e.obs).all() for e in cut.episodes)
+    assert np.array_equal(pieces[1].obs[:, 18:21], obs[36:, 18:21])
+    report = next(r for r in cut.reports if r.bag == "nan")
+    assert report.cut == 31 and report.implausible == {"finite": 31} and not report.skipped
+    assert cut.build["bad_episodes"] == {"policy": "cut", "bags_skipped": 0, "bags_cut": 1, "ticks_cut": 31,
+                                         "failing_ticks": {"finite": 31}}
+    assert len([e for e in cut.episodes if e.tags["bag"] != "nan"]) == 3
+
+    assert dataset.main([str(root), "--on-bad-episode", "skip"]) == 0
+    assert "1 bag(s) skipped, 0 ticks cut from 0 bag(s); failing ticks per check: finite 31" in capsys.readouterr().out
