@@ -10,6 +10,8 @@
   <exec_depend>tdcr_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>tdcr_driver</exec_depend>
   <exec_depend>tdcr_mocap_bridge</exec_depend>

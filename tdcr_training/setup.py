@@ -24,6 +24,7 @@ setup(
     entry_points={
         "console_scripts": [
             "recorder = tdcr_training.recorder_node:main",
+            "visualizer = tdcr_training.visualizer_node:main",
             "campaign = tdcr_training.campaign:main",
             "build_dataset = tdcr_training.dataset:main",
             "train_dynamics = tdcr_training.train_dynamics:main",

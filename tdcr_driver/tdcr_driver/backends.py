@@ -139,6 +139,19 @@ class SimBackend(Backend):
         samples, self._mocap_samples = self._mocap_samples, []
         return samples
 
+    def body_positions(self):
+        """True backbone of the simulated robot in tdcr_base: (n_links + 1, 3) [m], the base of
+        every link (base disk first), then the tip."""
+        import mujoco
+
+        if self.plant is None:
+            raise BackendError("simulated robot not connected")
+        model, data = self.plant.model, self.plant.data
+        links = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"link_{j}")
+                 for j in range(1, self.plant.layout.n_links + 1)]
+        tip = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tip")
+        return np.vstack([data.xpos[links], data.site_xpos[tip][None]])
+
     def close(self):
         self._velocity = np.zeros(N_MOTORS)
         self._enabled = False

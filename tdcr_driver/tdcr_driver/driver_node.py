@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 import rclpy
-from geometry_msgs.msg import PoseStamped
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -31,7 +32,8 @@ from rclpy.time import Time
 
 from tdcr_controller.constraint import MODES
 from tdcr_controller.conversions import make_motor_state
-from tdcr_controller.observation import DT, N_MOTORS, U_MAX
+from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
+from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS, U_MAX
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
@@ -39,6 +41,11 @@ from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
 LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind
+BACKBONE_PERIOD = 0.1  # [s] sim only: the true body chain on `backbone`, for visualization
+# /diagnostics level of each stop_reason: a safety stop warns, a failed backend is an error.
+DIAGNOSTIC_LEVELS = {driver_core.RUNNING: OK, driver_core.NOT_ENABLED: OK, driver_core.WATCHDOG: WARN,
+                     driver_core.BAD_COMMAND: WARN, driver_core.MULTIPLE_PUBLISHERS: WARN,
+                     driver_core.BACKEND_ERROR: ERROR, driver_core.SHUTDOWN: WARN}
 
 PARAMETERS = {
     "backend": ("sim", "sim (MuJoCo robot) or plc (Modbus/TCP motor PLC)"),
@@ -92,6 +99,10 @@ class DriverNode(LifecycleNode):
         self._command_topic = self.resolve_topic_name("motor_command")
         self._state_pub = self.create_publisher(MotorState, "motor_state", STREAM_QOS)
         self._status_pub = self.create_publisher(DriverStatus, "driver_status", STREAM_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self._diagnostics_sent = (None, -math.inf)  # (status key, monotonic time)
+        self._backbone_pub = self.create_publisher(PoseArray, "backbone", STREAM_QOS)
+        self.create_timer(BACKBONE_PERIOD, self._publish_backbone)
         self.create_subscription(MotorCommand, "motor_command", self._on_command, COMMAND_QOS)
         self.create_timer(STATUS_PERIOD, self._on_status_timer)
 
@@ -363,6 +374,36 @@ class DriverNode(LifecycleNode):
         with self._status_lock:
             self._published_status = key
             self._status_pub.publish(msg)
+            if key != self._diagnostics_sent[0] or now - self._diagnostics_sent[1] >= DIAGNOSTICS_PERIOD:
+                self._diagnostics_sent = (key, now)
+                self._publish_diagnostics(msg)
+
+    def _publish_diagnostics(self, status):
+        """/diagnostics: the state and stop reason of a driver_status message."""
+        state = "enabled" if status.enabled else "disabled"
+        text = f"{state}, " + (f"stopped: {status.stop_reason}" if status.stopped else "running")
+        values = {"backend": status.backend, "enabled": status.enabled, "stopped": status.stopped,
+                  "stop_reason": status.stop_reason, "command_publishers": ", ".join(status.command_publishers),
+                  "command_age_s": f"{status.command_age:.3f}"}
+        self._diag_pub.publish(diagnostic_array(status.header.stamp, f"{self.get_name()}: motors",
+                                                DIAGNOSTIC_LEVELS.get(status.stop_reason, ERROR), text,
+                                                status.backend, values))
+
+    def _publish_backbone(self):
+        """Sim only: the plant's true backbone (link bases, then the tip) as a PoseArray in tdcr_base."""
+        with self._lock:
+            backend = self._backend
+            if not isinstance(backend, SimBackend) or backend.plant is None:
+                return
+            points = backend.body_positions()
+        msg = PoseArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = BASE_FRAME
+        for x, y, z in points:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = float(x), float(y), float(z)
+            msg.poses.append(pose)
+        self._backbone_pub.publish(msg)
 
     def _log_timing(self):
         stats = self._timing.summary(self._period)

@@ -10,13 +10,14 @@ import importlib
 import sys
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
+from tdcr_controller.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from tdcr_controller.observation import BASE_FRAME
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
@@ -58,7 +59,7 @@ class MocapBridge(Node):
         tick_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                               reliability=ReliabilityPolicy.BEST_EFFORT)  # matches any publisher
         self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(_message_class(self._adapter.message_type), "mocap/pose",
                                  self._on_mocap, qos_profile_sensor_data)
         self.create_subscription(MotorState, "motor_state", self._on_tick, tick_qos)
@@ -139,14 +140,9 @@ class MocapBridge(Node):
 
     def _publish_diagnostics(self):
         level, text = self._level()
-        status = DiagnosticStatus(level=level, name=f"{self.get_name()}: tip pose", message=text,
-                                  hardware_id="mocap")
         values = {**self._resampler.diagnostics(), "future_stamps": self._future_stamps}
-        status.values = [KeyValue(key=key, value=str(value)) for key, value in values.items()]
-        array = DiagnosticArray()
-        array.header.stamp = self.get_clock().now().to_msg()
-        array.status = [status]
-        self._diag_pub.publish(array)
+        self._diag_pub.publish(diagnostic_array(self.get_clock().now().to_msg(), f"{self.get_name()}: tip pose",
+                                                level, text, "mocap", values))
 
 
 def main(args=None):

@@ -10,19 +10,19 @@ namespace: /tdcr
 graphs:
   sim_neural:
     description: Simulated robot (MuJoCo, simulated mocap) tracked by the neural controller.
-    nodes: [driver_sim, mocap_bridge, reference, neural_controller]
+    nodes: [driver_sim, mocap_bridge, reference, neural_controller, visualizer]
   sim_jacobian:
     description: Simulated robot tracked by a Jacobian baseline (mode set in its parameters).
-    nodes: [driver_sim, mocap_bridge, reference, jacobian_controller]
+    nodes: [driver_sim, mocap_bridge, reference, jacobian_controller, visualizer]
   record_sim:
     description: Data recording on the simulated robot with the hybrid baseline.
-    nodes: [driver_sim, mocap_bridge, reference, jacobian_controller, recorder]
+    nodes: [driver_sim, mocap_bridge, reference, jacobian_controller, recorder, visualizer]
   real_neural:
     description: The real robot (PLC over Modbus/TCP, external mocap driver on mocap/pose) with the neural controller.
-    nodes: [driver_plc, mocap_bridge, reference, neural_controller]
+    nodes: [driver_plc, mocap_bridge, reference, neural_controller, visualizer]
   real_record:
     description: Data recording on the real robot with the hybrid baseline.
-    nodes: [driver_plc, mocap_bridge, reference, jacobian_controller, recorder]
+    nodes: [driver_plc, mocap_bridge, reference, jacobian_controller, recorder, visualizer]
 
 nodes:
   driver_sim:
@@ -71,3 +71,9 @@ nodes:
     executable: recorder
     module: tdcr_training.recorder_node
     parameter_files: [tdcr_training/recorder.yaml]
+  visualizer:
+    name: visualizer
+    package: tdcr_training
+    executable: visualizer
+    module: tdcr_training.visualizer_node
+    parameter_files: [tdcr_training/visualizer.yaml]
