@@ -57,6 +57,7 @@ simulation:
   # constraint chatters (sub-millimetre stick-slip ripple that is a numerical artefact).
   timestep: 0.002
   integrator: Euler             # semi-implicit Euler, joint damping implicit; as accurate here as implicitfast and faster
+  tendon_model: fixed
   settle_time: 1.5              # [s] simulated at zero command before each session's zeroing
   gravity: [0.0, 0.0, -9.81]    # [m/s^2] robot stands upright, gravity along -z
 

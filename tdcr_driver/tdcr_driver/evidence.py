@@ -1,6 +1,11 @@
 """Measured evidence of the simulated robot's nonlinearities: plots (PNG) and printed numbers.
 
     plant_evidence [--out DIR] [--config plant.yaml]
+    plant_evidence --compare OVERRIDES.yaml [--config plant.yaml]
+
+The first form writes the plots and prints the numbers. The second prints the calibration
+figures (CALIBRATION) of the plant next to those of the same plant with the overrides of
+OVERRIDES.yaml (e.g. config/plant_spatial.yaml, the exact-chord tendon model), and their ratio.
 
 Experiments (each also usable from tests with shorter settings):
 - motor_step_response: motor velocity after a command step, with the tendon at pretension
@@ -14,6 +19,8 @@ Experiments (each also usable from tests with shorter settings):
 """
 
 import argparse
+import sys
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +28,7 @@ import numpy as np
 from tdcr_controller import pcc
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, N_MOTORS, SECTIONS, P
-from tdcr_driver.plant import PlantConfig, TDCRPlant
+from tdcr_driver.plant import PlantConfig, TDCRPlant, read_overrides
 
 
 def section_pull(motor, rate):
@@ -191,12 +198,60 @@ def pcc_gap(config, payloads=(0.0, 0.05, 0.1), poses=None, seed=0):
     return np.array(gaps), np.array(reach)
 
 
+PAYLOADS = (0.0, 0.05, 0.1)
+
+# (name, unit) of each figure calibration() returns, in its order.
+CALIBRATION = (
+    ("motor rise time, pretension", "ms"), ("motor rise time, tendon at 12 mm", "ms"),
+    ("hysteresis width, straight", "mm"), ("hysteresis width, bent 5 mm", "mm"),
+    ("hysteresis width, friction off", "mm"),
+    *((f"first mode at {p * 1e3:.0f} g", "Hz") for p in PAYLOADS),
+    *((f"first mode damping at {p * 1e3:.0f} g", "%") for p in PAYLOADS),
+    *((f"sag at {p * 1e3:.0f} g", "mm") for p in PAYLOADS[1:]),
+    *((f"PCC gap mean at {p * 1e3:.0f} g", "mm") for p in PAYLOADS),
+    *((f"PCC gap max at {p * 1e3:.0f} g", "mm") for p in PAYLOADS),
+)
+
+
+def calibration(config):
+    """The figures of CALIBRATION for a PlantConfig, in its units, from the experiments above."""
+    no_friction = config.replace({"friction": {"base": 0.0, "capstan_coefficient": 0.0}})
+    figures = [1e3 * motor_step_response(config, preload=preload)[2] for preload in (0.0, 12e-3)]
+    figures += [1e3 * hysteresis_loop(cfg, offset=offset)[2]
+                for cfg, offset in ((config, 0.0), (config, 5e-3), (no_friction, 0.0))]
+    modes = [first_mode(no_friction, payload)[2:] for payload in PAYLOADS]
+    figures += [frequency for frequency, _ in modes] + [100 * damping for _, damping in modes]
+    figures += list(1e3 * payload_sag(config, PAYLOADS)[1][1:])
+    gaps = pcc_gap(config, PAYLOADS)[0]
+    figures += list(1e3 * gaps.mean(axis=1)) + list(1e3 * gaps.max(axis=1))
+    return dict(zip((name for name, _ in CALIBRATION), figures))
+
+
+def compare(config, overrides):
+    """Print the calibration figures of `config` and of `config.replace(overrides)` side by side."""
+    with ProcessPoolExecutor(2) as pool:  # the two plants in parallel, one per core
+        plant, variant = pool.map(calibration, (config, config.replace(overrides)))
+    print(f"{'figure':36s} {'unit':>4s} {'plant':>8s} {'variant':>8s} {'plant/variant':>13s}")
+    for name, unit in CALIBRATION:
+        print(f"{name:36s} {unit:>4s} {plant[name]:8.2f} {variant[name]:8.2f} {plant[name] / variant[name]:13.3f}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("plant_evidence"), help="folder for the PNG plots")
     parser.add_argument("--config", type=Path, default=None, help="plant YAML (default: the package's)")
     parser.add_argument("--dpi", type=int, default=100)
+    parser.add_argument("--compare", type=Path, default=None, metavar="OVERRIDES",
+                        help="print the calibration table against the plant with these overrides (no plots)")
     args = parser.parse_args(argv)
+    if args.compare is not None:
+        try:
+            config, overrides = PlantConfig.load(args.config), read_overrides(args.compare)
+            config.replace(overrides)
+        except (OSError, ValueError) as error:
+            sys.exit(f"plant_evidence: {error}")
+        compare(config, overrides)
+        return
 
     import matplotlib
 

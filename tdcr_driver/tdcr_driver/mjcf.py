@@ -2,7 +2,7 @@
 
 The backbone is a chain of rigid links; each link carries a spacer disk at its distal end and
 bends about two orthogonal hinges at its base (elastic, damped). Every tendon is two MuJoCo
-spatial tendons that share their routing sites:
+tendons over the same routing (motor spool, base hole, every disk up to its section's end):
 
 - ``cable_i`` runs from the motor spool (a carriage on a slide joint below the base, the
   motor's reflected inertia) through the base hole and every disk up to the end of its
@@ -18,6 +18,17 @@ on the spool joint with ``dyntype="integrator"``: ``act`` is the commanded lengt
 of about ``kd / kp`` and lets the tendon load the motor (following error ``T / kp``); the
 force limit is the stall force. Distal tendons pass through the proximal sections. A payload
 body sits above the tip disk.
+
+``simulation.tendon_model`` chooses how a tendon's length follows the joints:
+
+- ``fixed``: a MuJoCo fixed tendon, the length linear in the joint angles. The chord between
+  the holes of two neighbouring disks, the upper one turned by a small rotation (bx, by) about
+  the hinge at the lower one, is ``L + r sin(a) bx - r cos(a) by`` with no second-order term,
+  so the routing of a constant-curvature bend is linear (0.09 mm from the exact chords at 1 rad
+  of bending per section); the spool segment is linear in the spool joint. Lengths are
+  measured from the straight rest pose (0 there).
+- ``spatial``: MuJoCo spatial tendons through sites at the spool, the base hole and every disk
+  hole: the exact chords, at about 3x the cost of the whole physics step.
 """
 
 from dataclasses import dataclass
@@ -33,7 +44,8 @@ class Layout:
     link_lengths: tuple  # length of every link [m], proximal first
     tendon_section: tuple  # section index of each of the 9 tendons
     tendon_angle: tuple  # routing angle [rad] of each tendon
-    cable_rest_length: tuple  # cable length at the straight rest pose with the spools at zero [m]
+    cable_path_length: tuple  # geometric cable length at the straight rest pose, spools at zero [m]
+    cable_rest_length: tuple  # the same as the compiled model measures it (0 for fixed tendons) [m]
 
     @property
     def n_links(self):
@@ -44,8 +56,15 @@ class Layout:
         return (self.tendon_section[tendon] + 1) * self.links_per_section
 
 
+TENDON_MODELS = ("fixed", "spatial")
+
+
 def layout(config):
+    """The Layout of a PlantConfig (or its nested dict); ValueError for an impossible geometry."""
     geometry = config["geometry"]
+    model = config["simulation"]["tendon_model"]
+    if model not in TENDON_MODELS:
+        raise ValueError(f"simulation.tendon_model must be one of {', '.join(TENDON_MODELS)}, got {model!r}")
     lengths = np.asarray(geometry["section_lengths"], float)
     angles = np.deg2rad(np.asarray(geometry["tendon_angles_deg"], float))
     per_section = int(geometry["links_per_section"])
@@ -57,8 +76,9 @@ def layout(config):
         raise ValueError("links_per_section must be at least 1")
     link_lengths = tuple(float(length / per_section) for length in lengths for _ in range(per_section))
     sections = tuple(t // 3 for t in range(9))
-    rest = tuple(float(geometry["base_to_motor"]) + float(lengths[: k + 1].sum()) for k in sections)
-    return Layout(per_section, link_lengths, sections, tuple(float(a) for a in angles.ravel()), rest)
+    path = tuple(float(geometry["base_to_motor"]) + float(lengths[: k + 1].sum()) for k in sections)
+    rest = path if model == "spatial" else (0.0,) * 9
+    return Layout(per_section, link_lengths, sections, tuple(float(a) for a in angles.ravel()), path, rest)
 
 
 def _vec(values):
@@ -120,19 +140,32 @@ def build_mjcf(config, payload_mass=0.0):
         chain.append("".join(body))
     chain.append("</body>" * lay.n_links)
 
+    spatial = sim["tendon_model"] == "spatial"
     tendons = []
     for t in range(9):
-        disks = "".join(f'<site site="disk_{j}_{t}"/>' for j in range(1, lay.last_link(t) + 1))
+        if spatial:
+            spool = f'<site site="spool_site_{t}"/>'
+            route = f'<site site="hole_{t}"/>' + "".join(
+                f'<site site="disk_{j}_{t}"/>' for j in range(1, lay.last_link(t) + 1))
+        else:
+            # Pulling the spool in (q > 0) lengthens the cable; the sines are the moment arms.
+            angle = lay.tendon_angle[t]
+            arm_x, arm_y = radius * np.sin(angle), -radius * np.cos(angle)
+            spool = f'<joint joint="motor_{t}" coef="1"/>'
+            route = "".join(f'<joint joint="bend_x_{j}" coef="{arm_x:.9g}"/>'
+                            f'<joint joint="bend_y_{j}" coef="{arm_y:.9g}"/>' for j in range(1, lay.last_link(t) + 1))
+        kind = "spatial" if spatial else "fixed"
         slack = lay.cable_rest_length[t] - float(trans["pretension"]) / float(trans["stiffness"])
+        # The spring pushes below the lower end of its dead band: a cable's geometric length 0.
+        floor = lay.cable_rest_length[t] - lay.cable_path_length[t]
         tendons.append(
-            f'<spatial name="cable_{t}" stiffness="{float(trans["stiffness"]):.9g}" '
-            f'springlength="0 {slack:.9g}">'
-            f'<site site="spool_site_{t}"/><site site="hole_{t}"/>{disks}</spatial>'
+            f'<{kind} name="cable_{t}" stiffness="{float(trans["stiffness"]):.9g}" '
+            f'springlength="{floor:.9g} {slack:.9g}">{spool}{route}</{kind}>'
         )
         tendons.append(
-            f'<spatial name="route_{t}" frictionloss="{float(fric["base"]):.9g}" '
+            f'<{kind} name="route_{t}" frictionloss="{float(fric["base"]):.9g}" '
             f'solreffriction="{_vec(fric["solreffriction"])}" solimpfriction="{_vec(fric["solimpfriction"])}">'
-            f'<site site="hole_{t}"/>{disks}</spatial>'
+            f'{route}</{kind}>'
         )
 
     kp = float(motor["holding_stiffness"])

@@ -23,7 +23,6 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import yaml
-from scipy.spatial.transform import Rotation
 
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, N_MOTORS, make_observation, quat_to_rotvec
@@ -39,7 +38,7 @@ REQUIRED = {
     "friction": ("base", "capstan_coefficient", "max", "solreffriction", "solimpfriction"),
     "motor": ("time_constant", "tension_lag_gain", "stall_force", "holding_stiffness", "reflected_mass"),
     "payload": ("mass", "radius", "offset"),
-    "simulation": ("timestep", "integrator", "settle_time", "gravity"),
+    "simulation": ("timestep", "integrator", "tendon_model", "settle_time", "gravity"),
     "encoder": ("length_noise_std", "velocity_noise_std", "length_resolution"),
     "mocap": ("rate", "position_noise_std", "rotation_noise_std_deg", "latency", "latency_jitter",
               "dropout_probability", "gap_probability", "gap_duration",
@@ -57,6 +56,22 @@ def _merge(base, override):
         else:
             merged[key] = copy.deepcopy(value)
     return merged
+
+
+def read_overrides(path):
+    """A YAML file of plant parameter groups that change some values, for PlantConfig.replace."""
+    path = Path(path)
+    with open(path, encoding="utf-8") as stream:
+        try:
+            overrides = yaml.safe_load(stream)
+        except yaml.YAMLError as error:
+            raise ValueError(f"{path}: not valid YAML ({error})") from None
+    if not isinstance(overrides, dict) or not all(isinstance(v, dict) for v in overrides.values()):
+        raise ValueError(f"{path}: expected a mapping of parameter groups to mappings of values")
+    unknown = sorted(set(overrides) - set(REQUIRED))
+    if unknown:
+        raise ValueError(f"{path}: unknown parameter group(s) {', '.join(unknown)}")
+    return overrides
 
 
 class PlantConfig:
@@ -124,10 +139,16 @@ class TDCRPlant:
         self.data = mujoco.MjData(self.model)
         self._ids()
         self._apply_drift()
+        self._constants()
         self._substeps = self.config.substeps
         self._times = np.zeros(self._substeps)
         self._tip_pos = np.zeros((self._substeps, 3))
-        self._tip_mat = np.zeros((self._substeps, 9))
+        self._tip_quat = np.zeros((self._substeps, 4))  # w, x, y, z as MuJoCo stores it
+        # Views into MjData that follow every step without a new array per access. The tip
+        # site is not rotated against its body (build_mjcf), so the body's quaternion is the tip's.
+        self._tip_xpos = self.data.site_xpos[self._tip]
+        self._tip_xquat = self.data.xquat[self.model.site_bodyid[self._tip]]
+        self._badqacc = self.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
         self._settled = None
         self._zero = np.zeros(N_MOTORS)
         self._t0 = 0.0
@@ -148,7 +169,6 @@ class TDCRPlant:
             [m.jnt_qposadr[name(m, obj.mjOBJ_JOINT, f"bend_{axis}_{j}")] for axis in "xy"]
             for j in range(1, self.layout.n_links + 1)])
         self._last_link = np.array([self.layout.last_link(t) for t in range(9)])
-        self._quat = np.zeros(4)
 
     def _apply_drift(self):
         """Day-specific parameters: day 0 nominal, other days a deterministic draw."""
@@ -174,6 +194,21 @@ class TDCRPlant:
         m.tendon_lengthspring[self._cable, 1] = self._slack0
         self._creep = np.zeros(9)
 
+    def _constants(self):
+        """Numbers the per-step update uses, read from the config once."""
+        cfg = self.config
+        fric, motor, trans, enc = cfg["friction"], cfg["motor"], cfg["transmission"], cfg["encoder"]
+        self._capstan = float(fric["capstan_coefficient"])
+        self._fric_base, self._fric_max = float(fric["base"]), float(fric["max"])
+        self._stall = float(motor["stall_force"])
+        self._kp = float(motor["holding_stiffness"])
+        self._lag_gain = float(motor["tension_lag_gain"])
+        self._pretension = float(trans["pretension"])
+        self._creep_ratio = float(trans["creep_compliance_ratio"])
+        self._creep_decay = 1.0 - np.exp(-DT / float(trans["creep_time_constant"]))
+        self._noise_std = np.repeat([float(enc["length_noise_std"]), float(enc["velocity_noise_std"])], N_MOTORS)
+        self._resolution = float(enc["length_resolution"])
+
     # -- session --------------------------------------------------------------------
     def reset(self):
         """Start a session: robot at rest under zero command, motor lengths re-zeroed."""
@@ -189,8 +224,8 @@ class TDCRPlant:
         self._steps_taken = 0
         mujoco.mj_kinematics(self.model, self.data)
         self._times[:] = 0.0
-        self._tip_pos[:] = self.data.site_xpos[self._tip]
-        self._tip_mat[:] = self.data.site_xmat[self._tip]
+        self._tip_pos[:] = self._tip_xpos
+        self._tip_quat[:] = self._tip_xquat
         return self._observe()
 
     def step(self, u):
@@ -212,11 +247,11 @@ class TDCRPlant:
 
     def tip_pose(self):
         """Current true tip pose in tdcr_base: position (3,) [m], quaternion (4,) xyzw."""
-        return self._tip_pos[-1].copy(), self._quats(self._tip_mat[-1:])[0]
+        return self._tip_pos[-1].copy(), self._tip_quat[-1, [1, 2, 3, 0]]
 
     def tip_samples(self):
         """True tip poses at every physics substep of the last step (times since reset)."""
-        return self._times.copy(), self._tip_pos.copy(), self._quats(self._tip_mat)
+        return self._times.copy(), self._tip_pos.copy(), self._tip_quat[:, [1, 2, 3, 0]]
 
     def tendon_tensions(self):
         """Current tension of each cable's series spring [N] (0 when slack)."""
@@ -236,65 +271,56 @@ class TDCRPlant:
         self._update_tension_dependent()
         m, d = self.model, self.data
         d.ctrl[:] = u
-        warnings_before = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
-        for k in range(self._substeps):
+        warnings_before = self._badqacc.number
+        if record:
+            timestep, start = m.opt.timestep, d.time - self._t0
+            pos, quat, xpos, xquat = self._tip_pos, self._tip_quat, self._tip_xpos, self._tip_xquat
             mujoco.mj_step(m, d)
-            if record and k > 0:
+            for k in range(self._substeps - 1):
+                mujoco.mj_step(m, d)
                 # After mj_step the kinematics still describe the state before integration.
-                self._times[k - 1] = d.time - m.opt.timestep - self._t0
-                self._tip_pos[k - 1] = d.site_xpos[self._tip]
-                self._tip_mat[k - 1] = d.site_xmat[self._tip]
+                pos[k] = xpos
+                quat[k] = xquat
+            self._times[:] = start + timestep * np.arange(1, self._substeps + 1)
+        else:
+            mujoco.mj_step(m, d, self._substeps)
         mujoco.mj_kinematics(m, d)
         if record:
-            self._times[-1] = d.time - self._t0
-            self._tip_pos[-1] = d.site_xpos[self._tip]
-            self._tip_mat[-1] = d.site_xmat[self._tip]
-        if (d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > warnings_before
-                or not np.all(np.isfinite(d.qpos))):
+            pos[-1] = xpos
+            quat[-1] = xquat
+        if self._badqacc.number > warnings_before or not np.all(np.isfinite(d.qpos)):
             raise PlantDivergedError("simulation became unstable; reduce the command or the payload")
 
     def _update_tension_dependent(self):
         """Once per control step: capstan friction, tension-dependent motor lag, creep, lost steps."""
-        cfg = self.config
         m, d = self.model, self.data
         tension = self.tendon_tensions()
         # The tendon turns by each joint's bending angle where it passes that joint's disk.
         bend = np.hypot(*d.qpos[self._bend_qpos].T)
         wrap = np.cumsum(bend)[self._last_link - 1]
-        fric = cfg["friction"]
-        capstan = tension * (1.0 - np.exp(-float(fric["capstan_coefficient"]) * wrap))
-        m.tendon_frictionloss[self._route] = self._friction_scale * np.minimum(
-            float(fric["base"]) + capstan, float(fric["max"]))
-        motor = cfg["motor"]
-        stall = float(motor["stall_force"])
-        kp = float(motor["holding_stiffness"])
-        load = np.clip((tension - float(cfg["transmission"]["pretension"])) / stall, 0.0, 1.0)
-        m.actuator_biasprm[:, 2] = -kp * self._tau * (1.0 + float(motor["tension_lag_gain"]) * load)
+        capstan = tension * (1.0 - np.exp(-self._capstan * wrap))
+        m.tendon_frictionloss[self._route] = self._friction_scale * np.minimum(self._fric_base + capstan,
+                                                                               self._fric_max)
+        stall, kp = self._stall, self._kp
+        load = np.clip((tension - self._pretension) / stall, 0.0, 1.0)
+        damping = kp * self._tau * (1.0 + self._lag_gain * load)
+        m.actuator_biasprm[:, 2] = -damping
         # A drive's set point cannot run further ahead than its stall force allows; beyond that
         # the motor loses the steps (the encoder length l reports where the spool really is).
-        spool = d.qpos[self._motor_qpos]
-        ahead = -m.actuator_biasprm[:, 2] * d.qvel[self._motor_dof] / kp
-        np.clip(d.act, spool + ahead - stall / kp, spool + ahead + stall / kp, out=d.act)
-        trans = cfg["transmission"]
-        target = float(trans["creep_compliance_ratio"]) * tension / self._k_tendon
-        self._creep += (target - self._creep) * (1.0 - np.exp(-DT / float(trans["creep_time_constant"])))
+        ahead = d.qpos[self._motor_qpos] + damping * d.qvel[self._motor_dof] / kp
+        np.clip(d.act, ahead - stall / kp, ahead + stall / kp, out=d.act)
+        target = self._creep_ratio * tension / self._k_tendon
+        self._creep += (target - self._creep) * self._creep_decay
         m.tendon_lengthspring[self._cable, 1] = self._slack0 + self._creep
 
     def _observe(self):
-        enc = self.config["encoder"]
         d = self.data
-        length = d.qpos[self._motor_qpos] - self._zero
-        length = length + self._rng.normal(0.0, float(enc["length_noise_std"]), N_MOTORS)
-        resolution = float(enc["length_resolution"])
-        if resolution > 0:
-            length = np.round(length / resolution) * resolution
-        velocity = d.qvel[self._motor_dof] + self._rng.normal(0.0, float(enc["velocity_noise_std"]), N_MOTORS)
-        mujoco.mju_mat2Quat(self._quat, self._tip_mat[-1])
-        return make_observation(length, velocity, self._tip_pos[-1], quat_to_rotvec(self._quat[[1, 2, 3, 0]]))
-
-    @staticmethod
-    def _quats(mats):
-        return Rotation.from_matrix(mats.reshape(-1, 3, 3)).as_quat()
+        noise = self._rng.normal(0.0, self._noise_std)  # length noise, then velocity noise
+        length = d.qpos[self._motor_qpos] - self._zero + noise[:N_MOTORS]
+        if self._resolution > 0:
+            length = np.round(length / self._resolution) * self._resolution
+        velocity = d.qvel[self._motor_dof] + noise[N_MOTORS:]
+        return make_observation(length, velocity, self._tip_pos[-1], quat_to_rotvec(self._tip_quat[-1, [1, 2, 3, 0]]))
 
     def _snapshot(self):
         d = self.data

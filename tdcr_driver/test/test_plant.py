@@ -35,16 +35,54 @@ def run(plant, commands):
     return np.array([plant.step(u) for u in commands])
 
 
-def test_model_routes_distal_tendons_through_proximal_sections(config):
+@pytest.mark.parametrize("tendon_model, wraps_per_disk, extra", [("spatial", 1, 1), ("fixed", 2, 0)])
+def test_model_routes_distal_tendons_through_proximal_sections(config, tendon_model, wraps_per_disk, extra):
     import mujoco
 
+    config = config.replace({"simulation": {"tendon_model": tendon_model}})
     model = mujoco.MjModel.from_xml_string(build_mjcf(config))
     lay = layout(config)
     assert lay.n_links == 24 and abs(sum(lay.link_lengths) - 0.768) < 1e-12
     assert model.njnt == 24 * 2 + 9 and model.nu == 9 and model.ntendon == 18
     for tendon, disks in ((0, 8), (3, 16), (6, 24)):
         route = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TENDON, f"route_{tendon}")
-        assert model.tendon_num[route] == disks + 1  # base hole + one site per disk passed
+        # spatial: the base hole and one site per disk passed; fixed: both hinges of every disk passed
+        assert model.tendon_num[route] == wraps_per_disk * disks + extra
+
+
+def test_fixed_tendons_measure_the_spatial_routing(config):
+    """The linear routing of the fixed tendons follows the exact chords of the spatial tendons to
+    within 0.1 mm at section bends up to 1 rad (and the spools moved)."""
+    import mujoco
+
+    models = []
+    for kind in ("fixed", "spatial"):
+        model = mujoco.MjModel.from_xml_string(build_mjcf(config.replace({"simulation": {"tendon_model": kind}})))
+        models.append((model, mujoco.MjData(model)))
+    model = models[0][0]
+    bend = np.array([[model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"bend_{a}_{j}")]
+                      for a in "xy"] for j in range(1, 25)])
+    motors = [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"motor_{t}")] for t in range(9)]
+
+    def routing(q):
+        lengths = []
+        for model, data in models:
+            data.qpos[:] = q
+            mujoco.mj_fwdPosition(model, data)
+            lengths.append(data.ten_length.copy())
+        return lengths
+
+    rest = routing(np.zeros(model.nq))
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        q = np.zeros(model.nq)
+        q[motors] = rng.uniform(-0.02, 0.02, 9)
+        for section in range(3):
+            angle, total = rng.uniform(0, 2 * np.pi), rng.uniform(0, 1.0)
+            q[bend[8 * section:8 * section + 8]] = total / 8 * np.array([np.cos(angle), np.sin(angle)])
+        fixed, spatial = routing(q)
+        assert np.abs(spatial - rest[1]).max() > 5e-3  # centimetre-scale tendon travel
+        np.testing.assert_allclose(fixed - rest[0], spatial - rest[1], atol=1e-4)
 
 
 def test_reset_step_api(config):
