@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from tdcr_controller.topics import create_command_publisher
 from tests.graph_helpers import REST_VELOCITY
 from tests.ros_fixtures import spin_until
 
@@ -35,7 +36,7 @@ class Probe:
         self.node.create_subscription(DriverStatus, "driver_status",
                                       lambda m: self.statuses.append((time.monotonic(), m)), 10)
         self.node.create_subscription(PoseStamped, "mocap/pose", lambda m: self.poses.append((time.monotonic(), m)), 50)
-        self.command_pub = self.node.create_publisher(MotorCommand, "motor_command", 10)
+        self.command_pub, self.sender = create_command_publisher(self.node, MotorCommand)
         self.change_state = self.node.create_client(ChangeState, f"{NS}/driver/change_state")
         self.get_state = self.node.create_client(GetState, f"{NS}/driver/get_state")
         self.command = None  # velocity sent at 50 Hz while not None
@@ -50,6 +51,7 @@ class Probe:
 
         msg = MotorCommand()
         msg.header.stamp = self.node.get_clock().now().to_msg()
+        msg.header.frame_id = self.sender
         msg.velocity = np.asarray(self.command, dtype=float)
         self.command_pub.publish(msg)
         self.sent.append(time.monotonic())
@@ -157,6 +159,7 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     assert dl[0] > 2e-3 and dl[1] < -1e-3 and dl[6] < -0.8e-3, dl
     np.testing.assert_allclose(np.array(moving[-1].velocity)[[0, 6]], U[[0, 6]], atol=1.5e-3)
     assert probe.last_status().command_publishers == [f"{NS}/driver_probe"]
+    assert probe.last_status().followed_publisher == f"{NS}/driver_probe" and probe.last_status().live_publishers == 1
 
     assert probe.transition("deactivate", driver.output)
     probe.wait_until_at_rest(driver.output)
@@ -237,16 +240,47 @@ def test_two_command_publishers_stop_the_motors(ros_context, launch_node):
     probe.command = U
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
     rogue = rclpy.create_node("rogue_controller", namespace=NS, context=ros_context)
-    rogue.create_publisher(MotorCommand, "motor_command", 10)
+    create_command_publisher(rogue, MotorCommand)  # a second controller: same QoS, live, sends nothing
     probe.wait_for(lambda: probe.last_status().stop_reason == "multiple_publishers", 5.0,
                    "multiple_publishers", driver.output)
-    assert sorted(probe.last_status().command_publishers) == [f"{NS}/driver_probe", f"{NS}/rogue_controller"]
+    probe.wait_for(lambda: sorted(probe.last_status().command_publishers)
+                   == [f"{NS}/driver_probe", f"{NS}/rogue_controller"], 5.0, "both named", driver.output)
+    assert probe.last_status().live_publishers == 2
     probe.wait_until_at_rest(driver.output)
     assert probe.last_status().stop_reason == "multiple_publishers"
     assert "rogue_controller" in driver.output()
     rogue.destroy_node()
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "single publisher again", driver.output)
     probe.command = None
+    probe.destroy()
+
+
+@pytest.mark.timeout(60)
+def test_a_default_qos_publisher_never_reaches_the_driver(ros_context, launch_node):
+    """A plain publisher (what `ros2 topic pub` creates) offers no liveliness lease: incompatible
+    with the driver's motor_command subscription, so none of its messages is delivered."""
+    import rclpy
+
+    from tdcr_msgs.msg import MotorCommand
+
+    driver = start_driver(launch_node, autostart=True, mocap=False)
+    probe = Probe(ros_context)
+    probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
+                   "active driver", driver.output)
+    rogue = rclpy.create_node("plain_publisher", namespace=NS, context=ros_context)
+    plain = rogue.create_publisher(MotorCommand, "motor_command", 10)
+    probe.wait_for(lambda: f"{NS}/plain_publisher" in probe.last_status().command_publishers, 10.0,
+                   "the plain publisher in the graph", driver.output)
+    probe.wait_for(lambda: "incompatible QoS" in driver.output(), 10.0, "the driver's QoS warning", driver.output)
+    sent = time.monotonic()
+    for _ in range(25):
+        plain.publish(MotorCommand(velocity=list(10 * U)))
+        probe.spin(0.02)
+    probe.spin(0.3)
+    states = probe.states_since(sent)
+    assert len(states) > 10 and np.abs([m.velocity for m in states]).max() < REST_VELOCITY
+    assert probe.last_status().live_publishers == 1 and probe.last_status().intruder == ""  # the probe's
+    rogue.destroy_node()
     probe.destroy()
 
 

@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool
 
@@ -30,11 +30,9 @@ from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspac
 from tdcr_controller.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
 from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
 from tdcr_controller.observation import N_MOTORS
+from tdcr_controller.topics import create_command_publisher
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
-# motor_command as the driver subscribes it: the newest command only, reliable.
-COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
-                         durability=DurabilityPolicy.VOLATILE)
 # Inputs: best effort matches reliable and best-effort publishers alike.
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
 STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -72,7 +70,7 @@ class ControllerNode(Node):
         self.loop = ControllerLoop(make_core(self), config)
         self._stamps = {}  # tick time [s] -> the motor_state stamp message, to stamp answers exactly
         self._last_status = None
-        self._command_pub = self.create_publisher(MotorCommand, "motor_command", COMMAND_QOS)
+        self._command_pub, self._sender = create_command_publisher(self, MotorCommand)
         self._status_pub = self.create_publisher(ControllerStatus, "controller_status", STATUS_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._last_status_msg = None
@@ -120,13 +118,17 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- output
     def send_zero(self):
-        self._command_pub.publish(make_motor_command(np.zeros(N_MOTORS), self.get_clock().now().to_msg()))
+        self._publish_command(make_motor_command(np.zeros(N_MOTORS), self.get_clock().now().to_msg()))
+
+    def _publish_command(self, command):
+        command.header.frame_id = self._sender  # the claim the driver checks (tdcr_controller.topics)
+        self._command_pub.publish(command)
 
     def _send(self, outputs):
         for out in outputs:
             stamp = self._stamps.get(out.stamp) if out.stamp is not None else None
             command = make_motor_command(out.command, stamp or self.get_clock().now().to_msg())
-            self._command_pub.publish(command)
+            self._publish_command(command)
             self._publish_status(out, command.header.stamp)
 
     def _publish_status(self, out, stamp):

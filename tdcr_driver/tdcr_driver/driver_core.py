@@ -10,7 +10,11 @@ ROS graph and without sleeping:
   arrives;
 - every accepted command passes the zero-net-extension constraint again (defence in depth);
 - no fresh command for more than `command_timeout` (receive time, not the stamp) stops them;
-- more than one publisher of commands stops them until only one is left, and commands
+- commands of one publisher only are applied: the driver follows the sender (an id named by
+  the command) that is in the graph while at most one publisher is live, and keeps following it
+  until it leaves the graph or stops being live; a command from any other sender is never
+  applied and stops the motors (the intruder is named) until at most one publisher is live;
+- more than one live publisher of commands stops them until only one is left, and commands
   received during the conflict are discarded (publishers are counted, not node names: two
   processes started under one name conflict as well);
 - a backend failure stops them until the next enable (latched: an operator re-activates);
@@ -42,7 +46,11 @@ STOP_REASONS = (RUNNING, NOT_ENABLED, WATCHDOG, BAD_COMMAND, MULTIPLE_PUBLISHERS
 WRONG_LENGTH = "wrong_length"
 NOT_FINITE = "not_finite"
 
+# Why a command was not applied although it was valid.
+NOT_FOLLOWED = "not_followed"
+
 DEFAULT_COMMAND_TIMEOUT = 0.1  # [s]
+DEFAULT_LIVELINESS_LEASE = 1.0  # [s] the liveliness lease of motor_command (tdcr_controller.topics)
 
 
 @dataclass(frozen=True)
@@ -50,7 +58,7 @@ class CommandResult:
     """Outcome of submitting one command."""
 
     accepted: bool
-    error: str | None = None  # WRONG_LENGTH or NOT_FINITE when refused
+    error: str | None = None  # WRONG_LENGTH, NOT_FINITE or NOT_FOLLOWED when refused
     message: str = ""
     # max |u_constrained - u_received| [m/s]: > 0 means the sender did not constrain its command.
     correction: float = 0.0
@@ -78,9 +86,12 @@ class TickOutput:
 class DriverCore:
     """Decides the motor velocity at every tick from the commands and the safety rules."""
 
-    def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode="rescale"):
-        if not command_timeout > 0:
-            raise ValueError(f"command_timeout must be positive, got {command_timeout}")
+    def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode="rescale",
+                 liveliness_lease=DEFAULT_LIVELINESS_LEASE):
+        if not 0 < command_timeout <= 1.0:
+            raise ValueError(f"command_timeout must be in (0, 1] s, got {command_timeout}")
+        if not 0 < liveliness_lease < float("inf"):
+            raise ValueError(f"liveliness_lease must be positive and finite, got {liveliness_lease}")
         if not 0 < u_max <= U_MAX:
             raise ValueError(f"u_max must be in (0, {U_MAX:.6g}] m/s, got {u_max}")
         if constraint_mode not in MODES:
@@ -88,20 +99,32 @@ class DriverCore:
         self.command_timeout = float(command_timeout)
         self.u_max = float(u_max)
         self.constraint_mode = constraint_mode
+        self.liveliness_lease = float(liveliness_lease)
         self._enabled = False
         self._shut_down = False
         self._command = None  # last accepted, constrained command (9,)
         self._command_time = None  # its receive time [s]
         self._bad_command = None  # message of the latest refused command, until a valid one arrives
-        self._publishers = ()
+        self._endpoints = {}  # sender id -> node name, as the graph lists the publishers
+        self._live = 0  # live publishers (liveliness)
+        self._followed = None  # sender id of the publisher whose commands are applied
+        self._followed_time = None  # receive time of its last command
+        self._intruder = None  # name of a sender refused since the last single live publisher
+        self._last_intruder = ""
         self._backend_error = None  # latched message
+        self._conflict = False
+        self._conflict_named = ()
         self._watchdog_tripped = False
         self._events = []
         self.refused_count = 0
 
     # inputs -------------------------------------------------------------------------------------
-    def submit_command(self, velocity, now):
-        """Validate, constrain and store one received command (receive time `now`)."""
+    def submit_command(self, velocity, now, sender):
+        """Check the sender, then validate, constrain and store one received command (receive
+        time `now`). `sender` is the sender id the command claims, None when it claims none."""
+        refusal = self._check_sender(sender, now)
+        if refusal is not None:
+            return refusal
         try:
             values = np.asarray(velocity, dtype=float)
         except (TypeError, ValueError) as error:
@@ -129,24 +152,75 @@ class DriverCore:
             raise RuntimeError("the driver was shut down; it cannot be enabled again")
         if enabled and not self._enabled:
             self._backend_error = None
+            self._last_intruder = ""
             self._forget_command()
         self._enabled = enabled
 
-    def set_command_publishers(self, names):
-        """The publishers of motor_command: one fully qualified node name per publisher, so a name
-        listed twice (two processes started under one name) is a conflict too."""
-        names = tuple(sorted(names))
-        if names == self._publishers:
-            return
-        was_conflict = len(self._publishers) > 1
-        self._publishers = names
-        if len(names) > 1 and not was_conflict:
-            self._events.append(Event("error", f"more than one node publishes motor_command: {', '.join(names)}"))
-        elif len(names) <= 1 and was_conflict:
-            # Commands received during the conflict may come from either node: discard them.
+    def set_command_publishers(self, endpoints):
+        """The publishers of motor_command in the graph: {sender id: fully qualified node name}.
+        A killed process's endpoint stays listed until DDS drops it; set_live_publishers counts
+        the ones alive."""
+        self._endpoints = dict(endpoints)
+        if self._followed is not None and self._followed not in self._endpoints:
+            self._unfollow("left the graph")
+        self._update_conflict()
+
+    def set_live_publishers(self, count, now):
+        """How many matched publishers of motor_command are live (the subscription's liveliness
+        events). When one stops being live and the followed one has been silent for the lease,
+        it is the followed one that died: it is not followed any more."""
+        count = int(count)
+        lost = count < self._live
+        self._live = count
+        if self._followed is not None and (count == 0 or (
+                lost and now - self._followed_time >= self.liveliness_lease)):
+            self._unfollow("is not live")
+        self._update_conflict()
+
+    def _check_sender(self, sender, now):
+        """None when the command comes from the followed publisher, else the refusal."""
+        if sender is not None and sender == self._followed:
+            self._followed_time = float(now)
+            return None
+        name = self._endpoints.get(sender) if sender is not None else None
+        if self._followed is None and name is not None and self._live <= 1:
+            self._followed, self._followed_time = sender, float(now)
+            self._events.append(Event("info", f"following the motor_command publisher {name}"))
+            return None
+        if self._followed is None and name is not None:
+            return CommandResult(False, NOT_FOLLOWED, f"{name} is one of {self._live} live publishers")
+        if name is None:
+            others = sorted(n for s, n in self._endpoints.items() if s != self._followed)
+            name = (f"a sender claiming {sender}" if sender is not None else "a sender without a claim") + (
+                f" (other publishers: {', '.join(others)})" if others else "")
+        if self._intruder is None:
+            followed = self._endpoints.get(self._followed, "none")
+            self._events.append(Event("error", f"refused motor_command from {name}: the driver follows {followed}; "
+                                               "motors stopped"))
             self._forget_command()
-            left = names[0] if names else "none"
-            self._events.append(Event("info", f"single command publisher again ({left})"))
+        self._intruder = self._last_intruder = name
+        return CommandResult(False, NOT_FOLLOWED, f"not from the followed publisher: {name}")
+
+    def _unfollow(self, why):
+        self._events.append(Event("info", f"no longer following {self._endpoints.get(self._followed, 'its publisher')}"
+                                          f": {why}"))
+        self._followed = self._followed_time = None
+        self._forget_command()
+
+    def _update_conflict(self):
+        was_conflict = self._conflict
+        self._conflict = self._live > 1
+        # Said again when the graph names more of them: liveliness may count a publisher first.
+        if self._conflict and (not was_conflict or self.command_publishers != self._conflict_named):
+            self._conflict_named = self.command_publishers
+            self._events.append(Event("error", f"{self._live} live publishers of motor_command: "
+                                               f"{', '.join(self._conflict_named) or 'not yet named'}"))
+        if not self._conflict and (was_conflict or self._intruder is not None):
+            # Commands received during the conflict may come from either node: discard them.
+            self._intruder = None
+            self._forget_command()
+            self._events.append(Event("info", f"single command publisher again "
+                                              f"({self._endpoints.get(self._followed, 'none followed yet')})"))
 
     def report_backend_error(self, message):
         """A backend call failed; the motors stay stopped until the next enable."""
@@ -166,7 +240,27 @@ class DriverCore:
 
     @property
     def command_publishers(self):
-        return self._publishers
+        """Node names of the publishers in the graph, sorted (live or not)."""
+        return tuple(sorted(self._endpoints.values()))
+
+    @property
+    def endpoints(self):
+        """{sender id: node name} of the publishers in the graph."""
+        return dict(self._endpoints)
+
+    @property
+    def live_publishers(self):
+        return self._live
+
+    @property
+    def followed(self):
+        """Node name of the followed publisher, "" when none."""
+        return self._endpoints.get(self._followed, "") if self._followed is not None else ""
+
+    @property
+    def intruder(self):
+        """The last sender whose commands were refused, "" when none since the last enable."""
+        return self._last_intruder
 
     @property
     def backend_error(self):
@@ -193,7 +287,7 @@ class DriverCore:
             return BACKEND_ERROR
         if not self._enabled:
             return NOT_ENABLED
-        if len(self._publishers) > 1:
+        if self._conflict or self._intruder is not None:
             return MULTIPLE_PUBLISHERS
         if self._bad_command is not None:
             return BAD_COMMAND

@@ -24,9 +24,10 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 
@@ -34,6 +35,13 @@ from tdcr_controller.constraint import MODES
 from tdcr_controller.conversions import make_motor_state
 from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
 from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS, U_MAX
+from tdcr_controller.topics import (
+    COMMAND_LIVELINESS_LEASE,
+    COMMAND_QOS,
+    MOTOR_COMMAND,
+    publisher_endpoints,
+    sender_of,
+)
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
@@ -67,8 +75,6 @@ PARAMETERS = {
     "autostart": (False, "configure and activate on start (demos); otherwise wait for lifecycle requests"),
 }
 
-COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
-                         durability=DurabilityPolicy.VOLATILE)
 STREAM_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 
 
@@ -95,15 +101,17 @@ class DriverNode(LifecycleNode):
         self._mocap_pub = None
         self._mocap_frame = "mocap"
         self._command_publishers = []
+        self._live_publishers = 0
         self._finalized = False
-        self._command_topic = self.resolve_topic_name("motor_command")
+        self._command_topic = self.resolve_topic_name(MOTOR_COMMAND)
         self._state_pub = self.create_publisher(MotorState, "motor_state", STREAM_QOS)
         self._status_pub = self.create_publisher(DriverStatus, "driver_status", STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._diagnostics_sent = (None, -math.inf)  # (status key, monotonic time)
         self._backbone_pub = self.create_publisher(PoseArray, "backbone", STREAM_QOS)
         self.create_timer(BACKBONE_PERIOD, self._publish_backbone)
-        self.create_subscription(MotorCommand, "motor_command", self._on_command, COMMAND_QOS)
+        self.create_subscription(MotorCommand, MOTOR_COMMAND, self._on_command, COMMAND_QOS,
+                                 event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_liveliness))
         self.create_timer(STATUS_PERIOD, self._on_status_timer)
 
     # -- lifecycle -------------------------------------------------------------------------------
@@ -115,6 +123,9 @@ class DriverNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {error}")
             return TransitionCallbackReturn.FAILURE
         with self._lock:
+            # The publishers known so far: liveliness events only report changes.
+            core.set_command_publishers(publisher_endpoints(self, self._command_topic))
+            core.set_live_publishers(self._live_publishers, time.monotonic())
             self._core, self._backend = core, backend
             self._timing = TickTiming()
             self._last_output = None
@@ -175,7 +186,8 @@ class DriverNode(LifecycleNode):
         rate = float(p["rate"])
         if not rate > 0:
             raise ValueError(f"rate must be positive, got {rate}")
-        core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]))
+        core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]),
+                          COMMAND_LIVELINESS_LEASE)
         if p["backend"] == "sim":
             if abs(rate * DT - 1.0) > 1e-9:
                 raise ValueError(f"the simulated robot steps {DT} s per tick: rate must be {1.0 / DT:g} Hz")
@@ -324,10 +336,16 @@ class DriverNode(LifecycleNode):
     # -- commands and status ---------------------------------------------------------------------
     def _on_command(self, msg):
         now = time.monotonic()
+        sender = sender_of(msg.header)
         with self._lock:
             if self._core is None:
                 return
-            result = self._core.submit_command(msg.velocity, now)
+            if sender is not None and sender not in self._core.endpoints:
+                # A sender the last count did not know yet: look it up in the graph now.
+                self._core.set_command_publishers(publisher_endpoints(self, self._command_topic))
+            result = self._core.submit_command(msg.velocity, now, sender)
+        if result.error == driver_core.NOT_FOLLOWED:
+            return  # the core reports it once as an event; the tick logs it
         if not result.accepted:
             self.get_logger().error(f"refused motor_command ({result.error}): {result.message}; zero velocity",
                                     throttle_duration_sec=LOG_THROTTLE)
@@ -336,20 +354,24 @@ class DriverNode(LifecycleNode):
                 f"motor_command violated the constraint by {result.correction * 1e3:.4f} mm/s; constrained again",
                 throttle_duration_sec=LOG_THROTTLE)
 
+    def _on_liveliness(self, event):
+        with self._lock:
+            self._live_publishers = event.alive_count
+            if self._core is not None:
+                self._core.set_live_publishers(event.alive_count, time.monotonic())
+
     def _on_status_timer(self):
-        # One entry per publisher endpoint: two processes started under the same node name are
-        # two publishers, not one.
-        names = sorted(f"{info.node_namespace.rstrip('/')}/{info.node_name}"
-                       for info in self.get_publishers_info_by_topic(self._command_topic))
+        endpoints = publisher_endpoints(self, self._command_topic)
         with self._lock:
             if self._core is not None:
-                self._core.set_command_publishers(names)
-        self._command_publishers = names
+                self._core.set_command_publishers(endpoints)
+        self._command_publishers = sorted(endpoints.values())
         self._publish_status()
 
     @staticmethod
     def _status_key(core, output):
-        return core.enabled, output.stopped, output.stop_reason, tuple(core.command_publishers)
+        return (core.enabled, output.stopped, output.stop_reason, tuple(core.command_publishers), core.followed,
+                core.intruder, core.live_publishers)
 
     def _publish_status(self):
         with self._lock:
@@ -363,13 +385,16 @@ class DriverNode(LifecycleNode):
                 msg.stop_reason = driver_core.SHUTDOWN if self._finalized else driver_core.NOT_ENABLED
                 msg.command_publishers = list(self._command_publishers)
                 msg.command_age = math.inf
-                key = (False, True, msg.stop_reason, tuple(msg.command_publishers))
+                msg.live_publishers = self._live_publishers
+                key = (False, True, msg.stop_reason, tuple(msg.command_publishers), "", "", msg.live_publishers)
             else:
                 msg.enabled, msg.stopped, msg.stop_reason = core.enabled, output.stopped, output.stop_reason
                 if not core.enabled and output.stop_reason == driver_core.RUNNING:
                     msg.stopped, msg.stop_reason = True, driver_core.NOT_ENABLED
                 msg.command_publishers = list(core.command_publishers)
                 msg.command_age = core.command_age(now)
+                msg.followed_publisher, msg.intruder = core.followed, core.intruder
+                msg.live_publishers = core.live_publishers
                 key = self._status_key(core, output)
         with self._status_lock:
             self._published_status = key

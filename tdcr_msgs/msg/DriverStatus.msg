@@ -19,3 +19,13 @@ string[] command_publishers
 
 # Age of the last accepted command at the time of this message [s] (inf if none yet).
 float64 command_age
+
+# The publisher whose commands the driver applies (fully qualified name), "" when none.
+string followed_publisher
+
+# The last sender whose motor_command was refused because the driver follows another publisher,
+# "" when none since the motors were last enabled.
+string intruder
+
+# Publishers of motor_command that are live (liveliness lease of 1 s), counted by the driver.
+int32 live_publishers

@@ -1,0 +1,62 @@
+"""motor_command: its QoS and how each command names its sender, one definition for the
+controllers that publish it and the driver that subscribes it.
+
+rclpy 7.1.6 hands a subscription callback no publisher GID (its MessageInfo holds timestamps and
+sequence numbers only), so every command carries an explicit claim instead: header.frame_id is
+the hex GID of the publisher endpoint that sent it. The driver checks the claim against the
+endpoints in the ROS graph and applies commands of one publisher only. The claim guards against
+accidents (a `ros2 topic pub` while debugging, a second controller); against a hostile sender
+that copies a claim, use SROS2.
+
+The liveliness lease makes a killed publisher count as gone within COMMAND_LIVELINESS_LEASE
+instead of DDS's participant lease (about 20 s). A publisher that does not offer this lease (any
+default-QoS publisher, e.g. a plain `ros2 topic pub`) is incompatible with the driver's
+subscription and never delivers to it.
+"""
+
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
+
+MOTOR_COMMAND = "motor_command"
+COMMAND_LIVELINESS_LEASE = 1.0  # [s]
+# The newest command only, reliable, with the liveliness lease above.
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                         durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
+                         liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))
+_GID_HEX = 32  # an rmw GID is 16 bytes
+
+
+def endpoint_id(gid):
+    """The sender id of an endpoint GID (rclpy TopicEndpointInfo.endpoint_gid): lowercase hex."""
+    return bytes(gid).hex()
+
+
+def publisher_endpoints(node, topic):
+    """{sender id: fully qualified node name} of the publishers of `topic` in `node`'s ROS graph,
+    one entry per endpoint (two processes under one node name are two entries)."""
+    return {endpoint_id(info.endpoint_gid): f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+            for info in node.get_publishers_info_by_topic(topic)}
+
+
+def create_command_publisher(node, msg_type):
+    """A motor_command publisher of `node` and its sender id, to be put in every header.frame_id.
+
+    A node's own new endpoint enters its graph cache when it is created, so it is the one endpoint
+    that was not there just before."""
+    topic = node.resolve_topic_name(MOTOR_COMMAND)
+    before = set(publisher_endpoints(node, topic))
+    publisher = node.create_publisher(msg_type, MOTOR_COMMAND, COMMAND_QOS)
+    own = f"{node.get_namespace().rstrip('/')}/{node.get_name()}"
+    new = [sender for sender, name in publisher_endpoints(node, topic).items() if sender not in before and name == own]
+    if len(new) != 1:
+        node.destroy_publisher(publisher)
+        raise RuntimeError(f"could not identify the new {topic} publisher of {own} in the graph ({len(new)} found)")
+    return publisher, new[0]
+
+
+def sender_of(header):
+    """The sender id claimed by a motor_command header, None when it claims none."""
+    claim = header.frame_id
+    if len(claim) != _GID_HEX or any(c not in "0123456789abcdef" for c in claim):
+        return None
+    return claim
