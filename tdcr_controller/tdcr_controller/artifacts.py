@@ -6,10 +6,21 @@ A model directory holds
     metadata.json  the common contract (observation layout and units, dt, u_max, constraint,
                    N_f) and one section per artifact (file, sha256, kind, shapes, config, data)
 Modules take and return SI values (layout of tdcr_controller.observation); normalisation is
-inside. Nothing is pickled: the modules are TorchScript archives and the metadata is JSON.
-tdcr_training.export writes these directories; the controllers load them through this module,
-which checks the sha256 of every file and the metadata against what this installation uses (or
-what the caller expects) and refuses a mismatch, naming the field.
+inside. tdcr_training.export writes these directories; the controllers load them through this
+module, which checks the metadata (every field it reads present, with its type, and equal to what
+this installation uses or the caller expects) and the sha256 of every file, and refuses a
+mismatch, naming the field.
+
+How a model file is loaded, and what that protects against: a .pt file is a TorchScript archive
+(a zip of TorchScript code, tensor data and pickle-format records) loaded only by
+torch.jit.load. Its pickle records are read by TorchScript's own unpickler (C++), which builds
+tensors and TorchScript values and cannot import or call Python objects, so a payload of the
+kind that runs on pickle.load or torch.load(weights_only=False) does not run; a torch.save file
+is refused as "not a TorchScript archive". The archive's code does run, in the TorchScript
+interpreter, whenever the controller calls the module: it is limited to torch operators, but
+those include file access (torch.from_file) and unbounded computation. The sha256 in
+metadata.json catches a changed or mixed-up file, not an author who writes both: load model
+directories only from sources you trust, as you would code.
 """
 
 import hashlib
@@ -32,6 +43,13 @@ from tdcr_controller.observation import (
 FORMAT = "tdcr-model/1"
 METADATA = "metadata.json"
 ARTIFACT_FILES = {"dynamics": "dynamics.pt", "policy": "policy.pt"}
+# Fields of each artifact section that loading and the controllers read, with their JSON types.
+SECTION_FIELDS = {
+    "dynamics": {"file": str, "sha256": str, "kind": str, "hidden_shape": list, "n_warmup": int,
+                 "normalization.obs_mean": list, "normalization.obs_std": list},
+    "policy": {"file": str, "sha256": str, "state_shape": list, "n_warmup": int, "dynamics_sha256": str,
+               "dynamics_hidden_shape": list},
+}
 
 
 def common_metadata():
@@ -61,9 +79,31 @@ def read_metadata(model_dir):
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: not a model directory")
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as error:
+        metadata = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise ValueError(f"{path} is not valid JSON: {error}") from None
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(metadata).__name__}")
+    return metadata
+
+
+def check_section(metadata, name, where="metadata"):
+    """Raise ValueError naming the first field of section `name` that is missing or of the wrong type."""
+    section = metadata.get(name)
+    if not isinstance(section, dict):
+        raise ValueError(f"{where}: field {name!r} is {section!r}, expected an object")
+    for key, kind in SECTION_FIELDS[name].items():
+        value = section
+        for part in key.split("."):
+            if not isinstance(value, dict) or part not in value:
+                raise ValueError(f"{where}: field '{name}.{key}' is missing")
+            value = value[part]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            raise ValueError(f"{where}: field '{name}.{key}' is {value!r}, expected {kind.__name__}")
+        if key == "file" and value != Path(value).name:
+            raise ValueError(f"{where}: field '{name}.file' is {value!r}, expected a file name in the model directory")
+        if key.endswith("shape") and not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value):
+            raise ValueError(f"{where}: field '{name}.{key}' is {value!r}, expected a list of positive integers")
 
 
 def check_metadata(metadata, expect, where="metadata"):
@@ -119,21 +159,34 @@ def load_artifact(model_dir, name, expect=None):
         present = sorted(set(metadata) & set(ARTIFACT_FILES))
         raise ValueError(f"{where}: no {name!r} section; the directory has {present}")
     check_metadata(metadata, {**default_expectations(), **(expect or {})}, where)
+    check_section(metadata, name, where)
     section = metadata[name]
-    path = model_dir / section.get("file", ARTIFACT_FILES[name])
+    path = model_dir / section["file"]
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found (named in {where})")
     digest = sha256_file(path)
-    if digest != section.get("sha256"):
-        raise ValueError(f"{path}: sha256 {digest} does not match field {name}.sha256 = {section.get('sha256')} "
+    if digest != section["sha256"]:
+        raise ValueError(f"{path}: sha256 {digest} does not match field {name}.sha256 = {section['sha256']} "
                          f"in {where}; the file was changed or belongs to another export")
-    return torch.jit.load(str(path), map_location="cpu"), metadata
+    try:
+        return torch.jit.load(str(path), map_location="cpu"), metadata
+    except (RuntimeError, ValueError, OSError) as error:  # what torch raises for a file that is no archive
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        raise ValueError(f"{path}: not a TorchScript archive ({first})") from None
+
+
+def _state_shape(module, path):
+    """The per-sample shape of module.initial_state(1), or ValueError naming the file."""
+    try:
+        return [int(s) for s in module.initial_state(1).shape[1:]]
+    except (AttributeError, RuntimeError, TypeError) as error:
+        raise ValueError(f"{path}: the module has no usable initial_state(batch) ({type(error).__name__})") from None
 
 
 def load_dynamics(model_dir, expect=None):
     """The verified dynamics module and the metadata (see load_artifact)."""
     module, metadata = load_artifact(model_dir, "dynamics", expect)
-    shape = [int(s) for s in module.initial_state(1).shape[1:]]
+    shape = _state_shape(module, Path(model_dir) / metadata["dynamics"]["file"])
     if shape != list(metadata["dynamics"]["hidden_shape"]):
         raise ValueError(f"{model_dir}: module hidden shape {shape} differs from field dynamics.hidden_shape "
                          f"{metadata['dynamics']['hidden_shape']}")
@@ -152,7 +205,7 @@ def load_controller_model(model_dir, expect=None):
     section = metadata["policy"]
     check_metadata(metadata, {"policy.dynamics_sha256": metadata["dynamics"]["sha256"],
                               "policy.dynamics_hidden_shape": metadata["dynamics"]["hidden_shape"]}, where)
-    g_shape = [int(s) for s in policy.initial_state(1).shape[1:]]
+    g_shape = _state_shape(policy, Path(model_dir) / section["file"])
     if g_shape != list(section["state_shape"]):
         raise ValueError(f"{model_dir}: policy state shape {g_shape} differs from field policy.state_shape "
                          f"{section['state_shape']}")

@@ -93,5 +93,5 @@ def test_command_lines_train_resume_export_and_report(linear_splits, tmp_path, m
     assert "already holds a run" in capsys.readouterr().err
     assert evaluate_dynamics.main([str(run), "--data", "unused", "--out", str(tmp_path / "report")]) == 0
     assert (tmp_path / "report" / "report.md").exists()
-    with pytest.raises(SystemExit):
-        train_dynamics.main(["--out", str(tmp_path / "x"), "train.nope=1"])
+    assert train_dynamics.main(["--out", str(tmp_path / "x"), "train.nope=1"]) == 1
+    assert "override 'train.nope=1': unknown config key 'train.nope'" in capsys.readouterr().err
