@@ -151,6 +151,7 @@ def wall_now():
 def test_driver_motor_command_callback(in_process):
     from rclpy.lifecycle import TransitionCallbackReturn
 
+    from tdcr_controller.topics import create_command_publisher
     from tdcr_driver.driver_node import DriverNode
     from tdcr_msgs.msg import MotorCommand
 
@@ -174,7 +175,9 @@ def test_driver_motor_command_callback(in_process):
         feed()
         assert not command_violations(applied.items)
         good = np.array([2.0, -1.0, -1.0, 0.0, 0.0, 0.0, 1.0, -0.5, -0.5]) * 1e-3
+        _, sender = create_command_publisher(node, MotorCommand)  # the driver applies claimed commands only
         msg = MotorCommand()
+        msg.header.frame_id = sender
         msg.velocity = good
         node._on_command(msg)
         node._tick(time.monotonic(), node.get_clock().now().nanoseconds)

@@ -110,7 +110,8 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
                                 if c.topic in {bags.topic_name(k) for k in bags.REQUIRED_TOPICS}})
     assert definitions[0] == definitions[1]
     for key in bags.REQUIRED_TOPICS:
-        assert graph.streams[key].frame_ids == local.streams[key].frame_ids, key
+        if key != "motor_command":  # its frame_id is the sender's claim (tdcr_controller.topics)
+            assert graph.streams[key].frame_ids == local.streams[key].frame_ids, key
         offered = {(q.reliability, q.durability) for q in graph.streams[key].offered_qos}
         assert offered == {(bags.DEFAULT_OFFERED_QOS.reliability, bags.DEFAULT_OFFERED_QOS.durability)}, key
     assert len(graph.streams["controller_status"]) > 0
