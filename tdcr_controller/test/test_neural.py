@@ -98,6 +98,32 @@ def test_metadata_mismatch_is_refused_naming_the_field(tmp_path_factory, tmp_pat
         NeuralController(directory)
 
 
+@pytest.mark.parametrize("field, edit", [
+    ("dynamics.hidden_shape", lambda m: m["dynamics"].pop("hidden_shape")),
+    ("dynamics.n_warmup", lambda m: m["dynamics"].update(n_warmup="50")),
+    ("dynamics.normalization.obs_std", lambda m: m["dynamics"]["normalization"].pop("obs_std")),
+    ("dynamics.file", lambda m: m["dynamics"].update(file="../../dynamics.pt")),
+    ("policy", lambda m: m.update(policy=[1, 2])),
+    ("policy.state_shape", lambda m: m["policy"].update(state_shape=[0])),
+    ("policy.n_warmup", lambda m: m["policy"].pop("n_warmup")),
+    ("policy.sha256", lambda m: m["policy"].update(sha256=None)),
+])
+def test_missing_or_mistyped_metadata_fields_are_refused_in_one_line(tmp_path_factory, tmp_path, field, edit):
+    directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
+    _edit_metadata(directory, edit)
+    with pytest.raises(ValueError, match=f"metadata.json: field '{field}' is") as refused:
+        NeuralController(directory)
+    assert "\n" not in str(refused.value)
+
+
+def test_a_file_that_is_not_a_torchscript_archive_is_refused(tmp_path_factory, tmp_path):
+    directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
+    torch.save({"policy": torch.zeros(3)}, directory / "policy.pt")  # a torch.save pickle, also a zip
+    _edit_metadata(directory, lambda m: m["policy"].update(sha256=sha256_file(directory / "policy.pt")))
+    with pytest.raises(ValueError, match="policy.pt: not a TorchScript archive"):
+        NeuralController(directory)
+
+
 def test_changed_or_missing_files_are_refused(tmp_path_factory, tmp_path):
     directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
     with open(directory / "policy.pt", "ab") as f:

@@ -1,6 +1,7 @@
 """Exported dynamics: TorchScript equals the Python model; metadata and checksums are enforced."""
 
 import json
+import zipfile
 
 import numpy as np
 import pytest
@@ -52,8 +53,9 @@ def test_batched_step_and_metadata_contract(linear_splits, tmp_path):
     assert metadata["dynamics"]["hidden_shape"] == [2, 24]
     assert metadata["dynamics"]["training_data"] == {"sha256": "abc"}
     assert len(metadata["dynamics"]["normalization"]["obs_mean"]) == 24
-    # the artifacts are TorchScript archives and JSON, never pickles
-    assert (tmp_path / "dynamics.pt").read_bytes()[:2] == b"PK"
+    # a TorchScript archive (its code travels in code/; a torch.save zip has none) and JSON
+    with zipfile.ZipFile(tmp_path / "dynamics.pt") as archive:
+        assert any("/code/" in name for name in archive.namelist())
     json.loads((tmp_path / "metadata.json").read_text())
 
 
