@@ -1,9 +1,10 @@
 """Driver backends: where the motor velocities go and where the motor state comes from.
 
-A backend is driven by the driver's tick, in this order: `write_velocity(u)`, `step(dt)`,
-`read_state()`. `SimBackend` steps the MuJoCo plant (and samples the simulated motion capture)
-in `step`; `PlcBackend` talks Modbus/TCP to the motor PLC, whose motors move in real time, so
-its `step` does nothing. Every failure of the hardware path raises `BackendError`.
+A backend is driven by the driver's tick, in this order: `read_state()` (the robot at the
+tick), `write_velocity(u)` (the velocity of the coming period), `step(dt)`. `SimBackend` steps
+the MuJoCo plant over the coming period (and samples the simulated motion capture) in `step`;
+`PlcBackend` talks Modbus/TCP to the motor PLC, whose motors move in real time, so its `step`
+does nothing. Every failure of the hardware path raises `BackendError`.
 
 The PLC register map (config/plc_registers.yaml) and its value codec live here too, so the
 driver and the PLC simulator read the same map.
@@ -65,9 +66,12 @@ class Backend(ABC):
 class SimBackend(Backend):
     """The MuJoCo plant stepped once per tick, plus the simulated motion capture.
 
-    The mocap frames that arrived during a step come out through `take_mocap_samples()` as
+    At a tick the plant is at the tick's time: `read_state()` gives the robot there, and `step`
+    then computes the coming period with the velocity just written, ahead of the wall clock.
+    The mocap frames that arrive during that period come out through `take_mocap_samples()` as
     sim_mocap.MocapSample, stamped with their arrival in plant time (seconds since reset, the
-    clock of `plant.time`), in the mocap world frame.
+    clock of `plant.time`), in the mocap world frame; the driver releases each one when the
+    wall clock reaches its arrival (sim_mocap.arrival_schedule).
     """
 
     name = "sim"
@@ -135,7 +139,7 @@ class SimBackend(Backend):
         return self._observation[L].copy(), self._observation[V].copy()
 
     def take_mocap_samples(self):
-        """Mocap samples produced since the last call (oldest first)."""
+        """Mocap samples that arrive during the steps since the last call (oldest first)."""
         samples, self._mocap_samples = self._mocap_samples, []
         return samples
 

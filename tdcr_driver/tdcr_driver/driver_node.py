@@ -6,12 +6,15 @@
     cleanup     zero velocity, disconnect
     shutdown    (also SIGINT / SIGTERM) zero velocity, disable, disconnect
 
-Each tick runs on its own thread on an absolute 50 Hz grid: the safety core decides the
-velocity, the backend applies it (and steps the simulated robot), the measured state goes out
-on motor_state stamped with the tick time, and in sim mode the mocap frames that arrived
-during the step go out on mocap/pose. Commands come in on motor_command; driver_status
-goes out at 10 Hz and on every change. Everything that can stop the motors lives in
-tdcr_driver.driver_core.
+Each tick runs on its own thread on an absolute 50 Hz grid: the measured state goes out on
+motor_state stamped with the tick time (it describes the robot at that time), the safety core
+decides the velocity, the backend applies it (and steps the simulated robot over the coming
+period); in sim mode the mocap frames of that period go out on mocap/pose one by one at their
+arrival times, paced by the wall clock, as a real mocap delivers them. Commands come in on
+motor_command; the command answering tick k is applied from tick k + 1 on
+(tdcr_controller.timing), one that comes later counts as a deadline miss. driver_status goes
+out at 10 Hz and on every change (every miss included). Everything that can stop the motors
+lives in tdcr_driver.driver_core.
 """
 
 import math
@@ -35,6 +38,7 @@ from tdcr_controller.constraint import MODES
 from tdcr_controller.conversions import make_motor_state
 from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
 from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS, U_MAX
+from tdcr_controller.timing import DeadlineMonitor
 from tdcr_controller.topics import (
     COMMAND_LIVELINESS_LEASE,
     COMMAND_QOS,
@@ -45,6 +49,7 @@ from tdcr_controller.topics import (
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
+from tdcr_driver.sim_mocap import arrival_schedule
 from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
@@ -95,6 +100,7 @@ class DriverNode(LifecycleNode):
         self._tick_thread = None
         self._stop_ticks = threading.Event()
         self._timing = TickTiming()
+        self._deadlines = DeadlineMonitor()
         self._last_output = None
         self._published_status = None
         self._last_mocap_stamp = 0
@@ -128,6 +134,7 @@ class DriverNode(LifecycleNode):
             core.set_live_publishers(self._live_publishers, time.monotonic())
             self._core, self._backend = core, backend
             self._timing = TickTiming()
+            self._deadlines = DeadlineMonitor()
             self._last_output = None
         if isinstance(backend, SimBackend) and backend.mocap is not None:
             self._mocap_pub = self.create_publisher(PoseStamped, "mocap/pose", STREAM_QOS)
@@ -278,34 +285,46 @@ class DriverNode(LifecycleNode):
             pass
 
     def _tick(self, now, stamp_ns):
-        state, frames, plant_time = None, [], 0.0
+        frames, plant_time = [], 0.0
         with self._lock:
             core, backend = self._core, self._backend
             if core is None:
                 return
+            state = None
+            try:
+                # The state at the tick first: it describes the robot at t_k, before the
+                # velocity of the coming period is applied.
+                state = backend.read_state()
+            except BackendError as error:
+                self._backend_failed(error)
+            # The answer to the previous tick must be here by now (tdcr_controller.timing).
+            miss = self._deadlines.tick(stamp_ns, core.enabled and math.isfinite(core.command_age(now)))
             output = core.tick(now)
             events = output.events
+            if state is not None:
+                self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
             try:
+                if isinstance(backend, SimBackend) and backend.plant is not None:
+                    plant_time = backend.plant.time
                 backend.write_velocity(output.velocity)
                 backend.step(self._period)
-                state = backend.read_state()
                 if isinstance(backend, SimBackend):
                     frames = backend.take_mocap_samples()
-                    plant_time = backend.plant.time
             except BackendError as error:
-                self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
-                self._stop_after_failure(str(error))
+                self._backend_failed(error)
                 output = core.tick(now)
                 events += output.events
             self._last_output = output
-            status_changed = self._status_key(core, output) != self._published_status
+            status_changed = miss or self._status_key(core, output) != self._published_status
         self._log_events(events)
-        if frames and self._mocap_pub is not None:
-            self._publish_mocap(frames, plant_time, stamp_ns)
-        if state is not None:
-            self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
         if status_changed:
             self._publish_status()
+        if frames and self._mocap_pub is not None:
+            self._publish_mocap(frames, plant_time, now, stamp_ns)
+
+    def _backend_failed(self, error):
+        self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
+        self._stop_after_failure(str(error))
 
     def _log_events(self, events):
         # One call site per severity: rclpy refuses a severity change at the same call site.
@@ -318,12 +337,15 @@ class DriverNode(LifecycleNode):
             else:
                 logger.info(event.message)
 
-    def _publish_mocap(self, frames, plant_time, tick_ns):
-        # Plant time plant_time is this tick; a frame that arrived at plant time a gets the stamp
-        # tick + (a - plant_time). Frames stay in order even when the ticks jitter. The frames
-        # carry quaternions, so they are copied into the message as they are.
-        for frame in frames:
-            stamp_ns = max(tick_ns + round((frame.stamp - plant_time) * 1e9), self._last_mocap_stamp + 1)
+    def _publish_mocap(self, frames, plant_time, tick_start, tick_ns):
+        # The plant was at plant_time at this tick; a frame that arrives at plant time a goes out
+        # at tick_start + (a - plant_time) on the monotonic clock, stamped tick + (a - plant_time).
+        # All of them arrive before the next tick, so this thread is back in time for it.
+        for release, stamp_ns, frame in arrival_schedule(frames, plant_time, tick_start, tick_ns,
+                                                         self._last_mocap_stamp):
+            delay = release - time.monotonic()
+            if delay > 0 and self._stop_ticks.wait(delay):
+                return
             self._last_mocap_stamp = stamp_ns
             msg = PoseStamped()
             msg.header.stamp = _stamp(stamp_ns)
@@ -344,6 +366,9 @@ class DriverNode(LifecycleNode):
                 # A sender the last count did not know yet: look it up in the graph now.
                 self._core.set_command_publishers(publisher_endpoints(self, self._command_topic))
             result = self._core.submit_command(msg.velocity, now, sender)
+            if result.accepted:
+                self._deadlines.command(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                                        self.get_clock().now().nanoseconds)
         if result.error == driver_core.NOT_FOLLOWED:
             return  # the core reports it once as an event; the tick logs it
         if not result.accepted:
@@ -396,6 +421,9 @@ class DriverNode(LifecycleNode):
                 msg.followed_publisher, msg.intruder = core.followed, core.intruder
                 msg.live_publishers = core.live_publishers
                 key = self._status_key(core, output)
+            msg.deadline_misses = self._deadlines.misses
+            msg.last_miss_stamp_ns = self._deadlines.last_miss_ns
+            msg.command_delay, msg.command_delay_max = self._deadlines.delay, self._deadlines.delay_max
         with self._status_lock:
             self._published_status = key
             self._status_pub.publish(msg)

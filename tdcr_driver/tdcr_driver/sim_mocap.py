@@ -7,6 +7,11 @@ stamped with its arrival time as vrpn_mocap stamps it, a few milliseconds later.
 drop out (marker occlusion) and short gaps happen (tracking lost). Plain numpy: the driver
 node publishes these samples on mocap/pose; in-process loops feed them to the bridge's
 resampler core.
+
+Timing as on the real robot: the driver steps the plant over the coming control period at the
+tick and gets that period's frames with their arrival times; `arrival_schedule` says when (on
+the tick thread's clock) and with which stamp each one goes out, so frames leave the driver one
+by one as they arrive, not in a burst at the next tick.
 """
 
 from typing import NamedTuple
@@ -21,6 +26,23 @@ class MocapSample(NamedTuple):
     stamp: float
     position: np.ndarray
     quaternion: np.ndarray
+
+
+def arrival_schedule(frames, plant_time, tick_start, tick_ns, last_stamp_ns=0):
+    """[(release, stamp_ns, frame)] for frames that arrive after a tick, in arrival order.
+
+    The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
+    [s]) with stamp `tick_ns`; a frame arriving at plant time a is released at tick_start +
+    (a - plant_time) and stamped tick_ns + (a - plant_time). Stamps stay increasing after
+    `last_stamp_ns` (the previous frame's stamp), even when the ticks jitter.
+    """
+    schedule = []
+    for frame in frames:
+        offset = frame.stamp - plant_time
+        stamp_ns = max(tick_ns + round(offset * 1e9), last_stamp_ns + 1)
+        last_stamp_ns = stamp_ns
+        schedule.append((tick_start + offset, stamp_ns, frame))
+    return schedule
 
 
 class SimulatedMocap:

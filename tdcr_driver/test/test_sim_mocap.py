@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_controller.observation import DT
 from tdcr_driver.plant import PlantConfig
-from tdcr_driver.sim_mocap import SimulatedMocap
+from tdcr_driver.sim_mocap import MocapSample, SimulatedMocap, arrival_schedule
 
 
 def moving_tip(duration, substeps=10):
@@ -99,3 +99,16 @@ def test_bad_config_and_input(config):
         SimulatedMocap(config.replace({"mocap": {"dropout_probability": 1.5}}))
     with pytest.raises(ValueError):
         SimulatedMocap(config).update(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+
+
+def test_arrival_schedule_releases_each_frame_at_its_arrival_with_increasing_stamps():
+    frames = [MocapSample(10.004, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])),
+              MocapSample(10.0123, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))]
+    tick_ns = 1_700_000_000_000_000_000
+    schedule = arrival_schedule(frames, 10.0, 500.0, tick_ns)
+    assert [round((release - 500.0) * 1e4) for release, _, _ in schedule] == [40, 123]
+    assert [stamp - tick_ns for _, stamp, _ in schedule] == [4_000_000, 12_300_000]
+    assert [frame for _, _, frame in schedule] == frames
+    # After a tick that ran late, stamps still increase past the previous frame's.
+    later = arrival_schedule(frames[:1], 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
+    assert later[0][1] == tick_ns + 5_000_001

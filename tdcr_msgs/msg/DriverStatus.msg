@@ -29,3 +29,17 @@ string intruder
 
 # Publishers of motor_command that are live (liveliness lease of 1 s), counted by the driver.
 int32 live_publishers
+
+# Deadline misses since configure: ticks at which the command answering the previous tick had not
+# arrived (tdcr_controller.timing), so the motors kept the older command, or zero, one tick more.
+uint64 deadline_misses
+
+# Stamp of the latest tick that was a deadline miss [ns since the epoch of the stamps] (0 before
+# the first). driver_status goes out on every miss, so a recording names each tick whose applied
+# command was not its predecessor's answer.
+int64 last_miss_stamp_ns
+
+# Arrival at the driver of the latest accepted command after the tick it answers [s] (NaN: none
+# yet), and the largest such delay since configure [s] (NaN: none yet).
+float64 command_delay
+float64 command_delay_max

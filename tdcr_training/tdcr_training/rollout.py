@@ -2,17 +2,22 @@
 
 The loop reproduces the timing of the ROS graph with the simulated driver, tick by tick:
 
-    tick k      driver: apply the newest command, step the plant to t_k, publish motor_state
-                (l_k, v_k); the mocap frames that arrived during the step reach the resampler
-    (bridge)    the tip pose of tick k needs a mocap frame after t_k: it is decidable at tick
-                k + 1 (or stale: no pose, no tip_pose message)
+    tick k      driver: motor_state (l_k, v_k) is the robot at t_k; the newest command that is
+                due (see below) is applied and the plant runs with it over [t_k, t_{k+1}]
+    (mocap)     frames of that period reach the resampler at their arrival times
+    (bridge)    the tip pose of tick k is decided by the first frame after t_k (at 120 Hz with
+                4 ms latency, well before t_{k+1}), or stale: no pose, no tip_pose message
     (reference) the window r_k = trajectory.window(t_k) is published at tick k
-    (controller) answers tick k once its pose is known: u_k = controller.step(o_k, r_k), or zero
-                velocity for a stale tick; the driver applies u_k from tick k + 2 on
+    (controller) answers tick k as soon as its pose is known: u_k = controller.step(o_k, r_k),
+                or zero velocity for a stale tick
 
-so a command acts one tick after the tick it answers, as on the graph. Rows follow the dataset
-convention (docs/architecture.md): row k holds o_k, u_k (answering tick k) and r_k (window
-published at tick k; r_k[0] is the target for o_{k+1}).
+The rule of tdcr_controller.timing decides when u_k acts: from tick applied_from(k) = k + 1 on,
+provided it was decided by then (the controller's own time is not modelled: a command is there
+when its tip pose is); an answer decided later is applied at the first tick after its decision,
+as the driver applies the newest command it has. So o_{k+2} is the first observation u_k moves,
+as on the graph. Rows follow the dataset convention (docs/architecture.md): row k holds o_k,
+u_k (answering tick k) and r_k (window published at tick k; r_k[0] is the target for o_{k+1});
+`RolloutResult.applied` holds what the motors actually ran from each tick on.
 
 A `sink` (any callable) receives one TickRecord per tick, in tick order, once the tick is
 complete (its command is known): a recorder writes the messages of the graph from it.
@@ -22,6 +27,7 @@ controller saw and the constrained command that was sent.
 """
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
+from tdcr_controller.timing import applied_from
 from tdcr_driver.plant import PlantConfig, TDCRPlant
 from tdcr_driver.sim_mocap import SimulatedMocap
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
@@ -61,7 +68,8 @@ class RolloutResult:
     pose_valid: np.ndarray  # (T,) bool: the measured tip pose of tick k exists
     windows: np.ndarray | None  # (T, n_f, 6) when store_windows
     tracking_start: float  # [s] where the trajectory's path begins
-    info: dict  # trajectory, payload, day, seed, controller, resampler counters, wall time
+    info: dict  # trajectory, payload, day, seed, controller, resampler counters, late answers, wall time
+    applied: np.ndarray | None = None  # (T, 9) velocity the motors ran over [t_k, t_{k+1}]
 
     def __len__(self):
         return len(self.time)
@@ -167,17 +175,19 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     valid = np.zeros(n_ticks, bool)
     windows = np.zeros((n_ticks, n_f, POSE_DIM)) if store_windows else None
     ticks = {}  # index -> (l, v, window, true pose, mocap samples) until answered
+    due = deque()  # (first tick it may be applied at, command), in answer order
     applied = np.zeros(N_MOTORS)
-    answered = 0
+    applied_at = np.zeros((n_ticks, N_MOTORS))
+    answered = late = 0
 
     o = plant.reset()
     # Extra steps let the last ticks be answered (at the latest, stale after decision_timeout).
     extra = int(np.ceil(resampler.config.decision_timeout / DT)) + 1
     for k in range(n_ticks + extra):
         if k > 0:
-            o = plant.step(applied)
+            o = plant.step(applied)  # the period [t_{k-1}, t_k] with the command of tick k - 1
         samples = tuple(mocap.update(*plant.tip_samples())) if k > 0 else ()
-        for sample in samples:
+        for sample in samples:  # every frame that arrived by t_k
             resampler.add_sample(sample.stamp, sample.position, sample.quaternion)
         t_k = k * DT
         if k < n_ticks:
@@ -206,12 +216,18 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             cmd[j], ref[j], true_pose[j] = u, window[0], true_j
             if store_windows:
                 windows[j] = window
-            applied = u
+            due.append((applied_from(j), u))
+            late += applied_from(j) < k  # decided after the tick it was due at: a deadline miss on the graph
             if j != answered:
                 raise RuntimeError(f"tick {j} answered out of order (expected {answered})")
             answered += 1
             if sink is not None:
                 sink(TickRecord(j, j * DT, l_j, v_j, tip, window, u.copy(), true_j, samples_j))
+        # Tick k: the driver applies the newest command that is due.
+        while due and due[0][0] <= k:
+            applied = due.popleft()[1]
+        if k < n_ticks:
+            applied_at[k] = applied
         if answered >= n_ticks:
             break
     if answered < n_ticks:
@@ -220,7 +236,8 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     info = {
         "trajectory": trajectory.name, "payload": plant.payload, "day": plant.day, "seed": plant.seed,
         "controller": getattr(controller, "name", type(controller).__name__),
-        "resampler": resampler.counters.as_dict(), "wall_time": time.perf_counter() - wall_start,
+        "resampler": resampler.counters.as_dict(), "late_answers": int(late),
+        "wall_time": time.perf_counter() - wall_start,
     }
     return RolloutResult(np.arange(n_ticks) * DT, obs, cmd, ref, true_pose, valid, windows,
-                         trajectory.tracking_start, info)
+                         trajectory.tracking_start, info, applied_at)

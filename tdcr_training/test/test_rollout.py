@@ -6,6 +6,7 @@ import pytest
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.excitation import Excitation
 from tdcr_controller.observation import DT, N_MOTORS, SECTIONS, U_MAX
+from tdcr_controller.timing import COMMAND_DELAY_TICKS, applied_from
 from tdcr_controller.trajectories import Trajectory, make_trajectory
 from tdcr_training.rollout import RolloutResult, oscillation, run_episode
 
@@ -40,9 +41,29 @@ def test_a_command_acts_one_tick_after_the_tick_it_answers():
     assert result.pose_valid[1:10].all()  # tick 0 has no mocap frame before it: stale
     tick = int(np.nonzero(result.pose_valid)[0][5])  # the tick the pulse answers
     np.testing.assert_array_equal(result.cmd[tick], pulse)
+    start = applied_from(tick)
+    assert start == tick + COMMAND_DELAY_TICKS == tick + 1
+    # The motors run the pulse over [t_{k+1}, t_{k+2}] only: the next answer (zero) replaces it.
+    np.testing.assert_array_equal(result.applied[start], pulse)
+    assert not result.applied[:start].any() and not result.applied[start + 1:].any()
     moved = np.abs(result.obs[:, 0]) > 1.5e-5  # l_0 beyond the encoder noise (2 um std)
-    # The answer to tick k is sent after tick k + 1 is stepped: it moves the motors from k + 1 on.
-    assert not moved[:tick + 2].any() and moved[tick + 2:].all()
+    # motor_state of tick k is the robot at t_k: o_{k+2} is the first observation the pulse moves.
+    assert not moved[:start + 1].any() and moved[start + 1:].all()
+    assert result.info["late_answers"] == 0
+
+
+def test_applied_commands_follow_the_one_tick_rule_and_late_answers_wait_a_tick():
+    controller = Scripted(lambda k: apply_constraint(np.sin(0.3 * k + np.arange(N_MOTORS)) * U_MAX))
+    result = run_episode(controller, make_trajectory("line", speed=2.5), duration=20.0, seed=0)
+    # A late answer: the frame right after a tick dropped out and the next one arrived after t_{k+1}.
+    late = result.info["late_answers"]
+    assert 1 <= late <= 5
+    not_applied = [k for k in range(len(result) - 1) if not np.array_equal(result.applied[k + 1], result.cmd[k])]
+    # Every other answer runs from the next tick on; a late one is replaced by the next answer.
+    assert len(not_applied) == late
+    for k in not_applied:
+        np.testing.assert_array_equal(result.applied[k + 1], result.cmd[k - 1])
+        np.testing.assert_array_equal(result.applied[k + 2], result.cmd[k + 1])
 
 
 def test_rows_and_sink_records_agree():
