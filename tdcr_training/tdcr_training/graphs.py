@@ -47,6 +47,8 @@ def _param_literal(value):
         return "true" if value else "false"
     if isinstance(value, (list, tuple)):
         return "[" + ",".join(_param_literal(v) for v in value) + "]"
+    if value == "":
+        return "''"  # rcl refuses `name:=` with nothing after it
     return str(value)
 
 

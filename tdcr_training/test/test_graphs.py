@@ -41,6 +41,7 @@ def test_ros_args_carry_name_namespace_files_and_overrides():
     args = spec.ros_args({"payload": 0.1, "autostart": True})
     assert args[:5] == ["--ros-args", "-r", f"__node:={spec.name}", "-r", "__ns:=/lab"]
     assert "--params-file" in args and "payload:=0.1" in args and "autostart:=true" in args
+    assert "plant_config:=''" in spec.ros_args({"plant_config": ""})
 
 
 def test_launch_file_reads_the_same_description():
