@@ -6,7 +6,9 @@ A model directory holds
     metadata.json  the common contract (observation layout and units, dt, u_max, constraint,
                    N_f) and one section per artifact (file, sha256, kind, shapes, config, data)
 Modules take and return SI values (layout of tdcr_controller.observation); normalisation is
-inside. Nothing is pickled: the modules are TorchScript archives and the metadata is JSON.
+inside. The modules are TorchScript archives (loaded only by torch.jit.load, whose unpickler
+builds tensors and TorchScript values, never Python objects; see tdcr_controller.artifacts for
+what that does and does not protect against) and the metadata is JSON.
 
     python -m tdcr_training.export runs/cpu/best.pt models/cpu     # export a trained checkpoint
 

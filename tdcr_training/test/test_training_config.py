@@ -1,5 +1,7 @@
 """The training configs: one schema for both commands, every bad value refused naming its source."""
 
+from pathlib import Path
+
 import pytest
 
 from tdcr_training import train_dynamics, train_policy, training_config
@@ -92,3 +94,9 @@ def test_every_field_has_a_description_and_the_presets_fit_the_schema():
         train_policy.load_config(name)
     table = training_config.markdown(training_config.POLICY)
     assert "| `train.n_warmup` | int or null | null | >= 1 |" in table
+
+
+def test_the_docs_hold_the_current_schema():
+    docs = Path(__file__).resolve().parents[2] / "docs"
+    assert training_config.markdown(training_config.DYNAMICS) in (docs / "dynamics.md").read_text()
+    assert training_config.markdown(training_config.POLICY) in (docs / "neural_policy.md").read_text()
