@@ -20,6 +20,8 @@ import pytest
 from tdcr_controller import pcc
 from tdcr_controller.controller_loop import LoopConfig
 from tdcr_controller.conversions import make_pose_stamped
+from tdcr_controller.observation import U_MAX
+from tdcr_controller.topics import COMMAND_LIVELINESS_LEASE, create_command_publisher
 from tdcr_training.graphs import load_graph
 from tests.graph_helpers import (
     NS,
@@ -41,7 +43,8 @@ TICK_NS = 20_000_000
 REACTION_LIMIT = 0.5  # [s] far above the design reaction times (0.05-0.12 s), far below "never"
 OVERRIDES = {"driver_sim": {"autostart": True, "seed": 1}, "reference": {"trajectory": "O", "speed": 1.0}}
 CONTROLLER = f"{NS}/jacobian_controller"
-UNKNOWN_NODE = "_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_"  # what discovery reports before it knows the node
+# 10x u_max, zero sum per section: constrained by the driver to u_max on motors 0, 3 and 6.
+ROGUE_U = 10 * U_MAX * np.array([1.0, -0.5, -0.5, -1.0, 0.5, 0.5, 1.0, -0.5, -0.5])
 
 
 def enabled_and_moving(observer, nodes, controller="jacobian_controller"):
@@ -104,20 +107,25 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
     observer.wait_for(lambda: observer.at_rest(tripped), 5.0, "motors at rest", logs)
     rest = time.monotonic()
 
-    # The restarted controller publishes zero velocity until it is enabled; the driver also refuses
-    # while the dead process's publisher is still known (until DDS drops it).
+    # The killed process's publisher stops counting once its liveliness lease lapses; the restart
+    # waits for that, so what follows does not depend on when DDS forgets the process (~20 s).
+    observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)[0],
+                      COMMAND_LIVELINESS_LEASE + 5.0, "the killed publisher's lease to lapse", logs)
+    lapsed, status = first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)
+    print(f"killed publisher not live after {(lapsed - killed) * 1e3:.0f} ms (lease {COMMAND_LIVELINESS_LEASE} s)")
+    assert status.followed_publisher == "" and lapsed - killed < COMMAND_LIVELINESS_LEASE + REACTION_LIMIT
+
+    # The restarted controller publishes zero velocity until it is enabled; the driver follows it
+    # although the dead endpoint is still listed under the same name.
     restarted = time.monotonic()
     controller = launch_spec(launch_node, graph_spec("sim_jacobian", "jacobian_controller"))
     logs = [*nodes.values(), controller]
     observer.wait_for(lambda: len(observer.commands_since(restarted)) >= 25, 60.0,
                       "commands of the restarted controller", logs)
-    conflicts = [list(m.command_publishers) for r, m in observer.driver_statuses if r > restarted
-                 and m.stop_reason == "multiple_publishers"]
-    # Until DDS drops the dead publisher (its lease), the driver sees two under one name (and may
-    # see a fresh endpoint's node as unknown for a moment).
-    assert all(len(names) == 2 and set(names) <= {CONTROLLER, UNKNOWN_NODE} for names in conflicts), conflicts
-    observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [CONTROLLER], 40.0,
-                      "the dead publisher to be forgotten", logs)
+    observer.wait_for(lambda: observer.driver_status().followed_publisher == CONTROLLER
+                      and observer.driver_status().stop_reason == "", 10.0,
+                      "the driver to follow the restarted controller", logs)
+    assert not [m for r, m in observer.driver_statuses if r > restarted and m.stop_reason == "multiple_publishers"]
     observer.spin(1.0)  # the driver accepts the restarted controller's (zero) commands
     enabling = time.monotonic()
     idle = observer.commands_since(restarted)
@@ -130,6 +138,75 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
     assert observer.enable("jacobian_controller", logs).success
     observer.wait_for(lambda: observer.moving(enabling), 20.0, "motion after the explicit enable", logs)
     assert not command_violations(u for _, _, u in observer.commands)
+    observer.destroy()
+
+
+@pytest.mark.timeout(180)
+def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
+    """One-shot and 60 ms bursts of 10x u_max from a second, short-lived publisher (with its own
+    claim and with none), the controller disabled and then enabled: the driver applies none of
+    them, stops, names the intruder and follows the controller again once it is gone."""
+    import rclpy
+
+    from tdcr_msgs.msg import MotorCommand
+
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    driver = nodes["driver_sim"]
+    observer = Observer(ros_context)
+    logs = nodes.values()
+    rogue = rclpy.create_node("rogue", namespace=NS, context=ros_context)
+
+    def following():
+        status = observer.driver_status()
+        return (status is not None and status.enabled and status.followed_publisher == CONTROLLER
+                and status.stop_reason == "" and status.live_publishers == 1)
+
+    def inject(messages, claim):
+        publisher, sender = create_command_publisher(rogue, MotorCommand)
+        # Readiness: matched to the driver and the observer, and listed by the driver.
+        observer.wait_for(lambda: publisher.get_subscription_count() >= 2
+                          and f"{NS}/rogue" in observer.driver_status().command_publishers, 10.0,
+                          "the rogue publisher matched", logs)
+        refused = driver.output().count("refused motor_command from")
+        sent = time.monotonic()
+        for _ in range(messages):
+            msg = MotorCommand(velocity=list(ROGUE_U))
+            msg.header.stamp = rogue.get_clock().now().to_msg()
+            msg.header.frame_id = sender if claim else ""
+            publisher.publish(msg)
+            observer.spin(0.02)
+        rogue.destroy_publisher(publisher)
+        observer.wait_for(lambda: driver.output().count("refused motor_command from") > refused, 5.0,
+                          "the driver to refuse the rogue", logs)
+        observer.wait_for(lambda: first_after(observer.driver_statuses, sent, lambda m: f"{NS}/rogue" in m.intruder)[0],
+                          5.0, "driver_status naming the intruder", logs)
+        observer.wait_for(following, 10.0, "the driver to follow the controller again", logs)
+        observer.spin(0.3)
+        return sent
+
+    cases = [(1, False), (1, True), (3, False), (3, True)]  # one-shot and 60 ms bursts, with and without a claim
+    observer.wait_for(following, 90.0, "the driver following the idle controller", logs)
+    for messages, claim in cases:
+        sent = inject(messages, claim)
+        window = [v for r, _, v in observer.states if sent <= r <= sent + 0.5]
+        peak = np.abs(window).max()
+        print(f"\ncontroller disabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
+              f"{peak * 1e3:.3f} mm/s")
+        assert len(window) > 10 and peak < REST_VELOCITY
+
+    assert observer.enable("jacobian_controller", logs).success
+    observer.wait_for(lambda: following() and observer.moving(), 30.0, "motion after enable", logs)
+    observer.spin(1.0)
+    for messages, claim in cases:
+        running_now(observer, logs)
+        sent = inject(messages, claim)
+        window = [v for r, _, v in observer.states if sent - 0.1 <= r <= sent + 0.5]
+        own = [u for r, _, u in observer.commands if sent - 0.3 <= r <= sent + 0.5 and np.abs(u).max() <= U_MAX]
+        peak, commanded = np.abs(window).max(), np.abs(own).max()
+        print(f"controller enabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
+              f"{peak * 1e3:.3f} mm/s, controller's peak command {commanded * 1e3:.3f} mm/s")
+        assert len(window) > 10 and peak < commanded + REST_VELOCITY
+    rogue.destroy_node()
     observer.destroy()
 
 
