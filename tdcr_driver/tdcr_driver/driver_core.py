@@ -24,7 +24,6 @@ Watchdog trips and the other transitions come back as `events` once per occurren
 every tick, so the node can log them without flooding.
 """
 
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -347,29 +346,52 @@ class PeriodicSchedule:
 
 
 class TickTiming:
-    """How late the ticks start against their deadlines, over the last `window` ticks."""
+    """How late the ticks start against their deadlines, over the whole run: exact count and
+    maximum, percentiles from fixed histograms (BIN wide up to SPAN, beyond it one overflow bin
+    whose percentile reads as SPAN), so a stall early in a long run is still in the summary."""
 
-    def __init__(self, window=3000):
-        self._lateness = deque(maxlen=window)
-        self._starts = deque(maxlen=window)
+    BIN = 1e-4  # [s]
+    SPAN = 2.0  # [s]
+
+    def __init__(self):
+        bins = int(round(self.SPAN / self.BIN)) + 1
+        self._lateness = np.zeros(bins, np.int64)
+        self._period_error = np.zeros(bins, np.int64)
+        self._lateness_max = -np.inf
+        self._period_error_max = 0.0
+        self._last_start = None
         self.ticks = 0
 
-    def record(self, start, deadline):
-        self._lateness.append(start - deadline)
-        self._starts.append(start)
+    def record(self, start, deadline, period):
+        """One tick that started at `start` for `deadline`, on a grid of `period`."""
+        lateness = start - deadline
+        self._lateness[self._bin(lateness)] += 1
+        self._lateness_max = max(self._lateness_max, lateness)
+        if self._last_start is not None:
+            error = abs(start - self._last_start - period)
+            self._period_error[self._bin(error)] += 1
+            self._period_error_max = max(self._period_error_max, error)
+        self._last_start = start
         self.ticks += 1
 
-    def summary(self, period):
-        """Percentiles [s] of lateness and of the period error |t_k - t_{k-1} - period|."""
-        if len(self._starts) < 2:
+    def _bin(self, value):
+        return min(max(int(value / self.BIN), 0), len(self._lateness) - 1)
+
+    def _percentile(self, histogram, q):
+        rank = np.searchsorted(np.cumsum(histogram), q / 100.0 * histogram.sum())
+        return float(min(rank * self.BIN, self.SPAN))
+
+    def summary(self, period=None):
+        """Percentiles [s] of lateness and of the period error |t_k - t_{k-1} - period|, and
+        the maxima, over every tick recorded."""
+        if self.ticks < 2:
             return None
-        lateness = np.asarray(self._lateness)
-        period_error = np.abs(np.diff(np.asarray(self._starts)) - period)
         return {
             "ticks": self.ticks,
-            "lateness_p50": float(np.percentile(lateness, 50)),
-            "lateness_p99": float(np.percentile(lateness, 99)),
-            "lateness_max": float(lateness.max()),
-            "period_error_p50": float(np.percentile(period_error, 50)),
-            "period_error_p99": float(np.percentile(period_error, 99)),
+            "lateness_p50": self._percentile(self._lateness, 50),
+            "lateness_p99": self._percentile(self._lateness, 99),
+            "lateness_max": float(self._lateness_max),
+            "period_error_p50": self._percentile(self._period_error, 50),
+            "period_error_p99": self._percentile(self._period_error, 99),
+            "period_error_max": float(self._period_error_max),
         }

@@ -264,7 +264,7 @@ class DriverNode(LifecycleNode):
             if delay > 0 and self._stop_ticks.wait(delay):
                 break
             start = time.monotonic()
-            self._timing.record(start, schedule.deadline)
+            self._timing.record(start, schedule.deadline, self._period)
             try:
                 self._tick(start, self.get_clock().now().nanoseconds)
             except Exception as error:  # the tick must go on: stop the motors and say why
@@ -465,7 +465,7 @@ class DriverNode(LifecycleNode):
                 f"tick timing over {stats['ticks']} ticks: start late by p50 {stats['lateness_p50'] * 1e3:.2f} ms, "
                 f"p99 {stats['lateness_p99'] * 1e3:.2f} ms, max {stats['lateness_max'] * 1e3:.2f} ms; "
                 f"period error p50 {stats['period_error_p50'] * 1e3:.2f} ms, "
-                f"p99 {stats['period_error_p99'] * 1e3:.2f} ms")
+                f"p99 {stats['period_error_p99'] * 1e3:.2f} ms, max {stats['period_error_max'] * 1e3:.2f} ms")
 
 
 def main(args=None):

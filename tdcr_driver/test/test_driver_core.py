@@ -326,3 +326,19 @@ def test_periodic_schedule_keeps_the_grid_and_skips_lost_periods():
     assert schedule.advance(10.105) == pytest.approx(10.10)
     assert schedule.skipped == 2
     assert schedule.advance(10.106) == pytest.approx(10.12)
+
+
+def test_tick_timing_covers_the_whole_run():
+    from tdcr_driver.driver_core import TickTiming
+
+    timing, period = TickTiming(), 0.02
+    starts = np.arange(10_000) * period + 0.001  # 1 ms late, on the grid
+    starts[5] += 3.0  # one stall early in the run, then 9994 good ticks
+    for k, start in enumerate(starts):
+        timing.record(start, k * period, period)
+    stats = timing.summary(period)
+    assert stats["ticks"] == 10_000
+    assert stats["lateness_max"] == pytest.approx(3.001)  # still seen after thousands of ticks
+    assert stats["period_error_max"] == pytest.approx(3.0)
+    assert stats["lateness_p50"] == pytest.approx(0.001, abs=TickTiming.BIN)
+    assert stats["period_error_p99"] <= TickTiming.BIN
