@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from tdcr_training import checkpoints, training_config
 from tdcr_training.checkpoints import save_epoch
+from tdcr_training.curves import TrainingCurves
 from tdcr_training.episode import summarize
 from tdcr_training.models import Normalizer, build_model, pose_errors, prediction_loss
 
@@ -286,6 +287,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
             + f"; {len(val_starts)} validation windows; {dd.world} process(es) on {dd.device}")
 
     model.train()
+    curves = TrainingCurves(out_dir) if dd.main else None
     for epoch in range(state["epoch"] + 1, tcfg["epochs"] + 1):
         started = time.perf_counter()
         order = order_rng.permutation(train_set.starts)
@@ -338,6 +340,7 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
                           "optimizer": optimizer.state_dict(), "order_rng": order_rng.bit_generator.state,
                           "rng": rng, "world_size": dd.world, **state}
             save_epoch(checkpoint, record, out_dir, is_best)
+            curves.epoch(record, epoch, optimizer.param_groups[0]["lr"], len(order) / max(record["seconds"], 1e-3))
             log(f"epoch {epoch:4d}/{tcfg['epochs']}  train {record['train_loss']:.4g}  val {record['val_loss']:.4g}"
                 f"  first step {record['first_step_mm']:.3f} mm {record['first_step_deg']:.3f} deg"
                 f"  step {tcfg['n_rollout']} {record['last_step_mm']:.2f} mm {record['last_step_deg']:.2f} deg"
@@ -346,6 +349,8 @@ def _train(config, splits, out_dir, resume, dd, progress, log):
         else:
             state["epoch"] = epoch
         dd.barrier()
+    if curves is not None:
+        curves.close()
     return {"out_dir": str(out_dir), "epochs": state["epoch"], "best": state["best"],
             "history": state["history"], "skipped_batches": state["skipped_batches"]}
 

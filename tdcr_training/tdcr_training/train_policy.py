@@ -39,6 +39,7 @@ from tdcr_controller.observation import DT, N_F, POSE
 from tdcr_controller.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tdcr_training import checkpoints, training_config
 from tdcr_training.checkpoints import save_epoch
+from tdcr_training.curves import TrainingCurves
 from tdcr_training.episode import summarize
 from tdcr_training.export import ARTIFACT_FILES, METADATA, export_policy, load_dynamics
 from tdcr_training.policy import (
@@ -265,6 +266,7 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
 
     policy.train()
     mode = tcfg["constraint_mode"]
+    curves = TrainingCurves(out_dir)
     for epoch in range(state["epoch"] + 1, tcfg["epochs"] + 1):
         started = time.perf_counter()
         bar = tqdm(range(tcfg["batches_per_epoch"]), desc=f"epoch {epoch}/{tcfg['epochs']}", disable=not progress,
@@ -306,10 +308,13 @@ def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=p
                       "optimizer": optimizer.state_dict(), "sample_rng": rng.bit_generator.state,
                       "torch_rng": torch.get_rng_state(), **state}
         save_epoch(checkpoint, record, out_dir, is_best)
+        windows = tcfg["batches_per_epoch"] * tcfg["batch_size"]
+        curves.epoch(record, epoch, optimizer.param_groups[0]["lr"], windows / max(record["seconds"], 1e-3))
         log(f"epoch {epoch:4d}/{tcfg['epochs']}  train {record['train_loss']:.4g}  val {record['val_loss']:.4g}"
             f"  tracking {record['val_pos_mm']:.2f} mm {record['val_rot_deg']:.2f} deg"
             f"  du {record['val_du_mm_s']:.3f} mm/s  {record['seconds']:.1f} s"
             + (f"  skipped {skipped}" if skipped else "") + ("  *" if is_best else ""))
+    curves.close()
     return {"out_dir": str(out_dir), "epochs": state["epoch"], "best": state["best"], "history": state["history"],
             "skipped_batches": state["skipped_batches"]}
 

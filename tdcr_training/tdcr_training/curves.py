@@ -1,0 +1,42 @@
+"""Training curves for TensorBoard, beside the text lines: `tensorboard --logdir <out>/tensorboard`.
+
+    curves = TrainingCurves(out_dir)
+    curves.epoch(record, epoch, lr=optimizer.param_groups[0]["lr"], windows_per_second=n / seconds)
+    curves.close()
+
+Every number of an epoch's record goes out as a scalar: losses under loss/, validation errors
+(per observation group: position mm, rotation deg, ...) under val/, the rest under train/.
+"""
+
+import math
+from pathlib import Path
+
+
+def scalar_name(key):
+    """TensorBoard tag of a record key."""
+    if key.endswith("_loss"):
+        return f"loss/{key[:-len('_loss')]}"
+    if key.startswith(("val", "first", "last")):
+        return f"val/{key}"
+    return f"train/{key}"
+
+
+class TrainingCurves:
+    """A SummaryWriter in <out_dir>/tensorboard; resuming a run appends to the same directory."""
+
+    def __init__(self, out_dir):
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.log_dir = Path(out_dir) / "tensorboard"
+        self._writer = SummaryWriter(log_dir=str(self.log_dir))
+
+    def epoch(self, record, epoch, lr, windows_per_second):
+        """Write the numbers of one epoch's record plus the learning rate and throughput."""
+        values = {**record, "lr": lr, "windows_per_second": windows_per_second}
+        for key, value in values.items():
+            if key != "epoch" and isinstance(value, (int, float)) and math.isfinite(value):
+                self._writer.add_scalar(scalar_name(key), float(value), epoch)
+        self._writer.flush()
+
+    def close(self):
+        self._writer.close()
