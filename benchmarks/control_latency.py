@@ -11,12 +11,12 @@ the float32 weights of both networks once from main memory, at the bandwidth of 
 copy measured here (bytes read + written per second) - a lower bound for a batch-1 forward
 pass whose weights do not fit in the caches.
 
---graph: the end-to-end tick latency on a real ROS graph (simulated driver, mocap bridge,
-reference node, neural controller as separate processes over Fast DDS): for each tick, the
-time from the motor_state header stamp (taken by the driver at the tick) to the arrival of the
-motor_command answering it in a separate observer process, p50 and p99; the same for the tip
-pose of that tick, which the controller has to wait for (mocap frame after the tick, latency,
-bridge), so the controller's own share is the difference.
+--graph: the loop on a real ROS graph (simulated driver, mocap bridge, reference node, neural
+controller as separate processes over Fast DDS), hop by hop (benchmarks/loop_timing.py): from
+the tick (motor_state stamp) to motor_state, to the mocap frame that decides the tip pose, to
+tip_pose, to motor_command, seen in an observer process, p50 / p99 / max; and the driver's own
+deadline misses (the answer to tick k not there at tick k + 1) and command delay, from
+driver_status.
 """
 
 import argparse
@@ -104,42 +104,17 @@ def in_process(presets, steps):
 def on_graph(model_dir, seconds, startup_timeout=60.0):
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
-    from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import SetBool
 
-    from tdcr_msgs.msg import MotorCommand, MotorState
+    from benchmarks.loop_timing import LoopTiming, report
     from tdcr_training.graphs import GraphProcesses, load_graph
 
     rclpy.init()
-    node = rclpy.create_node("latency_observer")
+    node = rclpy.create_node("latency_observer", namespace="/tdcr")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
-    ticks, latencies, pose_latencies = set(), [], []
-    recording = {"on": False}
-
-    def stamp_ns(header):
-        return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
-
-    def on_state(msg):
-        if recording["on"]:
-            ticks.add(stamp_ns(msg.header))
-
-    def on_command(msg):
-        stamp = stamp_ns(msg.header)
-        if recording["on"] and stamp in ticks:
-            latencies.append((node.get_clock().now().nanoseconds - stamp) * 1e-6)
-
-    def on_pose(msg):
-        stamp = stamp_ns(msg.header)
-        if recording["on"] and stamp in ticks:
-            pose_latencies.append((node.get_clock().now().nanoseconds - stamp) * 1e-6)
-
-    node.create_subscription(MotorState, "/tdcr/motor_state", on_state, qos)
-    node.create_subscription(PoseStamped, "/tdcr/tip_pose", on_pose, qos)
-    node.create_subscription(MotorCommand, "/tdcr/motor_command", on_command, qos)
+    timing = LoopTiming(node)
     overrides = {"driver_sim": {"autostart": True}, "reference": {"trajectory": "O", "speed": 1.0},
                  "neural_controller": {"model_dir": str(Path(model_dir).resolve())}}
     log_dir = Path(tempfile.mkdtemp(prefix="control_latency_"))
@@ -154,22 +129,20 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
             executor.spin_once(timeout_sec=0.1)
         future = client.call_async(SetBool.Request(data=True))
         executor.spin_until_future_complete(future, timeout_sec=10.0)
-        recording["on"] = True
+        timing.start()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        recording["on"] = False
+        timing.stop()
     finally:
         processes.stop()
         node.destroy_node()
         rclpy.try_shutdown()
-    if not latencies:
+    summary = timing.summary()
+    if summary["hops"]["tick -> motor_command"] is None:
         raise RuntimeError(f"no motor_command matched a tick (logs in {log_dir})")
-    print(f"graph: {len(ticks)} ticks in {seconds:.0f} s; from the motor_state stamp to the arrival of")
-    for label, values in (("tip_pose (bridge)", pose_latencies), ("motor_command", latencies)):
-        values = np.array(values)
-        print(f"  {label:<18} {len(values):5d} ticks  p50 {np.median(values):6.2f} ms  "
-              f"p99 {np.percentile(values, 99):6.2f} ms  max {values.max():6.2f} ms")
+    print(f"graph sim_neural, {seconds:.0f} s (receive times in an observer):")
+    print(report(summary))
 
 
 def main():

@@ -1,0 +1,135 @@
+"""Per-hop timing of the control loop on a running graph, seen from an observer node.
+
+Used by benchmarks/control_latency.py --graph and benchmarks/soak.py. For every tick (a
+motor_state stamp t_k) the observer notes when, after t_k, it received
+
+    motor_state   the driver's hop (published at the tick, before the plant steps)
+    mocap frame   the first mocap/pose stamped after t_k: the frame that decides the tip pose
+                  (exposure after the tick plus the mocap latency; the simulated driver releases
+                  each frame at its arrival time)
+    tip_pose      the bridge's answer for the tick
+    motor_command the controller's answer for the tick
+
+and from driver_status the driver's own figures: deadline misses (the command answering tick k
+was not there at tick k + 1) and the delay of the newest command at the driver (sampled with
+each status; its maximum since configure is exact). Receive times are this node's ROS clock,
+the clock the stamps are taken on (one host).
+"""
+
+import math
+
+import numpy as np
+
+from tdcr_controller.observation import DT
+
+
+def _ns(header):
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+class LoopTiming:
+    """Subscribes the loop's topics on `node` (in its namespace) and collects receive times."""
+
+    def __init__(self, node, depth=100):
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
+
+        self.node = node
+        self.recording = False
+        self.state, self.pose, self.command = {}, {}, {}  # tick stamp -> receive time [ns]
+        self.frames = []  # (stamp, receive time) of mocap frames
+        self.driver_delays, self.driver_status = [], None
+        self.misses_at_start = None
+        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth)
+        reliable = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
+        node.create_subscription(MotorState, "motor_state", lambda m: self._note(self.state, m), qos)
+        node.create_subscription(PoseStamped, "tip_pose", lambda m: self._note(self.pose, m), qos)
+        node.create_subscription(MotorCommand, "motor_command", lambda m: self._note(self.command, m), qos)
+        node.create_subscription(PoseStamped, "mocap/pose", self._on_frame, qos)
+        node.create_subscription(DriverStatus, "driver_status", self._on_status, reliable)
+
+    def _now(self):
+        return self.node.get_clock().now().nanoseconds
+
+    def _note(self, table, msg):
+        if self.recording:
+            table.setdefault(_ns(msg.header), self._now())
+
+    def _on_frame(self, msg):
+        if self.recording:
+            self.frames.append((_ns(msg.header), self._now()))
+
+    def _on_status(self, msg):
+        if not self.recording:
+            return
+        if self.misses_at_start is None:
+            self.misses_at_start = msg.deadline_misses
+        self.driver_status = msg
+        if math.isfinite(msg.command_delay):
+            self.driver_delays.append(msg.command_delay * 1e3)
+
+    def start(self):
+        self.recording = True
+
+    def stop(self):
+        self.recording = False
+
+    def summary(self):
+        """Figures [ms] per hop: dict of name -> (count, p50, p99, max), plus misses and ticks."""
+        ticks = np.array(sorted(self.state), np.int64)[1:-5]  # the edges may miss their answers
+        frame_stamps = np.array([s for s, _ in self.frames], np.int64)
+        frame_times = np.array([r for _, r in self.frames], np.int64)
+        order = np.argsort(frame_stamps)
+        frame_stamps, frame_times = frame_stamps[order], frame_times[order]
+        hops = {"driver: tick -> motor_state": [], "mocap: tick -> deciding frame": [],
+                "bridge: deciding frame -> tip_pose": [], "controller: tip_pose -> motor_command": [],
+                "tick -> tip_pose": [], "tick -> motor_command": []}
+        for t in ticks:
+            hops["driver: tick -> motor_state"].append(self.state[t] - t)
+            i = np.searchsorted(frame_stamps, t)
+            frame = frame_times[i] if i < len(frame_stamps) else None
+            if frame is not None:
+                hops["mocap: tick -> deciding frame"].append(frame - t)
+            if t in self.pose:
+                hops["tick -> tip_pose"].append(self.pose[t] - t)
+                if frame is not None:
+                    hops["bridge: deciding frame -> tip_pose"].append(self.pose[t] - frame)
+                if t in self.command:
+                    hops["controller: tip_pose -> motor_command"].append(self.command[t] - self.pose[t])
+            if t in self.command:
+                hops["tick -> motor_command"].append(self.command[t] - t)
+        figures = {name: _stats(np.array(values) * 1e-6) for name, values in hops.items()}
+        figures["driver: tick -> motor_command (sampled)"] = _stats(np.array(self.driver_delays))
+        status = self.driver_status
+        misses = None if status is None else int(status.deadline_misses - (self.misses_at_start or 0))
+        late = sum(1 for t in ticks if t not in self.command or self.command[t] - t > DT * 1e9)
+        return {"ticks": len(ticks), "hops": figures, "deadline_misses": misses,
+                "driver_delay_max_ms": None if status is None else status.command_delay_max * 1e3,
+                "answers_after_next_tick_here": late}
+
+
+def _stats(values):
+    if len(values) == 0:
+        return None
+    return {"n": len(values), "p50": float(np.median(values)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max())}
+
+
+def report(summary):
+    """Lines of text for a LoopTiming summary."""
+    lines = [f"  per hop over {summary['ticks']} ticks [ms]:            n      p50      p99      max"]
+    for name, stats in summary["hops"].items():
+        if stats is None:
+            lines.append(f"    {name:<44} none")
+        else:
+            lines.append(f"    {name:<44} {stats['n']:6d} {stats['p50']:8.2f} {stats['p99']:8.2f} {stats['max']:8.2f}")
+    misses = summary["deadline_misses"]
+    share = f" ({100.0 * misses / max(summary['ticks'], 1):.2f} % of ticks)" if misses is not None else ""
+    lines.append(f"  deadline misses at the driver: {misses}{share}; largest command delay at the driver since "
+                 f"configure: {summary['driver_delay_max_ms']:.2f} ms" if misses is not None else
+                 "  deadline misses at the driver: no driver_status received")
+    lines.append("  ticks answered here later than the next tick (or never): "
+                 f"{summary['answers_after_next_tick_here']}")
+    return "\n".join(lines)
