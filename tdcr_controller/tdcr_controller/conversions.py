@@ -1,4 +1,4 @@
-"""Message <-> array conversions for the topics of DESIGN.md (SI units, tdcr_base).
+"""Message <-> array conversions for the topics of docs/architecture.md (SI units, tdcr_base).
 
 Imports only message classes (no rclpy node code), so cores and tests can use it anywhere:
 

@@ -2,7 +2,7 @@
 
 The recorder node feeds it the serialized messages its raw subscriptions receive (log time =
 reception time, as `ros2 bag record`); in-process runs feed it arrays per tick (log time = the
-tick's stamp). Both produce the same bag: the DESIGN.md topics under one namespace, the same
+tick's stamp). Both produce the same bag: the topics of docs/architecture.md under one namespace, the same
 types and definitions, header stamps = the tick's stamp, tip pose and reference in tdcr_base.
 
     with Recorder("bags/ep_0001", tags={...}) as recorder:
@@ -20,7 +20,7 @@ from tdcr_training import bags
 
 
 class Recorder(bags.FinishOnExit):
-    """Writes one bag. Topic keys are the DESIGN.md names; in the bag they live under `namespace`
+    """Writes one bag. Topic keys are the names of docs/architecture.md; in the bag they live under `namespace`
     unless `topic_names` maps a key to another name (a remapped topic)."""
 
     def __init__(self, path, storage="mcap", tags=None, namespace=bags.DEFAULT_NAMESPACE, compress=True,

@@ -14,7 +14,7 @@ Parameters:
   storage (string, "mcap"): mcap or sqlite3
   compress (bool, true): zstd chunk compression (mcap) or per-message compression (sqlite3)
   tags (string, ""): the episode's tags, as YAML text or the path of a YAML file
-  topics (string[]): topic names relative to the node's namespace (default: all DESIGN.md topics)
+  topics (string[]): topic names relative to the node's namespace (default: all topics of docs/architecture.md)
   min_free_space (int, 64 MiB): bytes that must stay free on the output's file system: below it
     the node refuses to start, and a recording stops (bag closed, exit status 1) so the bag can
     still be finished; 0 turns the check off
