@@ -17,6 +17,11 @@ import numpy as np
 from tdcr_controller import pcc
 
 POINTS_PER_SECTION = 8
+# What the visualizer node publishes, relative to its namespace (config/tdcr.rviz and
+# config/foxglove_layout.json subscribe these under /tdcr).
+MARKER_TOPIC = "visualization/backbone"
+PATH_TOPICS = {"tip_path": "visualization/tip_path", "reference_path": "visualization/reference_path",
+               "reference_window": "visualization/reference_window"}
 _LAST = 1e-12  # [m] length of the sections beyond the one being sampled (PCCGeometry wants > 0)
 
 

@@ -25,7 +25,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdcr_controller.conversions import reference_to_array
 from tdcr_controller.observation import BASE_FRAME
 from tdcr_msgs.msg import MotorState, ReferenceWindow
-from tdcr_training.visualization import VisualizerState
+from tdcr_training.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
 
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
 COLORS = {"plant": (0.1, 0.45, 0.85), "pcc": (0.95, 0.55, 0.1)}  # true body chain blue, PCC estimate orange
@@ -48,9 +48,8 @@ class Visualizer(Node):
             raise ValueError(f"rate must be positive, got {rate}")
         self.state = VisualizerState(int(self.get_parameter("trace_points").value),
                                      float(self.get_parameter("backbone_timeout").value))
-        self._markers = self.create_publisher(MarkerArray, "visualization/backbone", 10)
-        self._paths = {name: self.create_publisher(Path, f"visualization/{name}", 10)
-                       for name in ("tip_path", "reference_path", "reference_window")}
+        self._markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
+        self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in PATH_TOPICS.items()}
         self.create_subscription(PoseArray, "backbone", self._on_backbone, INPUT_QOS)
         self.create_subscription(MotorState, "motor_state", lambda m: self.state.on_motor_state(m.position),
                                  INPUT_QOS)

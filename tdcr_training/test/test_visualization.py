@@ -43,3 +43,21 @@ def test_trace_spacing_and_the_animation(tmp_path):
     tips = (times, np.array([b[-1] for b in backbones]))
     gif = write_animation(times, backbones, tips[1], tips, tmp_path / "robot.gif", still=tmp_path / "last.png")
     assert gif.read_bytes()[:3] == b"GIF" and (tmp_path / "last.png").stat().st_size > 5_000
+
+
+def test_shipped_rviz_and_foxglove_configs_show_the_visualizer_topics():
+    import json
+    import re
+
+    import yaml
+
+    from tdcr_controller.resources import config_path
+    from tdcr_training.visualization import MARKER_TOPIC, PATH_TOPICS
+
+    published = {f"/tdcr/{t}" for t in [MARKER_TOPIC, *PATH_TOPICS.values()]}
+    rviz = yaml.safe_load(config_path("tdcr_training", "tdcr.rviz").read_text())
+    rviz_topics = {d["Topic"]["Value"] for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d}
+    assert rviz_topics == published and rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "tdcr_base"
+    layout = config_path("tdcr_training", "foxglove_layout.json").read_text()
+    json.loads(layout)
+    assert set(re.findall(r'"(/tdcr/visualization/\w+)"', layout)) == published
