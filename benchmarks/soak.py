@@ -12,7 +12,8 @@ observer node in this process:
 - missed ticks: gaps in the motor_state stamps (the driver skips a tick it cannot run in time),
   and ticks no motor_command answered;
 - tick latency: motor_state stamp (the driver's clock at the tick) -> arrival of the command that
-  answers it here, p50 / p99 / max;
+  answers it here, p50 / p99 / max, and the loop hop by hop with the driver's deadline misses
+  (benchmarks/loop_timing.py);
 - resident memory (VmRSS from /proc/<pid>/status) of every node process: after the warm-up, at the
   end and the peak, and the growth from the warm-up to the end;
 - commands that are not finite, exceed u_max or break a section's zero sum (must be zero);
@@ -31,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.loop_timing import LoopTiming
+from benchmarks.loop_timing import report as loop_report
 from tdcr_controller.observation import DT
 from tests.graph_helpers import NS, command_violations, stamp_ns
 
@@ -113,6 +116,7 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
 
     context, node, executor = _empty_domain(domain_id)
     env["ROS_DOMAIN_ID"] = str(context.get_domain_id())
+    timing = LoopTiming(node)
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
     ticks, commands, states, reasons = [], [], Counter(), Counter()
     violations = []
@@ -148,6 +152,8 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.02)
             now = time.monotonic()
+            if not timing.recording and time.time_ns() >= counted_from:
+                timing.start()
             if now >= next_sample:
                 for key, proc in processes.processes.items():
                     memory[key].append(resident_memory(proc.pid))
@@ -156,11 +162,15 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
                 progress(f"  {now - enabled:5.0f} s: {len(commands)} commands, dead: {processes.dead() or 'none'}")
                 next_report = now + 60.0
         dead = processes.dead()
+        timing.stop()
     finally:
         processes.stop()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons, log_dir)
+    figures = _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons,
+                       log_dir)
+    figures["loop"] = timing.summary()
+    return figures
 
 
 def _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons, log_dir):
@@ -199,6 +209,8 @@ def report(figures):
         lat = f["latency_ms"]
         lines.append(f"  tick latency (motor_state stamp -> motor_command here): p50 {lat['p50']:.2f} ms, "
                      f"p99 {lat['p99']:.2f} ms, max {lat['max']:.2f} ms")
+    if f.get("loop"):
+        lines.append(loop_report(f["loop"]))
     lines.append(f"  commands {f['commands']} ({f['moving_commands']} non-zero), longest gap "
                  f"{f['longest_command_gap_s'] * 1e3:.0f} ms; non-finite or out-of-limit: {f['bad_commands']}")
     lines.append(f"  dead nodes: {', '.join(f['dead_nodes']) or 'none'}")

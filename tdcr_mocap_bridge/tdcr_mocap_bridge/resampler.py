@@ -47,7 +47,8 @@ only grow: the earlier samples of such a run stay counted in rejected_jump.
 
 Latency: the answer for tick t needs an accepted sample stamped at or after t (minus
 `mocap_latency`), so a caller that steps a simulation must feed the samples up to that time before
-it asks; in the graph the tip pose follows the tick by up to one mocap period (about 8 ms).
+it asks; in the graph the tip pose follows the tick by up to one mocap period plus the mocap latency
+(about 12 ms at 120 Hz with 4 ms latency).
 `decision_timeout` should exceed max_gap + mocap_latency + the transport delay of the samples.
 """
 

@@ -123,7 +123,9 @@ def rollout(policy, dynamics_step, h, o, u_prev, ref_windows, constraint_mode="r
     h (B, layers, width) warm hidden state, o (B, 24) the true observation o_t0, u_prev (B, 9)
     the command sent at t0 - 1, ref_windows (B, N_r, n_f, 6): window i is r_{t0+i}, whose first
     pose is the target for o_{t0+i+1}.
-    Every action is constrained before it enters the dynamics, inside the graph.
+    Every action is constrained before it enters the dynamics, inside the graph. u_i is paired
+    with o_i as in the dataset rows and in the neural controller; on the robot it acts from the
+    next tick on (tdcr_controller.timing), which the dynamics model learnt from the data.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
     constrained commands u (B, N_r, 9).
     """
