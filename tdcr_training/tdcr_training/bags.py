@@ -14,8 +14,9 @@ no tags; for those, and to annotate or correct any bag without rewriting it, a `
 placed in the bag directory is read too: its keys override the stored ones. Keys set nowhere
 take the values of DEFAULT_TAGS. `Recording.tags_source` says where the tags came from.
 
-Stamps: a message's header stamp is its control tick (docs/architecture.md, "Tick and stamps"). The bag's log time is the
-time the recorder received the message; in-process recordings receive each message at its tick,
+Stamps: a message's header stamp is its control tick (docs/architecture.md, "Tick and stamps").
+The bag's log time is the time the recorder received the message; in-process recordings receive
+each message at its tick,
 so there log time equals header stamp. The dataset aligns streams by header stamp only.
 """
 
