@@ -16,8 +16,7 @@ take the values of DEFAULT_TAGS. `Recording.tags_source` says where the tags cam
 
 Stamps: a message's header stamp is its control tick (docs/architecture.md, "Tick and stamps").
 The bag's log time is the time the recorder received the message; in-process recordings receive
-each message at its tick,
-so there log time equals header stamp. The dataset aligns streams by header stamp only.
+each message at its tick, so there log time equals header stamp. The dataset aligns streams by header stamp only.
 """
 
 import json
