@@ -35,7 +35,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_controller import pcc
-from tdcr_controller.observation import DT, N_F, POSE_DIM, quat_to_rotvec, rotvec_to_quat
+from tdcr_controller.observation import DT, N_F, N_MOTORS, POSE_DIM, U_MAX, quat_to_rotvec, rotvec_to_quat
 
 BASE_SPEED = 0.023  # [m/s] path speed at speed factor 1.0 (paper: "1.0x, around 23 mm/s")
 TEST_SHAPES = ("R", "O", "B", "T", "line")
@@ -49,6 +49,7 @@ MIN_APPROACH_TIME = 2.0  # [s]
 TABLE_DT = 0.01  # [s] spacing of the stored samples (interpolated in between)
 _PATH_STEP = 5e-4  # [m] spacing of the points that discretise a path
 CSV_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
+MAX_DURATION = 3600.0  # [s] longest path: a CSV time beyond it is a unit or export error (a stamp, ms)
 
 
 class Trajectory:
@@ -391,25 +392,33 @@ def _random_configuration(rng):
 
 # -- CSV ----------------------------------------------------------------------------------------
 
-def load_csv(path, approach=True, geometry=None, start_pose=None):
+def load_csv(path, approach=True, geometry=None, start_pose=None, limits=None):
     """Read a user trajectory: a header row t,x,y,z,rx,ry,rz then one row per pose (SI units:
-    s, m, rad; the rotation vector in tdcr_base). Times must increase strictly; they are shifted
+    s, m, rad; the rotation vector in tdcr_base; a byte-order mark is skipped). Times must lie in
+    [0, MAX_DURATION] and increase strictly, and every pose must be one the robot can follow
+    (`limits`, default PathLimits(geometry): within reach, not too fast). They are shifted
     so the file's first pose comes at tracking_start. With approach=True (default) the trajectory
     first moves from the straight pose (or start_pose) to the file's first pose and settles.
     Raises ValueError with the file name and line for any malformed content."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"trajectory file {path} does not exist")
-    with open(path, newline="", encoding="utf-8") as stream:
-        rows = [row for row in csv.reader(stream) if row and any(cell.strip() for cell in row)]
+    # utf-8-sig: a spreadsheet's CSV starts with a byte-order mark, which is not part of the header.
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as stream:
+            rows = [(line, row) for line, row in enumerate(csv.reader(stream), start=1)
+                    if row and any(cell.strip() for cell in row)]
+    except UnicodeDecodeError as error:
+        raise ValueError(f"{path}: not a UTF-8 text file ({error.reason} at byte {error.start})") from None
     if not rows:
         raise ValueError(f"{path}: empty file; expected a header {','.join(CSV_COLUMNS)}")
-    header = [cell.strip().lower() for cell in rows[0]]
+    header = [cell.strip().lower() for cell in rows[0][1]]
     if sorted(header) != sorted(CSV_COLUMNS):
-        raise ValueError(f"{path}: header must name the columns {','.join(CSV_COLUMNS)} (any order), got {rows[0]}")
+        raise ValueError(f"{path}: header must name the columns {','.join(CSV_COLUMNS)} (any order), "
+                         f"got {rows[0][1]}")
     order = [header.index(column) for column in CSV_COLUMNS]
-    values = []
-    for line, row in enumerate(rows[1:], start=2):
+    values, lines = [], []
+    for line, row in rows[1:]:
         if len(row) != len(CSV_COLUMNS):
             raise ValueError(f"{path}:{line}: expected {len(CSV_COLUMNS)} values, got {len(row)}")
         try:
@@ -418,14 +427,20 @@ def load_csv(path, approach=True, geometry=None, start_pose=None):
             raise ValueError(f"{path}:{line}: not a number in {row}") from None
         if not np.all(np.isfinite(numbers)):
             raise ValueError(f"{path}:{line}: non-finite value in {row}")
+        if not 0.0 <= numbers[0] <= MAX_DURATION:
+            raise ValueError(f"{path}:{line}: time {numbers[0]:g} s is outside [0, {MAX_DURATION:g}] s "
+                             "(seconds from the path's start)")
         values.append(numbers)
+        lines.append(line)
     if len(values) < 2:
         raise ValueError(f"{path}: needs at least two poses, got {len(values)}")
     data = np.array(values)
     steps = np.diff(data[:, 0])
     if np.any(steps <= 0):
-        line = int(np.argmax(steps <= 0)) + 3
-        raise ValueError(f"{path}:{line}: times must increase strictly")
+        raise ValueError(f"{path}:{lines[int(np.argmax(steps <= 0)) + 1]}: times must increase strictly")
+    violation = (limits if limits is not None else PathLimits(geometry)).violation(data[:, 0], data[:, 1:4])
+    if violation is not None:
+        raise ValueError(f"{path}:{lines[violation[0]]}: {violation[1]}")
     times = data[:, 0] - data[0, 0]
     poses = data[:, 1:]
     if not approach:
@@ -433,6 +448,48 @@ def load_csv(path, approach=True, geometry=None, start_pose=None):
     g = geometry if geometry is not None else pcc.nominal_geometry()
     start = straight_pose(g) if start_pose is None else np.asarray(start_pose, float)
     return _assemble(path.stem, times, poses, start, BASE_SPEED)
+
+
+# -- what the robot can follow ----------------------------------------------------------------
+
+def max_tip_speed(geometry=None, u_max=U_MAX):
+    """[m/s] an upper bound of the tip speed the motors can drive: u_max times the sum of the
+    column norms of the PCC position Jacobian at the straight pose, where the lever of every
+    section is longest (0.89 m/s for the nominal robot; the test shapes run at 23-58 mm/s)."""
+    g = geometry if geometry is not None else pcc.nominal_geometry()
+    position_jacobian = pcc.jacobian(np.zeros(N_MOTORS), g)[:3]
+    return float(u_max * np.linalg.norm(position_jacobian, axis=0).sum())
+
+
+class PathLimits:
+    """The robot's contract for a reference path: every position within `reach` of the base
+    (the backbone's length, PCC geometry) and no faster than `speed` between two poses."""
+
+    def __init__(self, geometry=None, u_max=U_MAX):
+        g = geometry if geometry is not None else pcc.nominal_geometry()
+        self.reach = float(g.total_length)
+        self.speed = max_tip_speed(g, u_max)
+
+    def violation(self, times, positions):
+        """(index, reason) of the first pose the robot cannot follow, None when all can be."""
+        times, positions = np.asarray(times, float), np.asarray(positions, float)
+        distance = np.linalg.norm(positions, axis=1)
+        far = np.flatnonzero(distance > self.reach + 1e-6)  # the straight tip is at the reach itself
+        if far.size:
+            k = int(far[0])
+            # In millimetres a tip position reads 1000 times too far: a typical distance / 1000.
+            hint = ("; the values look like millimetres: positions are in metres"
+                    if 0.25 * self.reach <= distance[k] / 1000.0 <= self.reach else "")
+            return k, (f"position {np.round(positions[k], 4).tolist()} is {distance[k]:.3f} m from the base, "
+                       f"beyond the robot's reach of {self.reach:.3f} m{hint}")
+        step = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+        speed = step / np.diff(times)
+        fast = np.flatnonzero(speed > self.speed)
+        if fast.size:
+            k = int(fast[0])
+            return k + 1, (f"moves {step[k]:.4f} m in {(times[k + 1] - times[k]) * 1e3:.3g} ms "
+                           f"({speed[k]:.3g} m/s), faster than the robot's {self.speed:.2f} m/s")
+        return None
 
 
 # -- running a reference on the ticks of the graph ---------------------------------------------

@@ -184,6 +184,51 @@ def test_csv_errors(tmp_path, text, message):
         load_csv(_write(tmp_path, text))
 
 
+_HEADER = "t,x,y,z,rx,ry,rz\n"
+
+
+@pytest.mark.parametrize("rows, message", [
+    # 2 m away at z = -3 m: beyond the reach, no millimetre hint
+    ("0,0,0,0.7,0,0,0\n10,2.0,0,-3.0,0,0,0\n", r"bad.csv:3: position \[2.0, 0.0, -3.0\] is 3.606 m from the base, "
+                                              r"beyond the robot's reach of 0.768 m$"),
+    # positions in millimetres
+    ("0,50,0,760,0,0,0\n1,60,0,760,0,0,0\n", "bad.csv:2: .* beyond the robot's reach .*look like millimetres"),
+    # a jump of 0.2 m in 1 ms
+    ("0,0,0,0.7,0,0,0\n1,0,0,0.7,0,0,0\n1.001,0.2,0,0.7,0,0,0\n",
+     r"bad.csv:4: moves 0.2000 m in 1 ms \(200 m/s\), faster than the robot's 0.89 m/s"),
+    ("0,0,0,0.7,0,0,0\n1e12,0,0,0.7,0,0,0\n", r"bad.csv:3: time 1e\+12 s is outside \[0, 3600\] s"),
+    ("-1,0,0,0.7,0,0,0\n1,0,0,0.7,0,0,0\n", r"bad.csv:2: time -1 s is outside"),
+])
+def test_csv_the_robot_cannot_follow_is_refused_with_its_line(tmp_path, rows, message):
+    with pytest.raises(ValueError, match=message):
+        load_csv(_write(tmp_path, _HEADER + rows))
+
+
+def test_csv_line_numbers_count_blank_lines(tmp_path):
+    with pytest.raises(ValueError, match="bad.csv:5: moves"):
+        load_csv(_write(tmp_path, _HEADER + "0,0,0,0.7,0,0,0\n\n\n0.1,0.5,0,0.5,0,0,0\n"))
+
+
+def test_csv_from_a_spreadsheet_with_a_byte_order_mark(tmp_path):
+    path = tmp_path / "excel.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + (_HEADER + "0,0.01,0,0.7,0,0,0\r\n1,0.02,0,0.7,0,0,0\r\n").encode())
+    assert load_csv(path, approach=False).duration == pytest.approx(1.0)
+    path.write_bytes(b"t,x\n\xff\xfe")
+    with pytest.raises(ValueError, match="excel.csv: not a UTF-8 text file"):
+        load_csv(path)
+
+
+def test_path_limits_come_from_the_robot():
+    limits = trajectories.PathLimits()
+    assert limits.reach == pytest.approx(pcc.nominal_geometry().total_length)
+    # the fastest shipped reference (2.5x) is far below the bound, which halves with u_max
+    assert 2.5 * trajectories.BASE_SPEED < limits.speed / 10
+    assert trajectories.max_tip_speed(u_max=0.5 * trajectories.U_MAX) == pytest.approx(0.5 * limits.speed)
+    straight = make_trajectory("O")
+    times = np.arange(0.0, straight.duration, DT)
+    assert limits.violation(times, straight.sample(times)[:, :3]) is None
+
+
 def test_csv_missing_file_and_column_order(tmp_path):
     with pytest.raises(FileNotFoundError):
         load_csv(tmp_path / "none.csv")
