@@ -4,11 +4,11 @@ policy:
   hidden: 128
   hidden_input: last
   max_delta_fraction: 0.25
-loss:
-  discount: 0.98
-  position_weight: 1.0e+3
-  rotation_weight: 40.0
-  smoothness_weight: 1.0e+7
+loss:                      # each term is (error / tolerance)^2: weight 1 / tolerance^2 (docs/neural_policy.md)
+  discount: 0.98           # lambda
+  position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
+  rotation_tolerance: 3.4906585e-3   # rad per axis: its rotation noise, 0.2 deg
+  command_change_tolerance: 5.0265482e-4  # m/s per motor and tick: u_max / 25, full range in 0.5 s
 shift:
   position_bias: 0.020
   rotation_bias: 0.1

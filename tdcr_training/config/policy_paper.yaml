@@ -4,11 +4,11 @@ policy:
   hidden: 1024             # encoder and GRU width
   hidden_input: last       # dynamics hidden state the policy sees: last (top layer) or all (flattened)
   max_delta_fraction: 0.25 # |a_t - a_{t-1}| <= this * u_max per motor and tick
-loss:
+loss:                      # each term is (error / tolerance)^2: weight 1 / tolerance^2 (docs/neural_policy.md)
   discount: 0.98           # lambda
-  position_weight: 1.0e+3  # 1/m^2        (reference code: 0.001 / mm^2)
-  rotation_weight: 40.0    # 1/rad^2      (reference code: 40 / rad^2)
-  smoothness_weight: 1.0e+7  # 1/(m/s)^2  (reference code: 10 / (mm/s)^2)
+  position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
+  rotation_tolerance: 3.4906585e-3   # rad per axis: its rotation noise, 0.2 deg
+  command_change_tolerance: 5.0265482e-4  # m/s per motor and tick: u_max / 25, full range in 0.5 s
 shift:                     # random shifts of the reference (policy.ShiftConfig)
   position_bias: 0.020     # m, uniform +-
   rotation_bias: 0.1       # rad, uniform +-

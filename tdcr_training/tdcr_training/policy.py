@@ -19,11 +19,13 @@ paper's loss does; the TDCR's tip rotations stay far from pi, where that differe
 approximation of the geodesic error. Evaluation reports the geodesic error.
 
 Objective over a rollout of N_r steps through the frozen dynamics, discount lambda (step i has
-weight lambda^i, weights normalised to sum to one so the scale does not depend on N_r):
-    L = sum_i w_i [ w_p * mean_c (p_hat - p*)^2 + w_phi * mean_c (phi_hat - phi*)^2
-                    + w_s * mean_m (u_i - u_{i-1})^2 ]
-in SI units. The reference code's weights in mm units (pos 0.001 / mm^2, rotvec 40 / rad^2,
-smoothness 10 / (mm/s)^2) become w_p = 1e3 / m^2, w_phi = 40 / rad^2, w_s = 1e7 / (m/s)^2.
+weight w_i = lambda^i, normalised to sum to one so the scale does not depend on N_r):
+    L = sum_i w_i [ mean_c (e_p,c / tol_p)^2 + mean_c (e_phi,c / tol_phi)^2 + mean_m (du_m / tol_du)^2 ]
+Every term is dimensionless: an error in SI units divided by a stated tolerance in the same
+units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
+component sits at its tolerance. The presets take the position and rotation tolerances from
+the noise floor of the motion capture and the command-change tolerance as a share of u_max per
+tick; loss_tradeoff says what a steady offset costs against the command change that corrects it.
 """
 
 from dataclasses import dataclass
@@ -56,9 +58,18 @@ class PolicyConfig:
 @dataclass
 class LossConfig:
     discount: float = 0.98  # lambda
-    position_weight: float = 1.0e3  # 1/m^2   (0.001 / mm^2)
-    rotation_weight: float = 40.0  # 1/rad^2
-    smoothness_weight: float = 1.0e7  # 1/(m/s)^2   (10 / (mm/s)^2)
+    position_tolerance: float = 2.0e-4  # [m] per axis: the simulated mocap's position noise (0.2 mm)
+    rotation_tolerance: float = float(np.radians(0.2))  # [rad] per axis: its rotation noise (0.2 deg)
+    command_change_tolerance: float = U_MAX / 25  # [m/s per tick] per motor: full range in 0.5 s
+
+    def __post_init__(self):
+        for name in ("position_tolerance", "rotation_tolerance", "command_change_tolerance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"loss.{name} must be positive, got {getattr(self, name)}")
+
+    def weights(self):
+        """The weights 1 / tolerance^2: position [1/m^2], rotation [1/rad^2], command change [1/(m/s)^2]."""
+        return (self.position_tolerance ** -2, self.rotation_tolerance ** -2, self.command_change_tolerance ** -2)
 
 
 class Policy(nn.Module):
@@ -150,16 +161,16 @@ def discount_weights(n_steps, discount):
 
 
 def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
-    """Discounted tracking + smoothness loss. o_hat (B, N, 24), u (B, N, 9), u_prev0 (B, 9),
+    """Discounted tracking + command-change loss. o_hat (B, N, 24), u (B, N, 9), u_prev0 (B, 9),
     targets (B, N, 6) = desired pose for o_hat[:, i]. Returns (total, parts) with parts in
     reporting units for logging (mean position error mm, rotation error deg, rms du mm/s)."""
     weights = discount_weights(o_hat.shape[1], loss.discount).to(o_hat)
     pos_err = o_hat[..., 18:21] - targets[..., 0:3]
     rot_err = o_hat[..., 21:24] - targets[..., 3:6]
     du = u - torch.cat([u_prev0.unsqueeze(1), u[:, :-1]], dim=1)
-    per_step = (loss.position_weight * pos_err.pow(2).mean(-1)
-                + loss.rotation_weight * rot_err.pow(2).mean(-1)
-                + loss.smoothness_weight * du.pow(2).mean(-1))
+    per_step = ((pos_err / loss.position_tolerance).pow(2).mean(-1)
+                + (rot_err / loss.rotation_tolerance).pow(2).mean(-1)
+                + (du / loss.command_change_tolerance).pow(2).mean(-1))
     total = (per_step * weights).sum(1).mean()
     with torch.no_grad():
         parts = {
@@ -168,6 +179,39 @@ def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
             "du_mm_s": float(du.pow(2).mean().sqrt()) * 1e3,
         }
     return total, parts
+
+
+def loss_tradeoff(loss: LossConfig, n_rollout, offsets_mm=(0.1, 0.3, 0.5, 1.0, 5.0)):
+    """What the objective pays for a steady offset against the command change that removes it.
+
+    A steady position offset e on every axis costs (e / tol_p)^2 per step, i.e. that much in
+    total (the step weights sum to one). Removing it takes a velocity pulse: every motor's
+    command steps by du at the first step and back at the next, costing (w_0 + w_1) (du / tol_du)^2
+    with w_i the step weights. A pulse pays off while it is below the break-even height
+    du* = tol_du (e / tol_p) / sqrt(w_0 + w_1). Rows: offset [mm], offset cost, du* [mm/s], du* / u_max.
+    """
+    weights = discount_weights(n_rollout, loss.discount)
+    w0 = float(weights[0] + weights[1]) / 2
+    rows = []
+    for e_mm in offsets_mm:
+        ratio = e_mm * 1e-3 / loss.position_tolerance
+        du_star = loss.command_change_tolerance * ratio / np.sqrt(2.0 * w0)
+        rows.append((e_mm, ratio ** 2, du_star * 1e3, du_star / U_MAX))
+    return rows
+
+
+def tradeoff_markdown(loss: LossConfig, n_rollout):
+    """loss_tradeoff as a markdown table with the tolerances it rests on."""
+    lines = [f"tolerances: position {loss.position_tolerance * 1e3:.3g} mm, rotation "
+             f"{np.degrees(loss.rotation_tolerance):.3g} deg (per axis), command change "
+             f"{loss.command_change_tolerance * 1e3:.3g} mm/s per tick ({loss.command_change_tolerance / U_MAX:.3g} "
+             f"u_max); N_r {n_rollout}, lambda {loss.discount}, first-step weight "
+             f"{float(discount_weights(n_rollout, loss.discount)[0]):.4f}; a pulse below du* costs less than "
+             "the offset", "",
+             "| steady offset per axis [mm] | its cost | break-even pulse du* [mm/s] | du* / u_max |",
+             "|---|---|---|---|"]
+    lines += [f"| {e:g} | {cost:.3g} | {du:.3g} | {frac:.3g} |" for e, cost, du, frac in loss_tradeoff(loss, n_rollout)]
+    return "\n".join(lines)
 
 
 @dataclass
@@ -227,3 +271,38 @@ def sliding_windows(sequence, n_windows, n_f=N_F):
         raise ValueError(f"need {n_windows + n_f - 1} poses for {n_windows} windows, got {len(sequence)}")
     index = np.arange(n_windows)[:, None] + np.arange(n_f)[None, :]
     return sequence[index]
+
+
+def main(argv=None):
+    """Print the loss trade-off of a policy preset; --doc FILE writes it between FILE's tradeoff markers."""
+    import argparse
+    import re
+    import sys
+    from pathlib import Path
+
+    from tdcr_training import training_config
+    from tdcr_training.train_policy import load_config
+
+    parser = argparse.ArgumentParser(description="The policy loss's trade-off: steady offset against correction.")
+    parser.add_argument("--config", default="cpu", help="policy preset or YAML file")
+    parser.add_argument("--doc", type=Path, default=None, help="markdown file with <!-- tradeoff:begin/end -->")
+    args = parser.parse_args(argv)
+    try:
+        config = load_config(args.config)
+    except training_config.ConfigError as error:
+        print(f"policy: {error}", file=sys.stderr)
+        return 1
+    table = tradeoff_markdown(LossConfig(**config["loss"]), int(config["train"]["n_rollout"]))
+    print(table)
+    if args.doc:
+        text = args.doc.read_text()
+        marked = re.compile(r"(<!-- tradeoff:begin -->\n).*?(<!-- tradeoff:end -->)", re.S)
+        if not marked.search(text):
+            print(f"policy: {args.doc}: no <!-- tradeoff:begin --> ... <!-- tradeoff:end --> markers", file=sys.stderr)
+            return 1
+        args.doc.write_text(marked.sub(lambda m: m.group(1) + table + "\n" + m.group(2), text))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

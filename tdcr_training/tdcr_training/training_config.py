@@ -151,9 +151,9 @@ POLICY_LIMITS = {
 }
 LOSS_LIMITS = {
     "discount": Limits("lambda, weight of step i is lambda^i", gt=0.0, le=1.0),
-    "position_weight": Limits("1/m^2", ge=0.0),
-    "rotation_weight": Limits("1/rad^2", ge=0.0),
-    "smoothness_weight": Limits("1/(m/s)^2", ge=0.0),
+    "position_tolerance": Limits("m per axis; position weight 1/tol^2", gt=0.0),
+    "rotation_tolerance": Limits("rad per axis; rotation weight 1/tol^2", gt=0.0),
+    "command_change_tolerance": Limits("m/s per motor and tick; command-change weight 1/tol^2", gt=0.0),
 }
 SHIFT_LIMITS = {
     "position_bias": Limits("m, uniform +-", ge=0.0),

@@ -13,6 +13,7 @@ from tdcr_training.policy import (
     PolicyConfig,
     ShiftConfig,
     discount_weights,
+    loss_tradeoff,
     policy_loss,
     reference_offsets,
     rollout,
@@ -133,7 +134,7 @@ def test_gradients_reach_the_policy_through_the_frozen_dynamics(linear_splits):
     h, o0, u_prev, refs = start_batch(linear_splits["train"], model, n_rollout=10)
     o_hat, u = rollout(policy, model.step, h, o0, u_prev, refs)
     # tracking only: the loss depends on the policy solely through the dynamics model
-    tracking = LossConfig(smoothness_weight=0.0)
+    tracking = LossConfig(command_change_tolerance=1e9)
     loss, _ = policy_loss(o_hat, u, u_prev, refs[:, :, 0], tracking)
     loss.backward()
     for name, parameter in policy.named_parameters():
@@ -152,7 +153,7 @@ def test_discount_weights():
         discount_weights(5, 1.5)
 
 
-def test_the_loss_discounts_later_errors_and_uses_si_weights():
+def test_the_loss_discounts_later_errors_and_divides_by_the_tolerances():
     n = 20
     o_hat = torch.zeros(1, n, 24)
     targets = torch.zeros(1, n, 6)
@@ -161,15 +162,52 @@ def test_the_loss_discounts_later_errors_and_uses_si_weights():
     w = discount_weights(n, config.discount)
     for step in (0, 10):
         errs = o_hat.clone()
-        errs[0, step, 18] = 0.003  # 3 mm in x
+        errs[0, step, 18] = 0.0006  # 0.6 mm in x: three position tolerances
         loss, parts = policy_loss(errs, u, torch.zeros(1, 9), targets, config)
-        # 0.001 / mm^2 on the mean over the three components, weighted by lambda^step
-        assert float(loss) == pytest.approx(0.001 * 9.0 / 3.0 * float(w[step]), rel=1e-5)
+        # (e / tol)^2 on the mean over the three components, weighted by lambda^step
+        assert float(loss) == pytest.approx(9.0 / 3.0 * float(w[step]), rel=1e-5)
+    errs = o_hat.clone()
+    errs[0, 0, 21] = 2 * config.rotation_tolerance
+    loss, _ = policy_loss(errs, u, torch.zeros(1, 9), targets, config)
+    assert float(loss) == pytest.approx(4.0 / 3.0 * float(w[0]), rel=1e-5)
     jerk = u.clone()
-    jerk[0, 0, 0] = 0.001  # a 1 mm/s step in motor 0, and back at the next step
+    jerk[0, 0, 0] = 2 * config.command_change_tolerance  # a step in motor 0, and back at the next step
     loss, parts = policy_loss(o_hat, jerk, torch.zeros(1, 9), targets, config)
-    assert float(loss) == pytest.approx(10.0 * 1.0 / 9.0 * float(w[0] + w[1]), rel=1e-5)
+    assert float(loss) == pytest.approx(4.0 / 9.0 * float(w[0] + w[1]), rel=1e-5)
     assert parts["du_mm_s"] > 0
+    with pytest.raises(ValueError, match="position_tolerance"):
+        LossConfig(position_tolerance=0.0)
+
+
+def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
+    """0.3 mm held over the horizon against every motor stepping by 0.25 u_max and back."""
+    n = 250
+    config = LossConfig()
+    targets = torch.zeros(1, n, 6)
+    offset = torch.zeros(1, n, 24)
+    offset[..., 18:21] = 0.0003
+    steady, _ = policy_loss(offset, torch.zeros(1, n, 9), torch.zeros(1, 9), targets, config)
+    pulse = torch.zeros(1, n, 9)
+    pulse[0, 0] = 0.25 * U_MAX
+    corrected, _ = policy_loss(torch.zeros(1, n, 24), pulse, torch.zeros(1, 9), targets, config)
+    assert float(corrected) < float(steady)
+    # the break-even pulse of loss_tradeoff is where the two costs meet
+    (_, cost, du_star_mm_s, _), = loss_tradeoff(config, n, offsets_mm=(0.3,))
+    pulse[0, 0] = du_star_mm_s * 1e-3
+    at_break_even, _ = policy_loss(torch.zeros(1, n, 24), pulse, torch.zeros(1, 9), targets, config)
+    assert float(at_break_even) == pytest.approx(float(steady), rel=1e-4) and cost == pytest.approx(float(steady))
+
+
+def test_the_presets_take_their_tolerances_from_the_simulated_mocap():
+    from tdcr_driver.plant import PlantConfig
+    from tdcr_training import train_policy
+
+    mocap = PlantConfig.load()["mocap"]
+    for preset in ("cpu", "paper"):
+        loss = train_policy.load_config(preset)["loss"]
+        assert loss["position_tolerance"] == pytest.approx(float(mocap["position_noise_std"]))
+        assert loss["rotation_tolerance"] == pytest.approx(np.radians(float(mocap["rotation_noise_std_deg"])))
+        assert loss["command_change_tolerance"] == pytest.approx(U_MAX / 25)
 
 
 def test_reference_shift_moves_towards_the_current_pose_by_a_fraction():

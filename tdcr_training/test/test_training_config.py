@@ -24,7 +24,7 @@ BAD_DYNAMICS = [  # (override, field named in the error)
 ]
 BAD_POLICY = [
     ("train.n_warmup=-5", "train.n_warmup must be an integer >= 1 or null"),
-    ("loss.position_weight=-1", "loss.position_weight must be a number >= 0"),
+    ("loss.position_tolerance=0", "loss.position_tolerance must be a number > 0"),
     ("loss.discount=0", r"loss.discount must be a number in \(0, 1\]"),
     ("train.batches_per_epoch=0", "train.batches_per_epoch must be an integer >= 1"),
     ("train.reference_mix.library=-0.1", "train.reference_mix.library must be a number >= 0"),
