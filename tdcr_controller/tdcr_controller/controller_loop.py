@@ -11,6 +11,10 @@ graph's messages into exactly one command per motor_state tick:
   reason "tip_pose stale ...");
 - if motor_state itself stops for input_timeout, zero velocity is sent every check until ticks
   come back (the driver's watchdog stops the motors as well);
+- a tick whose tip_pose was refused where it was converted (a frame other than tdcr_base, an
+  unusable quaternion) is answered with zero and the loop holds with that reason; so is every
+  tick while more than one publisher of reference is live, and a tick whose reference window
+  the robot cannot follow (beyond its reach or its speed, trajectories.PathLimits);
 - motion only after enable(); a non-finite command (or an error of the core) and a tip outside
   the configured workspace are faults: zero velocity until the controller is enabled again;
 - a core never continues from a state that missed ticks: on a tick answered with zero, a core
@@ -21,11 +25,12 @@ Times: `now` is the node's clock [s] when a message arrived or a check ran; stam
 ticks only (they are compared for equality and order, never against `now`).
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from tdcr_controller.observation import N_MOTORS, POSE_DIM, make_observation, rotation_error
+from tdcr_controller.observation import DT, N_MOTORS, POSE_DIM, make_observation, rotation_error
+from tdcr_controller.trajectories import PathLimits
 
 STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/ControllerStatus
 WORKSPACE_SHAPES = ("cylinder", "box")
@@ -73,6 +78,7 @@ class LoopConfig:
     input_timeout: float = 0.1  # [s] no motor_state for this long: zero velocity, hold
     reference_timeout: float = 0.1  # [s] a reference window older than this (by stamp) is stale
     workspace: Workspace = Workspace()
+    path_limits: PathLimits = field(default_factory=PathLimits)  # what a reference window may ask
 
     def __post_init__(self):
         for name in ("pose_timeout", "input_timeout", "reference_timeout"):
@@ -102,7 +108,8 @@ class ControllerLoop:
         self.reason = "not enabled"
         self._pending = []  # (stamp, received, l, v) of the ticks not answered yet, oldest first
         self._poses = {}  # stamp -> (p, rotvec) of poses whose tick is not answered yet
-        self._windows = []  # (stamp, window) newest last, a few ticks deep
+        self._windows = []  # (stamp, window or None, why it was refused) newest last, a few ticks deep
+        self._reference_conflict = ""  # why references are not used: more than one live publisher
         self._last_state_time = None
         self._last_tick = -np.inf  # newest motor_state stamp taken in
         self._target = None  # r[0] of the last answered tick: the target of the next measurement
@@ -123,11 +130,27 @@ class ControllerLoop:
         return True, reason
 
     # ---------------------------------------------------------------- inputs
-    def on_reference(self, stamp, window):
+    def on_reference(self, stamp, window, dt=DT):
+        """A reference window stamped with its tick, poses dt apart. One the robot cannot follow is
+        kept as refused: its tick holds with the reason instead of using an older window."""
         window = np.asarray(window, float)
         if window.ndim != 2 or window.shape[1] != POSE_DIM or window.shape[0] == 0:
             raise ValueError(f"reference window must have shape (n, {POSE_DIM}), got {window.shape}")
-        self._windows = [w for w in self._windows if w[0] < stamp][-KEEP:] + [(stamp, window)]
+        violation = self.config.path_limits.violation(dt * np.arange(len(window)), window[:, :3])
+        entry = (stamp, window, "") if violation is None else (
+            stamp, None, f"reference refused: poses[{violation[0]}] {violation[1]}")
+        self._windows = [w for w in self._windows if w[0] < stamp][-KEEP:] + [entry]
+
+    def set_reference_publishers(self, count, names=()):
+        """How many publishers of reference are live (and their names, where known): more than one
+        holds every tick until one is left, and the windows received until then are dropped."""
+        if count > 1:
+            self._reference_conflict = (f"reference has {count} live publishers"
+                                        f"{' (' + ', '.join(names) + ')' if names else ''}: which one to follow "
+                                        "is unknown")
+            self._windows = []
+        else:
+            self._reference_conflict = ""
 
     def on_motor_state(self, stamp, position, velocity, now):
         """A new tick; returns the Outputs it completes (its answer, if its pose came first)."""
@@ -148,7 +171,8 @@ class ControllerLoop:
     def on_tip_pose(self, stamp, position, rotvec, now):
         """Returns the Outputs this pose completes: zero for older ticks that never got a pose,
         then the answer of its own tick."""
-        self._poses[stamp] = (np.asarray(position, float), np.asarray(rotvec, float))
+        self._poses[stamp] = position if isinstance(position, str) else (np.asarray(position, float),
+                                                                         np.asarray(rotvec, float))
         # Keep the oldest few not older than the oldest waiting tick: poses stamped ahead (early, or
         # far in the future) must not push out the pose of a tick that is waiting for it.
         oldest = self._pending[0][0] if self._pending else -np.inf
@@ -156,6 +180,11 @@ class ControllerLoop:
         if stamp in self._poses and any(tick[0] == stamp for tick in self._pending):
             return self._complete(stamp)
         return []
+
+    def on_refused_tip_pose(self, stamp, reason, now):
+        """The tip_pose of tick `stamp` came but cannot be used (`reason`): that tick is answered
+        with zero and the loop holds, saying why. Returns the Outputs it completes."""
+        return self.on_tip_pose(stamp, reason, None, now)
 
     def check(self, now):
         """Periodic timeouts; returns the Outputs to send now."""
@@ -183,18 +212,24 @@ class ControllerLoop:
 
     def _answer(self, tick):
         stamp, _, lengths, velocities = tick
-        p, rotvec = self._poses.pop(stamp)
-        self._poses = {s: pose for s, pose in self._poses.items() if s > stamp}
+        pose = self._poses.pop(stamp)
+        self._poses = {s: later for s, later in self._poses.items() if s > stamp}
+        if isinstance(pose, str):  # refused where it was converted
+            self._target = None
+            return self._hold(f"tip_pose refused: {pose}", stamp, tick)
+        p, rotvec = pose
         if self._target is not None:
             self._errors = (float(np.linalg.norm(p - self._target[:3])),
                             float(rotation_error(rotvec, self._target[3:])[0]))
-        window = self._window_for(stamp)
+        window, refused = self._window_for(stamp)
         self._target = None if window is None else window[0]
         if not self.enabled or self.state == STATE_FAULT:
             return self._output(np.zeros(N_MOTORS), stamp)
         if not self.config.workspace.contains(p):
             return self._fault(f"tip at {np.round(1e3 * p, 1).tolist()} mm is outside the workspace "
                                f"({self.config.workspace.describe()})", stamp)
+        if self._reference_conflict or refused:
+            return self._hold(self._reference_conflict or refused, stamp, tick)
         if window is None:
             return self._hold(f"reference stale: no window within {self.config.reference_timeout:.3f} s",
                               stamp, tick)
@@ -211,10 +246,11 @@ class ControllerLoop:
         return self._output(u, stamp)
 
     def _window_for(self, stamp):
-        earlier = [(s, w) for s, w in self._windows if s <= stamp]
+        """(window, "") for the tick, (None, why) for a refused one, (None, "") when none is fresh."""
+        earlier = [entry for entry in self._windows if entry[0] <= stamp]
         if not earlier or stamp - earlier[-1][0] > self.config.reference_timeout:
-            return None
-        return earlier[-1][1]
+            return None, ""
+        return earlier[-1][1], earlier[-1][2]
 
     def _core_note(self):
         if getattr(self.core, "ready", True):

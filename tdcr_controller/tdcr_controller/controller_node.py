@@ -1,7 +1,7 @@
 """ROS plumbing every controller node shares: topics, enable service, status, safety timer.
 
-A controller node is `ControllerNode(name, kind, make_core)`: it declares the parameters of
-tdcr_controller.controller_loop (timeouts, workspace), builds the core with `make_core(node)`
+A controller node is `ControllerNode(name, kind, make_core)`: it declares the loop's parameters
+(tdcr_controller.node_schemas.LOOP: timeouts, workspace), builds the core with `make_core(node)`
 and runs a ControllerLoop on the graph:
 
     subscribes  motor_state (MotorState), tip_pose (PoseStamped), reference (ReferenceWindow)
@@ -20,6 +20,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -29,8 +30,10 @@ from std_srvs.srv import SetBool
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
 from tdcr_controller.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
 from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
-from tdcr_controller.observation import N_MOTORS
-from tdcr_controller.topics import create_command_publisher
+from tdcr_controller.node_schemas import LOOP
+from tdcr_controller.observation import BASE_FRAME, N_MOTORS
+from tdcr_controller.parameters import load
+from tdcr_controller.topics import REFERENCE, create_command_publisher, publisher_endpoints
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 # Inputs: best effort matches reliable and best-effort publishers alike.
@@ -38,27 +41,10 @@ INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=Histor
 STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 STAMPS_KEPT = 16
 
-LOOP_PARAMETERS = {
-    "pose_timeout": LoopConfig.pose_timeout,
-    "input_timeout": LoopConfig.input_timeout,
-    "reference_timeout": LoopConfig.reference_timeout,
-    "check_period": 0.02,
-    "workspace.shape": Workspace.shape,
-    "workspace.center": list(Workspace.center),
-    "workspace.radius": Workspace.radius,
-    "workspace.z_min": Workspace.z_min,
-    "workspace.z_max": Workspace.z_max,
-    "workspace.box_min": list(Workspace.box_min),
-    "workspace.box_max": list(Workspace.box_max),
-}
-
-
 class ControllerNode(Node):
     def __init__(self, name, kind, make_core):
         super().__init__(name)
-        for key, default in LOOP_PARAMETERS.items():
-            self.declare_parameter(key, default)
-        value = lambda key: self.get_parameter(key).value  # noqa: E731
+        value = load(self, LOOP).__getitem__
         workspace = Workspace(
             shape=value("workspace.shape"), center=tuple(value("workspace.center")),
             radius=float(value("workspace.radius")), z_min=float(value("workspace.z_min")),
@@ -77,7 +63,9 @@ class ControllerNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         self.create_subscription(MotorState, "motor_state", self._on_motor_state, INPUT_QOS)
         self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
-        self.create_subscription(ReferenceWindow, "reference", self._on_reference, INPUT_QOS)
+        # Live publishers of reference are counted by liveliness (tdcr_controller.topics.REFERENCE_QOS).
+        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, INPUT_QOS,
+                                 event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_timer(float(value("check_period")), self._on_check)
         self.get_logger().info(f"{kind} controller ready, workspace {workspace.describe()}; "
@@ -95,18 +83,25 @@ class ControllerNode(Node):
         self._send(self.loop.on_motor_state(stamp, msg.position, msg.velocity, self._now()))
 
     def _on_tip_pose(self, msg):
+        stamp = stamp_to_seconds(msg.header.stamp)
         try:
+            if msg.header.frame_id != BASE_FRAME:  # e.g. mocap-world coordinates with the bridge bypassed
+                raise ValueError(f"frame {msg.header.frame_id!r}, expected {BASE_FRAME!r}")
             position, rotvec = pose_to_arrays(msg.pose)
-        except ValueError as error:  # the tick then goes without a pose: the loop holds
-            self.get_logger().warning(f"tip_pose ignored: {error}", throttle_duration_sec=2.0)
+        except ValueError as error:  # its tick is answered with zero, the loop holds and says why
+            self._send(self.loop.on_refused_tip_pose(stamp, str(error), self._now()))
             return
-        self._send(self.loop.on_tip_pose(stamp_to_seconds(msg.header.stamp), position, rotvec, self._now()))
+        self._send(self.loop.on_tip_pose(stamp, position, rotvec, self._now()))
 
     def _on_reference(self, msg):
         try:
-            self.loop.on_reference(stamp_to_seconds(msg.header.stamp), reference_to_array(msg))
+            self.loop.on_reference(stamp_to_seconds(msg.header.stamp), reference_to_array(msg), msg.dt)
         except ValueError as error:
             self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
+
+    def _on_reference_liveliness(self, event):
+        names = sorted(publisher_endpoints(self, self.resolve_topic_name(REFERENCE)).values())
+        self.loop.set_reference_publishers(event.alive_count, names)
 
     def _on_check(self):
         self._send(self.loop.check(self._now()))

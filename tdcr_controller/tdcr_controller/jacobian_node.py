@@ -1,7 +1,8 @@
 """Jacobian baseline controller node (feedback, feedforward, hybrid or pd; see tdcr_controller.jacobian).
 
 Same topics, ~/enable service and safety rules as the neural controller
-(tdcr_controller.controller_node / controller_loop). Parameters (config/jacobian_controller.yaml):
+(tdcr_controller.controller_node / controller_loop). Parameters (node_schemas.JACOBIAN and LOOP,
+values in config/jacobian_controller.yaml):
 mode, the gains k_p, k_ff, k_d, rotation_weight, damping, constraint_mode, geometry_file (a
 YAML file with a `geometry` section for the nominal PCC model; empty: the simulated robot's),
 and the loop's timeouts and workspace.
@@ -13,23 +14,12 @@ import sys
 
 from tdcr_controller import jacobian, pcc
 from tdcr_controller.controller_node import ControllerNode, run
-
-PARAMETERS = {
-    "mode": "hybrid",
-    "k_p": jacobian.DEFAULT_K_P,
-    "k_ff": jacobian.DEFAULT_K_FF,
-    "k_d": jacobian.DEFAULT_K_D,
-    "rotation_weight": jacobian.DEFAULT_ROTATION_WEIGHT,
-    "damping": jacobian.DEFAULT_DAMPING,
-    "constraint_mode": "rescale",
-    "geometry_file": "",
-}
+from tdcr_controller.node_schemas import JACOBIAN
+from tdcr_controller.parameters import load
 
 
 def make_core(node):
-    for key, default in PARAMETERS.items():
-        node.declare_parameter(key, default)
-    value = lambda key: node.get_parameter(key).value  # noqa: E731
+    value = load(node, JACOBIAN).__getitem__
     geometry_file = value("geometry_file")
     geometry = pcc.load_geometry(geometry_file) if geometry_file else pcc.nominal_geometry()
     core = jacobian.JacobianController(

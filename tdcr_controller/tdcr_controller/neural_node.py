@@ -1,7 +1,8 @@
 """Neural controller node: the exported policy and dynamics model (TorchScript) on the graph.
 
 A drop-in swap for jacobian_controller: same topics, same ~/enable service, same safety rules
-(tdcr_controller.controller_loop). Parameters (config/neural_controller.yaml): model_dir, the
+(tdcr_controller.controller_loop). Parameters (node_schemas.NEURAL and LOOP, values in
+config/neural_controller.yaml): model_dir, the
 exported model directory (dynamics.pt, policy.pt, metadata.json; refused with a clear message
 when its metadata or checksums do not match this installation), constraint_mode, threads, and
 the loop's timeouts and workspace.
@@ -15,17 +16,17 @@ import torch
 
 from tdcr_controller.controller_node import ControllerNode, run
 from tdcr_controller.neural import NeuralController
+from tdcr_controller.node_schemas import NEURAL
+from tdcr_controller.parameters import load
 
 
 def make_core(node):
-    node.declare_parameter("model_dir", "")
-    node.declare_parameter("constraint_mode", "rescale")
-    node.declare_parameter("threads", 1)
-    model_dir = node.get_parameter("model_dir").value
+    values = load(node, NEURAL)
+    model_dir = values["model_dir"]
     if not model_dir:
-        raise ValueError("parameter model_dir is not set: give the exported model directory")
-    torch.set_num_threads(int(node.get_parameter("threads").value))
-    core = NeuralController(model_dir, constraint_mode=node.get_parameter("constraint_mode").value)
+        raise ValueError("parameter 'model_dir' is not set: give the exported model directory")
+    torch.set_num_threads(values["threads"])
+    core = NeuralController(model_dir, constraint_mode=values["constraint_mode"])
     meta = core.metadata
     node.get_logger().info(
         f"model {model_dir}: dynamics {meta['dynamics']['kind']} hidden {meta['dynamics']['hidden_shape']}, "

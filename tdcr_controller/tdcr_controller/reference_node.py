@@ -1,9 +1,11 @@
 """Reference node: publishes the reference window at every driver tick.
 
 Subscribes motor_state (the tick), tip_pose (where the approach starts) and controller_status
-(when to start); publishes reference (tdcr_msgs/ReferenceWindow) stamped with each motor_state
-stamp, holding the next n_f desired tip poses after that tick. Service ~/restart
-(std_srvs/Trigger) restarts the trajectory at the next tick. Parameters: config/reference.yaml.
+(when to start); publishes reference (tdcr_msgs/ReferenceWindow, topics.REFERENCE_QOS) stamped
+with each motor_state stamp, holding the next n_f desired tip poses after that tick. Service
+~/restart (std_srvs/Trigger) restarts the trajectory at the next tick. Parameters:
+tdcr_controller.node_schemas.REFERENCE, values in config/reference.yaml; a bad value, or a
+trajectory the robot cannot follow (trajectories.PathLimits), stops the node with one line.
 
     ros2 run tdcr_controller reference_node --ros-args -p trajectory:=B -p speed:=1.7
 """
@@ -18,55 +20,43 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from tdcr_controller import trajectories
+from tdcr_controller import parameters, trajectories
 from tdcr_controller.conversions import make_reference, pose_to_arrays, stamp_to_seconds
-from tdcr_controller.observation import DT, N_F
+from tdcr_controller.node_schemas import REFERENCE
+from tdcr_controller.topics import REFERENCE_QOS
 from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
 
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
-OUTPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
-
-PARAMETERS = {
-    "trajectory": "O",  # R, O, B, T, line, a structured family, structured, random
-    "csv_file": "",  # a user trajectory (t,x,y,z,rx,ry,rz); overrides `trajectory` when set
-    "speed": 1.0,
-    "seed": 0,
-    "duration": 60.0,
-    "height": trajectories.DEFAULT_HEIGHT,
-    "center": list(trajectories.DEFAULT_CENTER),
-    "size": trajectories.DEFAULT_SIZE,
-    "n_f": N_F,
-    "dt": DT,
-    "start_on": "controller",
-    "approach_from_tip": True,
-}
 
 
 class ReferenceNode(Node):
     def __init__(self):
         super().__init__("reference")
-        for key, default in PARAMETERS.items():
-            self.declare_parameter(key, default)
-        value = lambda key: self.get_parameter(key).value  # noqa: E731
-        self.n_f = int(value("n_f"))
-        self.dt = float(value("dt"))
-        if self.n_f < 1 or not self.dt > 0:
-            raise ValueError(f"n_f must be >= 1 and dt > 0, got {self.n_f}, {self.dt}")
+        values = parameters.load(self, REFERENCE)
+        value = values.__getitem__
+        self.n_f = value("n_f")
+        self.dt = value("dt")
         csv_file = value("csv_file")
         name = value("trajectory")
+        limits = trajectories.PathLimits()
 
         def build(start_pose):
             if csv_file:
-                return trajectories.load_csv(csv_file, start_pose=start_pose)
-            return trajectories.make_trajectory(
-                name, speed=float(value("speed")), seed=int(value("seed")), height=float(value("height")),
-                center=tuple(value("center")), size=float(value("size")), duration=float(value("duration")),
+                return trajectories.load_csv(csv_file, start_pose=start_pose, limits=limits)
+            trajectory = trajectories.make_trajectory(
+                name, speed=value("speed"), seed=value("seed"), height=value("height"),
+                center=tuple(value("center")), size=value("size"), duration=value("duration"),
                 start_pose=start_pose)
+            times = trajectory.times
+            violation = limits.violation(times, trajectory.poses[:, :3])
+            if violation is not None:
+                raise ValueError(f"trajectory {name} at t = {times[violation[0]]:.2f} s: {violation[1]}")
+            return trajectory
 
         self.schedule = trajectories.ReferenceSchedule(build, value("start_on"))
         self._approach_from_tip = bool(value("approach_from_tip"))
         self._finished_logged = False
-        self._publisher = self.create_publisher(ReferenceWindow, "reference", OUTPUT_QOS)
+        self._publisher = self.create_publisher(ReferenceWindow, "reference", REFERENCE_QOS)
         self.create_subscription(MotorState, "motor_state", self._on_tick, INPUT_QOS)
         self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
         self.create_subscription(ControllerStatus, "controller_status", self._on_status, 10)

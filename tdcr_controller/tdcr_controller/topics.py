@@ -1,5 +1,6 @@
 """motor_command: its QoS and how each command names its sender, one definition for the
-controllers that publish it and the driver that subscribes it.
+controllers that publish it and the driver that subscribes it; and the QoS of reference, whose
+live publishers the controllers count.
 
 rclpy 7.1.6 hands a subscription callback no publisher GID (its MessageInfo holds timestamps and
 sequence numbers only), so every command carries an explicit claim instead: header.frame_id is
@@ -60,3 +61,12 @@ def sender_of(header):
     if len(claim) != _GID_HEX or any(c not in "0123456789abcdef" for c in claim):
         return None
     return claim
+
+
+# reference: the publisher offers the same lease, so a killed reference node stops counting as a
+# live publisher within it; the controllers count live publishers (any QoS) and hold while there
+# is more than one.
+REFERENCE = "reference"
+REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
+                           durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
+                           liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))

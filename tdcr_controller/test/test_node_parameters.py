@@ -1,38 +1,129 @@
-"""The shipped parameter files of the reference and Jacobian nodes match the nodes' declarations."""
+"""Node parameters: every shipped parameter file matches its node's schema (names, types,
+ranges), every schema default is a legal value, and bad values are refused in one line naming
+the parameter, before the node does anything (tdcr_controller.parameters)."""
+
+import math
 
 import pytest
 import yaml
 
+from tdcr_controller import node_schemas
+from tdcr_controller.parameters import Param, check
 from tdcr_controller.resources import config_path, node_parameters
+from tdcr_driver.driver_schema import DRIVER
+from tdcr_mocap_bridge.bridge_schema import BRIDGE
+from tdcr_training.node_schemas import RECORDER, VISUALIZER
+
+# (package, parameter file, node name, its schema): every node parameter file of the repository.
+PARAMETER_FILES = [
+    ("tdcr_controller", "reference.yaml", "reference", node_schemas.REFERENCE),
+    ("tdcr_controller", "jacobian_controller.yaml", "jacobian_controller",
+     {**node_schemas.JACOBIAN, **node_schemas.LOOP}),
+    ("tdcr_controller", "neural_controller.yaml", "neural_controller", {**node_schemas.NEURAL, **node_schemas.LOOP}),
+    ("tdcr_driver", "driver.yaml", "driver", DRIVER),
+    ("tdcr_mocap_bridge", "mocap_bridge.yaml", "mocap_bridge", BRIDGE),
+    ("tdcr_training", "recorder.yaml", "recorder", RECORDER),
+    ("tdcr_training", "visualizer.yaml", "visualizer", VISUALIZER),
+]
 
 
-def _parameters(name, node):
-    with open(config_path("tdcr_controller", name)) as stream:
-        return node_parameters(yaml.safe_load(stream), node)
+def _flat(values, prefix=""):
+    """ROS's view of nested parameters: {"workspace": {"radius": 1}} -> {"workspace.radius": 1}."""
+    flat = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
 
 
-def test_reference_yaml_matches_the_node():
-    from tdcr_controller.reference_node import PARAMETERS
-
-    assert _parameters("reference.yaml", "reference") == PARAMETERS
-
-
-def test_jacobian_yaml_matches_the_node_and_the_tuned_defaults():
-    from tdcr_controller.controller_node import LOOP_PARAMETERS
-    from tdcr_controller.jacobian_node import PARAMETERS
-
-    values = _parameters("jacobian_controller.yaml", "jacobian_controller")
-    flat = {**{k: v for k, v in values.items() if k != "workspace"},
-            **{f"workspace.{k}": v for k, v in values["workspace"].items()}}
-    assert flat == {**PARAMETERS, **LOOP_PARAMETERS}
+def _file_values(package, name, node):
+    with open(config_path(package, name)) as stream:
+        return _flat(node_parameters(yaml.safe_load(stream), node))
 
 
-@pytest.mark.parametrize("name, node", [("reference.yaml", "reference"),
-                                        ("jacobian_controller.yaml", "jacobian_controller")])
-def test_values_have_the_declared_types(name, node):  # ROS parameters are typed: 1 is not 1.0
-    from tdcr_controller import jacobian_node, reference_node
+def test_every_parameter_file_is_listed():
+    from pathlib import Path
 
-    declared = {"reference": reference_node.PARAMETERS, "jacobian_controller": jacobian_node.PARAMETERS}[node]
-    values = _parameters(name, node)
-    for key, default in declared.items():
-        assert type(values[key]) is type(default), f"{name}: {key} should be {type(default).__name__}"
+    root = Path(__file__).resolve().parents[2]
+    found = set()
+    for path in root.glob("*/config/*.yaml"):
+        document = yaml.safe_load(path.read_text())
+        if isinstance(document, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in document.values()):
+            found.add(path.name)
+    assert found == {name for _, name, _, _ in PARAMETER_FILES}
+
+
+@pytest.mark.parametrize("package, name, node, schema", PARAMETER_FILES, ids=[p[1] for p in PARAMETER_FILES])
+def test_parameter_file_matches_the_schema(package, name, node, schema):
+    values = _file_values(package, name, node)
+    assert sorted(values) == sorted(schema), f"{name}: parameters differ from the node's declarations"
+    for key, value in values.items():
+        default = schema[key].default
+        # ROS parameters are typed: 1 is not 1.0, and the file's type is the declared one.
+        kind = type(default[0]) if isinstance(default, list) else type(default)
+        elements = value if isinstance(value, list) else [value]
+        assert isinstance(value, list) == isinstance(default, list), f"{name}: {key}"
+        assert all(type(v) is kind for v in elements), f"{name}: {key} should be {kind.__name__}"
+    assert check(schema, values) == values  # every value in range
+
+
+@pytest.mark.parametrize("package, name, node, schema", PARAMETER_FILES, ids=[p[1] for p in PARAMETER_FILES])
+def test_shipped_values_are_the_defaults(package, name, node, schema):
+    """Each file documents the defaults (a launch or graph overrides what differs)."""
+    values = _file_values(package, name, node)
+    assert {k: v for k, v in values.items() if values[k] != schema[k].default} == {}
+
+
+def test_schema_defaults_are_legal_and_described():
+    for _, name, _, schema in PARAMETER_FILES:
+        assert check(schema, {}) == {k: p.default for k, p in schema.items()}, name
+        for key, param in schema.items():
+            descriptor = param.descriptor(key)
+            assert descriptor.read_only and descriptor.description, f"{name}: {key}"
+
+
+@pytest.mark.parametrize("schema, key, value, message", [
+    (DRIVER, "command_timeout", math.inf, r"parameter 'command_timeout' must be in \(0, 1\], got inf"),
+    (DRIVER, "command_timeout", 3.0, r"parameter 'command_timeout' must be in \(0, 1\], got 3.0"),
+    (DRIVER, "command_timeout", 0.0, r"'command_timeout' must be in \(0, 1\]"),
+    (DRIVER, "rate", -50.0, r"parameter 'rate' must be in \(0, 1000\]"),
+    (DRIVER, "rate", math.nan, r"parameter 'rate' must be"),
+    (DRIVER, "backend", "can", r"parameter 'backend' must be one of \('sim', 'plc'\), got 'can'"),
+    (DRIVER, "plc_port", 70000, r"parameter 'plc_port' must be in \[0, 65535\]"),
+    (DRIVER, "u_max", 1.0, r"parameter 'u_max' must be in \(0, 0.0125664\]"),
+    (DRIVER, "autostart", 1, r"parameter 'autostart' must be a boolean, got 1"),
+    (DRIVER, "day", True, r"parameter 'day' must be an integer, got True"),
+    (node_schemas.LOOP, "pose_timeout", -0.05, r"parameter 'pose_timeout' must be in \(0, 1\]"),
+    (node_schemas.LOOP, "input_timeout", math.inf, r"parameter 'input_timeout' must be in \(0, 1\]"),
+    (node_schemas.LOOP, "check_period", 0.0, r"'check_period' must be in \(0, 1\]"),
+    (node_schemas.LOOP, "workspace.center", [0.0], r"'workspace.center' must have 2 elements"),
+    (node_schemas.REFERENCE, "n_f", 0, r"parameter 'n_f' must be in \[1, 1000\], got 0"),
+    (node_schemas.REFERENCE, "speed", 0.0, r"parameter 'speed' must be in \(0, 10\]"),
+    (node_schemas.REFERENCE, "trajectory", "Z", r"parameter 'trajectory' must be one of"),
+    (node_schemas.REFERENCE, "duration", 1e12, r"parameter 'duration' must be in \(0, 3600\]"),
+    (node_schemas.JACOBIAN, "k_p", -4.0, r"parameter 'k_p' must be in \[0, 100\]"),
+    (node_schemas.NEURAL, "threads", 0, r"parameter 'threads' must be in \[1, 64\]"),
+    (BRIDGE, "decision_timeout", 0.0, r"'decision_timeout' must be in \(0, 1\]"),
+    (BRIDGE, "reacquire_samples", 0, r"'reacquire_samples' must be in \[1, 1000\]"),
+    (RECORDER, "topics", ["motor_state", "nope"], r"parameter 'topics' must be one of .*, got 'nope'"),
+    (RECORDER, "min_free_space", -1, r"parameter 'min_free_space' must be >= 0"),
+    (VISUALIZER, "rate", 0.0, r"parameter 'rate' must be in \(0, 100\]"),
+])
+def test_bad_values_are_refused_naming_the_parameter(schema, key, value, message):
+    with pytest.raises(ValueError, match=message):
+        check(schema, {key: value})
+
+
+def test_unknown_parameter_is_named():
+    with pytest.raises(ValueError, match="unknown parameter 'command_timout'"):
+        check(DRIVER, {"command_timout": 0.1})
+
+
+def test_descriptor_ranges():
+    descriptor = DRIVER["command_timeout"].descriptor("command_timeout")
+    assert (descriptor.floating_point_range[0].from_value, descriptor.floating_point_range[0].to_value) == (0.0, 1.0)
+    assert "(in (0, 1])" in descriptor.description
+    assert DRIVER["plc_port"].descriptor("plc_port").integer_range[0].to_value == 65535
+    assert not Param(0.0, "unbounded above", low=0.0).descriptor("x").floating_point_range  # no finite range

@@ -19,6 +19,7 @@ lives in tdcr_driver.driver_core.
 
 import math
 import signal
+import sys
 import threading
 import time
 
@@ -26,7 +27,6 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
@@ -34,10 +34,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 
-from tdcr_controller.constraint import MODES
 from tdcr_controller.conversions import make_motor_state
 from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
-from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS, U_MAX
+from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS
+from tdcr_controller.parameters import load
 from tdcr_controller.timing import DeadlineMonitor
 from tdcr_controller.topics import (
     COMMAND_LIVELINESS_LEASE,
@@ -49,6 +49,7 @@ from tdcr_controller.topics import (
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
+from tdcr_driver.driver_schema import DRIVER
 from tdcr_driver.sim_mocap import arrival_schedule
 from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
@@ -60,26 +61,6 @@ DIAGNOSTIC_LEVELS = {driver_core.RUNNING: OK, driver_core.NOT_ENABLED: OK, drive
                      driver_core.BAD_COMMAND: WARN, driver_core.MULTIPLE_PUBLISHERS: WARN,
                      driver_core.BACKEND_ERROR: ERROR, driver_core.SHUTDOWN: WARN}
 
-PARAMETERS = {
-    "backend": ("sim", "sim (MuJoCo robot) or plc (Modbus/TCP motor PLC)"),
-    "rate": (1.0 / DT, "tick rate [Hz]; the simulated robot runs at 1/DT = 50 Hz only"),
-    "command_timeout": (driver_core.DEFAULT_COMMAND_TIMEOUT,
-                        "[s] without a fresh motor_command the motors get zero velocity"),
-    "u_max": (U_MAX, "[m/s] motor velocity limit of the constraint applied again here"),
-    "constraint_mode": ("rescale", f"zero-net-extension constraint mode, one of {MODES}"),
-    "plc_registers": ("", "PLC register map YAML (empty: the package's config/plc_registers.yaml)"),
-    "plc_host": ("", "PLC address (empty: the register map's connection.host)"),
-    "plc_port": (0, "PLC TCP port (0: the register map's connection.port)"),
-    "plant_config": ("", "plant YAML of the simulated robot (empty: the package's config/plant.yaml)"),
-    "payload": (0.0, "[kg] tip payload of the simulated robot"),
-    "day": (0, "day of the simulated robot's parameter drift (0 = nominal)"),
-    "seed": (0, "seed of the simulated robot's and mocap's noise"),
-    "mocap": (True, "sim only: publish the simulated motion capture on mocap/pose"),
-    "mocap_rate": (0.0, "[Hz] frame rate of the simulated motion capture (0: mocap.rate of the plant YAML)"),
-    "mocap_frame": ("mocap", "frame_id of mocap/pose (the mocap world frame)"),
-    "autostart": (False, "configure and activate on start (demos); otherwise wait for lifecycle requests"),
-}
-
 STREAM_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 
 
@@ -90,8 +71,8 @@ def _stamp(nanoseconds):
 class DriverNode(LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("driver", **kwargs)
-        for name, (default, description) in PARAMETERS.items():
-            self.declare_parameter(name, default, ParameterDescriptor(description=description))
+        # Checked once here: a bad value ends the process before the backend connects.
+        self._parameters = load(self, DRIVER)
         self._lock = threading.RLock()  # core and backend: tick thread, callbacks, transitions
         self._status_lock = threading.Lock()
         self._core = None
@@ -189,17 +170,13 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _build(self):
-        p = {name: self.get_parameter(name).value for name in PARAMETERS}
-        rate = float(p["rate"])
-        if not rate > 0:
-            raise ValueError(f"rate must be positive, got {rate}")
+        p = self._parameters
+        rate = p["rate"]
         core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]),
                           COMMAND_LIVELINESS_LEASE)
         if p["backend"] == "sim":
             if abs(rate * DT - 1.0) > 1e-9:
                 raise ValueError(f"the simulated robot steps {DT} s per tick: rate must be {1.0 / DT:g} Hz")
-            if not float(p["mocap_rate"]) >= 0 or not float(p["payload"]) >= 0:
-                raise ValueError("mocap_rate must be >= 0 (0: the plant YAML's mocap.rate) and payload >= 0")
             # A parameter set here wins over the plant YAML; mocap_rate 0 leaves the YAML's mocap.rate.
             backend = SimBackend(p["plant_config"] or None, float(p["payload"]), int(p["day"]), int(p["seed"]),
                                  bool(p["mocap"]), float(p["mocap_rate"]) or None)
@@ -470,7 +447,12 @@ class DriverNode(LifecycleNode):
 
 def main(args=None):
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = DriverNode()
+    try:
+        node = DriverNode()
+    except ValueError as error:  # a bad parameter: nothing was connected, the motors were never enabled
+        print(f"driver: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
     stop = threading.Event()
 
     def request_stop(signum, frame):
@@ -498,7 +480,8 @@ def main(args=None):
         executor.remove_node(node)
         node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

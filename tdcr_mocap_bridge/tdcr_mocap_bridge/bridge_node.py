@@ -12,14 +12,15 @@ import sys
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from tdcr_controller.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from tdcr_controller.observation import BASE_FRAME
+from tdcr_controller.parameters import load
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
+from tdcr_mocap_bridge.bridge_schema import BRIDGE
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_msgs.msg import MotorState
 
@@ -42,17 +43,10 @@ def _message_class(type_name):
 class MocapBridge(Node):
     def __init__(self):
         super().__init__("mocap_bridge")
-        for name, value in ResamplerConfig().parameters().items():
-            self.declare_parameter(name, value)
-        self.declare_parameter("input_adapter", "pose_stamped")
-        self.declare_parameter("rigid_body_name", "")
-        self.declare_parameter("diagnostics_period", 1.0)
-
-        config = ResamplerConfig.from_parameters(
-            {name: self.get_parameter(name).value for name in ResamplerConfig().parameters()})
-        self._resampler = Resampler(config)
-        self._rigid_body_name = self.get_parameter("rigid_body_name").value
-        self._adapter = get_adapter(self.get_parameter("input_adapter").value, self._rigid_body_name)
+        values = load(self, BRIDGE)
+        self._resampler = Resampler(ResamplerConfig.from_parameters(values))
+        self._rigid_body_name = values["rigid_body_name"]
+        self._adapter = get_adapter(values["input_adapter"], self._rigid_body_name)
         self._health = None
         self._future_stamps = 0
 
@@ -64,7 +58,7 @@ class MocapBridge(Node):
                                  self._on_mocap, qos_profile_sensor_data)
         self.create_subscription(MotorState, "motor_state", self._on_tick, tick_qos)
         self.create_timer(RESOLVE_PERIOD, self._resolve)
-        self.create_timer(float(self.get_parameter("diagnostics_period").value), self._publish_diagnostics)
+        self.create_timer(values["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
             f"bridging {self.resolve_topic_name('mocap/pose')} ({self._adapter.message_type}) to "
             f"{self.resolve_topic_name('tip_pose')} at the ticks of {self.resolve_topic_name('motor_state')}")
@@ -149,7 +143,7 @@ def main(args=None):
     rclpy.init(args=args)
     try:
         node = MocapBridge()
-    except (ValueError, InvalidParameterTypeException) as error:  # invalid parameters: refuse to start
+    except ValueError as error:  # invalid parameters: refuse to start
         rclpy.logging.get_logger("mocap_bridge").fatal(str(error))
         rclpy.try_shutdown()
         sys.exit(1)

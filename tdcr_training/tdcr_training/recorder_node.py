@@ -35,12 +35,13 @@ from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from tdcr_controller.controller_node import spin_until_signal
+from tdcr_controller.parameters import load
 from tdcr_training import bags
+from tdcr_training.node_schemas import RECORDER
 from tdcr_training.recorder import Recorder, free_space
 
 DISCOVERY_PERIOD = 0.2  # [s] how often topics without a subscription look for publishers
 DISK_CHECK_PERIOD = 1.0  # [s] how often the free space is checked
-DEFAULT_MIN_FREE_SPACE = 64 * 2**20  # [bytes] room to finish the bag: the open chunk, summary, metadata
 QUEUE_DEPTH = 100  # deep enough to ride out a slow disk write at 50 Hz
 UNKNOWN_HASH = "RIHS01_" + "0" * 64
 
@@ -100,28 +101,18 @@ def request_qos(offers):
 class RecorderNode(Node):
     def __init__(self):
         super().__init__("recorder")
-        self.declare_parameter("output_dir", "bags")
-        self.declare_parameter("bag_name", "")
-        self.declare_parameter("storage", "mcap")
-        self.declare_parameter("compress", True)
-        self.declare_parameter("tags", "")
-        self.declare_parameter("topics", list(bags.TOPICS))
-        self.declare_parameter("min_free_space", DEFAULT_MIN_FREE_SPACE)
-        param = self.get_parameter
-        topics = list(param("topics").value)
-        unknown = [t for t in topics if t not in bags.TOPICS]
-        if unknown:
-            raise ValueError(f"unknown topics {unknown}; known: {', '.join(bags.TOPICS)}")
-        tags = parse_tags(param("tags").value)
-        name = param("bag_name").value or time.strftime("tdcr_%Y%m%d_%H%M%S")
-        path = Path(param("output_dir").value).expanduser() / name
-        self._min_free_space = int(param("min_free_space").value)
+        values = load(self, RECORDER)
+        topics = values["topics"]
+        tags = parse_tags(values["tags"])
+        name = values["bag_name"] or time.strftime("tdcr_%Y%m%d_%H%M%S")
+        path = Path(values["output_dir"]).expanduser() / name
+        self._min_free_space = values["min_free_space"]
         low = self._low_disk(path.parent)
         if low:
             raise bags.BagError(f"{low}: not recording")
         # Resolved names (namespace and remappings applied) are the names the bag records.
         self._pending = {key: self.resolve_topic_name(key) for key in topics}
-        self.recorder = Recorder(path, storage=param("storage").value, tags=tags, compress=param("compress").value,
+        self.recorder = Recorder(path, storage=values["storage"], tags=tags, compress=values["compress"],
                                  topic_names=self._pending)
         self._raw_subscriptions = []
         self._warned = set()

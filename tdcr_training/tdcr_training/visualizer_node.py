@@ -24,7 +24,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr_controller.conversions import reference_to_array
 from tdcr_controller.observation import BASE_FRAME
+from tdcr_controller.parameters import load
 from tdcr_msgs.msg import MotorState, ReferenceWindow
+from tdcr_training.node_schemas import VISUALIZER
 from tdcr_training.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
 
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -40,14 +42,9 @@ def _point(xyz):
 class Visualizer(Node):
     def __init__(self):
         super().__init__("visualizer")
-        self.declare_parameter("rate", 10.0)
-        self.declare_parameter("trace_points", 1500)
-        self.declare_parameter("backbone_timeout", 0.5)
-        rate = float(self.get_parameter("rate").value)
-        if not rate > 0:
-            raise ValueError(f"rate must be positive, got {rate}")
-        self.state = VisualizerState(int(self.get_parameter("trace_points").value),
-                                     float(self.get_parameter("backbone_timeout").value))
+        values = load(self, VISUALIZER)
+        rate = values["rate"]
+        self.state = VisualizerState(values["trace_points"], values["backbone_timeout"])
         self._markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
         self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in PATH_TOPICS.items()}
         self.create_subscription(PoseArray, "backbone", self._on_backbone, INPUT_QOS)

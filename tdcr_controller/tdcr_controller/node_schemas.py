@@ -1,0 +1,70 @@
+"""Parameter schemas of the tdcr_controller nodes (tdcr_controller.parameters): the reference
+node, the controller loop both controllers share, the Jacobian and the neural controller. The
+shipped config/*.yaml files hold the same values (a test checks them against these)."""
+
+from tdcr_controller import jacobian, trajectories
+from tdcr_controller.constraint import MODES
+from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
+from tdcr_controller.observation import DT, N_F
+from tdcr_controller.parameters import Param
+
+MAX_TIMEOUT = 1.0  # [s] a safety timeout longer than this is no watch at all
+TRAJECTORY_NAMES = trajectories.TEST_SHAPES + trajectories.STRUCTURED_FAMILIES + ("structured", "random")
+
+REFERENCE = {
+    "trajectory": Param("O", "the path: a test shape, a structured family, structured or random",
+                        choices=TRAJECTORY_NAMES),
+    "csv_file": Param("", "a user trajectory (t,x,y,z,rx,ry,rz, SI); overrides trajectory when set"),
+    "speed": Param(1.0, f"path speed factor (1.0: {trajectories.BASE_SPEED * 1e3:g} mm/s)", low=0.0, high=10.0,
+                   low_open=True),
+    "seed": Param(0, "seed of the structured and random paths", low=0),
+    "duration": Param(60.0, "[s] path duration of the structured and random paths", low=0.0,
+                      high=trajectories.MAX_DURATION, low_open=True),
+    "height": Param(trajectories.DEFAULT_HEIGHT, "[m] plane of the test shapes in tdcr_base", low=0.0, high=1.0,
+                    low_open=True),
+    "center": Param(list(trajectories.DEFAULT_CENTER), "[m] centre (x, y) of the test shapes in that plane",
+                    low=-1.0, high=1.0, length=2),
+    "size": Param(trajectories.DEFAULT_SIZE, "[m] letter height, circle diameter, line length", low=0.0, high=0.5,
+                  low_open=True),
+    "n_f": Param(N_F, "poses per window (the policy's preview N_f)", low=1, high=1000),
+    "dt": Param(DT, "[s] spacing of the poses (the control period)", low=0.0, high=1.0, low_open=True),
+    "start_on": Param("controller", "controller: start when a controller is enabled; immediately: at the first tick",
+                      choices=trajectories.START_MODES),
+    "approach_from_tip": Param(True, "approach the path from the measured tip pose (else from the straight pose)"),
+}
+
+_TIMEOUT = dict(low=0.0, high=MAX_TIMEOUT, low_open=True)
+LOOP = {
+    "pose_timeout": Param(LoopConfig.pose_timeout, "[s] a tick's tip_pose must arrive this soon, else hold",
+                          **_TIMEOUT),
+    "input_timeout": Param(LoopConfig.input_timeout, "[s] motor_state older than this: hold", **_TIMEOUT),
+    "reference_timeout": Param(LoopConfig.reference_timeout, "[s] reference window older than this (by stamp): hold",
+                               **_TIMEOUT),
+    "check_period": Param(0.02, "[s] how often the timeouts are checked", **_TIMEOUT),
+    "workspace.shape": Param(Workspace.shape, "the tip must stay inside, else fault", choices=WORKSPACE_SHAPES),
+    "workspace.center": Param(list(Workspace.center), "[m] cylinder axis (x, y) in tdcr_base", length=2),
+    "workspace.radius": Param(Workspace.radius, "[m] cylinder radius", low=0.0, low_open=True),
+    "workspace.z_min": Param(Workspace.z_min, "[m] lowest tip z"),
+    "workspace.z_max": Param(Workspace.z_max, "[m] highest tip z"),
+    "workspace.box_min": Param(list(Workspace.box_min), "[m] box corner (shape box)", length=3),
+    "workspace.box_max": Param(list(Workspace.box_max), "[m] opposite box corner (shape box)", length=3),
+}
+
+_GAIN = dict(low=0.0, high=100.0)
+JACOBIAN = {
+    "mode": Param("hybrid", "control law (pd: the data-collection law)", choices=jacobian.MODES),
+    "k_p": Param(jacobian.DEFAULT_K_P, "[1/s] feedback gain on the pose error", **_GAIN),
+    "k_ff": Param(jacobian.DEFAULT_K_FF, "[-] feedforward gain on the reference velocity", **_GAIN),
+    "k_d": Param(jacobian.DEFAULT_K_D, "[-] derivative gain on the error rate (pd only)", **_GAIN),
+    "rotation_weight": Param(jacobian.DEFAULT_ROTATION_WEIGHT,
+                             "[m/rad] weight of rotation against position (0: position only)", low=0.0, high=1.0),
+    "damping": Param(jacobian.DEFAULT_DAMPING, "[-] damped least-squares inverse of the PCC Jacobian", **_GAIN),
+    "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
+    "geometry_file": Param("", "YAML with a geometry section for the PCC model (empty: the simulated robot's)"),
+}
+
+NEURAL = {
+    "model_dir": Param("", "exported model directory (dynamics.pt, policy.pt, metadata.json); required"),
+    "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
+    "threads": Param(1, "torch CPU threads for the per-tick forward passes", low=1, high=64),
+}
