@@ -1,5 +1,7 @@
 """The shared tick and safety logic of the controller nodes, driven with the real Jacobian core."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -161,3 +163,65 @@ def test_bad_configuration_is_refused():
         Workspace("box", box_min=(0, 0, 0), box_max=(0.1, -0.1, 0.1))
     with pytest.raises(ValueError, match="pose_timeout must be positive"):
         LoopConfig(pose_timeout=0.0)
+
+
+def _running_graph():
+    graph = Graph(make_loop())
+    graph.loop.enable()
+    (out,) = graph.tick()
+    assert out.state == STATE_RUNNING and out.active
+    return graph
+
+
+def test_a_refused_tip_pose_holds_its_tick_with_the_reason_then_recovers():
+    graph = _running_graph()
+    stamp = 1000.0 + 0.02 * graph.k
+    graph.loop.on_reference(stamp, TRAJECTORY.window(8.4))
+    assert graph.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), 0.0) == []
+    (out,) = graph.loop.on_refused_tip_pose(stamp, "frame 'mocap', expected 'tdcr_base'", 0.005)
+    graph.k += 1
+    assert out.stamp == stamp and out.state == STATE_HOLD and not out.active
+    assert out.reason == "tip_pose refused: frame 'mocap', expected 'tdcr_base'"
+    np.testing.assert_array_equal(out.command, np.zeros(9))
+    (out,) = graph.tick()  # a pose in tdcr_base again: a hold, not a fault
+    assert out.state == STATE_RUNNING and out.active
+
+
+def test_a_second_live_reference_publisher_holds_until_one_is_left():
+    graph = _running_graph()
+    graph.loop.set_reference_publishers(2, ["/tdcr/reference", "/tdcr/rogue"])
+    for _ in range(3):
+        (out,) = graph.tick()
+        assert out.state == STATE_HOLD and not out.active
+        assert out.reason == ("reference has 2 live publishers (/tdcr/reference, /tdcr/rogue): "
+                              "which one to follow is unknown")
+    graph.loop.set_reference_publishers(1)
+    (out,) = graph.tick()
+    assert out.state == STATE_RUNNING and out.active
+
+
+@pytest.mark.parametrize("offset, message", [
+    (np.array([10.0, 0.0, 0.0]), r"reference refused: poses\[0\] position .* beyond the robot's reach of 0.768 m"),
+    (np.array([0.0, 0.0, 759.0]), r"reference refused: poses\[0\] .*look like millimetres"),
+])
+def test_a_reference_window_out_of_reach_holds_with_the_reason(offset, message):
+    graph = _running_graph()
+    stamp = 1000.0 + 0.02 * graph.k
+    graph.loop.on_reference(stamp, TRAJECTORY.window(8.4) + np.concatenate([offset, np.zeros(3)]))
+    graph.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), 0.0)
+    (out,) = graph.loop.on_tip_pose(stamp, TIP, ROT, 0.005)
+    assert out.state == STATE_HOLD and not out.active
+    assert pytest.approx(0.0) == np.abs(out.command).max()
+    assert re.search(message, out.reason), out.reason
+
+
+def test_a_reference_window_jumping_faster_than_the_robot_holds():
+    graph = _running_graph()
+    stamp = 1000.0 + 0.02 * graph.k
+    window = TRAJECTORY.window(8.4)
+    window[10:, 2] -= 0.2  # down 0.2 m within one 20 ms step: 10 m/s
+    graph.loop.on_reference(stamp, window)
+    graph.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), 0.0)
+    (out,) = graph.loop.on_tip_pose(stamp, TIP, ROT, 0.005)
+    assert out.state == STATE_HOLD
+    assert "reference refused: poses[10] moves 0.2" in out.reason and "faster than the robot's 0.89 m/s" in out.reason

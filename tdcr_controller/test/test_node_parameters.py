@@ -50,7 +50,8 @@ def test_every_parameter_file_is_listed():
     found = set()
     for path in root.glob("*/config/*.yaml"):
         document = yaml.safe_load(path.read_text())
-        if isinstance(document, dict) and any(isinstance(v, dict) and "ros__parameters" in v for v in document.values()):
+        sections = document.values() if isinstance(document, dict) else ()
+        if any(isinstance(v, dict) and "ros__parameters" in v for v in sections):
             found.add(path.name)
     assert found == {name for _, name, _, _ in PARAMETER_FILES}
 
