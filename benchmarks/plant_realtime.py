@@ -1,58 +1,115 @@
-"""Real-time factor of the simulated TDCR: one plant in-process, and a parallel batch.
+"""Real-time factor of the simulated TDCR, side by side with a reference variant, and of a batch.
 
-    python benchmarks/plant_realtime.py [--seconds 20] [--workers N]
+    python benchmarks/plant_realtime.py [--seconds 20] [--reference OVERRIDES.yaml] [--workers N]
 
-Real-time factor = simulated seconds / wall-clock seconds. The batch figure is the total
-simulated time of all workers over the batch's wall time (workers are spawned processes that
-build their own plant, as parallel data collection does). Commands are smooth random motor
-velocities, like a data-collection run.
+Real-time factor = simulated seconds / wall-clock seconds. Both plants (the default and the
+default with the overrides of --reference, by default tdcr_driver/config/plant_spatial_2ms.yaml,
+the slower exact-chord plant) run in this one process, alternating every simulated second, so
+that both see the same load and their ratio means something on a busy machine. Figures: per
+control step once built, and including construction and the session start (settling), as an
+episode pays them. The batch figure is the total simulated time of N spawned workers (default
+plant) over the batch's wall time, as parallel data collection runs. Commands are smooth random
+motor velocities, like a data-collection run.
 """
 
 import argparse
 import multiprocessing
 import os
+import sys
 import time
 
 import numpy as np
 
+CHUNK = 50  # control steps (1 s) per turn of each plant
 
-def episode(seed, seconds):
-    """Build a plant, run `seconds` of smooth random commands; return (sim seconds, wall seconds)."""
-    from tdcr_controller.constraint import apply_constraint
-    from tdcr_controller.observation import DT, U_MAX
-    from tdcr_driver.plant import TDCRPlant
+
+class Episode:
+    """One plant under smooth random commands, with its wall time split into build and steps."""
+
+    def __init__(self, config, seed):
+        from tdcr_driver.plant import TDCRPlant
+
+        start = time.perf_counter()
+        self.plant = TDCRPlant(config, seed=seed)
+        self.o = self.plant.reset()
+        self.build_wall = time.perf_counter() - start
+        self.step_wall = 0.0
+        self.rng = np.random.default_rng(seed)
+        self.command = np.zeros(9)
+
+    def run(self, steps):
+        from tdcr_controller.constraint import apply_constraint
+        from tdcr_controller.observation import U_MAX
+
+        start = time.perf_counter()
+        for _ in range(steps):
+            self.command = 0.97 * self.command + 0.03 * self.rng.normal(0, U_MAX, 9)
+            self.o = self.plant.step(apply_constraint(self.command - 2.0 * self.o[:9]))
+        self.step_wall += time.perf_counter() - start
+
+    def factors(self):
+        """(real-time factor per step once built, real-time factor with construction and settling)."""
+        simulated = self.plant.time
+        return simulated / self.step_wall, simulated / (self.step_wall + self.build_wall)
+
+
+def worker(seed, seconds):
+    """A spawned worker: build the default plant, run `seconds`; return (sim seconds, wall seconds)."""
+    from tdcr_controller.observation import DT
+    from tdcr_driver.plant import PlantConfig
 
     start = time.perf_counter()
-    plant = TDCRPlant(seed=seed)
-    o = plant.reset()
-    rng = np.random.default_rng(seed)
-    command = np.zeros(9)
-    for _ in range(int(round(seconds / DT))):
-        command = 0.97 * command + 0.03 * rng.normal(0, U_MAX, 9)
-        o = plant.step(apply_constraint(command - 2.0 * o[:9]))
-    return plant.time, time.perf_counter() - start
+    episode = Episode(PlantConfig.load(), seed)
+    episode.run(int(round(seconds / DT)))
+    return episode.plant.time, time.perf_counter() - start
 
 
 def main():
+    from tdcr_controller.observation import DT
+    from tdcr_controller.resources import config_path
+    from tdcr_driver.plant import PlantConfig, read_overrides
+
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per plant")
-    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="processes in the batch")
+    parser.add_argument("--reference", default=None, metavar="OVERRIDES",
+                        help="plant overrides of the reference (default: the package's config/plant_spatial_2ms.yaml)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count(), help="processes in the batch (0: no batch)")
     args = parser.parse_args()
+    if not args.seconds > 0:
+        parser.error("--seconds must be positive")
 
-    simulated, wall = episode(0, args.seconds)
-    print(f"one plant, in-process: {simulated:.1f} s simulated in {wall:.2f} s wall "
-          f"(plant construction and session start included): real-time factor {simulated / wall:.1f}x")
+    try:
+        reference_path = args.reference or config_path("tdcr_driver", "plant_spatial_2ms.yaml")
+        config = PlantConfig.load()
+        reference_config = config.replace(read_overrides(reference_path))
+    except (OSError, ValueError) as error:
+        sys.exit(f"plant_realtime: {error}")
 
-    context = multiprocessing.get_context("spawn")
-    start = time.perf_counter()
-    with context.Pool(args.workers) as pool:
-        results = pool.starmap(episode, [(seed, args.seconds) for seed in range(1, args.workers + 1)])
-    batch_wall = time.perf_counter() - start
-    total = sum(s for s, _ in results)
-    per_worker = [s / w for s, w in results]
-    print(f"batch of {args.workers} spawned workers: {total:.1f} s simulated in {batch_wall:.2f} s wall "
-          f"(process start-up included): aggregate real-time factor {total / batch_wall:.1f}x, "
-          f"per worker {min(per_worker):.1f}x to {max(per_worker):.1f}x")
+    plants = {"default": Episode(config, 0), "reference": Episode(reference_config, 0)}
+    total = int(round(args.seconds / DT))
+    for done in range(0, total, CHUNK):
+        for episode in plants.values():
+            episode.run(min(CHUNK, total - done))
+    factors = {name: episode.factors() for name, episode in plants.items()}
+    print(f"one plant in-process, {args.seconds:.0f} s simulated each, the two alternating every {CHUNK * DT:.0f} s:")
+    for name, (per_step, with_build) in factors.items():
+        label = "default" if name == "default" else f"reference ({reference_path})"
+        print(f"  {label}: real-time factor {per_step:.1f}x per step once built, "
+              f"{with_build:.1f}x with construction and session start")
+    ratio = [factors["default"][k] / factors["reference"][k] for k in range(2)]
+    print(f"  default / reference: {ratio[0]:.2f}x per step, {ratio[1]:.2f}x with construction")
+
+    if args.workers > 0:
+        context = multiprocessing.get_context("spawn")
+        start = time.perf_counter()
+        with context.Pool(args.workers) as pool:
+            results = pool.starmap(worker, [(seed, args.seconds) for seed in range(1, args.workers + 1)])
+        batch_wall = time.perf_counter() - start
+        simulated = sum(s for s, _ in results)
+        per_worker = [s / w for s, w in results]
+        print(f"batch of {args.workers} spawned workers (default plant): {simulated:.1f} s simulated in "
+              f"{batch_wall:.2f} s wall (process start-up included): aggregate real-time factor "
+              f"{simulated / batch_wall:.1f}x, per worker {min(per_worker):.1f}x to {max(per_worker):.1f}x")
 
 
 if __name__ == "__main__":

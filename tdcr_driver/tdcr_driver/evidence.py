@@ -5,7 +5,7 @@
 
 The first form writes the plots and prints the numbers. The second prints the calibration
 figures (CALIBRATION) of the plant next to those of the same plant with the overrides of
-OVERRIDES.yaml (e.g. config/plant_spatial.yaml, the exact-chord tendon model), and their ratio.
+OVERRIDES.yaml (e.g. config/plant_spatial_2ms.yaml, the slower exact-chord plant), and their ratio.
 
 Experiments (each also usable from tests with shorter settings):
 - motor_step_response: motor velocity after a command step, with the tendon at pretension

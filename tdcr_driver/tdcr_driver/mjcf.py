@@ -181,7 +181,7 @@ def build_mjcf(config, payload_mass=0.0):
     return "\n".join([
         '<mujoco model="tdcr">',
         '<compiler angle="radian" autolimits="true"/>',
-        f'<option timestep="{float(sim["timestep"]):.9g}" integrator="{sim["integrator"]}" '
+        f'<option timestep="{float(sim["timestep"]):.9g}" integrator="{sim["integrator"]}" solver="{sim["solver"]}" '
         f'gravity="{_vec(sim["gravity"])}"><flag contact="disable"/></option>',
         "<default>",
         '<geom contype="0" conaffinity="0" mass="0"/>',

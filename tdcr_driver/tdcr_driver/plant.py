@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, N_MOTORS, make_observation, quat_to_rotvec
+from tdcr_controller.observation import DT, N_MOTORS, make_observation
 from tdcr_controller.resources import config_path
 from tdcr_driver.mjcf import build_mjcf, layout
 
@@ -38,7 +38,7 @@ REQUIRED = {
     "friction": ("base", "capstan_coefficient", "max", "solreffriction", "solimpfriction"),
     "motor": ("time_constant", "tension_lag_gain", "stall_force", "holding_stiffness", "reflected_mass"),
     "payload": ("mass", "radius", "offset"),
-    "simulation": ("timestep", "integrator", "tendon_model", "settle_time", "gravity"),
+    "simulation": ("timestep", "integrator", "solver", "tendon_model", "settle_time", "gravity"),
     "encoder": ("length_noise_std", "velocity_noise_std", "length_resolution"),
     "mocap": ("rate", "position_noise_std", "rotation_noise_std_deg", "latency", "latency_jitter",
               "dropout_probability", "gap_probability", "gap_duration",
@@ -65,7 +65,7 @@ def read_overrides(path):
         try:
             overrides = yaml.safe_load(stream)
         except yaml.YAMLError as error:
-            raise ValueError(f"{path}: not valid YAML ({error})") from None
+            raise ValueError(f"{path}: not valid YAML ({' '.join(str(error).split())})") from None
     if not isinstance(overrides, dict) or not all(isinstance(v, dict) for v in overrides.values()):
         raise ValueError(f"{path}: expected a mapping of parameter groups to mappings of values")
     unknown = sorted(set(overrides) - set(REQUIRED))
@@ -92,7 +92,9 @@ class PlantConfig:
         motor = params["motor"]
         damping = float(motor["holding_stiffness"]) * float(motor["time_constant"]) * (
             1 + float(motor["tension_lag_gain"]))
-        if damping * timestep / float(motor["reflected_mass"]) > 1.0:
+        # Euler integrates the actuator's damping explicitly; implicitfast does not need the bound.
+        explicit = params["simulation"]["integrator"] == "Euler"
+        if explicit and damping * timestep / float(motor["reflected_mass"]) > 1.0:
             raise ValueError("motor loop damping too stiff for the timestep: need holding_stiffness * "
                              "time_constant * (1 + tension_lag_gain) * timestep / reflected_mass <= 1")
         self.params = copy.deepcopy(params)
@@ -144,6 +146,7 @@ class TDCRPlant:
         self._times = np.zeros(self._substeps)
         self._tip_pos = np.zeros((self._substeps, 3))
         self._tip_quat = np.zeros((self._substeps, 4))  # w, x, y, z as MuJoCo stores it
+        self._rotvec = np.zeros(3)
         # Views into MjData that follow every step without a new array per access. The tip
         # site is not rotated against its body (build_mjcf), so the body's quaternion is the tip's.
         self._tip_xpos = self.data.site_xpos[self._tip]
@@ -294,9 +297,10 @@ class TDCRPlant:
     def _update_tension_dependent(self):
         """Once per control step: capstan friction, tension-dependent motor lag, creep, lost steps."""
         m, d = self.model, self.data
+        qpos = d.qpos
         tension = self.tendon_tensions()
         # The tendon turns by each joint's bending angle where it passes that joint's disk.
-        bend = np.hypot(*d.qpos[self._bend_qpos].T)
+        bend = np.hypot(qpos[self._bend_qpos[:, 0]], qpos[self._bend_qpos[:, 1]])
         wrap = np.cumsum(bend)[self._last_link - 1]
         capstan = tension * (1.0 - np.exp(-self._capstan * wrap))
         m.tendon_frictionloss[self._route] = self._friction_scale * np.minimum(self._fric_base + capstan,
@@ -307,10 +311,9 @@ class TDCRPlant:
         m.actuator_biasprm[:, 2] = -damping
         # A drive's set point cannot run further ahead than its stall force allows; beyond that
         # the motor loses the steps (the encoder length l reports where the spool really is).
-        ahead = d.qpos[self._motor_qpos] + damping * d.qvel[self._motor_dof] / kp
+        ahead = qpos[self._motor_qpos] + damping * d.qvel[self._motor_dof] / kp
         np.clip(d.act, ahead - stall / kp, ahead + stall / kp, out=d.act)
-        target = self._creep_ratio * tension / self._k_tendon
-        self._creep += (target - self._creep) * self._creep_decay
+        self._creep += (self._creep_ratio * tension / self._k_tendon - self._creep) * self._creep_decay
         m.tendon_lengthspring[self._cable, 1] = self._slack0 + self._creep
 
     def _observe(self):
@@ -320,7 +323,10 @@ class TDCRPlant:
         if self._resolution > 0:
             length = np.round(length / self._resolution) * self._resolution
         velocity = d.qvel[self._motor_dof] + noise[N_MOTORS:]
-        return make_observation(length, velocity, self._tip_pos[-1], quat_to_rotvec(self._tip_quat[-1, [1, 2, 3, 0]]))
+        # MuJoCo's conversion gives the rotation vector of observation.quat_to_rotvec (to rounding)
+        # in a twentieth of its time.
+        mujoco.mju_quat2Vel(self._rotvec, self._tip_quat[-1], 1.0)
+        return make_observation(length, velocity, self._tip_pos[-1], self._rotvec)
 
     def _snapshot(self):
         d = self.data

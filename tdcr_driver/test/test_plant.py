@@ -6,6 +6,8 @@ import pytest
 from tdcr_controller import pcc
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, OBS_DIM, PHI, SECTIONS, L, P, V, quat_to_rotvec
+from tdcr_controller.resources import config_path
+from tdcr_driver import evidence
 from tdcr_driver.evidence import (
     bent_pose,
     drive_to,
@@ -16,7 +18,7 @@ from tdcr_driver.evidence import (
     section_pull,
 )
 from tdcr_driver.mjcf import build_mjcf, layout
-from tdcr_driver.plant import PlantConfig, TDCRPlant
+from tdcr_driver.plant import PlantConfig, TDCRPlant, read_overrides
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -231,3 +233,51 @@ def test_payload_at_rest_and_heavy_payload_stays_finite(config):
     obs = run(plant, commands)
     assert np.all(np.isfinite(obs))
     assert obs[-1, P][2] < o[P][2]
+
+
+@pytest.fixture(scope="module")
+def spatial_2ms(config):
+    return config.replace(read_overrides(config_path("tdcr_driver", "plant_spatial_2ms.yaml")))
+
+
+def test_default_plant_moves_like_the_spatial_2ms_plant(config, spatial_2ms):
+    """The fast default (fixed tendons, 2.5 ms, PGS) against the exact-chord 2 ms plant: the same
+    motion to a small fraction of the stroke over pulls, reversals (friction) and a rest."""
+    assert spatial_2ms["simulation"]["tendon_model"] == "spatial" and config.substeps == 8
+    assert spatial_2ms.substeps == 10
+    commands = ([section_pull(0, 10e-3)] * 25 + [section_pull(0, -6e-3) + section_pull(7, 8e-3)] * 25
+                + [np.zeros(9)] * 25)
+    fast, exact = TDCRPlant(config, seed=2), TDCRPlant(spatial_2ms, seed=2)
+    fast.reset(), exact.reset()
+    o_fast, o_exact = run(fast, commands), run(exact, commands)
+    stroke = np.ptp(o_exact[:, P], axis=0).max()
+    assert stroke > 0.02
+    assert np.abs(o_fast[:, P] - o_exact[:, P]).max() < 0.02 * stroke
+    np.testing.assert_allclose(o_fast[:, L], o_exact[:, L], atol=0.02 * np.abs(o_exact[:, L]).max())
+    times, _, _ = fast.tip_samples()
+    np.testing.assert_allclose(np.diff(times), 0.0025)
+
+
+def test_config_choices_are_checked(config):
+    with pytest.raises(ValueError, match="tendon_model"):
+        TDCRPlant(config.replace({"simulation": {"tendon_model": "wrapped"}}))
+    # Euler integrates the motor loop's damping explicitly: too stiff for a 2.5 ms step.
+    with pytest.raises(ValueError, match="motor loop damping"):
+        config.replace({"simulation": {"integrator": "Euler"}})
+    config.replace({"simulation": {"integrator": "Euler", "timestep": 0.002},
+                    "friction": {"solreffriction": [0.004, 1.0]}})
+
+
+@pytest.mark.parametrize("text, message", [("simulation: [1, 2]\n", "expected a mapping"),
+                                           ("gears: {ratio: 3}\n", "unknown parameter group"),
+                                           ("simulation: {timestep: [\n", "not valid YAML")])
+def test_bad_overrides_file_is_one_clear_line(tmp_path, capsys, text, message):
+    path = tmp_path / "variant.yaml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        read_overrides(path)
+    with pytest.raises(SystemExit) as exit_info:
+        evidence.main(["--compare", str(path)])
+    assert str(path) in str(exit_info.value) and message in str(exit_info.value)
+    assert "\n" not in str(exit_info.value)
+
