@@ -373,7 +373,8 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=None, help="override the scale's target number of steps")
     parser.add_argument("--days", type=int, default=None, help="override the number of days (the last is held out)")
     parser.add_argument("--max-duration", type=float, default=None, help="cap each episode [s]")
-    parser.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1), help="parallel processes")
+    # One episode per core: the workers record their own bags, the main process only counts progress.
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (one per core)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--storage", choices=sorted(bags.STORAGES), default="mcap")
     parser.add_argument("--no-progress", action="store_true")
