@@ -5,13 +5,15 @@
     build_dataset datasets/sim                     # then: bags -> episodes and splits
 
 A Jacobian baseline (hybrid, or its PD form) with randomized gains tracks 16 distinct
-trajectories: the test shapes R, O, B and line, two "T" shapes, the six structured families
-and four random paths (each a fixed path; episodes vary speed 1.0x / 1.7x / 2.5x, gains and
-excitation). Episodes carry control noise or reference noise switching at 1 Hz, at 5 Hz or at
-random times, or none (about half of the data, as the paper's D_clean). Six simulated days
-(the plant's `day`: parameters drifted, motor lengths re-zeroed at every session) split the
-recording time: the last day is short and held out (D_date), the "T" episodes are held out
-(D_traj), the rest is the five-day pool the dataset splits into train and test.
+trajectories: two "T" shapes (held out), nine paths of the six structured families and five
+random paths (each a fixed path; episodes vary speed 1.0x / 1.7x / 2.5x, gains and excitation).
+The other test shapes (R, O, B, line) are never recorded: the tracking evaluation runs on
+shapes no model learnt from. Episodes carry control noise or reference noise switching at 1 Hz,
+at 5 Hz or at random times, or none (about half of the data, as the paper's D_clean). Six
+simulated days (the plant's `day`: parameters drifted, motor lengths re-zeroed at every
+session) split the recording time: the last day is short and held out (D_date), the "T"
+episodes are held out (D_traj), the rest is the five-day pool the dataset splits into train and
+test.
 
 Each episode runs in-process (tdcr_training.rollout: the plant, the simulated mocap, the
 bridge's resampler, the controller and the reference of the graph, faster than real time)
@@ -41,14 +43,16 @@ from tdcr_controller.trajectories import TEST_SHAPES
 from tdcr_training import bags
 
 # The 16 trajectories: id -> (family, make_trajectory arguments). A fixed seed per path keeps
-# each one the same path in every episode; the family "T" is the held-out one.
+# each one the same path in every episode; the family "T" is the held-out one (D_traj). The
+# other test shapes (R, O, B, line) are never recorded, so the tracking evaluation on them is
+# held out from every episode a model learns from; structured and random paths take their place.
 TRAJECTORIES = {
     "T": ("T", {"name": "T"}),
     "T-small": ("T", {"name": "T", "size": 0.06, "center": (0.0, 0.05)}),
-    "R": ("R", {"name": "R"}),
-    "O": ("O", {"name": "O"}),
-    "B": ("B", {"name": "B"}),
-    "line": ("line", {"name": "line"}),
+    "circle-2": ("circle", {"name": "circle", "seed": 107}),
+    "lissajous-2": ("lissajous", {"name": "lissajous", "seed": 108}),
+    "star-2": ("star", {"name": "star", "seed": 109}),
+    "random-5": ("random", {"name": "random", "seed": 205}),
     "circle": ("circle", {"name": "circle", "seed": 101}),
     "lissajous": ("lissajous", {"name": "lissajous", "seed": 102}),
     "spiral": ("spiral", {"name": "spiral", "seed": 103}),
@@ -303,12 +307,22 @@ def _complete(out_dir, spec):
     return json.loads(json.dumps(bags._plain(spec.tags()))) == {k: tags.get(k) for k in spec.tags()}
 
 
+def _interleaved(specs):
+    """Episodes in turns over the days (each day's first, then each day's second, ...), so a
+    campaign stopped early still holds every day, the held-out one included."""
+    rank, seen = {}, {}
+    for spec in specs:
+        rank[spec.name] = seen.get(spec.day, 0)
+        seen[spec.day] = rank[spec.name] + 1
+    return sorted(specs, key=lambda spec: (rank[spec.name], spec.day))
+
+
 def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", progress=True, overrides=None):
     """Plan and record the campaign into out_dir; returns the manifest (also out_dir/manifest.json)."""
     out_dir = Path(out_dir)
     chosen = replace(SCALES[scale], **(overrides or {})) if isinstance(scale, str) else scale
     specs = plan(chosen, seed)
-    todo = [s for s in specs if not _complete(out_dir, s)]
+    todo = _interleaved([s for s in specs if not _complete(out_dir, s)])
     out_dir.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")

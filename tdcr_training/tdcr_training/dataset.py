@@ -25,7 +25,8 @@ Splits (paper, "Dataset"), decided from the tags:
 - traj: every episode whose trajectory family is the held-out one ("T");
 - date: every other episode of the held-out day (5);
 - train / test: the rest (the first five days without "T"), split per bag (all pieces of one
-  recording go to the same side) in a seeded order until `test_fraction` of the steps is in test;
+  recording go to the same side) in a seeded order until `test_fraction` of the steps and at
+  least `min_test_bags` bags (at most a quarter of them) are in test;
 - a tag `split` (train, test, traj or date) overrides these rules for its bag;
 - small: a seeded half of train (by steps); 2days: the train episodes of two days (default: the
   two earliest train days); clean: the train episodes recorded without noise.
@@ -82,6 +83,7 @@ class SplitConfig:
     held_out_family: str = "T"
     held_out_day: int = 5
     test_fraction: float = 0.2
+    min_test_bags: int = 20  # test holds at least this many bags (at most a quarter of the pool)
     small_fraction: float = 0.5
     two_days: tuple = ()  # days of the 2days subset; empty: the two earliest train days
     seed: int = 0
@@ -543,12 +545,12 @@ def _order(names, seed, salt):
     return sorted(names, key=lambda n: hashlib.sha256(f"{seed}/{salt}/{n}".encode()).hexdigest())
 
 
-def _take(groups, names, fraction):
-    """Names from the front of `names` until they hold `fraction` of the steps (at least one)."""
+def _take(groups, names, fraction, at_least=1):
+    """Names from the front of `names` until they hold `fraction` of the steps and number at least `at_least`."""
     total = sum(sum(len(e) for e in groups[n]) for n in names)
     taken, steps = [], 0
     for name in names:
-        if taken and steps >= fraction * total:
+        if len(taken) >= at_least and steps >= fraction * total:
             break
         taken.append(name)
         steps += sum(len(e) for e in groups[name])
@@ -577,7 +579,7 @@ def split(episodes, config=SplitConfig()):
             side[name] = "pool"
     pool = _order([n for n, s in side.items() if s == "pool"], config.seed, "test")
     if len(pool) > 1 and config.test_fraction > 0:
-        test = set(_take(groups, pool, config.test_fraction))
+        test = set(_take(groups, pool, config.test_fraction, max(1, min(config.min_test_bags, len(pool) // 4))))
         if len(test) == len(pool):
             test.discard(pool[-1])
     else:
@@ -625,6 +627,7 @@ def main(argv=None):
                         help="an implausible bag (NaN, commands beyond u_max or off the zero-sum rule, tip not in "
                              "metres, bad stamps): fail (default), skip the bag, or cut its implausible ticks out")
     parser.add_argument("--test-fraction", type=float, default=SplitConfig.test_fraction)
+    parser.add_argument("--min-test-bags", type=int, default=SplitConfig.min_test_bags)
     parser.add_argument("--held-out-day", type=int, default=SplitConfig.held_out_day)
     parser.add_argument("--held-out-family", default=SplitConfig.held_out_family)
     parser.add_argument("--two-days", type=int, nargs=2, default=None, metavar="DAY")
@@ -632,7 +635,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     align_config = AlignConfig(args.namespace, args.stamp_tolerance, args.min_length, args.max_fill,
                                args.on_bad_episode)
-    split_config = SplitConfig(args.held_out_family, args.held_out_day, args.test_fraction,
+    split_config = SplitConfig(args.held_out_family, args.held_out_day, args.test_fraction, args.min_test_bags,
                                two_days=tuple(args.two_days or ()), seed=args.seed)
     try:
         dataset = build(args.bags, args.cache, align_config, workers=args.workers, force=args.force)

@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from tdcr_controller.trajectories import TEST_SHAPES
 from tdcr_training import bags, campaign, dataset
 
 # Two days (day 1 held out), four 2-s episodes: one "T", one on day 1, two on day 0.
@@ -52,6 +53,12 @@ def test_plan_is_reproducible_and_covers_the_paper_design():
     assert all(s.split == "traj" for s in small if s.family == "T")
     assert all(s.split == "date" for s in small if s.day == 5)
     assert all(s.day < 5 for s in small if s.family == "T")
+    # of the test shapes only the held-out "T" family is recorded, and only into D_traj
+    for scale in ("small", "paper"):
+        episodes = small if scale == "small" else campaign.plan(campaign.SCALES["paper"], seed=0)
+        learnable = [s for s in episodes if s.split != "traj"]
+        recorded = {s.family for s in learnable} | {s.trajectory for s in learnable}
+        assert not recorded & set(TEST_SHAPES), recorded & set(TEST_SHAPES)
     kinds = {s.noise["kind"] for s in small}
     assert kinds == {"none", "control", "reference"}
     assert {s.noise.get("frequency") for s in small if s.noise["kind"] != "none"} == {"1Hz", "5Hz", "stochastic"}

@@ -162,6 +162,15 @@ def test_splits_follow_the_tags(campaign_dir):
     assert set(names(other["train"])) | set(names(other["test"])) == pool | {"d4_forced"}
 
 
+def test_the_test_split_holds_a_minimum_number_of_bags(campaign_dir):
+    episodes = dataset.load_dataset(campaign_dir, log=quiet).episodes
+    few = dataset.split(episodes, dataset.SplitConfig(test_fraction=0.01, min_test_bags=1))
+    more = dataset.split(episodes, dataset.SplitConfig(test_fraction=0.01, min_test_bags=20))
+    assert len(set(names(few["test"])) - {"d4_forced"}) == 1
+    # eight pool bags: the minimum is capped at a quarter of them
+    assert len(set(names(more["test"])) - {"d4_forced"}) == 2
+
+
 def test_bad_split_hint_is_refused(campaign_dir):
     write_episode(campaign_dir / "odd", tags={"trajectory": "O", "day": 0, "split": "validation"})
     with pytest.raises(dataset.DatasetError, match="validation"):
