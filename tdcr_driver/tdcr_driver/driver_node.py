@@ -56,6 +56,7 @@ from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
 LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind
 BACKBONE_PERIOD = 0.1  # [s] sim only: the true body chain on `backbone`, for visualization
+STALL_TICKS = 3  # a tick thread that starts this many periods after its previous start stalled: say why
 # /diagnostics level of each stop_reason: a safety stop warns, a failed backend is an error.
 DIAGNOSTIC_LEVELS = {driver_core.RUNNING: OK, driver_core.NOT_ENABLED: OK, driver_core.WATCHDOG: WARN,
                      driver_core.BAD_COMMAND: WARN, driver_core.MULTIPLE_PUBLISHERS: WARN,
@@ -72,7 +73,7 @@ class DriverNode(LifecycleNode):
     def __init__(self, **kwargs):
         super().__init__("driver", **kwargs)
         # Checked once here: a bad value ends the process before the backend connects.
-        self._parameters = load(self, DRIVER)
+        self._config = load(self, DRIVER)
         self._lock = threading.RLock()  # core and backend: tick thread, callbacks, transitions
         self._status_lock = threading.Lock()
         self._core = None
@@ -170,7 +171,7 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _build(self):
-        p = self._parameters
+        p = self._config
         rate = p["rate"]
         core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]),
                           COMMAND_LIVELINESS_LEASE)
@@ -236,12 +237,22 @@ class DriverNode(LifecycleNode):
 
     def _run_ticks(self):
         schedule = PeriodicSchedule(self._period, time.monotonic())
+        waited = _run_queue_wait(threading.get_native_id())
+        previous = None
         while not self._stop_ticks.is_set():
             delay = schedule.deadline - time.monotonic()
             if delay > 0 and self._stop_ticks.wait(delay):
                 break
             start = time.monotonic()
             self._timing.record(start, schedule.deadline, self._period)
+            now_waited = _run_queue_wait(threading.get_native_id())
+            if previous is not None and start - previous > STALL_TICKS * self._period:
+                # The watchdog measures command age on this thread: a stall here is a late watchdog.
+                ready = "" if waited is None else (f", {(now_waited - waited) * 1e3:.0f} ms of it runnable but "
+                                                   "waiting for a CPU (machine overloaded)")
+                self.get_logger().warning(f"tick thread stalled: {(start - previous) * 1e3:.0f} ms since the "
+                                          f"previous tick{ready}", throttle_duration_sec=LOG_THROTTLE)
+            previous, waited = start, now_waited
             try:
                 self._tick(start, self.get_clock().now().nanoseconds)
             except Exception as error:  # the tick must go on: stop the motors and say why
@@ -443,6 +454,16 @@ class DriverNode(LifecycleNode):
                 f"p99 {stats['lateness_p99'] * 1e3:.2f} ms, max {stats['lateness_max'] * 1e3:.2f} ms; "
                 f"period error p50 {stats['period_error_p50'] * 1e3:.2f} ms, "
                 f"p99 {stats['period_error_p99'] * 1e3:.2f} ms, max {stats['period_error_max'] * 1e3:.2f} ms")
+
+
+def _run_queue_wait(thread_id):
+    """[s] the time thread `thread_id` of this process spent runnable but not running (Linux
+    schedstat), None where the kernel does not report it."""
+    try:
+        with open(f"/proc/self/task/{thread_id}/schedstat") as stream:
+            return int(stream.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def main(args=None):

@@ -1,0 +1,193 @@
+"""Stress run for the driver's watchdog (prints figures; never run in CI).
+
+    python -m benchmarks.watchdog_stress                         # 60 s, sim_neural, 2 torch threads, churn
+    python -m benchmarks.watchdog_stress --duration 30 --graph sim_jacobian --torch-threads 4
+
+Runs the simulated graph (tdcr_training.graphs, the driver autostarted, the controller enabled)
+on a ROS domain of its own and loads the machine while it runs: a process that keeps
+`--torch-threads` torch threads busy with matrix products, the neural controller with as many
+threads, and a churn process whose nodes join and leave the graph every `--churn-period`
+seconds (each in a new DDS participant, with a motor_state subscription and a default-QoS
+motor_command publisher, so the driver's graph lookups see endpoints come and go). It stops by
+itself after `--duration` seconds and prints:
+
+- the driver's tick thread as the observer sees it: gaps between motor_state stamps (a stalled
+  tick thread leaves a gap; > 3 periods counted) and between their arrivals;
+- the command ages the driver reports (DriverStatus.command_age, while enabled and not stopped
+  for another reason), and the watchdog trips in the driver's log with their ages;
+- the driver's own tick timing over the whole run (its log line at shutdown) and its tick-thread
+  stalls (a tick more than 3 periods after the previous one), each with the part of it the thread
+  was runnable but waiting for a CPU (Linux schedstat): all of it is an overloaded machine, little
+  of it a thread blocked in the process (the GIL, a lock);
+- how long a graph query (get_publishers_info_by_topic, the driver's sender lookup) takes in
+  the observer under the same churn: p50 / max.
+"""
+
+import argparse
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.soak import SHIPPED_MODEL, _empty_domain
+from tdcr_controller.observation import DT
+from tests.graph_helpers import NS, stamp_ns
+
+_BURNER = """
+import sys, time, torch
+torch.set_num_threads(int(sys.argv[1]))
+a = torch.randn(512, 512)
+end = time.monotonic() + float(sys.argv[2])
+while time.monotonic() < end:
+    a = torch.tanh(a @ a / 512.0)
+"""
+
+_CHURN = """
+import sys, time, rclpy
+from rclpy.qos import qos_profile_sensor_data
+from tdcr_msgs.msg import MotorCommand, MotorState
+period, end, topics = float(sys.argv[1]), time.monotonic() + float(sys.argv[2]), sys.argv[3].split(",")
+k = 0
+while time.monotonic() < end:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node(f"churn_{k}", namespace="/tdcr", context=context)
+    if "motor_state" in topics:
+        node.create_subscription(MotorState, "motor_state", lambda m: None, qos_profile_sensor_data)
+    if "motor_command" in topics:
+        node.create_publisher(MotorCommand, "motor_command", 10)
+    time.sleep(period)
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    k += 1
+"""
+
+WATCHDOG_LINE = re.compile(r"watchdog: no command for (\d+) ms")
+TIMING_LINE = re.compile(r"tick timing over .*")
+STALL_LINE = re.compile(r"tick thread stalled: (\d+) ms since the previous tick(?:, (\d+) ms of it runnable)?")
+
+
+def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, startup_timeout=120.0,
+        churn_topics=("motor_state", "motor_command")):
+    """Run the loaded graph for `duration` s after the controller is enabled; returns the figures."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_srvs.srv import SetBool
+
+    from tdcr_controller.topics import MOTOR_COMMAND
+    from tdcr_driver import driver_core
+    from tdcr_msgs.msg import DriverStatus, MotorState
+    from tdcr_training.graphs import GraphProcesses, load_graph
+
+    log_dir = Path(log_dir)
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    controller = "neural_controller" if graph == "sim_neural" else "jacobian_controller"
+    overrides = {"driver_sim": {"autostart": True}, "reference": {"trajectory": "structured", "seed": 0,
+                                                                  "duration": float(duration) + 30.0}}
+    if graph == "sim_neural":
+        overrides["neural_controller"] = {"model_dir": str(SHIPPED_MODEL), "threads": int(torch_threads)}
+    context, node, executor = _empty_domain(domain_id)
+    env["ROS_DOMAIN_ID"] = str(context.get_domain_id())
+    qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
+    ticks, ages, queries = [], [], []
+    node.create_subscription(MotorState, "motor_state", lambda m: ticks.append((stamp_ns(m.header),
+                                                                                time.monotonic_ns())), qos)
+
+    def on_status(msg):
+        if msg.enabled and msg.stop_reason in (driver_core.RUNNING, driver_core.WATCHDOG):
+            ages.append(msg.command_age)
+
+    node.create_subscription(DriverStatus, "driver_status", on_status, qos)
+    topic = f"{NS}/{MOTOR_COMMAND}"
+
+    def query():
+        start = time.perf_counter()
+        node.get_publishers_info_by_topic(topic)
+        queries.append(time.perf_counter() - start)
+
+    node.create_timer(0.1, query)
+    processes = GraphProcesses(load_graph(graph), env=env, log_dir=log_dir, overrides=overrides)
+    processes.start()
+    load = []
+    try:
+        client = node.create_client(SetBool, f"{controller}/enable")
+        deadline = time.monotonic() + startup_timeout
+        while not (client.service_is_ready() and ticks):
+            if time.monotonic() > deadline or processes.dead():
+                raise RuntimeError(f"graph did not come up (dead: {processes.dead()}; logs in {log_dir})")
+            executor.spin_once(timeout_sec=0.1)
+        future = client.call_async(SetBool.Request(data=True))
+        executor.spin_until_future_complete(future, timeout_sec=10.0)
+        if not (future.done() and future.result().success):
+            raise RuntimeError(f"{controller} refused to enable (logs in {log_dir})")
+        started = time.monotonic_ns()
+        for code, args in ((_BURNER, [str(torch_threads), str(duration)]),
+                           (_CHURN, [str(churn_period), str(duration), ",".join(churn_topics) or "-"])):
+            load.append(subprocess.Popen([sys.executable, "-c", code, *args], env=env,
+                                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        end = time.monotonic() + duration
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        dead = processes.dead()
+    finally:
+        for proc in load:
+            proc.terminate()
+            proc.wait(10)
+        processes.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    driver_log = (log_dir / "driver.log").read_text(errors="replace") if (log_dir / "driver.log").exists() else ""
+    loaded = np.array([t for t in ticks if t[1] >= started], np.int64).reshape(-1, 2)
+    stamp_gaps = np.diff(loaded[:, 0]) * 1e-6 if len(loaded) > 1 else np.zeros(0)
+    arrival_gaps = np.diff(loaded[:, 1]) * 1e-6 if len(loaded) > 1 else np.zeros(0)
+    ages = np.array(ages) * 1e3
+    queries = np.array(queries) * 1e3
+    timing = TIMING_LINE.findall(driver_log)
+    return {
+        "graph": graph, "duration_s": duration, "torch_threads": torch_threads, "churn_period_s": churn_period,
+        "churn_topics": list(churn_topics),
+        "load_average": os.getloadavg()[0], "ticks": len(loaded), "dead": dead,
+        "stamp_gap_max_ms": float(stamp_gaps.max()) if stamp_gaps.size else None,
+        "stamp_gaps_over_3_periods": int(np.sum(stamp_gaps > 3e3 * DT)),
+        "arrival_gap_max_ms": float(arrival_gaps.max()) if arrival_gaps.size else None,
+        "command_age_p99_ms": float(np.percentile(ages[np.isfinite(ages)], 99)) if np.isfinite(ages).any() else None,
+        "command_age_max_ms": float(ages[np.isfinite(ages)].max()) if np.isfinite(ages).any() else None,
+        "watchdog_trips_ms": [int(v) for v in WATCHDOG_LINE.findall(driver_log)],
+        "driver_timing": timing[-1] if timing else None,
+        # (stall, of it runnable but waiting for a CPU) [ms], from the driver's log (throttled to 1/s)
+        "tick_stalls_ms": [(int(a), int(b) if b else None) for a, b in STALL_LINE.findall(driver_log)],
+        "graph_query_ms": {"p50": float(np.median(queries)), "max": float(queries.max())} if queries.size else None,
+        "log_dir": str(log_dir),
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--graph", default="sim_neural", choices=("sim_neural", "sim_jacobian"))
+    parser.add_argument("--duration", type=float, default=60.0, help="[s] loaded run after enable")
+    parser.add_argument("--torch-threads", type=int, default=2)
+    parser.add_argument("--churn-period", type=float, default=0.5, help="[s] each churn node's life")
+    parser.add_argument("--churn-topics", default="motor_state,motor_command",
+                        help="what each churn node has: a motor_state subscription, a motor_command publisher, "
+                             "both (comma-separated) or neither ('')")
+    parser.add_argument("--domain-id", type=int, default=None)
+    parser.add_argument("--log-dir", default=None)
+    args = parser.parse_args(argv)
+    if not (args.duration > 0 and args.torch_threads >= 1 and args.churn_period > 0):
+        parser.error("--duration and --churn-period must be positive, --torch-threads at least 1")
+    log_dir = args.log_dir or tempfile.mkdtemp(prefix="watchdog_stress_")
+    figures = run(args.graph, args.duration, args.torch_threads, args.churn_period, log_dir, args.domain_id,
+                  churn_topics=tuple(t for t in args.churn_topics.split(",") if t))
+    for key, value in figures.items():
+        print(f"{key}: {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
