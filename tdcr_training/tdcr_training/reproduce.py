@@ -40,6 +40,29 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
+def split_steps(bags_dir):
+    """Steps per split of the dataset built from bags_dir (read from its cache)."""
+    from tdcr_training.dataset import load_splits
+
+    splits = load_splits(bags_dir, log=lambda *_: None)
+    return {name: sum(len(e) for e in episodes) for name, episodes in splits.items()}
+
+
+def subset_epochs(preset, epochs, train_steps, subset_steps):
+    """Epochs for a subset so that it gets as many updates as train with `epochs` (None: the preset's).
+
+    With a fixed number of windows per epoch every split gets the same updates per epoch; with
+    full passes (windows_per_epoch null) a subset with fewer steps needs proportionally more epochs.
+    """
+    from tdcr_training.train_dynamics import load_config
+
+    train = load_config(preset)["train"]
+    epochs = int(epochs or train["epochs"])
+    if train["windows_per_epoch"] or subset_steps <= 0:
+        return epochs
+    return max(epochs, int(round(epochs * train_steps / subset_steps)))
+
+
 def _run(title, args, done_marker=None):
     if done_marker is not None and Path(done_marker).exists():
         print(f"[reproduce] {title}: done already ({done_marker})")
@@ -92,9 +115,11 @@ def main(argv=None):
     _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
                                "--workers", opts.workers], done_marker=reports / "tracking" / "report.md")
 
-    # An epoch is a fixed number of windows, so the half-size subsets get as many updates as
-    # train with the same epoch count (the paper doubled the epochs for the same purpose).
-    runs = [main_run] + [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset, epochs)
+    # Table I compares subsets at equal updates (the paper: 100 epochs on train, 200 on the
+    # half-size subsets).
+    counts = split_steps(bags_dir)
+    runs = [main_run] + [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
+                                subset_epochs(opts.preset, epochs, counts["train"], counts[subset]))
                          for subset in SUBSETS]
     if not opts.skip_ablations:
         for variant in VARIANTS[1:]:
