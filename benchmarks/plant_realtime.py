@@ -47,6 +47,15 @@ class Episode:
             self.o = self.plant.step(apply_constraint(self.command - 2.0 * self.o[:9]))
         self.step_wall += time.perf_counter() - start
 
+    def physics(self):
+        """Mean wall time [us] of one mj_step and of its tendon-including kinematics stage, from MuJoCo's timers."""
+        import mujoco
+
+        timer = self.plant.data.timer
+        mean = [timer[int(t)].duration / max(1, timer[int(t)].number) * 1e6
+                for t in (mujoco.mjtTimer.mjTIMER_STEP, mujoco.mjtTimer.mjTIMER_POS_KINEMATICS)]
+        return mean[0], mean[1], self.plant.config.substeps
+
     def factors(self):
         """(real-time factor per step once built, real-time factor with construction and settling)."""
         simulated = self.plant.time
@@ -94,8 +103,10 @@ def main():
     print(f"one plant in-process, {args.seconds:.0f} s simulated each, the two alternating every {CHUNK * DT:.0f} s:")
     for name, (per_step, with_build) in factors.items():
         label = "default" if name == "default" else f"reference ({reference_path})"
+        step, kinematics, substeps = plants[name].physics()
         print(f"  {label}: real-time factor {per_step:.1f}x per step once built, "
-              f"{with_build:.1f}x with construction and session start")
+              f"{with_build:.1f}x with construction and session start; mj_step {step:.0f} us "
+              f"(kinematics and tendons {kinematics:.0f} us), {substeps} per control step")
     ratio = [factors["default"][k] / factors["reference"][k] for k in range(2)]
     print(f"  default / reference: {ratio[0]:.2f}x per step, {ratio[1]:.2f}x with construction")
 

@@ -144,6 +144,7 @@ class TDCRPlant:
         self._constants()
         self._substeps = self.config.substeps
         self._times = np.zeros(self._substeps)
+        self._substep_ends = self.model.opt.timestep * np.arange(1, self._substeps + 1)
         self._tip_pos = np.zeros((self._substeps, 3))
         self._tip_quat = np.zeros((self._substeps, 4))  # w, x, y, z as MuJoCo stores it
         self._rotvec = np.zeros(3)
@@ -151,7 +152,9 @@ class TDCRPlant:
         # site is not rotated against its body (build_mjcf), so the body's quaternion is the tip's.
         self._tip_xpos = self.data.site_xpos[self._tip]
         self._tip_xquat = self.data.xquat[self.model.site_bodyid[self._tip]]
-        self._badqacc = self.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)]
+        # MuJoCo counts a non-finite or huge qpos, qvel or qacc in these and resets the state.
+        self._instability = [self.data.warning[int(w)] for w in (
+            mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)]
         self._settled = None
         self._zero = np.zeros(N_MOTORS)
         self._t0 = 0.0
@@ -274,9 +277,9 @@ class TDCRPlant:
         self._update_tension_dependent()
         m, d = self.model, self.data
         d.ctrl[:] = u
-        warnings_before = self._badqacc.number
+        warnings_before = sum(w.number for w in self._instability)
         if record:
-            timestep, start = m.opt.timestep, d.time - self._t0
+            start = d.time - self._t0
             pos, quat, xpos, xquat = self._tip_pos, self._tip_quat, self._tip_xpos, self._tip_xquat
             mujoco.mj_step(m, d)
             for k in range(self._substeps - 1):
@@ -284,14 +287,14 @@ class TDCRPlant:
                 # After mj_step the kinematics still describe the state before integration.
                 pos[k] = xpos
                 quat[k] = xquat
-            self._times[:] = start + timestep * np.arange(1, self._substeps + 1)
+            np.add(start, self._substep_ends, out=self._times)
         else:
             mujoco.mj_step(m, d, self._substeps)
         mujoco.mj_kinematics(m, d)
         if record:
             pos[-1] = xpos
             quat[-1] = xquat
-        if self._badqacc.number > warnings_before or not np.all(np.isfinite(d.qpos)):
+        if sum(w.number for w in self._instability) > warnings_before or not np.all(np.isfinite(d.qpos)):
             raise PlantDivergedError("simulation became unstable; reduce the command or the payload")
 
     def _update_tension_dependent(self):

@@ -226,6 +226,16 @@ def test_day_drift_changes_response_and_session_rezeroes(config):
     np.testing.assert_allclose(restart[P], o_drifted[0][P], atol=1e-9)
 
 
+def test_unstable_physics_raises_instead_of_a_silent_reset(config):
+    from tdcr_driver.plant import PlantDivergedError
+
+    plant = TDCRPlant(config)
+    plant.reset()
+    plant.data.qvel[plant._motor_dof[0]] = 1e12  # MuJoCo resets a state like this one
+    with pytest.raises(PlantDivergedError):
+        plant.step(np.zeros(9))
+
+
 def test_payload_at_rest_and_heavy_payload_stays_finite(config):
     plant = TDCRPlant(config, payload=0.2)
     o = plant.reset()
