@@ -128,3 +128,19 @@ def test_descriptor_ranges():
     assert "(in (0, 1])" in descriptor.description
     assert DRIVER["plc_port"].descriptor("plc_port").integer_range[0].to_value == 65535
     assert not Param(0.0, "unbounded above", low=0.0).descriptor("x").floating_point_range  # no finite range
+
+
+@pytest.mark.parametrize("args, message", [
+    (["command_timeout:=.inf"], "driver: parameter 'command_timeout' must be a number in (0, 1]"),
+    (["rate:=50"], "driver: parameter 'rate' must be a number in (0, 1000]"),
+])
+def test_the_driver_exits_with_one_line_before_it_connects(args, message):
+    import subprocess
+    import sys
+
+    ros_args = [a for arg in args for a in ("-p", arg)]
+    result = subprocess.run([sys.executable, "-m", "tdcr_driver.driver_node", "--ros-args", *ros_args],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), result.stderr
