@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 
+from tdcr_controller.observation import DT
 from tdcr_controller.topics import create_command_publisher
 from tests.graph_helpers import REST_VELOCITY
 from tests.ros_fixtures import spin_until
@@ -111,12 +112,17 @@ def start_driver(launch_node, **params):
                        params={"seed": 3, **params})
 
 
-def rate_of(stamps):
-    return (len(stamps) - 1) / (stamps[-1] - stamps[0])
-
-
 def stamp_seconds(msg):
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def assert_period(stamps, period, what):
+    """Messages `period` [s] apart by their stamps, as the median spacing (within 10 %). A loaded
+    machine may skip a tick (a gap of whole periods, which the driver counts), which moves the
+    median only when most are skipped; a wrong rate fails."""
+    steps = np.diff(stamps) / period
+    assert len(steps) > 10, f"{what}: only {len(steps) + 1} messages"
+    assert 0.9 < np.median(steps) < 1.1, f"{what}: spacing / period {np.round(steps, 2)}"
 
 
 @pytest.mark.timeout(90)
@@ -137,11 +143,9 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     probe.spin(1.6)
     states = probe.states_since(t0 + 0.3)
     poses = [m for (r, m) in probe.poses if r >= t0 + 0.3]
-    state_rate = rate_of([stamp_seconds(m) for m in states])
-    pose_rate = rate_of([stamp_seconds(m) for m in poses])
-    # 50 Hz and about 114 Hz (120 Hz less dropouts and gaps); a loaded machine skips some ticks.
-    assert 40.0 < state_rate < 52.0, f"motor_state at {state_rate:.1f} Hz"
-    assert 85.0 < pose_rate < 130.0, f"mocap/pose at {pose_rate:.1f} Hz"
+    # motor_state at 50 Hz, mocap frames at 120 Hz (less dropouts).
+    assert_period([stamp_seconds(m) for m in states], DT, "motor_state")
+    assert_period([stamp_seconds(m) for m in poses], 1.0 / 120.0, "mocap/pose")
     assert all(m.header.frame_id == "mocap" for m in poses)
     assert all(np.diff([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in poses]) > 0)  # in order
     assert 0.5 < poses[-1].pose.position.z < 0.8  # the upright tip, about 0.77 m up
@@ -343,8 +347,9 @@ def read_plc(port, registers):
     return m.codec.decode(setpoints), enable, velocity, status
 
 
-def start_plc_driver(ros_context, launch_node, port, registers):
-    driver = start_driver(launch_node, backend="plc", plc_registers=str(registers), plc_port=port, autostart=True)
+def start_plc_driver(ros_context, launch_node, port, registers, **params):
+    driver = start_driver(launch_node, backend="plc", plc_registers=str(registers), plc_port=port, autostart=True,
+                          **params)
     probe = Probe(ros_context)
     probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
                    "active driver", driver.output)
@@ -369,7 +374,7 @@ def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_pat
     t0 = time.monotonic()
     probe.spin(1.0)
     moving = probe.states_since(t0)
-    assert 40.0 < rate_of([stamp_seconds(m) for m in moving]) < 60.0
+    assert_period([stamp_seconds(m) for m in moving], DT, "motor_state from the PLC")
     dl = np.array(moving[-1].position) - np.array(moving[0].position)
     assert dl[0] > 2e-3 and dl[6] < -0.8e-3, dl
     assert "heartbeat stale" not in plc_output()  # the driver's heartbeat kept the PLC watchdog quiet
@@ -388,7 +393,10 @@ def test_plc_watchdog_stops_the_motors_when_the_driver_dies(ros_context, launch_
 
     port, plc_output = plc_simulator.port, plc_simulator.output
     registers = tolerant_registers(tmp_path)
-    driver, probe = start_plc_driver(ros_context, launch_node, port, registers)
+    # The longest command timeout the driver takes: the probe stops spinning (and commanding) before
+    # the PLC is read and the driver killed, and the driver must still be commanding motion then,
+    # however long a loaded machine takes between the two.
+    driver, probe = start_plc_driver(ros_context, launch_node, port, registers, command_timeout=1.0)
     probe.spin(0.5)
     setpoints, enable, velocity, _ = read_plc(port, registers)
     assert enable and np.abs(velocity[0]) > 2e-3  # moving
