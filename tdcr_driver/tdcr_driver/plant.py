@@ -294,7 +294,7 @@ class TDCRPlant:
         if record:
             pos[-1] = xpos
             quat[-1] = xquat
-        if sum(w.number for w in self._instability) > warnings_before or not np.all(np.isfinite(d.qpos)):
+        if sum(w.number for w in self._instability) > warnings_before or not np.isfinite(d.qpos).all():
             raise PlantDivergedError("simulation became unstable; reduce the command or the payload")
 
     def _update_tension_dependent(self):
@@ -309,19 +309,21 @@ class TDCRPlant:
         m.tendon_frictionloss[self._route] = self._friction_scale * np.minimum(self._fric_base + capstan,
                                                                                self._fric_max)
         stall, kp = self._stall, self._kp
-        load = np.clip((tension - self._pretension) / stall, 0.0, 1.0)
+        load = np.minimum(np.maximum(tension - self._pretension, 0.0) / stall, 1.0)
         damping = kp * self._tau * (1.0 + self._lag_gain * load)
         m.actuator_biasprm[:, 2] = -damping
         # A drive's set point cannot run further ahead than its stall force allows; beyond that
         # the motor loses the steps (the encoder length l reports where the spool really is).
         ahead = qpos[self._motor_qpos] + damping * d.qvel[self._motor_dof] / kp
-        np.clip(d.act, ahead - stall / kp, ahead + stall / kp, out=d.act)
+        act = d.act
+        np.minimum(np.maximum(act, ahead - stall / kp, out=act), ahead + stall / kp, out=act)
         self._creep += (self._creep_ratio * tension / self._k_tendon - self._creep) * self._creep_decay
         m.tendon_lengthspring[self._cable, 1] = self._slack0 + self._creep
 
     def _observe(self):
         d = self.data
-        noise = self._rng.normal(0.0, self._noise_std)  # length noise, then velocity noise
+        # Length noise, then velocity noise: the draws of normal(0, std) in the same order.
+        noise = self._rng.standard_normal(2 * N_MOTORS) * self._noise_std
         length = d.qpos[self._motor_qpos] - self._zero + noise[:N_MOTORS]
         if self._resolution > 0:
             length = np.round(length / self._resolution) * self._resolution
