@@ -13,7 +13,7 @@ Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
 
 from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
@@ -88,18 +88,31 @@ def make_pose_stamped(position, rotvec, stamp=None, frame_id=BASE_FRAME):
 
 
 def reference_to_array(msg):
-    """(N, 6) [p, rotvec] of a tdcr_msgs/ReferenceWindow; ValueError for a bad window."""
+    """(N, 6) [p, rotvec] of a tdcr_msgs/ReferenceWindow; ValueError for a bad window.
+
+    The window is converted as one array (one rotation conversion for all poses): the
+    controllers and the visualizer take in one window per tick.
+    """
     if not (np.isfinite(msg.dt) and msg.dt > 0):
         raise ValueError(f"reference dt must be positive, got {msg.dt}")
     if msg.header.frame_id not in ("", BASE_FRAME):
         raise ValueError(f"reference must be in {BASE_FRAME}, got frame {msg.header.frame_id!r}")
-    poses = []
-    for k, pose in enumerate(msg.poses):
+    rows = np.array([(pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
+                      pose.orientation.z, pose.orientation.w) for pose in msg.poses], float).reshape(-1, 7)
+    q = rows[:, 3:]
+    with np.errstate(invalid="ignore"):
+        scale = np.where(np.isfinite(rows).all(axis=1), np.max(np.abs(q), axis=1, initial=0.0), np.nan)
+    usable = scale > 1e-9
+    if not usable.all():  # pose_to_arrays names what is wrong with the first bad pose
+        k = int(np.argmin(usable))
         try:
-            poses.append(np.concatenate(pose_to_arrays(pose)))
+            pose_to_arrays(msg.poses[k])
         except ValueError as error:
             raise ValueError(f"reference poses[{k}]: {error}") from None
-    return np.array(poses, float).reshape(-1, POSE_DIM)
+    if len(rows) == 0:
+        return np.zeros((0, POSE_DIM))
+    q = q / scale[:, None]
+    return np.hstack([rows[:, :3], quat_to_rotvec(q / np.linalg.norm(q, axis=1, keepdims=True))])
 
 
 def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):
@@ -112,7 +125,9 @@ def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.dt = float(dt)
-    msg.poses = [make_pose(pose[:3], pose[3:]) for pose in window]
+    quats = rotvec_to_quat(window[:, 3:]).reshape(-1, 4)  # one conversion for the whole window
+    msg.poses = [Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+                 for (x, y, z), (qx, qy, qz, qw) in zip(window[:, :3].tolist(), quats.tolist())]
     return msg
 
 
