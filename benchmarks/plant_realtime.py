@@ -100,6 +100,8 @@ def main():
         for episode in plants.values():
             episode.run(min(CHUNK, total - done))
     factors = {name: episode.factors() for name, episode in plants.items()}
+    # The machine's load says how far these figures are from an idle machine's.
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores before the run")
     print(f"one plant in-process, {args.seconds:.0f} s simulated each, the two alternating every {CHUNK * DT:.0f} s:")
     for name, (per_step, with_build) in factors.items():
         label = "default" if name == "default" else f"reference ({reference_path})"

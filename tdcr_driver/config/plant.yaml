@@ -36,9 +36,9 @@ friction:
   # damper and hides hysteresis. A stiff friction constraint (time constant = 2 * timestep,
   # i.e. the smallest MuJoCo accepts) with impedance near 1 gives real stick-slip hysteresis.
   solreffriction: [0.005, 1.0]  # [s, -] time constant (2 * simulation.timestep) and damping ratio of the friction constraint
-  # [-, -, m] impedance of the friction constraint. 0.992 (was 0.99 at the earlier 2 ms step):
-  # the softness (1 - d) / d scales with the timestep, so the loops keep their 2 ms widths
-  # (plant_evidence --compare config/plant_spatial_2ms.yaml).
+  # [-, -, m] impedance of the friction constraint. 0.992 (was 0.99 at a 2 ms step): the longer
+  # step's slower time constant is offset by (1 - d) / d shrunk in proportion (2 / 2.5), so the
+  # loops keep their widths (plant_evidence --compare config/plant_spatial_2ms.yaml).
   solimpfriction: [0.992, 0.999, 0.001]
 
 motor:
@@ -57,18 +57,20 @@ payload:
 
 simulation:
   # [s] physics step; 8 substeps per 50 Hz control step. 2.5 ms (was 2 ms) gives the same
-  # calibration figures within 1.5 % at 80 % of the cost. At 4 ms the stiff friction constraint
-  # chatters (a sub-millimetre stick-slip ripple that is a numerical artefact).
+  # calibration figures within 1.5 % (plant_evidence --compare config/plant_spatial_2ms.yaml)
+  # at 80 % of the steps. At 4 ms the stiff friction constraint chatters (a sub-millimetre
+  # stick-slip ripple that is a numerical artefact).
   timestep: 0.0025
   # implicitfast (was Euler): the motor loop's damping is integrated implicitly, which the
-  # 2.5 ms step needs (Euler: damping * timestep / reflected_mass must stay <= 1); same cost.
+  # 2.5 ms step needs (Euler: damping * timestep / reflected_mass must stay <= 1).
   integrator: implicitfast
   # fixed (was spatial): tendon lengths linear in the joint angles, equal to the chords through
-  # the disk holes to 0.09 mm at 1 rad of bending per section; a third of the cost of the
-  # spatial tendons' 315 sites. spatial stays available (mjcf.py).
+  # the disk holes within 0.1 mm at up to 1 rad of bending per section; about a third of the
+  # cost of the spatial tendons' 315 sites (benchmarks/plant_realtime.py). spatial stays
+  # available (config/plant_spatial_2ms.yaml).
   tendon_model: fixed
   # PGS (was Newton): the 9 friction rows are solved in constraint space instead of
-  # factorising the 57-dof Hessian; the same solution (figures within 0.3 %), cheaper.
+  # factorising the 57-dof Hessian: the same solution, cheaper.
   solver: PGS
   settle_time: 1.5              # [s] simulated at zero command before each session's zeroing
   gravity: [0.0, 0.0, -9.81]    # [m/s^2] robot stands upright, gravity along -z

@@ -24,11 +24,11 @@ body sits above the tip disk.
 - ``fixed``: a MuJoCo fixed tendon, the length linear in the joint angles. The chord between
   the holes of two neighbouring disks, the upper one turned by a small rotation (bx, by) about
   the hinge at the lower one, is ``L + r sin(a) bx - r cos(a) by`` with no second-order term,
-  so the routing of a constant-curvature bend is linear (0.09 mm from the exact chords at 1 rad
-  of bending per section); the spool segment is linear in the spool joint. Lengths are
-  measured from the straight rest pose (0 there).
+  so the routing of a constant-curvature bend is linear (within 0.1 mm of the exact chords at
+  up to 1 rad of bending per section); the spool segment is linear in the spool joint. Lengths
+  are measured from the straight rest pose (0 there).
 - ``spatial``: MuJoCo spatial tendons through sites at the spool, the base hole and every disk
-  hole: the exact chords, at about 3x the cost of the whole physics step.
+  hole: the exact chords, at about three times the tendons' cost.
 """
 
 from dataclasses import dataclass
