@@ -58,7 +58,9 @@ payload:
 simulation:
   # [s] physics step; 8 substeps per 50 Hz control step. 2.5 ms (was 2 ms) gives the same
   # calibration figures within 1.5 % (plant_evidence --compare config/plant_spatial_2ms.yaml)
-  # at 80 % of the steps. At 4 ms the stiff friction constraint chatters (a sub-millimetre
+  # at 80 % of the steps. The stiffest backbone modes are near the explicit limit at 2.5 ms; the
+  # implicit joint damping keeps them stable, also with 30 % stiffer joints and tendons
+  # (test_plant.py). At 4 ms the stiff friction constraint chatters (a sub-millimetre
   # stick-slip ripple that is a numerical artefact).
   timestep: 0.0025
   # implicitfast (was Euler): the motor loop's damping is integrated implicitly, which the

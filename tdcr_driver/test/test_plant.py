@@ -226,6 +226,21 @@ def test_day_drift_changes_response_and_session_rezeroes(config):
     np.testing.assert_allclose(restart[P], o_drifted[0][P], atol=1e-9)
 
 
+def test_stable_with_a_stiffer_robot_and_saturating_commands(config):
+    """The stiffest backbone modes sit near the explicit limit of the 2.5 ms step; the implicit
+    joint damping keeps them stable with 30 % stiffer joints and tendons (beyond any drift day)."""
+    stiff = config.replace({"backbone": {"joint_stiffness": 1.3 * config["backbone"]["joint_stiffness"]},
+                            "transmission": {"stiffness": 1.3 * config["transmission"]["stiffness"]}})
+    plant = TDCRPlant(stiff, payload=0.2)
+    o = plant.reset()
+    rng = np.random.default_rng(1)
+    command = np.zeros(9)
+    for _ in range(250):
+        command = 0.97 * command + 0.03 * rng.normal(0, 0.04, 9)  # saturates the 12.6 mm/s limit
+        o = plant.step(apply_constraint(command - 2.0 * o[L]))
+    assert np.all(np.isfinite(o)) and np.abs(plant.motor_velocities()).max() < 0.05
+
+
 def test_unstable_physics_raises_instead_of_a_silent_reset(config):
     from tdcr_driver.plant import PlantDivergedError
 
