@@ -36,8 +36,10 @@ from tdcr_controller.parameters import load
 from tdcr_controller.topics import REFERENCE, create_command_publisher, publisher_endpoints
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
-# Inputs: best effort matches reliable and best-effort publishers alike.
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
+# Inputs: best effort matches reliable and best-effort publishers alike. Depth 1: only the newest
+# message of each input is waiting, so a controller that fell behind answers the current tick
+# next instead of working through a queue of ticks whose deadline has passed.
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1)
 STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 STAMPS_KEPT = 16
 
