@@ -3,10 +3,12 @@
     python benchmarks/control_latency.py                    # cpu and paper sizes, in-process
     python benchmarks/control_latency.py --graph --model tdcr_training/models/cpu --seconds 30
 
-In-process: one NeuralController step (policy forward, constraint, dynamics update, with the
-numpy <-> torch conversions the node does) on ONE thread, median and p99 over --steps steps after
-the warm-up, for models of the cpu and paper preset sizes (random weights: the arithmetic is
-the same as for trained ones). Each is also given as a ratio to the time needed just to read
+In-process: one NeuralController step (its one TorchScript call: policy forward, constraint,
+dynamics update; with the input checks and the one copy in and out the node does) on ONE
+thread, median and p99 over --steps steps after the warm-up, for models of the cpu and paper
+preset sizes (random weights: the arithmetic is the same as for trained ones). Wall time, and
+the thread's CPU time beside it: on a loaded machine the wall figures include the time the
+thread waited for a core, the CPU figures do not. Each is also given as a ratio to the time needed just to read
 the float32 weights of both networks once from main memory, at the bandwidth of a large numpy
 copy measured here (bytes read + written per second) - a lower bound for a batch-1 forward
 pass whose weights do not fit in the caches.
@@ -72,14 +74,15 @@ def step_latency(model_dir, steps):
     o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
     for k in range(controller.n_warmup):
         controller.step(o, trajectory.window(k * 0.02))
-    times = np.empty(steps)
+    times, cpu = np.empty(steps), np.empty(steps)
     for k in range(steps):
         o_k = o + rng.normal(0, 1e-4, 24)
         window = trajectory.window(8.0 + k * 0.02)
-        start = time.perf_counter_ns()
+        start, start_cpu = time.perf_counter_ns(), time.thread_time_ns()
         controller.step(o_k, window)
+        cpu[k] = (time.thread_time_ns() - start_cpu) * 1e-6
         times[k] = (time.perf_counter_ns() - start) * 1e-6
-    return times
+    return times, cpu
 
 
 def in_process(presets, steps):
@@ -88,16 +91,17 @@ def in_process(presets, steps):
     print(f"memory bandwidth (numpy copy, read + write): {bandwidth / 1e9:.1f} GB/s; torch threads: "
           f"{torch.get_num_threads()}")
     print(f"{'preset':>6} {'dynamics':>11} {'policy':>11} {'weights':>9} {'stream':>8} "
-          f"{'median':>8} {'p99':>8} {'median/stream':>14}")
+          f"{'median':>8} {'p99':>8} {'median/stream':>14} {'cpu median':>11} {'cpu p99':>8}")
     for preset in presets:
         with tempfile.TemporaryDirectory() as directory:
             n_dyn, n_pol = build_model_dir(preset, directory)
-            times = step_latency(directory, steps)
+            times, cpu = step_latency(directory, steps)
         weight_bytes = 4 * (n_dyn + n_pol)
         stream_ms = 1e3 * weight_bytes / bandwidth
         median, p99 = np.median(times), np.percentile(times, 99)
         print(f"{preset:>6} {n_dyn:>11,} {n_pol:>11,} {weight_bytes / 2**20:>7.1f}MB {stream_ms:>6.3f}ms "
-              f"{median:>6.3f}ms {p99:>6.3f}ms {median / stream_ms:>14.1f}")
+              f"{median:>6.3f}ms {p99:>6.3f}ms {median / stream_ms:>14.2f} {np.median(cpu):>9.3f}ms "
+              f"{np.percentile(cpu, 99):>6.3f}ms")
     print(f"({steps} steps each after the warm-up; one step = policy + constraint + dynamics update)")
 
 

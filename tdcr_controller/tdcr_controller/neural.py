@@ -16,19 +16,111 @@ never came, say) is passed to `hold(l, v)`: h then takes in that tick with the m
 state, the tip pose the dynamics model predicted for it, and the zero command that was sent, so
 the model's context stays consistent across short mocap dropouts instead of missing ticks.
 
+A tick is one TorchScript call: `ControlStep` composes the two exported modules of a model
+directory with the constraint when the directory is loaded (the files stay as exported) and
+holds h, g, u_{t-1} and the prediction as its own tensors; the tick's observation and window go
+in through one preallocated float32 buffer and u comes out as one float64 tensor.
+
 No rclpy here: the node and the in-process runner use this class the same way.
 """
+
+import warnings
 
 import numpy as np
 import torch
 
 from tdcr_controller.artifacts import load_controller_model
-from tdcr_controller.constraint import apply_constraint
+from tdcr_controller.constraint import MODES, apply_constraint
 from tdcr_controller.observation import N_MOTORS, OBS_DIM, POSE, POSE_DIM
+
+# ControlStep's finiteness verdicts, in the order they are checked.
+_NON_FINITE = ("", "policy output", "policy state", "dynamics hidden state")
 
 
 class NonFiniteOutputError(RuntimeError):
     """The policy or the dynamics model produced NaN or infinity; send zero velocity."""
+
+
+class _Constraint(torch.nn.Module):
+    """tdcr_controller.constraint in float64 for one mode, as a module TorchScript can trace."""
+
+    def __init__(self, u_max, mode):
+        super().__init__()
+        self.u_max, self.mode = u_max, mode
+
+    def forward(self, a):
+        return apply_constraint(a, self.u_max, self.mode)
+
+
+class ControlStep(torch.nn.Module):
+    """The policy, the constraint and the dynamics update of one tick, with the loop's state.
+
+    forward(x (1, 24 + n_f * 6) float32: o_t then r_t flattened) -> (u_t (1, 9) float64, verdict);
+    warm(x): h takes in o_t with a zero command (the warm-up); hold(x): h takes in the tick with
+    x[:, :18] = (l, v) measured, the predicted pose and a zero command; reset(): all state zero.
+    A verdict other than 0 names the non-finite value (_NON_FINITE); the state then stays as it was.
+    """
+
+    __constants__ = ["n_f", "obs_dim", "pose_dim", "p0", "p1"]
+
+    def __init__(self, dynamics, policy, constraint, n_f: int):
+        super().__init__()
+        self.dynamics, self.policy, self.constraint = dynamics, policy, constraint
+        self.n_f, self.obs_dim, self.pose_dim = n_f, OBS_DIM, POSE_DIM
+        self.p0, self.p1 = POSE.start, POSE.stop  # the tip pose within o
+        self.h = dynamics.initial_state(1)
+        self.g = policy.initial_state(1)
+        self.u_prev = torch.zeros(1, N_MOTORS)
+        self.predicted = torch.zeros(1, OBS_DIM)  # o_hat of the last tick taken in: its pose predicts this tick's
+        self.zero = torch.zeros(1, N_MOTORS)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, int]:
+        o = x[:, :self.obs_dim]
+        a, g = self.policy(self.h, self.u_prev, o, x[:, self.obs_dim:].reshape(1, self.n_f, self.pose_dim), self.g)
+        u = self.constraint(a.double())
+        u_sent = u.float()
+        o_hat, h = self.dynamics(o, u_sent, self.h)
+        # A non-finite a or g reaches h through u (and g through a): one check on the good path.
+        if not bool(torch.isfinite(h).all()):
+            return u, 1 if not bool(torch.isfinite(a).all()) else 2 if not bool(torch.isfinite(g).all()) else 3
+        self.h, self.g, self.u_prev, self.predicted = h, g, u_sent, o_hat
+        return u, 0
+
+    @torch.jit.export
+    def warm(self, x: torch.Tensor) -> int:
+        return self._advance(x[:, :self.obs_dim])
+
+    @torch.jit.export
+    def hold(self, x: torch.Tensor) -> int:
+        pose = self.predicted[:, self.p0:self.p1]
+        return self._advance(torch.cat([x[:, :self.p0], pose, x[:, self.p1:self.obs_dim]], 1))
+
+    @torch.jit.export
+    def reset(self):
+        self.h = torch.zeros_like(self.h)
+        self.g = torch.zeros_like(self.g)
+        self.u_prev = torch.zeros_like(self.u_prev)
+        self.predicted = torch.zeros_like(self.predicted)
+
+    def _advance(self, o: torch.Tensor) -> int:
+        o_hat, h = self.dynamics(o, self.zero, self.h)
+        if not bool(torch.isfinite(h).all()):
+            return 3
+        self.h, self.u_prev, self.predicted = h, self.zero, o_hat
+        return 0
+
+
+def script_control_step(dynamics, policy, u_max, constraint_mode, n_f):
+    """TorchScript of ControlStep over two loaded (scripted) modules, in inference mode."""
+    if constraint_mode not in MODES:
+        raise ValueError(f"unknown constraint mode {constraint_mode!r}; expected one of {MODES}")
+    with warnings.catch_warnings():
+        # TorchScript is the artifact format; recent torch flags torch.jit as deprecated at every call.
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape check is constant for (1, 9)
+        constraint = torch.jit.trace(_Constraint(u_max, constraint_mode), torch.zeros(1, N_MOTORS, dtype=torch.float64),
+                                     check_trace=False)  # the check imports torch.distributed: seconds
+        return torch.jit.script(ControlStep(dynamics, policy, constraint, n_f).eval())
 
 
 class NeuralController:
@@ -37,21 +129,21 @@ class NeuralController:
     name = "neural"
 
     def __init__(self, model_dir, constraint_mode="rescale", expect=None):
-        self.dynamics, self.policy, self.metadata = load_controller_model(model_dir, expect)
+        dynamics, policy, self.metadata = load_controller_model(model_dir, expect)
         self.model_dir = str(model_dir)
         self.u_max = float(self.metadata["u_max"])
         self.n_f = int(self.metadata["n_f"])
         self.n_warmup = int(self.metadata["policy"]["n_warmup"])
         self.constraint_mode = constraint_mode
-        apply_constraint(np.zeros(N_MOTORS), self.u_max, constraint_mode)  # refuses an unknown mode now
+        self._step = script_control_step(dynamics, policy, self.u_max, constraint_mode, self.n_f)
+        self._x = np.zeros((1, OBS_DIM + self.n_f * POSE_DIM), np.float32)  # the one input, shared with torch
+        self._x_t = torch.from_numpy(self._x)
         self.reset()
 
     def reset(self):
         """Forget everything: h = 0, g = 0, u_{t-1} = 0; the next N_i ticks warm up again."""
-        self._h = self.dynamics.initial_state(1)
-        self._g = self.policy.initial_state(1)
-        self._u_prev = torch.zeros(1, N_MOTORS)
-        self._predicted = None  # the model's o_hat for the coming tick
+        self._step.reset()
+        self._predicted = False  # whether the model has predicted the coming tick
         self.ticks_observed = 0
 
     @property
@@ -65,50 +157,43 @@ class NeuralController:
         Raises ValueError for malformed input and NonFiniteOutputError when the networks produce
         non-finite values (the state is then left as it was; send zero and `reset`).
         """
-        o_t = self._tensor(np.asarray(o, float), (OBS_DIM,), "observation")
+        o = np.asarray(o, float)
+        if o.shape != (OBS_DIM,):
+            raise ValueError(f"observation must have shape ({OBS_DIM},), got {o.shape}")
         ref = np.asarray(ref_window, float)
         if ref.ndim != 2 or ref.shape[1] != POSE_DIM or ref.shape[0] < self.n_f:
             raise ValueError(f"reference window must have shape (>= {self.n_f}, {POSE_DIM}), got {ref.shape}")
-        r_t = self._tensor(ref[: self.n_f], (self.n_f, POSE_DIM), "reference window")
-        if not self.ready:  # warm-up: the robot holds still while h takes in its state
-            self._advance(o_t, torch.zeros(1, N_MOTORS), self._g)
-            return np.zeros(N_MOTORS)
+        self._x[0, :OBS_DIM] = o
+        self._x[0, OBS_DIM:] = ref[: self.n_f].reshape(-1)
+        if not np.isfinite(self._x).all():
+            what = "observation" if not np.isfinite(o).all() else "reference window"
+            raise ValueError(f"{what} contains NaN or infinite values")
         with torch.inference_mode():
-            a, g = self.policy(self._h, self._u_prev, o_t, r_t, self._g)
-        self._check_finite(a, "policy output")
-        self._check_finite(g, "policy state")
-        u = apply_constraint(a.double().numpy()[0], self.u_max, self.constraint_mode)
-        self._advance(o_t, torch.from_numpy(u).float().unsqueeze(0), g)
-        return u
+            if not self.ready:  # warm-up: the robot holds still while h takes in its state
+                self._advanced(self._step.warm(self._x_t))
+                return np.zeros(N_MOTORS)
+            u, verdict = self._step(self._x_t)
+        self._advanced(verdict)
+        return u.numpy()[0]
 
     def hold(self, position, velocity):
         """Take in a tick answered with zero velocity whose tip pose is unknown (see module doc)."""
-        if self._predicted is None:  # nothing to predict from yet: start over
+        if not self._predicted:  # nothing to predict from yet: start over
             self.reset()
             return
-        o = self._predicted.clone()
-        o[0, 0:9] = self._tensor(np.asarray(position, float), (N_MOTORS,), "motor position")[0]
-        o[0, 9:18] = self._tensor(np.asarray(velocity, float), (N_MOTORS,), "motor velocity")[0]
-        self._advance(o, torch.zeros(1, N_MOTORS), self._g)
-
-    def _advance(self, o_t, u_t, g):
+        for value, part, what in ((position, slice(0, N_MOTORS), "motor position"),
+                                  (velocity, slice(N_MOTORS, 2 * N_MOTORS), "motor velocity")):
+            value = np.asarray(value, float)
+            if value.shape != (N_MOTORS,):
+                raise ValueError(f"{what} must have shape ({N_MOTORS},), got {value.shape}")
+            if not np.isfinite(value).all():
+                raise ValueError(f"{what} contains NaN or infinite values")
+            self._x[0, part] = value
         with torch.inference_mode():
-            o_hat, h = self.dynamics(o_t, u_t, self._h)
-        self._check_finite(h, "dynamics hidden state")
-        predicted = o_t.clone()
-        predicted[:, POSE] = o_hat[:, POSE]
-        self._h, self._g, self._u_prev, self._predicted = h, g, u_t, predicted
+            self._advanced(self._step.hold(self._x_t))
+
+    def _advanced(self, verdict):
+        if verdict:
+            raise NonFiniteOutputError(f"{_NON_FINITE[verdict]} is not finite; commanding zero velocity")
+        self._predicted = True
         self.ticks_observed += 1
-
-    @staticmethod
-    def _tensor(array, shape, what):
-        if array.shape != shape:
-            raise ValueError(f"{what} must have shape {shape}, got {array.shape}")
-        if not np.all(np.isfinite(array)):
-            raise ValueError(f"{what} contains NaN or infinite values")
-        return torch.from_numpy(array).float().unsqueeze(0)
-
-    @staticmethod
-    def _check_finite(tensor, what):
-        if not bool(torch.isfinite(tensor).all()):
-            raise NonFiniteOutputError(f"{what} is not finite; commanding zero velocity")

@@ -228,3 +228,46 @@ def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
     assert held.state == 2 and "tip_pose stale" in held.reason and not np.any(held.command)
     (back,) = tick(N_WARMUP + 3)
     assert back.state == 1 and np.any(back.command), "the policy answers the next tick at once"
+
+
+def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_dir):
+    """A refused tick (NaN in the window) changes nothing: the run continues exactly as one
+    without it; the clip mode constrains the policy output as tdcr_controller.constraint does."""
+    clean, interrupted = NeuralController(model_dir, "clip"), NeuralController(model_dir, "clip")
+    dynamics, policy, _ = load_controller_model(model_dir)
+    h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
+    as_tensor = lambda x: torch.tensor(x, dtype=torch.float32)[None]  # noqa: E731
+    outputs = []
+    for k in range(N_WARMUP + 6):
+        if k == N_WARMUP + 2:
+            bad = window(k).copy()
+            bad[7, 4] = np.nan
+            with pytest.raises(ValueError, match="reference window contains NaN"):
+                interrupted.step(observation(k), bad)
+        u = clean.step(observation(k), window(k))
+        np.testing.assert_array_equal(interrupted.step(observation(k), window(k)), u)
+        with torch.no_grad():
+            if k >= N_WARMUP:
+                a, g = policy(h, u_prev, as_tensor(observation(k)), as_tensor(window(k)), g)
+                np.testing.assert_allclose(u, apply_constraint(a.double().numpy()[0], mode="clip"), rtol=0, atol=1e-9)
+            u_prev = as_tensor(u)
+            _, h = dynamics(as_tensor(observation(k)), u_prev, h)
+        outputs.append(u)
+    assert np.any(outputs[-1])
+    # Each command is its own array: a later tick does not overwrite an earlier answer.
+    assert len({u.tobytes() for u in outputs[N_WARMUP:]}) == len(outputs) - N_WARMUP
+
+
+def test_one_scripted_call_per_tick_holds_the_state(model_dir):
+    """The tick's work is one TorchScript module (policy, constraint and dynamics update) that
+    holds h, g and u_prev itself: the Python side keeps no tensors of the loop state."""
+    controller = NeuralController(model_dir)
+    assert isinstance(controller._step, torch.jit.ScriptModule)
+    for k in range(N_WARMUP + 2):
+        controller.step(observation(k), window(k))
+    step = controller._step
+    assert np.any(step.u_prev.numpy()) and np.any(step.h.numpy())
+    tensors = [name for name, value in vars(controller).items() if isinstance(value, torch.Tensor)]
+    assert tensors == ["_x_t"], tensors  # the one input buffer
+    controller.reset()
+    assert not np.any(step.u_prev.numpy()) and not np.any(step.h.numpy()) and not np.any(step.g.numpy())
