@@ -55,6 +55,9 @@ fi
 
 # 3. Build the workspace. --symlink-install keeps the Python packages editable.
 export PATH="$venv/bin:$PATH"
+# A file renamed or removed in the source tree leaves a dangling link in build/, on which colcon's
+# symlink install fails ("can't copy ...: doesn't exist"): drop those first.
+[ -d build ] && find build -xtype l -delete
 echo "[setup] colcon build"
 colcon --log-base log build --symlink-install \
   --base-paths tdcr_msgs tdcr_driver tdcr_mocap_bridge tdcr_controller tdcr_training \
