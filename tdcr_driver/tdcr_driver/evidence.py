@@ -30,6 +30,8 @@ from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import DT, N_MOTORS, SECTIONS, P
 from tdcr_driver.plant import PlantConfig, TDCRPlant, read_overrides
 
+PAYLOADS = (0.0, 0.05, 0.1)  # [kg] the tip payloads of the experiments
+
 
 def section_pull(motor, rate):
     """Command that pulls one tendon at `rate` [m/s] and pays out its two section mates."""
@@ -127,7 +129,7 @@ def bent_pose(motor=0, pull=4e-3):
     return section_pull(motor, pull)
 
 
-def payload_sag(config, payloads=(0.0, 0.05, 0.1), pose=None, seed=0):
+def payload_sag(config, payloads=PAYLOADS, pose=None, seed=0):
     """Tip positions [m] at the same motor lengths with each payload; sag relative to the first."""
     pose = bent_pose() if pose is None else pose
     tips, lengths = [], []
@@ -174,7 +176,7 @@ def random_poses(n, max_bend=0.25, seed=0):
     return pcc.lengths_from_configuration(q)
 
 
-def pcc_gap(config, payloads=(0.0, 0.05, 0.1), poses=None, seed=0):
+def pcc_gap(config, payloads=PAYLOADS, poses=None, seed=0):
     """Distance [m] between plant tip and PCC prediction (nominal geometry, same motor lengths).
 
     Returns an array (len(payloads), n_poses) of gaps and one of tip displacements from the
@@ -197,8 +199,6 @@ def pcc_gap(config, payloads=(0.0, 0.05, 0.1), poses=None, seed=0):
         reach.append(row_reach)
     return np.array(gaps), np.array(reach)
 
-
-PAYLOADS = (0.0, 0.05, 0.1)
 
 # (name, unit) of each figure calibration() returns, in its order.
 CALIBRATION = (
@@ -302,7 +302,7 @@ def main(argv=None):
     # First bending mode (friction off: the linear mode that feedback can destabilise).
     fig, ax = plt.subplots(figsize=(6, 3.5))
     print("first bending mode, ring-down after a tendon pulse (routing friction off):")
-    for payload in (0.0, 0.05, 0.1):
+    for payload in PAYLOADS:
         t, tip, frequency, damping = first_mode(no_friction, payload)
         print(f"  {payload * 1e3:5.0f} g  {frequency:4.2f} Hz  damping ratio {100 * damping:4.1f} %")
         ax.plot(t, tip * mm, label=f"{payload * 1e3:.0f} g: {frequency:.2f} Hz, {100 * damping:.1f} %")
@@ -313,7 +313,7 @@ def main(argv=None):
     plt.close(fig)
 
     # Sag under payload at one bent pose.
-    payloads = (0.0, 0.05, 0.1)
+    payloads = PAYLOADS
     tips, sag, _ = payload_sag(config, payloads)
     print("sag at the bent pose (tendon 0 pulled 4 mm), relative to 0 g:")
     for payload, tip, s in zip(payloads, tips, sag):
