@@ -157,13 +157,20 @@ def plan(controllers, shapes, speeds, payloads, csv=None, speed_study=True, payl
 
 # ----------------------------------------------------------------------------- report
 def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
-    """'p / r' mean over rows, or 'diverged (n)' when any diverged."""
+    """'p / r' mean over rows, or 'diverged (n)' when any diverged; with several seeds
+    'p ± s / r ± s': the mean and standard deviation over the seeds of each seed's mean."""
     bad = [r for r in rows if r["status"] != "ok"]
     if not rows:
         return "-"
     if bad:
         return f"diverged ({len(bad)}/{len(rows)})"
-    return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
+    seeds = sorted({r["seed"] for r in rows})
+    if len(seeds) == 1:
+        return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
+    per_seed = np.array([[np.mean([r[key] for r in rows if r["seed"] == seed]) for key in (key_p, key_r)]
+                         for seed in seeds])
+    mean, std = per_seed.mean(0), per_seed.std(0, ddof=1)
+    return f"{mean[0]:.2f} ± {std[0]:.2f} / {mean[1]:.2f} ± {std[1]:.2f}°"
 
 
 def _select(rows, **match):
@@ -271,7 +278,7 @@ def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, cs
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(rows) + "\n")
     lines = ["# Tracking on the simulated robot", "",
-             f"{model_description(model_dir)}; {plant}, day {day}, seed {seed}. Errors of the true tip against the "
+             f"{model_description(model_dir)}; {plant}, day {day}, seed(s) {seed}. Errors of the true tip against the "
              "reference over the path (approach left out), mean position error mm / mean rotation error deg.", ""]
     plots = []
     if csv is not None:
@@ -319,6 +326,9 @@ def main(argv=None):
     parser.add_argument("--no-payload-study", action="store_true")
     parser.add_argument("--day", type=int, default=0, help="plant day (parameter drift)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="run every episode with each of these seeds (mocap and plant noise); tables show "
+                             "mean ± std over the seeds (default: --seed)")
     parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
     parser.add_argument("--replot", action="store_true",
                         help="rewrite report.md and the plots from --out/results.json without running episodes")
@@ -338,8 +348,9 @@ def main(argv=None):
     model_dir = args.model
     if args.replot:
         rows = json.loads((args.out / "results.json").read_text())
+        seeds = " ".join(map(str, sorted({r["seed"] for r in rows})))
         report = write_report(rows, args.out, [c for c in args.controllers if any(r["controller"] == c for r in rows)],
-                              args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, args.seed,
+                              args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, seeds,
                               plant)
         print(f"report: {report}")
         return 0
@@ -360,13 +371,15 @@ def main(argv=None):
             return 1
     if any(p < 0 for p in args.payloads) or any(s <= 0 for s in args.speeds):
         parser.error("payloads must be >= 0 kg and speeds > 0")
-    specs = plan(args.controllers, args.shapes, args.speeds, args.payloads, args.csv,
-                 not args.no_speed_study, not args.no_payload_study, args.day, args.seed)
+    seeds = args.seeds or [args.seed]
+    specs = [spec for seed in seeds for spec in plan(args.controllers, args.shapes, args.speeds, args.payloads,
+                                                      args.csv, not args.no_speed_study, not args.no_payload_study,
+                                                      args.day, seed)]
     if not specs:
         parser.error("nothing to run")
     rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress, plant_config=plant_config)
     report = write_report(rows, args.out, args.controllers, args.shapes, args.speeds, args.payloads, model_dir,
-                          args.csv, args.day, args.seed, plant)
+                          args.csv, args.day, " ".join(map(str, seeds)), plant)
     print(report.read_text().split("![")[0])
     print(f"report: {report}")
     return 0
