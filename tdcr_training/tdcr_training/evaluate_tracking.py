@@ -164,10 +164,10 @@ def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
         return "-"
     if bad:
         return f"diverged ({len(bad)}/{len(rows)})"
-    seeds = sorted({r["seed"] for r in rows})
+    seeds = sorted({r.get("seed", 0) for r in rows})
     if len(seeds) == 1:
         return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
-    per_seed = np.array([[np.mean([r[key] for r in rows if r["seed"] == seed]) for key in (key_p, key_r)]
+    per_seed = np.array([[np.mean([r[key] for r in rows if r.get("seed", 0) == seed]) for key in (key_p, key_r)]
                          for seed in seeds])
     mean, std = per_seed.mean(0), per_seed.std(0, ddof=1)
     return f"{mean[0]:.2f} ± {std[0]:.2f} / {mean[1]:.2f} ± {std[1]:.2f}°"
@@ -348,7 +348,7 @@ def main(argv=None):
     model_dir = args.model
     if args.replot:
         rows = json.loads((args.out / "results.json").read_text())
-        seeds = " ".join(map(str, sorted({r["seed"] for r in rows})))
+        seeds = " ".join(map(str, sorted({r.get("seed", 0) for r in rows})))
         report = write_report(rows, args.out, [c for c in args.controllers if any(r["controller"] == c for r in rows)],
                               args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, seeds,
                               plant)

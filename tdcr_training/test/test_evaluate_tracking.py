@@ -112,3 +112,14 @@ def test_csv_speeds_and_a_plant_variant_reach_the_episodes(tmp_path):
     report = (out / "report.md").read_text()
     assert "`friction.base=0.0`" in report and "### 2x" in report
     assert (out / "xy_csv_2x.png").is_file()
+
+
+def test_tables_show_mean_and_std_over_seeds():
+    from tdcr_training.evaluate_tracking import speed_table
+
+    rows = [{"study": "speed", "controller": "hybrid", "speed": 1.0, "payload": 0.0, "status": "ok", "seed": seed,
+             "trajectory": shape, "position_mean_mm": p, "rotation_mean_deg": 0.5}
+            for seed, shape, p in ((0, "O", 1.0), (0, "R", 3.0), (1, "O", 3.0), (1, "R", 5.0))]
+    # per-seed means over the shapes are 2 and 4 mm
+    assert "| 1.0x | 3.00 ± 1.41 / 0.50 ± 0.00° |" in speed_table(rows, ["hybrid"], [1.0])
+    assert "| 1.0x | 2.0 / 0.5° |" in speed_table(rows[:2], ["hybrid"], [1.0])
