@@ -11,6 +11,7 @@ and runs a ControllerLoop on the graph:
 All decisions live in the loop; this class only converts messages and keeps time.
 """
 
+import gc
 import signal
 import sys
 import threading
@@ -36,10 +37,11 @@ from tdcr_controller.parameters import load
 from tdcr_controller.topics import REFERENCE, create_command_publisher, publisher_endpoints
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
-# Inputs: best effort matches reliable and best-effort publishers alike. Depth 1: only the newest
-# message of each input is waiting, so a controller that fell behind answers the current tick
-# next instead of working through a queue of ticks whose deadline has passed.
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=1)
+# Inputs: best effort matches reliable and best-effort publishers alike. Depth 10: a controller
+# process that was not scheduled for a few ticks still answers each tick in order (the neural
+# core's state sees every tick, a recording has every command) and catches up in a few ms; depth 3
+# lost ticks on a loaded 2-core machine.
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
 STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 STAMPS_KEPT = 16
 
@@ -185,6 +187,9 @@ def run(make_node, name, args=None):
     node = None
     try:
         node = make_node()
+        # What start-up allocated (torch, the model, rclpy) lives as long as the process; a full
+        # collection over it took 70-260 ms on a loaded machine, a stall of several ticks.
+        gc.freeze()
         spin_until_signal(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
