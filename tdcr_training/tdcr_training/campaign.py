@@ -317,11 +317,18 @@ def _interleaved(specs):
     return sorted(specs, key=lambda spec: (rank[spec.name], spec.day))
 
 
-def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", progress=True, overrides=None):
-    """Plan and record the campaign into out_dir; returns the manifest (also out_dir/manifest.json)."""
+def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", progress=True, overrides=None,
+                 max_episodes=None):
+    """Plan and record the campaign into out_dir; returns the manifest (also out_dir/manifest.json).
+
+    max_episodes: record only the first that many episodes of the plan in recording order (turns
+    over the days), e.g. part of the paper-scale plan on a machine that cannot record all of it."""
     out_dir = Path(out_dir)
     chosen = replace(SCALES[scale], **(overrides or {})) if isinstance(scale, str) else scale
     specs = plan(chosen, seed)
+    if max_episodes is not None:
+        kept = {s.name for s in _interleaved(specs)[:max_episodes]}
+        specs = [s for s in specs if s.name in kept]
     todo = _interleaved([s for s in specs if not _complete(out_dir, s)])
     out_dir.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -358,6 +365,7 @@ def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", prog
     recorded = sum(r.get("steps", 0) for r in ordered if r["status"].startswith("ok"))
     manifest = {
         "campaign": {"scale": scale if isinstance(scale, str) else "custom", **asdict(chosen), "seed": seed,
+                     "max_episodes": max_episodes,
                      "storage": storage, "trajectories": {k: v[0] for k, v in TRAJECTORIES.items()}},
         "episodes": [{**asdict(s), "tags": s.tags(), **rows[s.name]} for s in specs],
         "totals": {"episodes": len(specs), "ok": sum(r["status"].startswith("ok") for r in ordered),
@@ -387,6 +395,8 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=None, help="override the scale's target number of steps")
     parser.add_argument("--days", type=int, default=None, help="override the number of days (the last is held out)")
     parser.add_argument("--max-duration", type=float, default=None, help="cap each episode [s]")
+    parser.add_argument("--max-episodes", type=int, default=None,
+                        help="record only the first N episodes of the plan (in turns over the days)")
     # One episode per core: the workers record their own bags, the main process only counts progress.
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="parallel processes (one per core)")
     parser.add_argument("--seed", type=int, default=0)
@@ -397,8 +407,10 @@ def main(argv=None):
                                    ("max_duration", args.max_duration)) if v is not None}
     if args.days is not None and args.days < 2:
         parser.error("--days must be at least 2 (the last day is held out)")
+    if args.max_episodes is not None and args.max_episodes < 1:
+        parser.error("--max-episodes must be at least 1")
     manifest = run_campaign(args.out, args.scale, args.seed, args.workers, args.storage,
-                            progress=not args.no_progress, overrides=overrides)
+                            progress=not args.no_progress, overrides=overrides, max_episodes=args.max_episodes)
     totals = manifest["totals"]
     print(f"{totals['ok']}/{totals['episodes']} episodes, {totals['steps']} steps "
           f"({totals['robot_time_h']:.3f} h of robot time) in {totals['wall_s']:.0f} s with {totals['workers']} "

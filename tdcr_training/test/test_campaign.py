@@ -59,6 +59,10 @@ def test_plan_is_reproducible_and_covers_the_paper_design():
         learnable = [s for s in episodes if s.split != "traj"]
         recorded = {s.family for s in learnable} | {s.trajectory for s in learnable}
         assert not recorded & set(TEST_SHAPES), recorded & set(TEST_SHAPES)
+    # recording order: in turns over the days, so the first six episodes cover all six days
+    paper = campaign.plan(campaign.SCALES["paper"], seed=0)
+    assert {s.day for s in campaign._interleaved(paper)[:6]} == set(range(6))
+    assert sorted(s.name for s in campaign._interleaved(paper)) == sorted(s.name for s in paper)
     kinds = {s.noise["kind"] for s in small}
     assert kinds == {"none", "control", "reference"}
     assert {s.noise.get("frequency") for s in small if s.noise["kind"] != "none"} == {"1Hz", "5Hz", "stochastic"}
