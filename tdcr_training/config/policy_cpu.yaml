@@ -1,4 +1,4 @@
-# Neural control policy training sized for a laptop CPU (minutes on 2 cores), SI units.
+# Neural control policy training sized for 2 CPU cores (about 25 minutes at one torch thread), SI units.
 # Same structure as the paper preset: narrower, shorter horizon, larger learning rate.
 policy:
   hidden: 128
@@ -9,22 +9,22 @@ loss:                      # each term is (error / tolerance)^2: weight 1 / tole
   position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
   rotation_tolerance: 3.4906585e-3   # rad per axis: its rotation noise, 0.2 deg
   command_change_tolerance: 5.0265482e-4  # m/s per motor and tick: u_max / 25, full range in 0.5 s
-shift:
-  position_bias: 0.020
-  rotation_bias: 0.1
-  sine_amplitude: 0.025
+shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine), which suit a robot with ~25 mm errors:
+  position_bias: 0.005     # here the errors to correct are millimetres
+  rotation_bias: 0.05
+  sine_amplitude: 0.010
   sine_max_hz: 0.25
   jump_rate: 0.002
-  jump_size: 0.010
+  jump_size: 0.005
 train:
   n_warmup: null
-  n_rollout: 100
+  n_rollout: 100          # N_r: 250 in the paper; 100 fits 500 updates into ~25 min on 2 loaded cores
   batch_size: 32
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 15
-  batches_per_epoch: 40
+  epochs: 20
+  batches_per_epoch: 25
   seed: 0
   max_bad_batches: 20
   constraint_mode: rescale
