@@ -22,21 +22,43 @@ def scalar_name(key):
 
 
 class TrainingCurves:
-    """A SummaryWriter in <out_dir>/tensorboard; resuming a run appends to the same directory."""
+    """A SummaryWriter in <out_dir>/tensorboard; resuming a run appends to the same directory.
+
+    The curves are a side channel: when they cannot be written (a full disk), one line says so and
+    they stop, so the error that matters (the checkpoint's, which keeps the earlier epochs) is the
+    one the run reports, not masked by a failing flush on the way out."""
 
     def __init__(self, out_dir):
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir = Path(out_dir) / "tensorboard"
-        self._writer = SummaryWriter(log_dir=str(self.log_dir))
+        try:
+            self._writer = SummaryWriter(log_dir=str(self.log_dir))
+        except OSError as error:
+            self._stop(error)
 
     def epoch(self, record, epoch, lr, windows_per_second):
         """Write the numbers of one epoch's record plus the learning rate and throughput."""
+        if self._writer is None:
+            return
         values = {**record, "lr": lr, "windows_per_second": windows_per_second}
-        for key, value in values.items():
-            if key != "epoch" and isinstance(value, (int, float)) and math.isfinite(value):
-                self._writer.add_scalar(scalar_name(key), float(value), epoch)
-        self._writer.flush()
+        try:
+            for key, value in values.items():
+                if key != "epoch" and isinstance(value, (int, float)) and math.isfinite(value):
+                    self._writer.add_scalar(scalar_name(key), float(value), epoch)
+            self._writer.flush()
+        except OSError as error:
+            self._stop(error)
 
     def close(self):
-        self._writer.close()
+        if self._writer is None:
+            return
+        try:
+            self._writer.close()
+        except OSError as error:
+            self._stop(error)
+
+    def _stop(self, error):
+        # Beside the training's progress lines: stderr is kept for the one line of a failing run.
+        print(f"warning: TensorBoard curves in {self.log_dir} stopped: {error}", flush=True)
+        self._writer = None

@@ -19,6 +19,11 @@ TINY = ["model.hidden=16", "model.layers=1", "train.n_warmup=5", "train.n_rollou
         "train.windows_per_epoch=64", "train.batch_size=32", "data.val_windows=16"]
 
 
+def run_files(run):
+    """{name: bytes} of the files of a run directory (its tensorboard/ logs are not checkpoints)."""
+    return {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+
+
 def run_main(command, argv, capsys):
     """Exit status and the single stderr line of a command's main()."""
     status = command.main(argv)
@@ -98,7 +103,7 @@ def test_a_failed_best_checkpoint_write_keeps_every_previous_file(tmp_path, in_m
     run = tmp_path / "run"
     argv = ["--out", str(run), "--no-progress", "data.path=x", *TINY]
     assert train_dynamics.main(argv) == 0
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    before = run_files(run)
     stage = checkpoints._stage
 
     def full_at_best(path, content):
@@ -109,7 +114,7 @@ def test_a_failed_best_checkpoint_write_keeps_every_previous_file(tmp_path, in_m
     monkeypatch.setattr(checkpoints, "_stage", full_at_best)
     status, err = run_main(train_dynamics, ["--resume", *argv, "train.epochs=3"], capsys)
     assert status == 1 and "disk full: the checkpoint of epoch 2" in err and "unchanged" in err
-    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # no temporary file left either
+    assert run_files(run) == before  # no temporary file left either
 
 
 @pytest.fixture
@@ -130,7 +135,7 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tiny_tmpfs, in_m
     run = tiny_tmpfs / "run"
     argv = ["--out", str(run), "--no-progress", "data.path=x", *TINY]
     assert train_dynamics.main(argv) == 0
-    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    before = run_files(run)
     filler = tiny_tmpfs / "filler"
     with open(filler, "wb") as f, pytest.raises(OSError, match="No space left"):
         while True:
@@ -138,7 +143,7 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tiny_tmpfs, in_m
             f.flush()
     status, err = run_main(train_dynamics, ["--resume", *argv, "train.epochs=2"], capsys)
     assert status == 1 and "disk full: the checkpoint of epoch 2" in err
-    assert {p.name: p.read_bytes() for p in run.iterdir()} == before
+    assert run_files(run) == before
     assert train_dynamics.load_checkpoint(run / "last.pt")["epoch"] == 1 and epoch_lines(run) == [1]
     filler.unlink()  # space again: the run goes on from the kept checkpoint
     assert train_dynamics.main(["--resume", *argv, "train.epochs=2"]) == 0

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, Writer
 
+from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.observation import quat_to_rotvec, rotvec_to_quat
 from tdcr_training import bags, dataset
 from tdcr_training.recorder import Recorder
@@ -22,7 +23,8 @@ TAGS = {"trajectory": "circle", "family": "circle", "speed": 1.7, "controller": 
 
 
 def sample_ticks(steps, seed=0):
-    """Per tick: observation (24,), command (9,), reference window (50, 6)."""
+    """Per tick: observation (24,), command (9,) within the constraint (the dataset's plausibility
+    checks refuse any other), reference window (50, 6)."""
     rng = np.random.default_rng(seed)
     out = []
     for k in range(steps):
@@ -30,7 +32,7 @@ def sample_ticks(steps, seed=0):
         o[20] += 0.76
         o[21:24] = rng.normal(0.0, 0.2, 3)
         window = np.tile(o[18:24], (50, 1)) + rng.normal(0.0, 1e-3, (50, 6))
-        out.append((START + k * bags.TICK_NS, o, rng.normal(0.0, 0.005, 9), window))
+        out.append((START + k * bags.TICK_NS, o, apply_constraint(rng.normal(0.0, 0.005, 9)), window))
     return out
 
 
