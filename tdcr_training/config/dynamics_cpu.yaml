@@ -1,5 +1,6 @@
-# Dynamics model training sized for a laptop CPU: minutes, not days. Same structure as the
-# paper preset, narrower and shorter, with a larger learning rate.
+# Dynamics model training sized for 2 CPU cores (about half an hour at one torch thread): same
+# structure as the paper preset, narrower, with a larger learning rate; 16 x 64 updates of 256
+# windows.
 model:
   variant: MultiResGRU
   hidden: 128
@@ -8,13 +9,13 @@ model:
 train:
   n_warmup: 50
   n_rollout: 50
-  batch_size: 64
+  batch_size: 256
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 20
+  epochs: 16
   seed: 0
-  windows_per_epoch: 4096
+  windows_per_epoch: 16384
   window_stride: 1
   max_bad_batches: 20
   loss_weights:

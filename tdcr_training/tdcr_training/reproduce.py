@@ -1,18 +1,23 @@
 """Run the whole pipeline for a preset: campaign, dynamics, policy, evaluation reports.
 
-    python -m tdcr_training.reproduce --preset cpu --out runs/cpu
+    python -m tdcr_training.reproduce --preset cpu --out runs/cpu [--publish]
 
 Steps (each one is the project's own command, so any of them can be rerun by hand):
   1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
+                        (cpu preset: the first --campaign-episodes episodes of the paper-scale plan)
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
   3. train_dynamics     MultiResGRU on train, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
-  5. evaluate_tracking  Table II analog and the payload study
-  6. train_dynamics     MultiResGRU on small / 2days / clean (Table I) and every ablation
-                        variant on train (error-vs-step curves)
+  5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds
+  6. train_dynamics     MultiResGRU on small / 2days / clean (Table I, equal updates) and every
+                        ablation variant on train (error-vs-step curves); --skip-table-i and
+                        --skip-ablations leave them out
   7. evaluate_dynamics  Table I, the error-vs-step curves, the long-trajectory test
+  8. summary            <out>/reports/README.md: data size, updates and wall time of every
+                        training, the wall time of every step and of the whole run
 A step whose result already exists is skipped, so an interrupted run continues where it
-stopped (training steps resume from their last checkpoint).
+stopped (training steps resume from their last checkpoint). --publish copies the model to
+tdcr_training/models/<preset> and the reports to docs/results/<preset>.
 """
 
 import argparse
@@ -23,7 +28,11 @@ from pathlib import Path
 
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
-CAMPAIGN_SCALE = {"cpu": "small", "paper": "paper"}
+CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
+CAMPAIGN_EPISODES = {"cpu": 35, "paper": None}  # the cpu preset records part of the paper-scale plan
+TRACKING_ARGS = ["--seeds", "0", "1", "2", "--speeds", "1.0", "1.7", "2.5", "3.5"]
+ROOT = Path(__file__).resolve().parents[2]
+TIMES = []  # (step, seconds) of the steps run by this process
 
 
 def parse_args(argv=None):
@@ -33,6 +42,12 @@ def parse_args(argv=None):
     parser.add_argument("--device", default="cpu", help="device for training (cpu, cuda, auto)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes for campaign and evaluation")
     parser.add_argument("--skip-ablations", action="store_true", help="train only MultiResGRU and the subsets")
+    parser.add_argument("--skip-table-i", action="store_true", help="do not train the subsets small / 2days / clean")
+    parser.add_argument("--campaign-episodes", type=int, default=None,
+                        help="episodes of the campaign plan to record (default: the preset's)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per training process")
+    parser.add_argument("--publish", action="store_true",
+                        help="copy the model to tdcr_training/models/<preset> and the reports to docs/results/<preset>")
     parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
     parser.add_argument("--ablation-epochs", type=int, default=None,
                         help="epochs of the ablation variants (default: as --dynamics-epochs)")
@@ -72,13 +87,14 @@ def _run(title, args, done_marker=None):
     result = subprocess.run([sys.executable, "-m", *map(str, args)])
     if result.returncode != 0:
         raise SystemExit(f"[reproduce] {title} failed with exit code {result.returncode}")
-    print(f"[reproduce] {title}: finished in {time.monotonic() - start:.0f} s", flush=True)
+    TIMES.append((title, time.monotonic() - start))
+    print(f"[reproduce] {title}: finished in {TIMES[-1][1]:.0f} s", flush=True)
 
 
-def _train(out, preset, device, data, name, split, epochs, variant=None, export=None):
+def _train(out, preset, device, data, name, split, epochs, variant=None, export=None, threads=1):
     run = out / "dynamics" / name
     args = ["tdcr_training.train_dynamics", "--config", preset, "--out", run, "--device", device,
-            f"data.path={data}", f"data.train_split={split}"]
+            "--threads", threads, "--no-progress", f"data.path={data}", f"data.train_split={split}"]
     if variant:
         args.append(f"model.variant={variant}")
     if epochs:
@@ -92,42 +108,129 @@ def _train(out, preset, device, data, name, split, epochs, variant=None, export=
     return run
 
 
+def training_rows(out, bags_dir):
+    """One row per training run under out: data, epochs, updates, wall time (from its checkpoint)."""
+    import math
+
+    from tdcr_training import train_dynamics, train_policy
+    from tdcr_training.dataset import load_splits
+
+    splits = load_splits(bags_dir, log=lambda *_: None)
+    runs = [(path, train_dynamics.load_checkpoint) for path in sorted((out / "dynamics").glob("*/last.pt"))]
+    runs += [(path, train_policy.load_checkpoint) for path in [out / "policy" / "last.pt"] if path.exists()]
+    rows = []
+    for path, load in runs:
+        checkpoint = load(path)
+        config, history = checkpoint["config"], checkpoint["history"]
+        train, split = config["train"], config["data"]["train_split"]
+        if load is train_dynamics.load_checkpoint:
+            name = f"dynamics {config['model']['variant']} ({split})"
+            window = train["n_warmup"] + train["n_rollout"] + 1
+            windows = train["windows_per_epoch"] or len(
+                train_dynamics.WindowSampler(splits[split], window, train["window_stride"]))
+            updates = len(history) * math.ceil(windows / train["batch_size"])
+        else:
+            name = f"policy ({split}, N_r {train['n_rollout']})"
+            updates = len(history) * train["batches_per_epoch"]
+        updates -= checkpoint["skipped_batches"]
+        steps = checkpoint["train_data"]["steps"]
+        rows.append((name, steps, len(history), updates, train["batch_size"], sum(r["seconds"] for r in history)))
+    return rows
+
+
+def write_summary(out, bags_dir, reports, preset, wall_s):
+    """reports/README.md: data, trainings (updates, wall time) and step times of this run."""
+    from tdcr_controller.observation import DT
+    from tdcr_training.dataset import load_splits
+
+    splits = load_splits(bags_dir, log=lambda *_: None)
+    lines = [f"# Results of the {preset} preset on the simulated robot", "",
+             f"Written by `python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran every "
+             "step below on this machine; the reports it links are written by the same run.", "",
+             "## Data", "", "| split | episodes | steps | robot time |", "|---|---|---|---|"]
+    for name, episodes in splits.items():
+        steps = sum(len(e) for e in episodes)
+        lines.append(f"| {name} | {len(episodes)} | {steps:,} | {steps * DT / 3600:.2f} h |")
+    trajectories = sorted({str(e.tags.get("trajectory")) for name in ("train", "test") for e in splits[name]})
+    lines += ["", f"Trajectories of train and test: {', '.join(trajectories)} (the test shapes R, O, B, T, line "
+              "are never recorded into them).", "",
+              "## Trainings", "", "| run | training steps | epochs | updates | batch | wall time |",
+              "|---|---|---|---|---|---|"]
+    for name, steps, epochs, updates, batch, seconds in training_rows(out, bags_dir):
+        lines.append(f"| {name} | {steps:,} ({steps * DT / 3600:.2f} h) | {epochs} | {updates:,} | {batch} | "
+                     f"{seconds / 60:.1f} min |")
+    lines += ["", "## Steps of this run", "", "| step | wall time |", "|---|---|"]
+    lines += [f"| {title} | {seconds / 60:.1f} min |" for title, seconds in TIMES]
+    lines += ["", f"Whole run: {wall_s / 60:.0f} min on this machine (steps done by an earlier run are skipped and "
+              "not counted)."]
+    for name, title in (("tracking", "Table II analog and the payload study"),
+                        ("dynamics", "Table I, error vs step, long free run")):
+        if (reports / name / "report.md").exists():
+            lines.append(f"- [{name}/report.md]({name}/report.md): {title}.")
+    (reports / "README.md").write_text("\n".join(lines) + "\n")
+    return reports / "README.md"
+
+
+def publish(model_dir, reports, preset):
+    """The model into tdcr_training/models/<preset>, the reports into docs/results/<preset>."""
+    import shutil
+
+    target = ROOT / "tdcr_training" / "models" / preset
+    target.mkdir(parents=True, exist_ok=True)
+    for name in ("dynamics.pt", "policy.pt", "metadata.json"):
+        shutil.copy2(model_dir / name, target / name)
+    docs = ROOT / "docs" / "results" / preset
+    shutil.copytree(reports, docs, dirs_exist_ok=True, ignore=shutil.ignore_patterns("results.json"))
+    print(f"[reproduce] published {target} and {docs}")
+
+
 def main(argv=None):
     opts = parse_args(argv)
+    started = time.monotonic()
     out = (opts.out or Path("runs") / opts.preset).resolve()
     bags_dir, model_dir, reports = out / "bags", out / "model", out / "reports"
     out.mkdir(parents=True, exist_ok=True)
 
+    episodes = opts.campaign_episodes or CAMPAIGN_EPISODES[opts.preset]
     _run("campaign", ["tdcr_training.campaign", "--out", bags_dir, "--scale", CAMPAIGN_SCALE[opts.preset],
-                      "--workers", opts.workers], done_marker=bags_dir / "manifest.json")
+                      "--workers", opts.workers, "--no-progress"]
+         + (["--max-episodes", episodes] if episodes else []), done_marker=bags_dir / "manifest.json")
     _run("build_dataset", ["tdcr_training.dataset", bags_dir, "--workers", opts.workers])
 
     epochs = opts.dynamics_epochs
-    main_run = _train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir)
+    main_run = _train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir,
+                      threads=opts.threads)
 
     policy_args = ["tdcr_training.train_policy", "--model", model_dir, "--config", opts.preset,
-                   "--out", out / "policy", f"data.path={bags_dir}"]
+                   "--out", out / "policy", "--threads", opts.threads, "--no-progress", f"data.path={bags_dir}"]
     if opts.policy_epochs:
         policy_args.append(f"train.epochs={opts.policy_epochs}")
     if (out / "policy" / "last.pt").exists():
         policy_args.append("--resume")
     _run("train_policy", policy_args, done_marker=model_dir / "policy.pt")
     _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
-                               "--workers", opts.workers], done_marker=reports / "tracking" / "report.md")
+                               "--workers", opts.workers, "--no-progress", *TRACKING_ARGS],
+         done_marker=reports / "tracking" / "report.md")
 
-    # Table I compares subsets at equal updates (the paper: 100 epochs on train, 200 on the
-    # half-size subsets).
-    counts = split_steps(bags_dir)
-    runs = [main_run] + [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
-                                subset_epochs(opts.preset, epochs, counts["train"], counts[subset]))
-                         for subset in SUBSETS]
+    runs = [main_run]
+    if not opts.skip_table_i:
+        # Table I compares subsets at equal updates (the paper: 100 epochs on train, 200 on the
+        # half-size subsets).
+        counts = split_steps(bags_dir)
+        runs += [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
+                        subset_epochs(opts.preset, epochs, counts["train"], counts[subset]), threads=opts.threads)
+                 for subset in SUBSETS]
     if not opts.skip_ablations:
         for variant in VARIANTS[1:]:
             runs.append(_train(out, opts.preset, opts.device, bags_dir, variant, "train",
-                               opts.ablation_epochs or epochs, variant=variant))
+                               opts.ablation_epochs or epochs, variant=variant, threads=opts.threads))
     _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
-                               "--out", reports / "dynamics"])
-    print(f"[reproduce] done: model in {model_dir}, reports in {reports}")
+                               "--out", reports / "dynamics", "--threads", opts.threads])
+    summary = write_summary(out, bags_dir, reports, opts.preset, time.monotonic() - started)
+    if opts.publish:
+        publish(model_dir, reports, opts.preset)
+    print(f"[reproduce] done in {(time.monotonic() - started) / 60:.0f} min: model in {model_dir}, "
+          f"reports in {reports} ({summary})")
 
 
 if __name__ == "__main__":
