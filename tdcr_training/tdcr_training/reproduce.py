@@ -8,7 +8,8 @@ Steps (each one is the project's own command, so any of them can be rerun by han
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
   3. train_dynamics     MultiResGRU on train, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
-  5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds
+  5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds,
+                        neural, feedback and hybrid
   6. train_dynamics     MultiResGRU on small / 2days / clean (Table I, equal updates) and every
                         ablation variant on train (error-vs-step curves); --skip-table-i and
                         --skip-ablations leave them out
@@ -30,7 +31,8 @@ VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLS
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
 CAMPAIGN_EPISODES = {"cpu": 35, "paper": None}  # the cpu preset records part of the paper-scale plan
-TRACKING_ARGS = ["--seeds", "0", "1", "2", "--speeds", "1.0", "1.7", "2.5", "3.5"]
+TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
+                 "--speeds", "1.0", "1.7", "2.5", "3.5"]
 ROOT = Path(__file__).resolve().parents[2]
 TIMES = []  # (step, seconds) of the steps run by this process
 
@@ -46,6 +48,8 @@ def parse_args(argv=None):
     parser.add_argument("--campaign-episodes", type=int, default=None,
                         help="episodes of the campaign plan to record (default: the preset's)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per training process")
+    parser.add_argument("--summary-only", action="store_true",
+                        help="run no step: write reports/README.md of the run in --out (and --publish it)")
     parser.add_argument("--publish", action="store_true",
                         help="copy the model to tdcr_training/models/<preset> and the reports to docs/results/<preset>")
     parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
@@ -139,14 +143,15 @@ def training_rows(out, bags_dir):
 
 
 def write_summary(out, bags_dir, reports, preset, wall_s):
-    """reports/README.md: data, trainings (updates, wall time) and step times of this run."""
+    """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
     from tdcr_controller.observation import DT
     from tdcr_training.dataset import load_splits
 
     splits = load_splits(bags_dir, log=lambda *_: None)
-    lines = [f"# Results of the {preset} preset on the simulated robot", "",
-             f"Written by `python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran every "
-             "step below on this machine; the reports it links are written by the same run.", "",
+    made = (f"`python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran the steps below"
+            if wall_s is not None else f"`python -m tdcr_training.reproduce --preset {preset} --out {out.name} "
+            "--summary-only` from the run directory's dataset and checkpoints")
+    lines = [f"# Results of the {preset} preset on the simulated robot", "", f"Written by {made}.", "",
              "## Data", "", "| split | episodes | steps | robot time |", "|---|---|---|---|"]
     for name, episodes in splits.items():
         steps = sum(len(e) for e in episodes)
@@ -159,14 +164,17 @@ def write_summary(out, bags_dir, reports, preset, wall_s):
     for name, steps, epochs, updates, batch, seconds in training_rows(out, bags_dir):
         lines.append(f"| {name} | {steps:,} ({steps * DT / 3600:.2f} h) | {epochs} | {updates:,} | {batch} | "
                      f"{seconds / 60:.1f} min |")
-    lines += ["", "## Steps of this run", "", "| step | wall time |", "|---|---|"]
-    lines += [f"| {title} | {seconds / 60:.1f} min |" for title, seconds in TIMES]
-    lines += ["", f"Whole run: {wall_s / 60:.0f} min on this machine (steps done by an earlier run are skipped and "
-              "not counted)."]
+    if wall_s is not None:
+        lines += ["", "## Steps of this run", "", "| step | wall time |", "|---|---|"]
+        lines += [f"| {title} | {seconds / 60:.1f} min |" for title, seconds in TIMES]
+        lines += ["", f"Whole run: {wall_s / 60:.0f} min on this machine (steps done by an earlier run are skipped "
+                  "and not counted)."]
+    lines.append("")
     for name, title in (("tracking", "Table II analog and the payload study"),
                         ("dynamics", "Table I, error vs step, long free run")):
         if (reports / name / "report.md").exists():
             lines.append(f"- [{name}/report.md]({name}/report.md): {title}.")
+    reports.mkdir(parents=True, exist_ok=True)
     (reports / "README.md").write_text("\n".join(lines) + "\n")
     return reports / "README.md"
 
@@ -190,6 +198,11 @@ def main(argv=None):
     out = (opts.out or Path("runs") / opts.preset).resolve()
     bags_dir, model_dir, reports = out / "bags", out / "model", out / "reports"
     out.mkdir(parents=True, exist_ok=True)
+    if opts.summary_only:
+        print(f"[reproduce] {write_summary(out, bags_dir, reports, opts.preset, None)}")
+        if opts.publish:
+            publish(model_dir, reports, opts.preset)
+        return
 
     episodes = opts.campaign_episodes or CAMPAIGN_EPISODES[opts.preset]
     _run("campaign", ["tdcr_training.campaign", "--out", bags_dir, "--scale", CAMPAIGN_SCALE[opts.preset],
