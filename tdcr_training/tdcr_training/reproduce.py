@@ -22,6 +22,7 @@ tdcr_training/models/<preset> and the reports to docs/results/<preset>.
 """
 
 import argparse
+import os
 import subprocess
 import sys
 import time
@@ -149,8 +150,8 @@ def write_summary(out, bags_dir, reports, preset, wall_s):
 
     splits = load_splits(bags_dir, log=lambda *_: None)
     made = (f"`python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran the steps below"
-            if wall_s is not None else f"`python -m tdcr_training.reproduce --preset {preset} --out {out.name} "
-            "--summary-only` from the run directory's dataset and checkpoints")
+            if wall_s is not None else f"`python -m tdcr_training.reproduce --preset {preset} --out "
+            f"{os.path.relpath(out)} --summary-only` from the run directory's dataset and checkpoints")
     lines = [f"# Results of the {preset} preset on the simulated robot", "", f"Written by {made}.", "",
              "## Data", "", "| split | episodes | steps | robot time |", "|---|---|---|---|"]
     for name, episodes in splits.items():
