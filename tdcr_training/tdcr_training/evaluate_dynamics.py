@@ -13,7 +13,7 @@ checkpoint file. The report holds
 3. the long-trajectory test on the longest test episode: one-step prediction, then free
    auto-regression with only the commands, then one-step prediction again (paper: 0-150 s,
    150-300 s, after 300 s), as long_test.png. A shorter episode scales the three phases
-   proportionally and the report says so.
+   proportionally, keeping a free run of at least 100 s where it can, and the report says so.
 First-step errors come from continuous one-step prediction over each episode (true o_t in,
 hidden state carried along, the first N_i steps of an episode only warm up), evaluated in
 chunks with an N_i-step warm-up each. "no motion" (o_{t+1} = o_t) is listed as a yardstick.
@@ -110,10 +110,23 @@ def rollout_errors(model, episodes, horizon, stride, max_windows, batch=64):
     return position / len(starts), rotation / len(starts), len(starts)
 
 
-def long_phases(duration_s, full=FULL_PHASES_S):
-    """Phase boundaries [s] (free from, free until, end) and the scale applied to fit the episode."""
+MIN_FREE_S = 100.0  # [s] shortest free run of a shortened long test, where the episode allows it
+MIN_ONE_STEP_S = 10.0  # [s] of one-step prediction it keeps before and after the free run
+
+
+def long_phases(duration_s, full=FULL_PHASES_S, min_free=MIN_FREE_S):
+    """Phase boundaries [s] (free from, free until, end) and the scale applied to fit the episode.
+
+    A shorter episode scales the three phases; if that leaves the free run below min_free and the
+    episode is long enough, the free run keeps min_free and the one-step phases share the rest in
+    the full test's proportion (the scale then refers to them)."""
     scale = min(1.0, duration_s / full[2])
-    return tuple(scale * t for t in full), scale
+    t1, t2, end = (scale * t for t in full)
+    if t2 - t1 < min_free and duration_s >= min_free + 2 * MIN_ONE_STEP_S:
+        rest = duration_s - min_free
+        scale = rest / (full[0] + full[2] - full[1])
+        t1, t2, end = scale * full[0], scale * full[0] + min_free, duration_s
+    return (t1, t2, end), scale
 
 
 def long_test(model, episode, free_from, free_until):
@@ -251,8 +264,9 @@ def _markdown(results):
                   f"prediction 0-{t1:.1f} s, free auto-regression {t1:.1f}-{t2:.1f} s (commands only), "
                   f"one-step again {t2:.1f}-{end:.1f} s."]
         if long["scale"] < 1.0:
-            lines.append(f"The episode is shorter than the full-scale test (150 s / 150 s / 50 s), so every phase "
-                         f"is scaled by {long['scale']:.3f}.")
+            lines.append("The episode is shorter than the full-scale test (150 s / 150 s / 50 s), so the phases "
+                         f"are shortened (one-step phases by {long['scale']:.3f}; the free run keeps at least "
+                         f"{MIN_FREE_S:.0f} s where the episode allows).")
         lines += ["", "| model | one-step | auto-regressive | one-step after |", "|---|---|---|---|"]
         for name, v in long["models"].items():
             lines.append(f"| {name} | " + " | ".join(

@@ -57,6 +57,9 @@ def test_long_phases_scale_to_short_episodes():
     assert long_phases(400.0) == ((150.0, 300.0, 350.0), 1.0)
     (t1, t2, end), scale = long_phases(35.0)
     assert scale == pytest.approx(0.1) and (t1, t2, end) == pytest.approx((15.0, 30.0, 35.0))
+    # a 217 s episode keeps a 100 s free run; the one-step phases share the rest 3:1 as in the full test
+    (t1, t2, end), scale = long_phases(217.0)
+    assert (t1, t2, end) == pytest.approx((87.75, 187.75, 217.0)) and scale == pytest.approx(117.0 / 200.0)
 
 
 def test_report_from_training_runs(linear_splits, tmp_path):
