@@ -163,12 +163,14 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
 
     def inject(messages, claim):
         publisher, sender = create_command_publisher(rogue, MotorCommand)
-        # Readiness: matched to the driver and the observer, and listed by the driver.
-        observer.wait_for(lambda: publisher.get_subscription_count() >= 2
+        # Readiness: the driver's subscription matched it (it counts two live publishers), so the
+        # rogue's first message reaches the driver; and the driver lists it by name.
+        observer.wait_for(lambda: observer.driver_status().live_publishers == 2
                           and f"{NS}/rogue" in observer.driver_status().command_publishers, 10.0,
-                          "the rogue publisher matched", logs)
+                          "the rogue publisher matched by the driver", logs)
         refused = driver.output().count("refused motor_command from")
         sent = time.monotonic()
+        sent_ns = rogue.get_clock().now().nanoseconds  # on the clock of the driver's tick stamps
         for _ in range(messages):
             msg = MotorCommand(velocity=list(ROGUE_U))
             msg.header.stamp = rogue.get_clock().now().to_msg()
@@ -181,14 +183,15 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
         observer.wait_for(lambda: first_after(observer.driver_statuses, sent, lambda m: f"{NS}/rogue" in m.intruder)[0],
                           5.0, "driver_status naming the intruder", logs)
         observer.wait_for(following, 10.0, "the driver to follow the controller again", logs)
-        observer.spin(0.3)
-        return sent
+        observer.wait_for(lambda: observer.states and observer.states[-1][1] > sent_ns + 0.6e9, 10.0,
+                          "motor_state of the ticks 0.6 s after the rogue's first command", logs)
+        return sent, sent_ns
 
     cases = [(1, False), (1, True), (3, False), (3, True)]  # one-shot and 60 ms bursts, with and without a claim
     observer.wait_for(following, 90.0, "the driver following the idle controller", logs)
     for messages, claim in cases:
-        sent = inject(messages, claim)
-        window = [v for r, _, v in observer.states if sent <= r <= sent + 0.5]
+        _, sent_ns = inject(messages, claim)
+        window = [v for _, t, v in observer.states if sent_ns <= t <= sent_ns + 0.5e9]  # by tick stamp
         peak = np.abs(window).max()
         print(f"\ncontroller disabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
               f"{peak * 1e3:.3f} mm/s")
@@ -199,8 +202,8 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
     observer.spin(1.0)
     for messages, claim in cases:
         running_now(observer, logs)
-        sent = inject(messages, claim)
-        window = [v for r, _, v in observer.states if sent - 0.1 <= r <= sent + 0.5]
+        sent, sent_ns = inject(messages, claim)
+        window = [v for _, t, v in observer.states if sent_ns - 0.1e9 <= t <= sent_ns + 0.5e9]
         own = [u for r, _, u in observer.commands if sent - 0.3 <= r <= sent + 0.5 and np.abs(u).max() <= U_MAX]
         peak, commanded = np.abs(window).max(), np.abs(own).max()
         print(f"controller enabled, {messages} rogue message(s), claim {claim}: peak motor velocity "

@@ -20,8 +20,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProf
 
 MOTOR_COMMAND = "motor_command"
 COMMAND_LIVELINESS_LEASE = 1.0  # [s]
-# The newest command only, reliable, with the liveliness lease above.
-COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+# Reliable, with the liveliness lease above. Depth 10, not 1: the driver checks the sender of
+# every message, so a stranger's command is refused and named even when the followed publisher's
+# next command arrives before the driver took it (each accepted command replaces the last).
+COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
                          durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
                          liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))
 _GID_HEX = 32  # an rmw GID is 16 bytes
