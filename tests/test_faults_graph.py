@@ -20,8 +20,8 @@ import pytest
 from tdcr_controller import pcc
 from tdcr_controller.controller_loop import LoopConfig
 from tdcr_controller.conversions import make_pose_stamped
-from tdcr_controller.observation import U_MAX
-from tdcr_controller.topics import COMMAND_LIVELINESS_LEASE, create_command_publisher
+from tdcr_controller.observation import DT, U_MAX
+from tdcr_controller.topics import COMMAND_LIVELINESS_LEASE, REFERENCE, REFERENCE_QOS, create_command_publisher
 from tdcr_training.graphs import load_graph
 from tests.graph_helpers import (
     NS,
@@ -210,6 +210,56 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
               f"{peak * 1e3:.3f} mm/s, controller's peak command {commanded * 1e3:.3f} mm/s")
         assert len(window) > 10 and peak < commanded + REST_VELOCITY
     rogue.destroy_node()
+    observer.destroy()
+
+
+@pytest.mark.timeout(150)
+def test_a_second_reference_publisher_holds_the_controller_until_it_is_gone(ros_context, launch_node):
+    """A second node publishing reference windows 10 cm off: the controller holds with the reason
+    (it cannot know which publisher to follow) and answers with zero, and runs again by itself
+    once the stranger's liveliness lease has run out."""
+    import rclpy
+
+    from tdcr_controller.conversions import make_reference
+    from tdcr_controller.observation import N_F
+    from tdcr_controller.trajectories import straight_pose
+    from tdcr_msgs.msg import ReferenceWindow
+
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    observer = Observer(ros_context)
+    logs = nodes.values()
+    enabled_and_moving(observer, logs)
+    running_now(observer, logs)
+
+    stranger = rclpy.create_node("stranger", namespace=NS, context=ros_context)
+    publisher = stranger.create_publisher(ReferenceWindow, REFERENCE, REFERENCE_QOS)
+    target = straight_pose() + np.array([0.1, 0.0, -0.02, 0.0, 0.0, 0.0])
+    stranger.create_timer(DT, lambda: publisher.publish(
+        make_reference(np.repeat(target[None], N_F, axis=0), stranger.get_clock().now().to_msg())))
+    started = time.monotonic()
+
+    def conflict_reported():
+        return any("reference has 2 live publishers" in m.reason for m in observer.statuses_since(started))
+
+    executor = rclpy.executors.SingleThreadedExecutor(context=ros_context)
+    executor.add_node(stranger)
+    executor.add_node(observer.node)
+    deadline = time.monotonic() + 10.0
+    while not conflict_reported() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    assert conflict_reported(), "no hold naming the second reference publisher\n" + logs_of(logs)
+    held_from = next(r for r, m in observer.statuses if r > started and "reference has 2 live" in m.reason)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+    held = [u for r, _, u in observer.commands if r > held_from + 0.1]
+    assert len(held) > 10 and not any(np.any(u) for u in held), "motion while two reference publishers were live"
+    executor.remove_node(observer.node)
+    stranger.destroy_node()
+    gone = time.monotonic()
+    observer.wait_for(lambda: observer.moving(gone + COMMAND_LIVELINESS_LEASE), 20.0,
+                      "motion again once the stranger's lease ran out", logs)
+    assert observer.statuses[-1][1].state == observer.statuses[-1][1].STATE_RUNNING
     observer.destroy()
 
 

@@ -56,7 +56,10 @@ def test_markers_follow_the_plant_and_every_node_reports_diagnostics(ros_context
                           "the backbone markers to show the tip moving 20 mm", nodes.values())
         latest = seen["markers"][-1]
         # Every marker line is one of the plant's body chains the driver sent (not an estimate).
-        assert any(body.shape == latest.shape and np.allclose(body, latest, atol=1e-6) for body in seen["bodies"])
+        # (The driver's chain may reach this node after the visualizer's markers drawn from it.)
+        observer.wait_for(lambda: any(body.shape == latest.shape and np.allclose(body, latest, atol=1e-6)
+                                      for body in seen["bodies"]), 5.0,
+                          "the driver's body chain the latest markers were drawn from", nodes.values())
         observer.wait_for(lambda: seen["tip_path"] and len(seen["tip_path"][-1].poses) > 10
                           and seen["window"] and len(seen["window"][-1].poses) == 50, 30.0,
                           "a tip trace and a reference window", nodes.values())

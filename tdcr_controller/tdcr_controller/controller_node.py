@@ -35,7 +35,7 @@ from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, c
 from tdcr_controller.node_schemas import LOOP
 from tdcr_controller.observation import BASE_FRAME, N_MOTORS
 from tdcr_controller.parameters import load
-from tdcr_controller.topics import REFERENCE, create_command_publisher, publisher_endpoints
+from tdcr_controller.topics import REFERENCE, REFERENCE_QOS, create_command_publisher, publisher_endpoints
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 # Inputs: best effort matches reliable and best-effort publishers alike. Depth 10: a controller
@@ -69,7 +69,7 @@ class ControllerNode(Node):
         self.create_subscription(MotorState, "motor_state", self._on_motor_state, INPUT_QOS)
         self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
         # Live publishers of reference are counted by liveliness (tdcr_controller.topics.REFERENCE_QOS).
-        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, INPUT_QOS,
+        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
         self.create_service(SetBool, "~/enable", self._on_enable)
         self.create_timer(float(value("check_period")), self._on_check)

@@ -65,9 +65,10 @@ def sender_of(header):
     return claim
 
 
-# reference: the publisher offers the same lease, so a killed reference node stops counting as a
-# live publisher within it; the controllers count live publishers (any QoS) and hold while there
-# is more than one.
+# reference: published and subscribed with the same lease, so a killed reference node stops
+# counting as a live publisher within it. The controllers count live publishers and hold while
+# there is more than one; only a subscription that requests a lease gets liveliness events, so
+# they subscribe with this profile too (a publisher without the lease never delivers to them).
 REFERENCE = "reference"
 REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
                            durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
