@@ -88,13 +88,29 @@ def _empty_domain(domain_id=None, tries=10, listen=2.0):
     raise RuntimeError(f"ROS domain {domain} is in use by {others}; choose a free one")
 
 
+def enable_when_up(executor, node, controller, processes, ready, startup_timeout, log_dir):
+    """Spin `node` until the controller's ~/enable service is there and ready() (e.g. ticks came),
+    then enable the controller; RuntimeError when the graph does not come up or refuses."""
+    from std_srvs.srv import SetBool
+
+    client = node.create_client(SetBool, f"{controller}/enable")
+    deadline = time.monotonic() + startup_timeout
+    while not (client.service_is_ready() and ready()):
+        if time.monotonic() > deadline or processes.dead():
+            raise RuntimeError(f"graph did not come up (dead: {processes.dead()}; logs in {log_dir})")
+        executor.spin_once(timeout_sec=0.1)
+    future = client.call_async(SetBool.Request(data=True))
+    executor.spin_until_future_complete(future, timeout_sec=10.0)
+    if not (future.done() and future.result().success):
+        raise RuntimeError(f"{controller} refused to enable (logs in {log_dir})")
+
+
 def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log_dir=None, startup_timeout=120.0,
              progress=print, domain_id=None):
     """Run the graph for `duration` seconds after enabling its controller; returns the figures (a dict).
     `domain_id`: the ROS domain (default: a random free one); `env`: the nodes' environment."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_srvs.srv import SetBool
 
     from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand, MotorState
     from tdcr_training.graphs import GraphProcesses, load_graph
@@ -135,16 +151,7 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     processes.start()
     memory = {key: [] for key in processes.processes}
     try:
-        client = node.create_client(SetBool, f"{controller}/enable")
-        deadline = time.monotonic() + startup_timeout
-        while not (client.service_is_ready() and ticks):
-            if time.monotonic() > deadline or processes.dead():
-                raise RuntimeError(f"graph did not come up (dead: {processes.dead()}; logs in {log_dir})")
-            executor.spin_once(timeout_sec=0.1)
-        future = client.call_async(SetBool.Request(data=True))
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
-        if not (future.done() and future.result().success):
-            raise RuntimeError(f"{controller} refused to enable (logs in {log_dir})")
+        enable_when_up(executor, node, controller, processes, lambda: bool(ticks), startup_timeout, log_dir)
         enabled = time.monotonic()
         counted_from = time.time_ns() + int(min(WARMUP, duration / 2) * 1e9)
         end = enabled + duration

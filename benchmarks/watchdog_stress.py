@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.soak import SHIPPED_MODEL, _empty_domain
+from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
 from tdcr_controller.observation import DT
 from tests.graph_helpers import NS, stamp_ns
 
@@ -77,7 +77,6 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     """Run the loaded graph for `duration` s after the controller is enabled; returns the figures."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_srvs.srv import SetBool
 
     from tdcr_controller.topics import MOTOR_COMMAND
     from tdcr_driver import driver_core
@@ -116,16 +115,7 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     processes.start()
     load = []
     try:
-        client = node.create_client(SetBool, f"{controller}/enable")
-        deadline = time.monotonic() + startup_timeout
-        while not (client.service_is_ready() and ticks):
-            if time.monotonic() > deadline or processes.dead():
-                raise RuntimeError(f"graph did not come up (dead: {processes.dead()}; logs in {log_dir})")
-            executor.spin_once(timeout_sec=0.1)
-        future = client.call_async(SetBool.Request(data=True))
-        executor.spin_until_future_complete(future, timeout_sec=10.0)
-        if not (future.done() and future.result().success):
-            raise RuntimeError(f"{controller} refused to enable (logs in {log_dir})")
+        enable_when_up(executor, node, controller, processes, lambda: bool(ticks), startup_timeout, log_dir)
         started = time.monotonic_ns()
         for code, args in ((_BURNER, [str(torch_threads), str(duration)]),
                            (_CHURN, [str(churn_period), str(duration), ",".join(churn_topics) or "-"])):
