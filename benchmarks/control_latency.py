@@ -105,6 +105,77 @@ def in_process(presets, steps):
     print(f"({steps} steps each after the warm-up; one step = policy + constraint + dynamics update)")
 
 
+def levers(presets, steps, compare=500):
+    """The one TorchScript call under each lever, interleaved tick by tick so that every variant
+    sees the same load: thread CPU time median / p99, and the largest |u - u_scripted| [m/s] over
+    the first `compare` ticks of one input sequence (each variant runs its own closed loop)."""
+    from tdcr_controller.artifacts import load_controller_model
+    from tdcr_controller.neural import script_control_step
+    from tdcr_controller.observation import OBS_DIM
+    from tdcr_controller.trajectories import make_trajectory
+
+    torch.set_num_threads(1)
+    print(f"levers: the raw call, {steps} ticks each, interleaved (thread CPU time, ms)")
+    print(f"{'preset':>6} {'variant':<36} {'cpu median':>11} {'cpu p99':>8} {'max |du|':>9}")
+    for preset in presets:
+        with tempfile.TemporaryDirectory() as directory:
+            build_model_dir(preset, directory)
+
+            def build(freeze, optimize=False):  # (step, n_f, n_warmup)
+                dynamics, policy, meta = load_controller_model(directory)
+                step = script_control_step(dynamics, policy, float(meta["u_max"]), "rescale", int(meta["n_f"]),
+                                           freeze=freeze and not optimize)
+                if optimize:  # it freezes the module itself
+                    step = torch.jit.optimize_for_inference(step, other_methods=["warm", "hold", "reset"])
+                return step, int(meta["n_f"]), int(meta["policy"]["n_warmup"])
+
+            def legacy_executor(built):
+                # A method's executor is chosen at its first call: run each once under the switch.
+                step = built[0]
+                previous = torch._C._jit_set_profiling_executor(False)
+                try:
+                    with torch.inference_mode():
+                        step.warm(torch.zeros(1, OBS_DIM + built[1] * 6))
+                        step(torch.zeros(1, OBS_DIM + built[1] * 6))
+                        step.reset()
+                finally:
+                    torch._C._jit_set_profiling_executor(previous)
+                return built
+
+            variants = {"scripted, no_grad": (build(False), torch.no_grad),
+                        "scripted, inference_mode": (build(False), torch.inference_mode),
+                        "frozen, inference_mode (shipped)": (build(True), torch.inference_mode),
+                        "frozen, legacy executor": (legacy_executor(build(True)), torch.inference_mode),
+                        "frozen + optimize_for_inference": (build(False, True), torch.inference_mode)}
+        (_, n_f, n_warmup), _ = next(iter(variants.values()))
+        trajectory = make_trajectory("O")
+        rng = np.random.default_rng(0)
+        o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
+        inputs = [torch.from_numpy(np.concatenate([o + rng.normal(0, 1e-4, OBS_DIM),
+                                                   trajectory.window(8.0 + k * 0.02)[:n_f].reshape(-1)])
+                                   .astype(np.float32)[None]) for k in range(min(steps, compare))]
+        cpu = {name: np.empty(steps) for name in variants}
+        outputs = {name: [] for name in variants}
+        for (step, _, _), mode in variants.values():
+            with mode():
+                for _ in range(n_warmup):
+                    step.warm(inputs[0])
+        for k in range(steps):
+            x = inputs[k % len(inputs)]
+            for name, ((step, _, _), mode) in variants.items():
+                with mode():
+                    start = time.thread_time_ns()
+                    u, _ = step(x)
+                    cpu[name][k] = (time.thread_time_ns() - start) * 1e-6
+                if k < compare:
+                    outputs[name].append(u.numpy().copy())
+        reference = np.array(outputs["scripted, no_grad"])
+        for name in variants:
+            du = np.abs(np.array(outputs[name]) - reference).max()
+            print(f"{preset:>6} {name:<36} {np.median(cpu[name]):>9.3f}ms {np.percentile(cpu[name], 99):>6.3f}ms "
+                  f"{du:>9.1e}")
+
+
 def on_graph(model_dir, seconds, startup_timeout=60.0):
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
@@ -158,11 +229,15 @@ def main():
                         help="model directory for --graph (default: random weights of the cpu size)")
     parser.add_argument("--seconds", type=float, default=30.0, help="--graph measuring time")
     parser.add_argument("--no-in-process", action="store_true")
+    parser.add_argument("--levers", action="store_true",
+                        help="also compare variants of the call (grad mode, freeze, executor, optimize_for_inference)")
     args = parser.parse_args()
     if args.steps < 1000:
         parser.error("--steps must be at least 1000")
     if not args.no_in_process:
         in_process(args.presets, args.steps)
+    if args.levers:
+        levers(args.presets, args.steps)
     if args.graph:
         if args.model is not None:
             on_graph(args.model, args.seconds)

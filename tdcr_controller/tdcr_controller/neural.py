@@ -17,7 +17,8 @@ state, the tip pose the dynamics model predicted for it, and the zero command th
 the model's context stays consistent across short mocap dropouts instead of missing ticks.
 
 A tick is one TorchScript call: `ControlStep` composes the two exported modules of a model
-directory with the constraint when the directory is loaded (the files stay as exported) and
+directory with the constraint when the directory is loaded (the files stay as exported), frozen
+so that the weights are constants of one graph, and
 holds h, g, u_{t-1} and the prediction as its own tensors; the tick's observation and window go
 in through one preallocated float32 buffer and u comes out as one float64 tensor.
 
@@ -110,8 +111,15 @@ class ControlStep(torch.nn.Module):
         return 0
 
 
-def script_control_step(dynamics, policy, u_max, constraint_mode, n_f):
-    """TorchScript of ControlStep over two loaded (scripted) modules, in inference mode."""
+def script_control_step(dynamics, policy, u_max, constraint_mode, n_f, freeze=True):
+    """TorchScript of ControlStep over two loaded (scripted) modules, for inference mode.
+
+    freeze (the default) folds the weights and every attribute the step never changes into the
+    graph (torch.jit.freeze): fewer attribute reads and no module calls per tick, and bit-identical
+    results. optimize_for_inference is left out: its weight transposes change the order of the
+    sums, and the closed loop drifts from the unfrozen output (1.7e-4 m/s within 500 ticks of the
+    cpu preset, `benchmarks/control_latency.py --levers`) for a few percent.
+    """
     if constraint_mode not in MODES:
         raise ValueError(f"unknown constraint mode {constraint_mode!r}; expected one of {MODES}")
     with warnings.catch_warnings():
@@ -120,7 +128,8 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, n_f):
         warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape check is constant for (1, 9)
         constraint = torch.jit.trace(_Constraint(u_max, constraint_mode), torch.zeros(1, N_MOTORS, dtype=torch.float64),
                                      check_trace=False)  # the check imports torch.distributed: seconds
-        return torch.jit.script(ControlStep(dynamics, policy, constraint, n_f).eval())
+        step = torch.jit.script(ControlStep(dynamics, policy, constraint, n_f).eval())
+        return torch.jit.freeze(step, preserved_attrs=["warm", "hold", "reset"]) if freeze else step
 
 
 class NeuralController:

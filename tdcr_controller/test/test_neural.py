@@ -9,9 +9,10 @@ import torch
 from tdcr_controller.artifacts import load_controller_model, sha256_file
 from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
-from tdcr_controller.neural import NeuralController, NonFiniteOutputError
+from tdcr_controller.neural import NeuralController, NonFiniteOutputError, script_control_step
 from tdcr_controller.observation import N_F, SECTIONS, U_MAX
 from tdcr_controller.trajectories import make_trajectory
+from tdcr_training.evaluate_tracking import DEFAULT_MODEL
 from tests.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
 
 
@@ -256,6 +257,29 @@ def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_di
     assert np.any(outputs[-1])
     # Each command is its own array: a later tick does not overwrite an earlier answer.
     assert len({u.tobytes() for u in outputs[N_WARMUP:]}) == len(outputs) - N_WARMUP
+
+
+@pytest.mark.parametrize("directory", ["tiny", "shipped"])
+def test_frozen_step_gives_the_scripted_step_output(directory, model_dir):
+    """The frozen step (weights folded into the graph) answers a 500-tick closed loop, warm-up
+    and held ticks included, as the plain scripted ControlStep does, within 1e-6 m/s."""
+    path = model_dir if directory == "tiny" else DEFAULT_MODEL
+    if directory == "shipped" and not (path / "metadata.json").exists():
+        pytest.skip("no shipped model in this checkout")
+    frozen, scripted = NeuralController(path), NeuralController(path)
+    scripted._step = script_control_step(*load_controller_model(path)[:2], scripted.u_max, "rescale",
+                                         scripted.n_f, freeze=False)
+    assert hasattr(scripted._step, "dynamics") and not hasattr(frozen._step, "dynamics")  # folded in
+    moved = 0.0
+    for k in range(500):
+        if k % 97 == 96:
+            for controller in (frozen, scripted):
+                controller.hold(observation(k)[:9], observation(k)[9:18])
+            continue
+        u_frozen, u_scripted = frozen.step(observation(k), window(k)), scripted.step(observation(k), window(k))
+        np.testing.assert_allclose(u_frozen, u_scripted, rtol=0, atol=1e-6)
+        moved = max(moved, np.abs(u_frozen).max())
+    assert moved > 1e-4  # the policy acted
 
 
 def test_one_scripted_call_per_tick_holds_the_state(model_dir):
