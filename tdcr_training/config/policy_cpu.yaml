@@ -18,12 +18,12 @@ shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine)
   jump_size: 0.005
 train:
   n_warmup: null
-  n_rollout: 100          # N_r: 250 in the paper; an update at 250 takes 2.5x as long on 2 loaded cores
+  n_rollout: 100          # N_r: 250 in the paper; 100 fits 500 updates into ~25 min on 2 loaded cores
   batch_size: 32
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 30
+  epochs: 20
   batches_per_epoch: 25
   seed: 0
   max_bad_batches: 20

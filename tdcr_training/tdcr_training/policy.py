@@ -10,8 +10,7 @@ with
   (a raw action could drift outside the constraint's range without any effect on the robot);
 - o_t: the observation, standardised with the dynamics model's normaliser;
 - r_t: the next N_f desired poses [p, rotvec], expressed relative to the current tip pose
-  (r - [p_t, phi_t]) as asinh(difference / scale), scale 1 mm and 0.01 rad (REFERENCE_SCALE):
-  linear for millimetre errors, logarithmic for a preview centimetres ahead;
+  (r - [p_t, phi_t]) and divided by the dynamics normaliser's pose standard deviation;
 - its own GRU state g_t (the policy is recurrent: it can act as an observer over time).
 delta_a is bounded by max_delta_fraction * u_max with a tanh.
 
@@ -36,12 +35,9 @@ import torch
 from torch import nn
 
 from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, U_MAX
+from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE, POSE_DIM, U_MAX
 
 HIDDEN_INPUTS = ("last", "all")
-# The reference enters as asinh(error / scale): linear below the scale, logarithmic above, so a
-# millimetre offset is a clear input next to path previews of several centimetres.
-REFERENCE_SCALE = (1.0e-3, 1.0e-2)  # [m], [rad]
 
 
 @dataclass
@@ -99,7 +95,7 @@ class Policy(nn.Module):
             raise ValueError("observation standard deviations must be positive")
         self.register_buffer("obs_mean", obs_mean)
         self.register_buffer("obs_std", obs_std)
-        self.register_buffer("reference_scale", torch.tensor([REFERENCE_SCALE[0]] * 3 + [REFERENCE_SCALE[1]] * 3))
+        self.register_buffer("pose_std", obs_std[POSE].clone())
         in_features = h_features + N_MOTORS + OBS_DIM + N_F * POSE_DIM
         width = config.hidden
         self.encoder = nn.Sequential(nn.Linear(in_features, width), nn.LayerNorm(width), nn.ELU())
@@ -124,7 +120,7 @@ class Policy(nn.Module):
         else:
             h_feat = h_dyn[:, -1]
         o_n = (o - self.obs_mean) / self.obs_std
-        r_rel = torch.asinh((r_window - o[:, 18:24].unsqueeze(1)) / self.reference_scale)
+        r_rel = (r_window - o[:, 18:24].unsqueeze(1)) / self.pose_std
         x = torch.cat([h_feat, a_prev / self.u_max, o_n, r_rel.flatten(1)], dim=1)
         g_next = self.cell(self.encoder(x), g)
         delta = self.max_delta * torch.tanh(self.head(g_next))
