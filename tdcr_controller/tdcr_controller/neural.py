@@ -18,9 +18,9 @@ the model's context stays consistent across short mocap dropouts instead of miss
 
 A tick is one TorchScript call: `ControlStep` composes the two exported modules of a model
 directory with the constraint when the directory is loaded (the files stay as exported), frozen
-so that the weights are constants of one graph, and
-holds h, g, u_{t-1} and the prediction as its own tensors; the tick's observation and window go
-in through one preallocated float32 buffer and u comes out as one float64 tensor.
+so that the weights are constants of one graph, and holds h, g, u_{t-1} and the prediction as
+its own tensors; the tick's observation and window go in through one preallocated float32
+buffer and u comes out as one float64 tensor.
 
 No rclpy here: the node and the in-process runner use this class the same way.
 """
