@@ -11,10 +11,10 @@ demo: setup
 test: setup
 	@bash scripts/test.sh $(ARGS)
 
-# The whole pipeline; rebuilds the shipped model and docs/results/<preset>, whose README.md gives
-# the wall time of every step on the machine that ran it (2 cores for the shipped cpu model).
+# The whole pipeline into runs/<preset>; its reports/README.md gives the wall time of every step.
+# ARGS="--publish" copies the model and reports over the shipped ones.
 reproduce: setup
-	@bash -c 'source scripts/env.sh && python -m tdcr_training.reproduce --publish $(ARGS)'
+	@bash -c 'source scripts/env.sh && python -m tdcr_training.reproduce $(ARGS)'
 
 # Development: the property tests with new random examples, ROUNDS times (CI runs them derandomized).
 fuzz: setup

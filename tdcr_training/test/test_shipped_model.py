@@ -1,0 +1,46 @@
+"""The shipped model (tdcr_training/models/cpu) on the simulated robot: it holds a target off the
+axis within the mocap's noise, and it never learnt from the test shapes it is evaluated on."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tdcr_controller.neural import NeuralController
+from tdcr_controller.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
+from tdcr_training.evaluate_tracking import DEFAULT_MODEL
+from tdcr_training.rollout import run_episode
+
+HOLD_SETTLE = 2.0  # [s] after the target is reached by the reference
+HOLD_MEASURED = 1.0  # [s] of steady state measured after that
+
+
+def held_target():
+    """The approach of "O" to its first pose (off the axis), then that pose held."""
+    shape = make_trajectory("O")
+    hold_start = shape.tracking_start - SETTLE_TIME
+    keep = shape.times <= hold_start
+    times = np.append(shape.times[keep], hold_start + HOLD_SETTLE + HOLD_MEASURED)
+    poses = np.vstack([shape.poses[keep], shape.sample(np.array([hold_start]))])
+    return Trajectory(times, poses, name="held", tracking_start=hold_start + HOLD_SETTLE), poses[-1]
+
+
+@pytest.mark.xfail(strict=True, reason="the shipped cpu model holds this target about 4 mm off; a model that "
+                   "passes has not been trained yet (strict: a passing model makes this marker fail)")
+def test_the_shipped_policy_holds_an_off_axis_target():
+    trajectory, target = held_target()
+    assert np.linalg.norm(target[:2]) > 0.03  # off the axis
+    result = run_episode(NeuralController(DEFAULT_MODEL), trajectory, duration=trajectory.duration, seed=1)
+    _, e_p, e_r = result.tracking_errors()  # the true tip over the last HOLD_MEASURED seconds
+    assert 1e3 * e_p.mean() <= 0.5, f"steady-state position error {1e3 * e_p.mean():.2f} mm"
+    assert np.degrees(e_r.mean()) <= 0.2, f"steady-state rotation error {np.degrees(e_r.mean()):.2f} deg"
+
+
+@pytest.mark.xfail(strict=True, reason="the shipped cpu model was trained on a campaign that still recorded "
+                   "O, R and line (strict: a model trained on the current campaign makes this marker fail)")
+def test_the_shipped_model_never_learnt_from_the_test_shapes():
+    metadata = json.loads((DEFAULT_MODEL / "metadata.json").read_text())
+    for part in ("dynamics", "policy"):
+        tags = metadata[part]["training_data"]["tags"]
+        seen = set(tags["trajectory"]) | set(tags["family"])
+        assert seen and not seen & set(TEST_SHAPES), f"{part} was trained on {sorted(seen & set(TEST_SHAPES))}"
