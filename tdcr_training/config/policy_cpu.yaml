@@ -23,7 +23,7 @@ train:
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 20
+  epochs: 36
   batches_per_epoch: 25
   seed: 0
   max_bad_batches: 20
