@@ -265,8 +265,8 @@ def _markdown(results):
                   f"one-step again {t2:.1f}-{end:.1f} s."]
         if long["scale"] < 1.0:
             lines.append("The episode is shorter than the full-scale test (150 s / 150 s / 50 s), so the phases "
-                         f"are shortened (one-step phases by {long['scale']:.3f}; the free run keeps at least "
-                         f"{MIN_FREE_S:.0f} s where the episode allows).")
+                         f"are scaled by {long['scale']:.3f} (the free run keeps at least {MIN_FREE_S:.0f} s where "
+                         "the episode allows).")
         lines += ["", "| model | one-step | auto-regressive | one-step after |", "|---|---|---|---|"]
         for name, v in long["models"].items():
             lines.append(f"| {name} | " + " | ".join(
