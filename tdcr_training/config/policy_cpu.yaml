@@ -18,7 +18,7 @@ shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine)
   jump_size: 0.005
 train:
   n_warmup: null
-  n_rollout: 100          # N_r: 250 in the paper; 100 fits 500 updates into ~25 min on 2 loaded cores
+  n_rollout: 100          # N_r: 250 in the paper; shorter rollouts leave room for more updates on 2 cores
   batch_size: 32
   lr: 1.0e-3
   weight_decay: 0.0
