@@ -8,7 +8,7 @@ loss:                      # each term is (error / tolerance)^2: weight 1 / tole
   discount: 0.98           # lambda
   position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
   rotation_tolerance: 3.4906585e-3   # rad per axis: its rotation noise, 0.2 deg
-  command_change_tolerance: 5.0265482e-4  # m/s per motor and tick: u_max / 25, full range in 0.5 s
+  command_change_tolerance: 5.0265482e-5  # m/s per motor and tick: u_max / 250, full range in 5 s
 shift:                     # random shifts of the reference (policy.ShiftConfig)
   position_bias: 0.020     # m, uniform +-
   rotation_bias: 0.1       # rad, uniform +-

@@ -60,7 +60,7 @@ class LossConfig:
     discount: float = 0.98  # lambda
     position_tolerance: float = 2.0e-4  # [m] per axis: the simulated mocap's position noise (0.2 mm)
     rotation_tolerance: float = float(np.radians(0.2))  # [rad] per axis: its rotation noise (0.2 deg)
-    command_change_tolerance: float = U_MAX / 25  # [m/s per tick] per motor: full range in 0.5 s
+    command_change_tolerance: float = U_MAX / 250  # [m/s per tick] per motor: full range in 5 s
 
     def __post_init__(self):
         for name in ("position_tolerance", "rotation_tolerance", "command_change_tolerance"):

@@ -22,8 +22,9 @@ from tdcr_training.policy import (
 )
 from tdcr_training.train_policy import WindowSource, load_checkpoint, load_config, train
 
+# A looser command-change tolerance than the presets' lets 8 updates of a tiny policy move the loss.
 TINY = ["policy.hidden=16", "train.n_rollout=12", "train.batch_size=8", "train.batches_per_epoch=4",
-        "train.epochs=2", "data.val_windows=8"]
+        "train.epochs=2", "data.val_windows=8", "loss.command_change_tolerance=5.0e-4"]
 
 
 def quiet(*_):
@@ -180,7 +181,7 @@ def test_the_loss_discounts_later_errors_and_divides_by_the_tolerances():
 
 
 def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
-    """0.3 mm held over the horizon against every motor stepping by 0.25 u_max and back."""
+    """0.3 mm held over the horizon against every motor stepping by 0.025 u_max and back."""
     n = 250
     config = LossConfig()
     targets = torch.zeros(1, n, 6)
@@ -188,7 +189,7 @@ def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
     offset[..., 18:21] = 0.0003
     steady, _ = policy_loss(offset, torch.zeros(1, n, 9), torch.zeros(1, 9), targets, config)
     pulse = torch.zeros(1, n, 9)
-    pulse[0, 0] = 0.25 * U_MAX
+    pulse[0, 0] = 0.025 * U_MAX
     corrected, _ = policy_loss(torch.zeros(1, n, 24), pulse, torch.zeros(1, 9), targets, config)
     assert float(corrected) < float(steady)
     # the break-even pulse of loss_tradeoff is where the two costs meet
@@ -207,7 +208,7 @@ def test_the_presets_take_their_tolerances_from_the_simulated_mocap():
         loss = train_policy.load_config(preset)["loss"]
         assert loss["position_tolerance"] == pytest.approx(float(mocap["position_noise_std"]))
         assert loss["rotation_tolerance"] == pytest.approx(np.radians(float(mocap["rotation_noise_std_deg"])))
-        assert loss["command_change_tolerance"] == pytest.approx(U_MAX / 25)
+        assert loss["command_change_tolerance"] == pytest.approx(U_MAX / 250)
 
 
 def test_reference_shift_moves_towards_the_current_pose_by_a_fraction():
