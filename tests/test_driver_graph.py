@@ -202,7 +202,8 @@ def test_watchdog_stops_the_motors(ros_context, launch_node):
     assert driver.output().count("watchdog: no command") == trips_before + 1  # once, not every tick
     probe.command = U
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 2.0, "resumed", driver.output)
-    assert "watchdog: commands resumed" in driver.output()
+    # The tick logs its events after releasing the lock, so the 10 Hz status may go out first.
+    probe.wait_for(lambda: "watchdog: commands resumed" in driver.output(), 2.0, "the resume logged", driver.output)
     probe.destroy()
 
 
@@ -423,7 +424,8 @@ def test_lost_plc_is_a_backend_error(ros_context, launch_node, plc_simulator, tm
     plc_simulator.stop()
     probe.wait_for(lambda: probe.last_status().stop_reason == "backend_error", 10.0, "backend_error",
                    driver.output)
-    assert probe.last_status().stopped and "backend error" in driver.output()
+    assert probe.last_status().stopped
+    probe.wait_for(lambda: "backend error" in driver.output(), 2.0, "the backend error logged", driver.output)
     probe.command = None
     probe.destroy()
 
