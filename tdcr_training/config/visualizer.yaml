@@ -2,6 +2,6 @@
 # "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
 /**/visualizer:
   ros__parameters:
-    rate: 10.0                # [Hz] of every visualization topic
-    trace_points: 1500        # tip and reference traces keep this many points (30 s of ticks)
+    rate: 5.0                 # [Hz] of every visualization topic (it shares the robot PC with the loop)
+    trace_points: 500         # tip and reference traces keep this many points (10 s of ticks)
     backbone_timeout: 0.5     # [s] without a driver `backbone` message the PCC shape from motor_state is drawn

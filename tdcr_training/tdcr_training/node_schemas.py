@@ -18,8 +18,8 @@ RECORDER = {
 }
 
 VISUALIZER = {
-    "rate": Param(10.0, "[Hz] of every visualization topic", low=0.0, high=100.0, low_open=True),
-    "trace_points": Param(1500, "tip and reference traces keep this many points", low=1, high=1_000_000),
+    "rate": Param(5.0, "[Hz] of every visualization topic", low=0.0, high=100.0, low_open=True),
+    "trace_points": Param(500, "tip and reference traces keep this many points", low=1, high=1_000_000),
     "backbone_timeout": Param(0.5, "[s] without a driver backbone message the PCC shape is drawn", low=0.0,
                               high=10.0, low_open=True),
 }

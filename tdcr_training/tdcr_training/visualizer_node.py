@@ -7,7 +7,7 @@
                 the tip and of the reference's first pose), visualization/reference_window
                 (nav_msgs/Path: the current window of N_f poses)
 
-All at `rate` (10 Hz). The logic lives in tdcr_training.visualization; configs for rviz2
+All at `rate` (5 Hz). The logic lives in tdcr_training.visualization; configs for rviz2
 (config/tdcr.rviz) and Foxglove (config/foxglove_layout.json) ship in the package share.
 """
 
