@@ -43,6 +43,8 @@ TICK_NS = 20_000_000
 REACTION_LIMIT = 0.5  # [s] far above the design reaction times (0.05-0.12 s), far below "never"
 OVERRIDES = {"driver_sim": {"autostart": True, "seed": 1}, "reference": {"trajectory": "O", "speed": 1.0}}
 CONTROLLER = f"{NS}/jacobian_controller"
+# The visualizer only listens, and on a 2-core machine it takes CPU time the loop under test needs.
+NO_VIEWER = ("visualizer",)
 # 10x u_max, zero sum per section: constrained by the driver to u_max on motors 0, 3 and 6.
 ROGUE_U = 10 * U_MAX * np.array([1.0, -0.5, -0.5, -1.0, 0.5, 0.5, 1.0, -0.5, -0.5])
 
@@ -79,7 +81,7 @@ def first_zero_command_after(observer, t):
 
 @pytest.mark.timeout(150)
 def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros_context, launch_node):
-    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
     observer = Observer(ros_context)
     logs = nodes.values()
     enabled_and_moving(observer, logs)
@@ -150,7 +152,7 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
 
     from tdcr_msgs.msg import MotorCommand
 
-    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
     driver = nodes["driver_sim"]
     observer = Observer(ros_context)
     logs = nodes.values()
@@ -225,7 +227,7 @@ def test_a_second_reference_publisher_holds_the_controller_until_it_is_gone(ros_
     from tdcr_controller.trajectories import straight_pose
     from tdcr_msgs.msg import ReferenceWindow
 
-    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
     observer = Observer(ros_context)
     logs = nodes.values()
     enabled_and_moving(observer, logs)
@@ -269,7 +271,7 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
     from rclpy.qos import qos_profile_sensor_data
 
     # The driver's simulated mocap goes to mocap/raw; the test relays it to mocap/pose and can cut it.
-    specs = {spec.key: spec for spec in load_graph("sim_jacobian")}
+    specs = {spec.key: spec for spec in load_graph("sim_jacobian") if spec.key not in NO_VIEWER}
     specs["driver_sim"] = replace(specs["driver_sim"], remappings={"mocap/pose": "mocap/raw"})
     nodes = {key: launch_spec(launch_node, spec, OVERRIDES.get(key)) for key, spec in specs.items()}
     logs = nodes.values()
@@ -341,7 +343,7 @@ class TipPoseInjector:
         self.ticks = []
         self._order = 0
         self.node.create_subscription(MotorState, "motor_state", self._on_tick, 10)
-        self.node.create_timer(0.002, self._flush)
+        self.node.create_timer(0.005, self._flush)  # delays are 30 ms and more: 5 ms resolution is plenty
 
     def _push(self, due, msg):
         self._order += 1
@@ -389,8 +391,13 @@ class TipPoseInjector:
 
 @pytest.mark.timeout(120)
 def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_context, launch_node):
-    nodes = launch_graph(launch_node, "sim_jacobian", {**OVERRIDES, "driver_sim": {"autostart": True, "mocap": False}},
-                         skip=("mocap_bridge",))
+    # A pose_timeout well above the late phase's delay: that phase checks that a pose coming after
+    # the next tick is still used, and on a loaded machine the test process itself adds delay.
+    pose_timeout = 0.1
+    nodes = launch_graph(launch_node, "sim_jacobian",
+                         {**OVERRIDES, "driver_sim": {"autostart": True, "mocap": False},
+                          "jacobian_controller": {"pose_timeout": pose_timeout}},
+                         skip=("mocap_bridge", *NO_VIEWER))
     logs = nodes.values()
     observer = Observer(ros_context)
     injector = TipPoseInjector(observer)
@@ -398,7 +405,6 @@ def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_contex
                       and observer.driver_status().enabled, 90.0, "the graph", logs)
     assert observer.enable("jacobian_controller", logs).success
     observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands), 30.0, "motion", logs)
-    pose_timeout = LoopConfig().pose_timeout
     phases = [("on time", {}), ("late 30 ms", {"delay": 0.03}),
               ("too late", {"delay": pose_timeout + 0.1}), ("on time again", {}),
               ("out of order", {"swap": True}), ("old decoys", {"decoys": "old"}),
@@ -446,7 +452,7 @@ def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_contex
 
 @pytest.mark.timeout(120)
 def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
-    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
     observer = Observer(ros_context)
     enabled_and_moving(observer, nodes.values())
     input_timeout, check_period = LoopConfig().input_timeout, 0.02
@@ -487,7 +493,7 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
 @pytest.mark.timeout(180)
 def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_context, launch_node,
                                                                         tmp_path_factory, tmp_path):
-    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES)
+    nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
     model_dir = tiny_model_dir(tmp_path_factory)
     observer = Observer(ros_context)
     enabled_and_moving(observer, nodes.values())

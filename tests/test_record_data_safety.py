@@ -65,7 +65,7 @@ def test_sigterm_and_sigint_leave_bags_that_read_back_up_to_the_stop(tmp_path, r
     overrides = {"driver_sim": {"autostart": True},
                  "reference": {"trajectory": "O", "speed": 1.0},
                  "recorder": {"output_dir": str(tmp_path), "bag_name": "sigterm"}}
-    nodes = launch_graph(launch_node, "record_sim", overrides)
+    nodes = launch_graph(launch_node, "record_sim", overrides, skip=("visualizer",))
     second = replace(graph_spec("record_sim", "recorder"), name="recorder_sigint")
     nodes["recorder_sigint"] = launch_spec(launch_node, second, {"output_dir": str(tmp_path), "bag_name": "sigint"})
     node = rclpy.create_node("record_safety_tester", namespace=NS, context=ros_context)

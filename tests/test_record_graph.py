@@ -20,6 +20,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
 TRAJECTORY, SPEED = "line", 1.0
 RECORD = 6.0  # [s] recorded after the controller is enabled
 IDLE_TICKS = 25  # messages of every topic seen before the controller is enabled
+LOADED_TIMEOUT = 0.2  # [s] decision_timeout of the bridge here; the default is 0.035
 GAINS = {"mode": "hybrid", "k_p": 2.0, "k_ff": 1.0}
 TAGS = {"trajectory": TRAJECTORY, "speed": SPEED, "controller": "jacobian_hybrid", "day": 0}
 
@@ -42,10 +43,13 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
         "driver_sim": {"autostart": True, "seed": 0, "day": 0, "payload": 0.0},
         "reference": {"trajectory": TRAJECTORY, "speed": SPEED, "start_on": "controller",
                       "approach_from_tip": False},
-        "jacobian_controller": GAINS,
+        # Wide decision and pose timeouts: this test compares formats and paths, and on a loaded
+        # machine the defaults (tuned for a robot PC) would drop ticks that the in-process run keeps.
+        "mocap_bridge": {"decision_timeout": LOADED_TIMEOUT},
+        "jacobian_controller": {**GAINS, "pose_timeout": LOADED_TIMEOUT + 0.05},
         "recorder": {"output_dir": str(tmp_path), "bag_name": "graph", "tags": str(tags_file)},
     }
-    nodes = launch_graph(launch_node, "record_sim", overrides)
+    nodes = launch_graph(launch_node, "record_sim", overrides, skip=("visualizer",))
     recorder = nodes["recorder"]
     node = rclpy.create_node("record_tester", context=ros_context)
     client = node.create_client(SetBool, "/tdcr/jacobian_controller/enable")
