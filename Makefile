@@ -6,7 +6,7 @@ setup:
 	@bash scripts/setup.sh
 
 demo: setup
-	@bash -c 'source scripts/env.sh && python -m tdcr_training.demo $(ARGS)'
+	@bash -c 'source scripts/env.sh && python -m tdcr_bringup.demo $(ARGS)'
 
 test: setup
 	@bash scripts/test.sh $(ARGS)

@@ -6,7 +6,7 @@
     python benchmarks/baseline_tracking.py --shapes my_path.csv --set friction.base=0.5 --plant-config my_plant.yaml
 
 --shapes takes test shapes (R, O, B, T, line) and CSV trajectory files (t,x,y,z,rx,ry,rz; --speed
-plays their path faster). --plant-config / --set run a plant variant (tdcr_training.plant_options).
+plays their path faster). --plant-config / --set run a plant variant (tdcr_sim.plant_options).
 
 Each row is one in-process episode (tdcr_training.rollout): true tip vs reference over the path
 (the approach to its start left out); "osc" is the RMS of the position error above 1 Hz after
@@ -19,6 +19,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tdcr_core.trajectories import TEST_SHAPES, load_csv, make_trajectory
+from tdcr_sim.plant import PlantDivergedError
+from tdcr_sim.plant_options import add_plant_arguments, plant_config_from_args
 
 from tdcr_controller.jacobian import (
     DEFAULT_DAMPING,
@@ -28,10 +31,7 @@ from tdcr_controller.jacobian import (
     DEFAULT_ROTATION_WEIGHT,
     JacobianController,
 )
-from tdcr_controller.trajectories import TEST_SHAPES, load_csv, make_trajectory
-from tdcr_driver.plant import PlantDivergedError
 from tdcr_training.evaluate_tracking import time_scaled
-from tdcr_training.plant_options import add_plant_arguments, plant_config_from_args
 from tdcr_training.rollout import run_episode, tracking_summary
 
 

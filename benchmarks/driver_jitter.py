@@ -43,17 +43,17 @@ def main():
     parser.add_argument("--watchdog-trials", type=int, default=5)
     parser.add_argument("--backend", choices=("sim", "plc"), default="sim")
     parser.add_argument("--plc-timeout", type=float, default=None,
-                        help="Modbus request timeout [s] (default: config/plc_registers.yaml)")
+                        help="Modbus request timeout [s] (default: tdcr_core's config/plc_registers.yaml)")
     args = parser.parse_args()
 
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
+    from tdcr_core.constraint import apply_constraint
+    from tdcr_core.observation import DT, U_MAX
+    from tdcr_core.resources import config_path
+    from tdcr_sim.plc_simulator import PlcSimulatorProcess
 
-    from tdcr_controller.constraint import apply_constraint
-    from tdcr_controller.observation import DT, U_MAX
-    from tdcr_controller.resources import config_path
-    from tdcr_driver.plc_simulator import PlcSimulatorProcess
     from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
     domain = random.randint(1, 100)
@@ -66,7 +66,7 @@ def main():
         params += ["-p", f"plc_port:={plc.port}"]
         if args.plc_timeout is not None:
             registers = workdir / "plc_registers.yaml"
-            text = config_path("tdcr_driver", "plc_registers.yaml").read_text()
+            text = config_path("tdcr_core", "plc_registers.yaml").read_text()
             registers.write_text(re.sub(r"(?m)^(  timeout:)\s*[0-9.]+", rf"\1 {args.plc_timeout}", text))
             params += ["-p", f"plc_registers:={registers}"]
     log_path = workdir / "driver.log"

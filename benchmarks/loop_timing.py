@@ -19,8 +19,7 @@ the clock the stamps are taken on (one host).
 import math
 
 import numpy as np
-
-from tdcr_controller.observation import DT
+from tdcr_core.observation import DT
 
 
 def _ns(header):

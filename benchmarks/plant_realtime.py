@@ -3,7 +3,7 @@
     python benchmarks/plant_realtime.py [--seconds 20] [--reference OVERRIDES.yaml] [--workers N]
 
 Real-time factor = simulated seconds / wall-clock seconds. Both plants (the default and the
-default with the overrides of --reference, by default tdcr_driver/config/plant_spatial_2ms.yaml,
+default with the overrides of --reference, by default tdcr_sim/config/plant_spatial_2ms.yaml,
 the slower exact-chord plant) run in this one process, alternating every simulated second, so
 that both see the same load and their ratio means something on a busy machine. Figures: per
 control step once built, and including construction and the session start (settling), as an
@@ -27,7 +27,7 @@ class Episode:
     """One plant under smooth random commands, with its wall time split into build and steps."""
 
     def __init__(self, config, seed):
-        from tdcr_driver.plant import TDCRPlant
+        from tdcr_sim.plant import TDCRPlant
 
         start = time.perf_counter()
         self.plant = TDCRPlant(config, seed=seed)
@@ -38,8 +38,8 @@ class Episode:
         self.command = np.zeros(9)
 
     def run(self, steps):
-        from tdcr_controller.constraint import apply_constraint
-        from tdcr_controller.observation import U_MAX
+        from tdcr_core.constraint import apply_constraint
+        from tdcr_core.observation import U_MAX
 
         start = time.perf_counter()
         for _ in range(steps):
@@ -64,8 +64,8 @@ class Episode:
 
 def worker(seed, seconds):
     """A spawned worker: build the default plant, run `seconds`; return (sim seconds, wall seconds)."""
-    from tdcr_controller.observation import DT
-    from tdcr_driver.plant import PlantConfig
+    from tdcr_core.observation import DT
+    from tdcr_sim.plant import PlantConfig
 
     start = time.perf_counter()
     episode = Episode(PlantConfig.load(), seed)
@@ -74,9 +74,9 @@ def worker(seed, seconds):
 
 
 def main():
-    from tdcr_controller.observation import DT
-    from tdcr_controller.resources import config_path
-    from tdcr_driver.plant import PlantConfig, read_overrides
+    from tdcr_core.observation import DT
+    from tdcr_core.resources import config_path
+    from tdcr_sim.plant import PlantConfig, read_overrides
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per plant")
@@ -88,7 +88,7 @@ def main():
         parser.error("--seconds must be positive")
 
     try:
-        reference_path = args.reference or config_path("tdcr_driver", "plant_spatial_2ms.yaml")
+        reference_path = args.reference or config_path("tdcr_sim", "plant_spatial_2ms.yaml")
         config = PlantConfig.load()
         reference_config = config.replace(read_overrides(reference_path))
     except (OSError, ValueError) as error:

@@ -1,10 +1,10 @@
 """Soak run of the full simulated graph at 50 Hz (prints figures; never run in CI).
 
     python -m benchmarks.soak                                   # sim_jacobian, 10 minutes
-    python -m benchmarks.soak --duration 120 --graph sim_neural --model-dir tdcr_training/models/cpu
+    python -m benchmarks.soak --duration 120 --graph sim_neural --model-dir tdcr_bringup/models/cpu
     python -m benchmarks.soak --graph sim_neural               # the shipped model (else the tiny test model)
 
-Starts the graph's nodes as processes (tdcr_training.graphs, the description the launch files
+Starts the graph's nodes as processes (tdcr_bringup.graphs, the description the launch files
 read) on a ROS domain where no other node is seen (--domain-id to choose one), enables the
 controller on a structured reference trajectory as long as the run, and watches from an
 observer node in this process:
@@ -31,14 +31,15 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from tdcr_core.observation import DT
+from tdcr_core.resources import shipped_model_dir
 
 from benchmarks.loop_timing import LoopTiming
 from benchmarks.loop_timing import report as loop_report
-from tdcr_controller.observation import DT
 from tests.graph_helpers import NS, command_violations, stamp_ns
 
 WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
-SHIPPED_MODEL = Path(__file__).resolve().parents[1] / "tdcr_training" / "models" / "cpu"
+SHIPPED_MODEL = shipped_model_dir()
 MEMORY_PERIOD = 5.0  # [s]
 
 
@@ -111,9 +112,9 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     `domain_id`: the ROS domain (default: a random free one); `env`: the nodes' environment."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from tdcr_bringup.graphs import GraphProcesses, load_graph
 
     from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand, MotorState
-    from tdcr_training.graphs import GraphProcesses, load_graph
 
     env = dict(env or os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -237,7 +238,7 @@ def main():
     parser.add_argument("--graph", default="sim_jacobian", choices=["sim_jacobian", "sim_neural"])
     parser.add_argument("--duration", type=float, default=600.0, help="[s] after the controller is enabled")
     parser.add_argument("--model-dir", type=Path, default=None,
-                        help="exported model for sim_neural (default: tdcr_training/models/cpu, else the tiny "
+                        help="exported model for sim_neural (default: tdcr_bringup/models/cpu, else the tiny "
                              "test model, built here)")
     parser.add_argument("--log-dir", type=Path, default=None)
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain (default: a random free one)")

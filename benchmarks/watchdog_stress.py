@@ -3,7 +3,7 @@
     python -m benchmarks.watchdog_stress                         # 60 s, sim_neural, 2 torch threads, churn
     python -m benchmarks.watchdog_stress --duration 30 --graph sim_jacobian --torch-threads 4
 
-Runs the simulated graph (tdcr_training.graphs, the driver autostarted, the controller enabled)
+Runs the simulated graph (tdcr_bringup.graphs, the driver autostarted, the controller enabled)
 on a ROS domain of its own and loads the machine while it runs: a process that keeps
 `--torch-threads` torch threads busy with matrix products, the neural controller with as many
 threads, and a churn process whose nodes join and leave the graph every `--churn-period`
@@ -33,9 +33,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tdcr_core.observation import DT
 
 from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
-from tdcr_controller.observation import DT
 from tests.graph_helpers import NS, stamp_ns
 
 _BURNER = """
@@ -77,11 +77,11 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     """Run the loaded graph for `duration` s after the controller is enabled; returns the figures."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from tdcr_bringup.graphs import GraphProcesses, load_graph
+    from tdcr_core.topics import MOTOR_COMMAND
 
-    from tdcr_controller.topics import MOTOR_COMMAND
     from tdcr_driver import driver_core
     from tdcr_msgs.msg import DriverStatus, MotorState
-    from tdcr_training.graphs import GraphProcesses, load_graph
 
     log_dir = Path(log_dir)
     env = dict(os.environ)

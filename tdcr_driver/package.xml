@@ -3,7 +3,7 @@
 <package format="3">
   <name>tdcr_driver</name>
   <version>0.1.0</version>
-  <description>Driver node for the TDCR: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated motion capture, PLC simulator.</description>
+  <description>Driver node for the TDCR: simulated robot (tdcr_sim) and PLC (Modbus/TCP) backends.</description>
   <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -13,7 +13,8 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
-  <exec_depend>tdcr_controller</exec_depend>
+  <exec_depend>tdcr_core</exec_depend>
+  <exec_depend>tdcr_sim</exec_depend>
   <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>launch_ros</exec_depend>

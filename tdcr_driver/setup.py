@@ -18,13 +18,11 @@ setup(
     zip_safe=True,
     maintainer="TDCR control maintainers",
     maintainer_email="maintainers@tdcr-control.org",
-    description="TDCR driver: simulated robot (MuJoCo) and PLC (Modbus/TCP) backends, simulated mocap, PLC simulator.",
+    description="TDCR driver: simulated robot (tdcr_sim) and PLC (Modbus/TCP) backends.",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
             "driver_node = tdcr_driver.driver_node:main",
-            "plc_simulator = tdcr_driver.plc_simulator:main",
-            "plant_evidence = tdcr_driver.evidence:main",
         ],
     },
 )

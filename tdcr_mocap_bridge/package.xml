@@ -12,7 +12,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
-  <exec_depend>tdcr_controller</exec_depend>
+  <exec_depend>tdcr_core</exec_depend>
   <exec_depend>launch_ros</exec_depend>
   <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
   <exec_depend>python3-numpy</exec_depend>

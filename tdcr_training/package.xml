@@ -3,26 +3,19 @@
 <package format="3">
   <name>tdcr_training</name>
   <version>0.1.0</version>
-  <description>Bag recording, data campaign, dynamics and policy learning, export and evaluation for the TDCR.</description>
+  <description>Data campaign, dataset, dynamics and policy learning, export and evaluation for the TDCR (offline, no ROS nodes).</description>
   <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <exec_depend>tdcr_msgs</exec_depend>
-  <exec_depend>rclpy</exec_depend>
-  <exec_depend>geometry_msgs</exec_depend>
-  <exec_depend>nav_msgs</exec_depend>
-  <exec_depend>visualization_msgs</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>tdcr_driver</exec_depend>
+  <exec_depend>tdcr_core</exec_depend>
+  <exec_depend>tdcr_sim</exec_depend>
   <exec_depend>tdcr_mocap_bridge</exec_depend>
   <exec_depend>tdcr_controller</exec_depend>
-  <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
-
+  <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

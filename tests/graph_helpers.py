@@ -9,9 +9,9 @@
 import time
 
 import numpy as np
+from tdcr_bringup.graphs import load_graph
+from tdcr_core.observation import SECTIONS, U_MAX
 
-from tdcr_controller.observation import SECTIONS, U_MAX
-from tdcr_training.graphs import load_graph
 from tests.ros_fixtures import spin_until
 
 NS = "/tdcr"
@@ -23,7 +23,7 @@ def stamp_ns(header):
 
 
 def launch_spec(launch_node, spec, overrides=None):
-    """Start one node of a graph description as the graph runner would (tdcr_training.graphs)."""
+    """Start one node of a graph description as the graph runner would (tdcr_bringup.graphs)."""
     return launch_node(spec.module, *spec.ros_args(overrides)[1:])
 
 

@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 import pytest
+from tdcr_core.observation import DT
+from tdcr_core.topics import create_command_publisher
 
-from tdcr_controller.observation import DT
-from tdcr_controller.topics import create_command_publisher
 from tests.graph_helpers import REST_VELOCITY
 from tests.ros_fixtures import spin_until
 
@@ -106,7 +106,7 @@ class Probe:
 
 
 def start_driver(launch_node, **params):
-    from tdcr_controller.resources import config_path
+    from tdcr_core.resources import config_path
 
     return launch_node("tdcr_driver.driver_node", namespace=NS, params_file=config_path("tdcr_driver", "driver.yaml"),
                        params={"seed": 3, **params})
@@ -253,7 +253,8 @@ def test_two_command_publishers_stop_the_motors(ros_context, launch_node):
     assert probe.last_status().live_publishers == 2
     probe.wait_until_at_rest(driver.output)
     assert probe.last_status().stop_reason == "multiple_publishers"
-    assert "rogue_controller" in driver.output()
+    # The driver logs its events after the tick that found them, so the status may go out first.
+    probe.wait_for(lambda: "rogue_controller" in driver.output(), 5.0, "the log naming the rogue", driver.output)
     rogue.destroy_node()
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "single publisher again", driver.output)
     probe.command = None
@@ -312,7 +313,7 @@ def test_sigint_stops_the_motors_and_reports_shutdown(ros_context, launch_node):
 
 @pytest.fixture
 def plc_simulator(tmp_path):
-    from tdcr_driver.plc_simulator import PlcSimulatorProcess
+    from tdcr_sim.plc_simulator import PlcSimulatorProcess
 
     # A heartbeat timeout above the map's 0.2 s: a shared CI machine can stall the driver that long.
     with PlcSimulatorProcess(tmp_path / "plc_simulator.log", "--heartbeat-timeout", "0.5") as sim:
@@ -322,11 +323,11 @@ def plc_simulator(tmp_path):
 def tolerant_registers(tmp_path):
     """The package's register map with a long request timeout: a shared CI machine can stall a
     process for longer than a real PLC takes to answer."""
-    from tdcr_controller.resources import config_path
-    from tdcr_driver.backends import PlcRegisterMap
+    from tdcr_core.plc_registers import PlcRegisterMap
+    from tdcr_core.resources import config_path
 
     registers = tmp_path / "plc_registers.yaml"
-    registers.write_text(config_path("tdcr_driver", "plc_registers.yaml").read_text()
+    registers.write_text(config_path("tdcr_core", "plc_registers.yaml").read_text()
                          .replace("timeout: 0.1 ", "timeout: 1.0 "))
     assert PlcRegisterMap.load(registers).timeout == 1.0
     return registers
@@ -335,8 +336,7 @@ def tolerant_registers(tmp_path):
 def read_plc(port, registers):
     """(setpoints (9,), enable coil, motor velocities (9,), status word) straight from the PLC."""
     from pymodbus.client import ModbusTcpClient
-
-    from tdcr_driver.backends import PlcRegisterMap
+    from tdcr_core.plc_registers import PlcRegisterMap
 
     m = PlcRegisterMap.load(registers)
     with ModbusTcpClient("127.0.0.1", port=port, timeout=2.0) as plc:
@@ -390,7 +390,7 @@ def test_plc_backend_end_to_end(ros_context, launch_node, plc_simulator, tmp_pat
 
 @pytest.mark.timeout(90)
 def test_plc_watchdog_stops_the_motors_when_the_driver_dies(ros_context, launch_node, plc_simulator, tmp_path):
-    from tdcr_driver.backends import STATUS_WATCHDOG_TRIPPED
+    from tdcr_core.plc_registers import STATUS_WATCHDOG_TRIPPED
 
     port, plc_output = plc_simulator.port, plc_simulator.output
     registers = tolerant_registers(tmp_path)
@@ -432,7 +432,7 @@ def test_lost_plc_is_a_backend_error(ros_context, launch_node, plc_simulator, tm
 
 @pytest.mark.timeout(60)
 def test_configure_fails_cleanly_without_a_plc(ros_context, launch_node, tmp_path):
-    from tdcr_driver.plc_simulator import free_loopback_port
+    from tdcr_sim.plc_simulator import free_loopback_port
 
     driver = start_driver(launch_node, backend="plc", plc_port=free_loopback_port())
     probe = Probe(ros_context)

@@ -16,13 +16,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from tdcr_bringup.graphs import load_graph
+from tdcr_core.conversions import make_pose_stamped
+from tdcr_core.observation import DT, U_MAX
+from tdcr_core.topics import COMMAND_LIVELINESS_LEASE, REFERENCE, REFERENCE_QOS, create_command_publisher
 
-from tdcr_controller import pcc
 from tdcr_controller.controller_loop import LoopConfig
-from tdcr_controller.conversions import make_pose_stamped
-from tdcr_controller.observation import DT, U_MAX
-from tdcr_controller.topics import COMMAND_LIVELINESS_LEASE, REFERENCE, REFERENCE_QOS, create_command_publisher
-from tdcr_training.graphs import load_graph
+from tdcr_core import pcc
 from tests.graph_helpers import (
     NS,
     REST_VELOCITY,
@@ -221,10 +221,10 @@ def test_a_second_reference_publisher_holds_the_controller_until_it_is_gone(ros_
     (it cannot know which publisher to follow) and answers with zero, and runs again by itself
     once the stranger's liveliness lease has run out."""
     import rclpy
+    from tdcr_core.conversions import make_reference
+    from tdcr_core.observation import N_F
+    from tdcr_core.trajectories import straight_pose
 
-    from tdcr_controller.conversions import make_reference
-    from tdcr_controller.observation import N_F
-    from tdcr_controller.trajectories import straight_pose
     from tdcr_msgs.msg import ReferenceWindow
 
     nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
@@ -372,7 +372,7 @@ class TipPoseInjector:
 
     @staticmethod
     def _decoy(stamp):
-        from tdcr_controller.conversions import seconds_to_stamp
+        from tdcr_core.conversions import seconds_to_stamp
 
         return make_pose_stamped(np.array([0.6, 0.0, 2.0]), np.zeros(3), seconds_to_stamp(stamp * 1e-9))
 
@@ -522,10 +522,12 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     print(f"\nsecond controller: driver refuses {(refusing - started):.1f} s after its process started")
     assert status.stopped and refusing <= conflict
     observer.wait_for(lambda: observer.at_rest(conflict), 5.0, "motors at rest", logs)
+    # The Jacobian controller goes on commanding motion (on a loaded machine it may hold a few ticks
+    # first, while the neural controller loads), and the driver goes on refusing it.
+    observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands_since(conflict)), 20.0,
+                      "the Jacobian controller commanding motion after the conflict", logs)
     observer.spin(0.5)
     assert observer.driver_status().stop_reason == "multiple_publishers" and observer.at_rest()
-    jacobian_moving = [u for r, _, u in observer.commands_since(conflict) if np.any(u)]
-    assert jacobian_moving, "the Jacobian controller kept commanding motion: the driver refused it"
 
     assert nodes["jacobian_controller"].stop(signal.SIGINT) == 0
     observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [f"{NS}/neural_controller"], 10.0,

@@ -18,12 +18,12 @@ import pytest
 import yaml
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from tdcr_core.conversions import make_motor_state, make_pose_stamped, make_reference, seconds_to_stamp
+from tdcr_core.observation import DT, N_F
+from tdcr_core.resources import config_path
+from tdcr_core.trajectories import straight_pose
 
-from tdcr_controller import pcc
-from tdcr_controller.conversions import make_motor_state, make_pose_stamped, make_reference, seconds_to_stamp
-from tdcr_controller.observation import DT, N_F
-from tdcr_controller.resources import config_path
-from tdcr_controller.trajectories import straight_pose
+from tdcr_core import pcc
 from tests.graph_helpers import command_violations
 from tests.tiny_model import tiny_model_dir
 
@@ -32,7 +32,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 FUZZ = settings(max_examples=60)  # randomness, deadline and database come from the profile (conftest.py)
 PARAMETER_FILES = [("tdcr_driver", "driver.yaml"), ("tdcr_mocap_bridge", "mocap_bridge.yaml"),
                    ("tdcr_controller", "jacobian_controller.yaml"), ("tdcr_controller", "neural_controller.yaml"),
-                   ("tdcr_controller", "reference.yaml"), ("tdcr_training", "recorder.yaml")]
+                   ("tdcr_controller", "reference.yaml"), ("tdcr_bringup", "recorder.yaml")]
 
 # -- generated input --------------------------------------------------------------------------
 bad_float = st.one_of(st.floats(), st.sampled_from([np.nan, np.inf, -np.inf, 1e300, -1.7e308, 5e-324]))
@@ -150,8 +150,8 @@ def wall_now():
 # -- driver ------------------------------------------------------------------------------------
 def test_driver_motor_command_callback(in_process):
     from rclpy.lifecycle import TransitionCallbackReturn
+    from tdcr_core.topics import create_command_publisher
 
-    from tdcr_controller.topics import create_command_publisher
     from tdcr_driver.driver_node import DriverNode
     from tdcr_msgs.msg import MotorCommand
 
@@ -410,7 +410,8 @@ def test_neural_controller_callbacks(in_process, tmp_path_factory):
 
 # -- reference node ----------------------------------------------------------------------------
 def test_reference_node_callbacks(in_process):
-    from tdcr_controller.conversions import reference_to_array
+    from tdcr_core.conversions import reference_to_array
+
     from tdcr_controller.reference_node import ReferenceNode
     from tdcr_msgs.msg import ControllerStatus
 
@@ -448,10 +449,10 @@ def test_reference_node_callbacks(in_process):
 def test_recorder_callbacks_keep_every_message(in_process, tmp_path):
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
+    from tdcr_bringup.recorder_node import RecorderNode
 
+    from tdcr_core import bags
     from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand
-    from tdcr_training import bags
-    from tdcr_training.recorder_node import RecorderNode
 
     in_process({"recorder": {"output_dir": str(tmp_path), "bag_name": "fuzz", "compress": True}})
     node = RecorderNode()

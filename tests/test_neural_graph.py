@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 import pytest
+from tdcr_core.resources import config_path
 
-from tdcr_controller.resources import config_path
 from tests.graph_helpers import NS, Observer
 from tests.tiny_model import tiny_model_dir
 

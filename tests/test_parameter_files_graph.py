@@ -2,8 +2,8 @@
 
 import pytest
 import yaml
+from tdcr_core.resources import config_path
 
-from tdcr_controller.resources import config_path
 from tests.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]

@@ -16,7 +16,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from tdcr_training import bags
+from tdcr_core import bags
 from tests.graph_helpers import NS, graph_spec, launch_graph, launch_spec, logs_of, stamp_ns
 from tests.ros_fixtures import spin_until
 
@@ -140,8 +140,8 @@ def test_unwritable_output_is_refused_before_recording(tmp_path, launch_node):
 def publish_ticks(node, seconds, published, publishers, recorder=None):
     """Publish motor_state and reference at 50 Hz, as the graph would, for `seconds` (or until the
     recorder exits); returns the stamps sent per topic."""
-    from tdcr_controller.conversions import make_motor_state, make_reference
-    from tdcr_controller.trajectories import straight_pose
+    from tdcr_core.conversions import make_motor_state, make_reference
+    from tdcr_core.trajectories import straight_pose
 
     window = np.repeat(straight_pose()[None], 50, axis=0)
     end = time.monotonic() + seconds

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import yaml
 
-from tdcr_training import bags
+from tdcr_core import bags
 from tests.graph_helpers import launch_graph
 from tests.ros_fixtures import spin_until
 
@@ -77,9 +77,10 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
 
 
 def _record_in_process(tmp_path):
+    from tdcr_core.recorder import Recorder, TickSink
+    from tdcr_core.trajectories import make_trajectory
+
     from tdcr_controller.jacobian import JacobianController
-    from tdcr_controller.trajectories import make_trajectory
-    from tdcr_training.recorder import Recorder, TickSink
     from tdcr_training.rollout import run_episode
 
     with Recorder(tmp_path / "in_process", tags=TAGS) as recorder:
@@ -114,7 +115,7 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
                                 if c.topic in {bags.topic_name(k) for k in bags.REQUIRED_TOPICS}})
     assert definitions[0] == definitions[1]
     for key in bags.REQUIRED_TOPICS:
-        if key != "motor_command":  # its frame_id is the sender's claim (tdcr_controller.topics)
+        if key != "motor_command":  # its frame_id is the sender's claim (tdcr_core.topics)
             assert graph.streams[key].frame_ids == local.streams[key].frame_ids, key
         offered = {(q.reliability, q.durability) for q in graph.streams[key].offered_qos}
         assert offered == {(bags.DEFAULT_OFFERED_QOS.reliability, bags.DEFAULT_OFFERED_QOS.durability)}, key

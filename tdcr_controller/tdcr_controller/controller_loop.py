@@ -28,9 +28,8 @@ ticks only (they are compared for equality and order, never against `now`).
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from tdcr_controller.observation import DT, N_MOTORS, POSE_DIM, make_observation, rotation_error
-from tdcr_controller.trajectories import PathLimits
+from tdcr_core.observation import DT, N_MOTORS, POSE_DIM, make_observation, rotation_error
+from tdcr_core.trajectories import PathLimits
 
 STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/ControllerStatus
 WORKSPACE_SHAPES = ("cylinder", "box")

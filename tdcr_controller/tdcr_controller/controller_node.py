@@ -28,14 +28,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool
+from tdcr_core.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
+from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
+from tdcr_core.observation import BASE_FRAME, N_MOTORS
+from tdcr_core.parameters import load
+from tdcr_core.topics import REFERENCE, REFERENCE_QOS, create_command_publisher, publisher_endpoints
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
-from tdcr_controller.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
-from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
 from tdcr_controller.node_schemas import LOOP
-from tdcr_controller.observation import BASE_FRAME, N_MOTORS
-from tdcr_controller.parameters import load
-from tdcr_controller.topics import REFERENCE, REFERENCE_QOS, create_command_publisher, publisher_endpoints
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 # Inputs: best effort matches reliable and best-effort publishers alike. Depth 10: a controller
@@ -68,7 +68,7 @@ class ControllerNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         self.create_subscription(MotorState, "motor_state", self._on_motor_state, INPUT_QOS)
         self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
-        # Live publishers of reference are counted by liveliness (tdcr_controller.topics.REFERENCE_QOS).
+        # Live publishers of reference are counted by liveliness (tdcr_core.topics.REFERENCE_QOS).
         self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
         self.create_service(SetBool, "~/enable", self._on_enable)
@@ -121,7 +121,7 @@ class ControllerNode(Node):
         self._publish_command(make_motor_command(np.zeros(N_MOTORS), self.get_clock().now().to_msg()))
 
     def _publish_command(self, command):
-        command.header.frame_id = self._sender  # the claim the driver checks (tdcr_controller.topics)
+        command.header.frame_id = self._sender  # the claim the driver checks (tdcr_core.topics)
         self._command_pub.publish(command)
 
     def _send(self, outputs):

@@ -19,7 +19,7 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
   from t + dt to t + 2 dt, the interval in which a command answering tick t acts (the driver
   applies it from the next tick on).
 - e_dot = (e_t - e_{t-1}) / dt (zero at the first step after reset).
-- J (6 x 9): the analytic PCC Jacobian (tdcr_controller.pcc.jacobian: rows p_dot and angular
+- J (6 x 9): the analytic PCC Jacobian (tdcr_core.pcc.jacobian: rows p_dot and angular
   velocity) at the configuration estimated from the measured motor lengths l.
 - W = diag(1, 1, 1, w, w, w): w = rotation_weight [m/rad] says how many metres of position
   error one radian of rotation error is worth (0: position only, 0.057: 1 deg ~ 1 mm).
@@ -29,10 +29,10 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, N_MOTORS, OBS_DIM, PHI, POSE_DIM, U_MAX, L, P
 
-from tdcr_controller import pcc
-from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, N_MOTORS, OBS_DIM, PHI, POSE_DIM, U_MAX, L, P
+from tdcr_core import pcc
 
 MODES = ("feedback", "feedforward", "hybrid", "pd")
 # Gains tuned on the simulated robot (docs/baselines.md).

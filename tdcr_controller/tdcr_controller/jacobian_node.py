@@ -12,10 +12,12 @@ and the loop's timeouts and workspace.
 
 import sys
 
-from tdcr_controller import jacobian, pcc
+from tdcr_core.parameters import load
+
+from tdcr_controller import jacobian
 from tdcr_controller.controller_node import ControllerNode, run
 from tdcr_controller.node_schemas import JACOBIAN
-from tdcr_controller.parameters import load
+from tdcr_core import pcc
 
 
 def make_core(node):

@@ -29,10 +29,9 @@ import warnings
 
 import numpy as np
 import torch
-
-from tdcr_controller.artifacts import load_controller_model
-from tdcr_controller.constraint import MODES, apply_constraint
-from tdcr_controller.observation import N_MOTORS, OBS_DIM, POSE, POSE_DIM
+from tdcr_core.artifacts import load_controller_model
+from tdcr_core.constraint import MODES, apply_constraint
+from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE, POSE_DIM
 
 # ControlStep's finiteness verdicts, in the order they are checked.
 _NON_FINITE = ("", "policy output", "policy state", "dynamics hidden state")
@@ -43,7 +42,7 @@ class NonFiniteOutputError(RuntimeError):
 
 
 class _Constraint(torch.nn.Module):
-    """tdcr_controller.constraint in float64 for one mode, as a module TorchScript can trace."""
+    """tdcr_core.constraint in float64 for one mode, as a module TorchScript can trace."""
 
     def __init__(self, u_max, mode):
         super().__init__()

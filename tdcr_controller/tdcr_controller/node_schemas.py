@@ -1,12 +1,14 @@
-"""Parameter schemas of the tdcr_controller nodes (tdcr_controller.parameters): the reference
+"""Parameter schemas of the tdcr_controller nodes (tdcr_core.parameters): the reference
 node, the controller loop both controllers share, the Jacobian and the neural controller. The
 shipped config/*.yaml files hold the same values (a test checks them against these)."""
 
-from tdcr_controller import jacobian, trajectories
-from tdcr_controller.constraint import MODES
+from tdcr_core.constraint import MODES
+from tdcr_core.observation import DT, N_F
+from tdcr_core.parameters import Param
+
+from tdcr_controller import jacobian
 from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
-from tdcr_controller.observation import DT, N_F
-from tdcr_controller.parameters import Param
+from tdcr_core import trajectories
 
 MAX_TIMEOUT = 1.0  # [s] a safety timeout longer than this is no watch at all
 TRAJECTORY_NAMES = trajectories.TEST_SHAPES + trajectories.STRUCTURED_FAMILIES + ("structured", "random")

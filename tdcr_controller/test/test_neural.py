@@ -5,14 +5,14 @@ import json
 import numpy as np
 import pytest
 import torch
+from tdcr_core.artifacts import load_controller_model, sha256_file
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import N_F, SECTIONS, U_MAX
+from tdcr_core.resources import shipped_model_dir
+from tdcr_core.trajectories import make_trajectory
 
-from tdcr_controller.artifacts import load_controller_model, sha256_file
-from tdcr_controller.constraint import apply_constraint
 from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
 from tdcr_controller.neural import NeuralController, NonFiniteOutputError, script_control_step
-from tdcr_controller.observation import N_F, SECTIONS, U_MAX
-from tdcr_controller.trajectories import make_trajectory
-from tdcr_training.evaluate_tracking import DEFAULT_MODEL
 from tests.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
 
 
@@ -233,7 +233,7 @@ def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
 
 def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_dir):
     """A refused tick (NaN in the window) changes nothing: the run continues exactly as one
-    without it; the clip mode constrains the policy output as tdcr_controller.constraint does."""
+    without it; the clip mode constrains the policy output as tdcr_core.constraint does."""
     clean, interrupted = NeuralController(model_dir, "clip"), NeuralController(model_dir, "clip")
     dynamics, policy, _ = load_controller_model(model_dir)
     h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
@@ -263,7 +263,7 @@ def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_di
 def test_frozen_step_gives_the_scripted_step_output(directory, model_dir):
     """The frozen step (weights folded into the graph) answers a 500-tick closed loop, warm-up
     and held ticks included, as the plain scripted ControlStep does, within 1e-6 m/s."""
-    path = model_dir if directory == "tiny" else DEFAULT_MODEL
+    path = model_dir if directory == "tiny" else shipped_model_dir()
     if directory == "shipped" and not (path / "metadata.json").exists():
         pytest.skip("no shipped model in this checkout")
     frozen, scripted = NeuralController(path), NeuralController(path)

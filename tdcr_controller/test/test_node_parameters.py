@@ -1,18 +1,18 @@
 """Node parameters: every shipped parameter file matches its node's schema (names, types,
 ranges), every schema default is a legal value, and bad values are refused in one line naming
-the parameter, before the node does anything (tdcr_controller.parameters)."""
+the parameter, before the node does anything (tdcr_core.parameters)."""
 
 import math
 
 import pytest
 import yaml
+from tdcr_bringup.node_schemas import RECORDER, VISUALIZER
+from tdcr_core.parameters import Param, check
+from tdcr_core.resources import config_path, node_parameters
 
 from tdcr_controller import node_schemas
-from tdcr_controller.parameters import Param, check
-from tdcr_controller.resources import config_path, node_parameters
 from tdcr_driver.driver_schema import DRIVER
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
-from tdcr_training.node_schemas import RECORDER, VISUALIZER
 
 # (package, parameter file, node name, its schema): every node parameter file of the repository.
 PARAMETER_FILES = [
@@ -22,8 +22,8 @@ PARAMETER_FILES = [
     ("tdcr_controller", "neural_controller.yaml", "neural_controller", {**node_schemas.NEURAL, **node_schemas.LOOP}),
     ("tdcr_driver", "driver.yaml", "driver", DRIVER),
     ("tdcr_mocap_bridge", "mocap_bridge.yaml", "mocap_bridge", BRIDGE),
-    ("tdcr_training", "recorder.yaml", "recorder", RECORDER),
-    ("tdcr_training", "visualizer.yaml", "visualizer", VISUALIZER),
+    ("tdcr_bringup", "recorder.yaml", "recorder", RECORDER),
+    ("tdcr_bringup", "visualizer.yaml", "visualizer", VISUALIZER),
 ]
 
 

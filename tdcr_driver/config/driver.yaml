@@ -11,7 +11,7 @@
     autostart: false          # true: configure and activate at start (demos); false: wait for lifecycle requests
 
     # backend: plc
-    plc_registers: ""         # register map YAML; empty: tdcr_driver's config/plc_registers.yaml
+    plc_registers: ""         # register map YAML; empty: tdcr_core's config/plc_registers.yaml
     plc_host: ""              # empty: connection.host of the register map
     plc_port: 0               # 0: connection.port of the register map
 

@@ -1,7 +1,7 @@
 """Start the driver alone on a full ROS 2 Jazzy install.
 
     ros2 launch tdcr_driver driver.launch.py                      # simulated robot
-    ros2 launch tdcr_driver driver.launch.py backend:=plc         # the PLC of config/plc_registers.yaml
+    ros2 launch tdcr_driver driver.launch.py backend:=plc         # the PLC of tdcr_core's config/plc_registers.yaml
     ros2 launch tdcr_driver driver.launch.py autostart:=true      # configure and activate at once
 
 Otherwise bring it up with `ros2 lifecycle set /tdcr/driver configure` and `... activate`.

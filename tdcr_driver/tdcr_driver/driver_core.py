@@ -27,9 +27,8 @@ every tick, so the node can log them without flooding.
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from tdcr_controller.constraint import MODES, apply_constraint
-from tdcr_controller.observation import N_MOTORS, U_MAX
+from tdcr_core.constraint import MODES, apply_constraint
+from tdcr_core.observation import N_MOTORS, U_MAX
 
 # stop_reason values of tdcr_msgs/msg/DriverStatus.msg
 RUNNING = ""
@@ -49,7 +48,7 @@ NOT_FINITE = "not_finite"
 NOT_FOLLOWED = "not_followed"
 
 DEFAULT_COMMAND_TIMEOUT = 0.1  # [s]
-DEFAULT_LIVELINESS_LEASE = 1.0  # [s] the liveliness lease of motor_command (tdcr_controller.topics)
+DEFAULT_LIVELINESS_LEASE = 1.0  # [s] the liveliness lease of motor_command (tdcr_core.topics)
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ decides the velocity, the backend applies it (and steps the simulated robot over
 period); in sim mode the mocap frames of that period go out on mocap/pose one by one at their
 arrival times, paced by the wall clock, as a real mocap delivers them. Commands come in on
 motor_command; the command answering tick k is applied from tick k + 1 on
-(tdcr_controller.timing), one that comes later counts as a deadline miss. driver_status goes
+(tdcr_core.timing), one that comes later counts as a deadline miss. driver_status goes
 out at 10 Hz and on every change (every miss included). Everything that can stop the motors
 lives in tdcr_driver.driver_core.
 """
@@ -33,24 +33,25 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
-
-from tdcr_controller.conversions import make_motor_state
-from tdcr_controller.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
-from tdcr_controller.observation import BASE_FRAME, DT, N_MOTORS
-from tdcr_controller.parameters import load
-from tdcr_controller.timing import DeadlineMonitor
-from tdcr_controller.topics import (
+from tdcr_core.conversions import make_motor_state
+from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
+from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS
+from tdcr_core.parameters import load
+from tdcr_core.plc_registers import PlcRegisterMap
+from tdcr_core.timing import DeadlineMonitor
+from tdcr_core.topics import (
     COMMAND_LIVELINESS_LEASE,
     COMMAND_QOS,
     MOTOR_COMMAND,
     publisher_endpoints,
     sender_of,
 )
+from tdcr_sim.sim_mocap import arrival_schedule
+
 from tdcr_driver import driver_core
-from tdcr_driver.backends import BackendError, PlcBackend, PlcRegisterMap, SimBackend
+from tdcr_driver.backends import BackendError, PlcBackend, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
 from tdcr_driver.driver_schema import DRIVER
-from tdcr_driver.sim_mocap import arrival_schedule
 from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
@@ -285,7 +286,7 @@ class DriverNode(LifecycleNode):
                 state = backend.read_state()
             except BackendError as error:
                 self._backend_failed(error)
-            # The answer to the previous tick must be here by now (tdcr_controller.timing).
+            # The answer to the previous tick must be here by now (tdcr_core.timing).
             miss = self._deadlines.tick(stamp_ns, core.enabled and math.isfinite(core.command_age(now)))
             output = core.tick(now)
             events = output.events

@@ -6,17 +6,11 @@ import time
 import numpy as np
 import pytest
 from pymodbus.client import ModbusTcpClient
+from tdcr_core.plc_registers import STATUS_DRIVES_ENABLED, STATUS_WATCHDOG_TRIPPED, PlcRegisterMap, RegisterCodec
+from tdcr_core.resources import config_path
+from tdcr_sim.plc_simulator import PlcSimulatorProcess, free_loopback_port
 
-from tdcr_controller.resources import config_path
-from tdcr_driver.backends import (
-    STATUS_DRIVES_ENABLED,
-    STATUS_WATCHDOG_TRIPPED,
-    BackendError,
-    PlcBackend,
-    PlcRegisterMap,
-    RegisterCodec,
-)
-from tdcr_driver.plc_simulator import PlcSimulatorProcess, free_loopback_port
+from tdcr_driver.backends import BackendError, PlcBackend
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -205,7 +199,7 @@ def test_int32_overflow_is_refused():
 
 
 def test_overlapping_register_map_is_refused(tmp_path):
-    text = config_path("tdcr_driver", "plc_registers.yaml").read_text()
+    text = config_path("tdcr_core", "plc_registers.yaml").read_text()
     bad = tmp_path / "bad.yaml"
     bad.write_text(text.replace("velocity: 18", "velocity: 10"))
     with pytest.raises(ValueError, match="overlap"):

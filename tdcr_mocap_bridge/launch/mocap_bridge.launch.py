@@ -1,4 +1,4 @@
-"""The mocap bridge on its own, for a full ROS 2 install (the graphs in tdcr_training start it too).
+"""The mocap bridge on its own, for a full ROS 2 install (the graphs in tdcr_bringup start it too).
 
     ros2 launch tdcr_mocap_bridge mocap_bridge.launch.py mocap_topic:=/vrpn_mocap/tdcr_tip/pose
 """

@@ -1,8 +1,9 @@
-"""Parameter schema of the mocap bridge node (tdcr_controller.parameters), defaults from
+"""Parameter schema of the mocap bridge node (tdcr_core.parameters), defaults from
 ResamplerConfig; config/mocap_bridge.yaml holds the same values (a test checks them against it).
 ResamplerConfig checks the transforms (unit quaternions) and the relations between the values."""
 
-from tdcr_controller.parameters import Param
+from tdcr_core.parameters import Param
+
 from tdcr_mocap_bridge.adapters import ADAPTERS
 from tdcr_mocap_bridge.resampler import ResamplerConfig
 

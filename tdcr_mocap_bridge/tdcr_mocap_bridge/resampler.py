@@ -61,8 +61,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
-
-from tdcr_controller.resources import config_path, node_parameters
+from tdcr_core.resources import config_path, node_parameters
 
 QUAT_NORM_TOLERANCE = 1e-3  # a mocap quaternion whose norm is further from 1 is corrupt
 MAX_PENDING_TICKS = 50  # queued ticks beyond this are answered stale, oldest first

@@ -31,7 +31,7 @@ train:
   reference_mix:           # where each window's reference comes from (probabilities, normalised)
     recorded: 0.4          # the reference recorded in the dataset
     measured: 0.4          # the poses the robot actually reached (always feasible)
-    library: 0.2           # random trajectories of tdcr_controller.trajectories
+    library: 0.2           # random trajectories of tdcr_core.trajectories
 data:
   path: null               # dataset directory (tdcr_training.dataset)
   train_split: train

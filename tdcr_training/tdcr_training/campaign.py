@@ -36,11 +36,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
+from tdcr_core.observation import DT, U_MAX
+from tdcr_core.trajectories import TEST_SHAPES
 from tqdm import tqdm
 
-from tdcr_controller.observation import DT, U_MAX
-from tdcr_controller.trajectories import TEST_SHAPES
-from tdcr_training import bags
+from tdcr_core import bags
 
 # The 16 trajectories: id -> (family, make_trajectory arguments). A fixed seed per path keeps
 # each one the same path in every episode; the family "T" is the held-out one (D_traj). The
@@ -123,7 +123,7 @@ class EpisodeSpec:
 
 def make_trajectory(trajectory_id, speed=1.0, path_duration=30.0):
     """The reference of one of the 16 trajectories (path_duration: structured and random paths only)."""
-    from tdcr_controller.trajectories import make_trajectory as build
+    from tdcr_core.trajectories import make_trajectory as build
 
     _, arguments = TRAJECTORIES[trajectory_id]
     arguments = dict(arguments)
@@ -225,10 +225,11 @@ def _init_worker(progress):
 
 def run_one(spec, out_dir, storage="mcap"):
     """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
+    from tdcr_core.recorder import Recorder, TickSink
+    from tdcr_sim.plant import PlantDivergedError
+
     from tdcr_controller.excitation import from_tags
     from tdcr_controller.jacobian import JacobianController
-    from tdcr_driver.plant import PlantDivergedError
-    from tdcr_training.recorder import Recorder, TickSink
     from tdcr_training.rollout import run_episode
 
     final = Path(out_dir) / spec.bag

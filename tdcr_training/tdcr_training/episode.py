@@ -1,6 +1,6 @@
 """One recorded episode as arrays: the unit that datasets, training and evaluation exchange.
 
-Row t holds o_t (observation at tick t, layout of tdcr_controller.observation, SI units),
+Row t holds o_t (observation at tick t, layout of tdcr_core.observation, SI units),
 u_t (the constrained command sent after observing o_t, m/s) and r_t (the desired tip pose
 [p, rotvec] that is the target for o_{t+1}). Tags describe where the episode came from
 (for example day, trajectory, noise, source file) and must be JSON-serialisable.
@@ -11,8 +11,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from tdcr_controller.observation import DT, N_MOTORS, OBS_DIM, POSE_DIM
+from tdcr_core.observation import DT, N_MOTORS, OBS_DIM, POSE_DIM
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ Studies:
   no payload; the table shows the mean over shapes (mm / deg), as the paper's does;
 - payload (paper Fig. 7): every controller at 1.0x with tip payloads 0, 50, 100 g (never seen in
   training), with the oscillation measure and xy paths;
-- --csv FILE: a user trajectory (tdcr_controller.trajectories.load_csv) instead of the test
+- --csv FILE: a user trajectory (tdcr_core.trajectories.load_csv) instead of the test
   shapes, for every controller, speed and payload; a speed factor s plays the file's path s
   times faster (its times divided by s; the approach to its start is not scaled).
-A plant variant (--plant-config FILE, --set section.key=value; tdcr_training.plant_options)
+A plant variant (--plant-config FILE, --set section.key=value; tdcr_sim.plant_options)
 replaces the nominal simulated robot in every episode.
 The report is report.md plus results.json and PNG plots in --out.
 """
@@ -36,14 +36,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-
-from tdcr_controller.trajectories import TEST_SHAPES, Trajectory, load_csv, make_trajectory
-from tdcr_training.plant_options import PlantOptionError, add_plant_arguments, is_default, plant_config_from_args
+from tdcr_core.resources import shipped_model_dir
+from tdcr_core.trajectories import TEST_SHAPES, Trajectory, load_csv, make_trajectory
+from tdcr_sim.plant_options import PlantOptionError, add_plant_arguments, is_default, plant_config_from_args
 
 CONTROLLERS = ("neural", "feedforward", "feedback", "hybrid")
 SPEEDS = (1.0, 1.7, 2.5)
 PAYLOADS = (0.0, 0.05, 0.1)  # [kg]
-DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "cpu"
+DEFAULT_MODEL = shipped_model_dir()
 
 
 @dataclass(frozen=True)
@@ -83,8 +83,8 @@ def make_reference(spec):
 def run_one(spec, model_dir, plant_config=None):
     """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
     import torch
+    from tdcr_sim.plant import PlantDivergedError
 
-    from tdcr_driver.plant import PlantDivergedError
     from tdcr_training.rollout import run_episode, tracking_summary
 
     torch.set_num_threads(1)
@@ -262,7 +262,7 @@ def plot_xy(rows, controllers, payloads, trajectory, path, speed=1.0):
 def model_description(model_dir):
     if not model_dir:
         return "no neural model"
-    from tdcr_controller.artifacts import read_metadata
+    from tdcr_core.artifacts import read_metadata
 
     meta = read_metadata(model_dir)
     dyn, pol = meta.get("dynamics", {}), meta.get("policy", {})

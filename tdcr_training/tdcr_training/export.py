@@ -5,9 +5,9 @@ A model directory holds
     policy.pt      TorchScript policy (written by the policy training)
     metadata.json  the common contract (observation layout and units, dt, u_max, constraint,
                    N_f) and one section per artifact (file, sha256, kind, shapes, config, data)
-Modules take and return SI values (layout of tdcr_controller.observation); normalisation is
+Modules take and return SI values (layout of tdcr_core.observation); normalisation is
 inside. The modules are TorchScript archives (loaded only by torch.jit.load, whose unpickler
-builds tensors and TorchScript values, never Python objects; see tdcr_controller.artifacts for
+builds tensors and TorchScript values, never Python objects; see tdcr_core.artifacts for
 what that does and does not protect against) and the metadata is JSON.
 
     python -m tdcr_training.export runs/cpu/best.pt models/cpu     # export a trained checkpoint
@@ -27,11 +27,10 @@ import warnings
 from pathlib import Path
 
 import torch
-from torch import nn
 
 # The contract and the verified loading live with the controllers, which must not import this
 # package; they are re-exported here for the training side.
-from tdcr_controller.artifacts import (  # noqa: F401
+from tdcr_core.artifacts import (  # noqa: F401
     ARTIFACT_FILES,
     FORMAT,
     METADATA,
@@ -43,7 +42,8 @@ from tdcr_controller.artifacts import (  # noqa: F401
     read_metadata,
     sha256_file,
 )
-from tdcr_controller.artifacts import flatten as _flatten
+from tdcr_core.artifacts import flatten as _flatten
+from torch import nn
 
 
 # ----------------------------------------------------------------------------- the dynamics module

@@ -3,7 +3,7 @@
     h_{t+1} = f(h_t, o_t, u_t),    delta_t = g(h_{t+1}),    o_{t+1} = o_t + delta_t
 
 Inputs (o, u) are standardised and the output delta de-standardised inside the model, so
-`step(o, u, h) -> (o_next, h_next)` works in SI units (layout of tdcr_controller.observation).
+`step(o, u, h) -> (o_next, h_next)` works in SI units (layout of tdcr_core.observation).
 
 Training on a window of N_i + N_r + 1 steps:
 - warm-up: from h = 0, the true (o, u) of the first N_i steps update the hidden state; no
@@ -35,9 +35,8 @@ cell states as (2 * layers, width); ResMLP's state is its input window (N_i, 33)
 
 import numpy as np
 import torch
+from tdcr_core.observation import N_MOTORS, OBS_DIM, PHI, L, P, V, rotation_error
 from torch import nn
-
-from tdcr_controller.observation import N_MOTORS, OBS_DIM, PHI, L, P, V, rotation_error
 
 INPUT_DIM = OBS_DIM + N_MOTORS
 GROUPS = {"l": L, "v": V, "p": P, "phi": PHI}

@@ -32,10 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE, POSE_DIM, U_MAX
 from torch import nn
-
-from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE, POSE_DIM, U_MAX
 
 HIDDEN_INPUTS = ("last", "all")
 
@@ -136,7 +135,7 @@ def rollout(policy, dynamics_step, h, o, u_prev, ref_windows, constraint_mode="r
     pose is the target for o_{t0+i+1}.
     Every action is constrained before it enters the dynamics, inside the graph. u_i is paired
     with o_i as in the dataset rows and in the neural controller; on the robot it acts from the
-    next tick on (tdcr_controller.timing), which the dynamics model learnt from the data.
+    next tick on (tdcr_core.timing), which the dynamics model learnt from the data.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
     constrained commands u (B, N_r, 9).
     """

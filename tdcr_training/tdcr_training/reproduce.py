@@ -18,7 +18,7 @@ Steps (each one is the project's own command, so any of them can be rerun by han
                         training, the wall time of every step and of the whole run
 A step whose result already exists is skipped, so an interrupted run continues where it
 stopped (training steps resume from their last checkpoint). --publish copies the model to
-tdcr_training/models/<preset> and the reports to docs/results/<preset>.
+tdcr_bringup/models/<preset> and the reports to docs/results/<preset>.
 """
 
 import argparse
@@ -27,6 +27,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+from tdcr_core.resources import SHIPPED_MODEL
 
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
@@ -52,7 +54,7 @@ def parse_args(argv=None):
     parser.add_argument("--summary-only", action="store_true",
                         help="run no step: write reports/README.md of the run in --out (and --publish it)")
     parser.add_argument("--publish", action="store_true",
-                        help="copy the model to tdcr_training/models/<preset> and the reports to docs/results/<preset>")
+                        help="copy the model to tdcr_bringup/models/<preset> and the reports to docs/results/<preset>")
     parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
     parser.add_argument("--ablation-epochs", type=int, default=None,
                         help="epochs of the ablation variants (default: as --dynamics-epochs)")
@@ -145,7 +147,8 @@ def training_rows(out, bags_dir):
 
 def write_summary(out, bags_dir, reports, preset, wall_s):
     """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
-    from tdcr_controller.observation import DT
+    from tdcr_core.observation import DT
+
     from tdcr_training.dataset import load_splits
 
     splits = load_splits(bags_dir, log=lambda *_: None)
@@ -181,10 +184,10 @@ def write_summary(out, bags_dir, reports, preset, wall_s):
 
 
 def publish(model_dir, reports, preset):
-    """The model into tdcr_training/models/<preset>, the reports into docs/results/<preset>."""
+    """The model into tdcr_bringup/models/<preset>, the reports into docs/results/<preset>."""
     import shutil
 
-    target = ROOT / "tdcr_training" / "models" / preset
+    target = ROOT / SHIPPED_MODEL[0] / "models" / preset
     target.mkdir(parents=True, exist_ok=True)
     for name in ("dynamics.pt", "policy.pt", "metadata.json"):
         shutil.copy2(model_dir / name, target / name)

@@ -11,7 +11,7 @@ The loop reproduces the timing of the ROS graph with the simulated driver, tick 
     (controller) answers tick k as soon as its pose is known: u_k = controller.step(o_k, r_k),
                 or zero velocity for a stale tick
 
-The rule of tdcr_controller.timing decides when u_k acts: from tick applied_from(k) = k + 1 on,
+The rule of tdcr_core.timing decides when u_k acts: from tick applied_from(k) = k + 1 on,
 provided it was decided by then (the controller's own time is not modelled: a command is there
 when its tip pose is); an answer decided later is applied at the first tick after its decision,
 as the driver applies the newest command it has. So o_{k+2} is the first observation u_k moves,
@@ -32,12 +32,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
+from tdcr_core.timing import applied_from
+from tdcr_sim.plant import PlantConfig, TDCRPlant
+from tdcr_sim.sim_mocap import SimulatedMocap
 
-from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
-from tdcr_controller.timing import applied_from
-from tdcr_driver.plant import PlantConfig, TDCRPlant
-from tdcr_driver.sim_mocap import SimulatedMocap
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 
 
@@ -156,7 +156,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
 
     plant: a TDCRPlant to use (it is reset); otherwise one is built from payload, day, seed and
     plant_config. The mocap noise stream is seeded from `seed` as the simulated driver does.
-    Raises tdcr_driver.plant.PlantDivergedError if the physics fails (e.g. a runaway controller).
+    Raises tdcr_sim.plant.PlantDivergedError if the physics fails (e.g. a runaway controller).
     """
     wall_start = time.perf_counter()
     plant = plant if plant is not None else make_plant(payload, day, seed, plant_config)

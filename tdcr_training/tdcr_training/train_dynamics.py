@@ -373,7 +373,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from tdcr_training.bags import BagError
+    from tdcr_core.bags import BagError
+
     from tdcr_training.dataset import load_splits
 
     try:

@@ -13,7 +13,7 @@ One training sample (see policy.py for the policy and the loss):
   true (o, u) of the N_i steps before t0 (no gradient);
 - the reference for t0+1 ... t0+N_r+N_f-1, from one of three sources (train.reference_mix):
   the reference recorded in the dataset, the poses the robot actually reached (feasible by
-  construction), or a random data-collection path of tdcr_controller.trajectories (never the
+  construction), or a random data-collection path of tdcr_core.trajectories (never the
   test shapes R, O, B, T, line) placed at the current pose; then randomly shifted (policy.shift_reference);
 - N_r closed-loop steps: the policy acts on the model's predicted observations, every action
   is constrained before it enters the dynamics, and the loss is back-propagated through the
@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+from tdcr_core.observation import DT, N_F, POSE
+from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tqdm import tqdm
 
-from tdcr_controller.observation import DT, N_F, POSE
-from tdcr_controller.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tdcr_training import checkpoints, training_config
 from tdcr_training.checkpoints import save_epoch
 from tdcr_training.curves import TrainingCurves
@@ -359,7 +359,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from tdcr_training.bags import BagError
+    from tdcr_core.bags import BagError
+
     from tdcr_training.dataset import load_splits
 
     try:

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 import torch
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, U_MAX
 
-from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import DT, U_MAX
 from tdcr_training.episode import Episode
 
 
@@ -48,7 +48,7 @@ def linear_episodes(count=4, steps=300, seed=0):
 
 def plant_episodes(count=3, steps=400, seed=0):
     """Random smooth constrained commands on the MuJoCo plant; ref holds the next measured pose."""
-    from tdcr_driver.plant import PlantConfig, TDCRPlant
+    from tdcr_sim.plant import PlantConfig, TDCRPlant
 
     rng = np.random.default_rng(seed)
     episodes = []

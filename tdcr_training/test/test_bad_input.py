@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tdcr_core.recorder import Recorder
 
 from tdcr_training import checkpoints, dataset, train_dynamics, train_policy
 from tdcr_training.export import export_dynamics, load_dynamics, sha256_file
 from tdcr_training.models import DynamicsModel, Normalizer
-from tdcr_training.recorder import Recorder
 
 TINY = ["model.hidden=16", "model.layers=1", "train.n_warmup=5", "train.n_rollout=5", "train.epochs=1",
         "train.windows_per_epoch=64", "train.batch_size=32", "data.val_windows=16"]

@@ -2,12 +2,13 @@
 
 import numpy as np
 import pytest
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import U_MAX
+from tdcr_core.recorder import Recorder
 
-from tdcr_controller.constraint import apply_constraint
-from tdcr_controller.observation import U_MAX
-from tdcr_training import bags, dataset
+from tdcr_core import bags
+from tdcr_training import dataset
 from tdcr_training.episode import content_hash
-from tdcr_training.recorder import Recorder
 
 START = 1_767_254_400_000_000_000
 

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
+from tdcr_core.trajectories import make_trajectory
 
-from tdcr_controller.trajectories import make_trajectory
 from tdcr_training import evaluate_tracking
 from tdcr_training.evaluate_tracking import main, payload_table, plan, speed_table
 from tests.tiny_model import tiny_model_dir

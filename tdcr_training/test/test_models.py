@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
+from tdcr_core.observation import PHI, P
 
-from tdcr_controller.observation import PHI, P
 from tdcr_training.models import (
     INPUT_DIM,
     LOSS_WEIGHTS,

@@ -1,15 +1,17 @@
-"""The shipped model (tdcr_training/models/cpu) on the simulated robot: it holds a target off the
+"""The shipped model (tdcr_bringup/models/cpu) on the simulated robot: it holds a target off the
 axis within the mocap's noise, and it never learnt from the test shapes it is evaluated on."""
 
 import json
 
 import numpy as np
 import pytest
+from tdcr_core.resources import shipped_model_dir
+from tdcr_core.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
 
 from tdcr_controller.neural import NeuralController
-from tdcr_controller.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
-from tdcr_training.evaluate_tracking import DEFAULT_MODEL
 from tdcr_training.rollout import run_episode
+
+SHIPPED = shipped_model_dir()
 
 HOLD_SETTLE = 2.0  # [s] after the target is reached by the reference
 HOLD_MEASURED = 1.0  # [s] of steady state measured after that
@@ -30,7 +32,7 @@ def held_target():
 def test_the_shipped_policy_holds_an_off_axis_target():
     trajectory, target = held_target()
     assert np.linalg.norm(target[:2]) > 0.03  # off the axis
-    result = run_episode(NeuralController(DEFAULT_MODEL), trajectory, duration=trajectory.duration, seed=1)
+    result = run_episode(NeuralController(SHIPPED), trajectory, duration=trajectory.duration, seed=1)
     _, e_p, e_r = result.tracking_errors()  # the true tip over the last HOLD_MEASURED seconds
     assert 1e3 * e_p.mean() <= 0.5, f"steady-state position error {1e3 * e_p.mean():.2f} mm"
     assert np.degrees(e_r.mean()) <= 0.2, f"steady-state rotation error {np.degrees(e_r.mean()):.2f} deg"
@@ -39,7 +41,7 @@ def test_the_shipped_policy_holds_an_off_axis_target():
 @pytest.mark.xfail(strict=True, reason="the shipped cpu model was trained on a campaign that still recorded "
                    "O, R and line (strict: a model trained on the current campaign makes this marker fail)")
 def test_the_shipped_model_never_learnt_from_the_test_shapes():
-    metadata = json.loads((DEFAULT_MODEL / "metadata.json").read_text())
+    metadata = json.loads((SHIPPED / "metadata.json").read_text())
     for part in ("dynamics", "policy"):
         tags = metadata[part]["training_data"]["tags"]
         seen = set(tags["trajectory"]) | set(tags["family"])

@@ -1,0 +1,34 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>tdcr_bringup</name>
+  <version>0.1.0</version>
+  <description>Bringup of the TDCR stack: the graphs and their launch file, parameter files, recorder and visualizer nodes, rviz/Foxglove layouts, the demo and the shipped model.</description>
+  <maintainer email="maintainers@tdcr-control.org">TDCR control maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>tdcr_msgs</exec_depend>
+  <exec_depend>tdcr_core</exec_depend>
+  <exec_depend>tdcr_sim</exec_depend>
+  <exec_depend>tdcr_driver</exec_depend>
+  <exec_depend>tdcr_mocap_bridge</exec_depend>
+  <exec_depend>tdcr_controller</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

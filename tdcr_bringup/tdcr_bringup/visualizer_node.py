@@ -1,0 +1,119 @@
+"""Visualizer node: what rviz2 and Foxglove draw of the robot, in tdcr_base.
+
+    subscribes  backbone (geometry_msgs/PoseArray; the simulated driver's true body chain),
+                motor_state (PCC shape when no backbone arrives: the real robot), tip_pose, reference
+    publishes   visualization/backbone (visualization_msgs/MarkerArray: backbone line, tip sphere),
+                visualization/tip_path, visualization/reference_path (nav_msgs/Path: the traces of
+                the tip and of the reference's first pose), visualization/reference_window
+                (nav_msgs/Path: the current window of N_f poses)
+
+All at `rate` (5 Hz). The logic lives in tdcr_bringup.visualization; configs for rviz2
+(config/tdcr.rviz) and Foxglove (config/foxglove_layout.json) ship in the package share.
+"""
+
+import sys
+import time
+
+import rclpy
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from tdcr_core.conversions import reference_to_array
+from tdcr_core.observation import BASE_FRAME
+from tdcr_core.parameters import load
+from visualization_msgs.msg import Marker, MarkerArray
+
+from tdcr_bringup.node_schemas import VISUALIZER
+from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
+from tdcr_msgs.msg import MotorState, ReferenceWindow
+
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
+COLORS = {"plant": (0.1, 0.45, 0.85), "pcc": (0.95, 0.55, 0.1)}  # true body chain blue, PCC estimate orange
+
+
+def _point(xyz):
+    from geometry_msgs.msg import Point
+
+    return Point(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
+
+
+class Visualizer(Node):
+    def __init__(self):
+        super().__init__("visualizer")
+        values = load(self, VISUALIZER)
+        rate = values["rate"]
+        self.state = VisualizerState(values["trace_points"], values["backbone_timeout"])
+        self._markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
+        self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in PATH_TOPICS.items()}
+        self.create_subscription(PoseArray, "backbone", self._on_backbone, INPUT_QOS)
+        self.create_subscription(MotorState, "motor_state", lambda m: self.state.on_motor_state(m.position),
+                                 INPUT_QOS)
+        self.create_subscription(PoseStamped, "tip_pose", self._on_tip, INPUT_QOS)
+        self.create_subscription(ReferenceWindow, "reference", self._on_reference, INPUT_QOS)
+        self.create_timer(1.0 / rate, self._publish)
+
+    def _on_backbone(self, msg):
+        self.state.on_backbone(time.monotonic(), [(p.position.x, p.position.y, p.position.z) for p in msg.poses])
+
+    def _on_tip(self, msg):
+        self.state.on_tip((msg.pose.position.x, msg.pose.position.y, msg.pose.position.z))
+
+    def _on_reference(self, msg):
+        try:
+            self.state.on_reference(reference_to_array(msg)[:, :3])
+        except ValueError as error:
+            self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
+
+    def _path(self, points, stamp):
+        path = Path()
+        path.header.stamp, path.header.frame_id = stamp, BASE_FRAME
+        for xyz in points:
+            pose = PoseStamped()
+            pose.header = path.header
+            pose.pose.position = _point(xyz)
+            pose.pose.orientation.w = 1.0
+            path.poses.append(pose)
+        return path
+
+    def _publish(self):
+        stamp = self.get_clock().now().to_msg()
+        points, source = self.state.backbone(time.monotonic())
+        if points is not None:
+            r, g, b = COLORS[source]
+            line = Marker(ns="backbone", id=0, type=Marker.LINE_STRIP, action=Marker.ADD)
+            line.scale.x = 0.008
+            tip = Marker(ns="backbone", id=1, type=Marker.SPHERE, action=Marker.ADD)
+            tip.scale.x = tip.scale.y = tip.scale.z = 0.02
+            tip.pose.position = _point(points[-1])
+            line.points = [_point(p) for p in points]
+            for marker in (line, tip):
+                marker.header.stamp, marker.header.frame_id = stamp, BASE_FRAME
+                marker.pose.orientation.w = 1.0
+                marker.color.r, marker.color.g, marker.color.b, marker.color.a = r, g, b, 1.0
+            self._markers.publish(MarkerArray(markers=[line, tip]))
+        self._paths["tip_path"].publish(self._path(self.state.tip_trace.points(), stamp))
+        self._paths["reference_path"].publish(self._path(self.state.reference_trace.points(), stamp))
+        self._paths["reference_window"].publish(self._path(self.state.window, stamp))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    try:
+        node = Visualizer()
+    except ValueError as error:
+        print(f"visualizer: {error}", file=sys.stderr)
+        rclpy.try_shutdown()
+        raise SystemExit(1) from None
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

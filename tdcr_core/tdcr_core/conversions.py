@@ -1,0 +1,143 @@
+"""Message <-> array conversions for the topics of docs/architecture.md (SI units, tdcr_base).
+
+Imports only message classes (no rclpy node code), so cores and tests can use it anywhere:
+
+    motor_state  <-> (l (9,), v (9,))          motor_state_to_arrays / make_motor_state
+    Pose         <-> (p (3,), rotvec (3,))     pose_to_arrays / make_pose
+    PoseStamped  <-> (p, rotvec)               pose_to_arrays(msg.pose) / make_pose_stamped
+    ReferenceWindow <-> (N, 6) [p, rotvec]     reference_to_array / make_reference
+    MotorCommand <-  u (9,)                    make_motor_command / command_to_array
+
+Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp convert.
+"""
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+
+from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
+from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
+
+
+def stamp_to_seconds(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def seconds_to_stamp(seconds):
+    nanoseconds = int(round(float(seconds) * 1e9))
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def _vector(name, values, size):
+    array = np.asarray(values, float)
+    if array.shape != (size,):
+        raise ValueError(f"{name} must have {size} values, got shape {array.shape}")
+    return array
+
+
+def motor_state_to_arrays(msg):
+    """(l, v) (9,) each [m, m/s] from a tdcr_msgs/MotorState."""
+    return _vector("motor_state.position", msg.position, N_MOTORS), _vector("motor_state.velocity", msg.velocity,
+                                                                           N_MOTORS)
+
+
+def make_motor_state(position, velocity, stamp=None):
+    msg = MotorState()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.position = [float(v) for v in _vector("position", position, N_MOTORS)]
+    msg.velocity = [float(v) for v in _vector("velocity", velocity, N_MOTORS)]
+    return msg
+
+
+def pose_to_arrays(pose):
+    """(p (3,) [m], rotvec (3,) [rad]) of a geometry_msgs/Pose, the quaternion normalised.
+
+    ValueError for a non-finite position or a quaternion that is not finite or has (near) zero
+    norm: such a pose is refused here, where the message is converted, so no caller ever turns
+    it into a rotation.
+    """
+    p = np.array([pose.position.x, pose.position.y, pose.position.z], float)
+    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w], float)
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"pose.position is not finite: {p.tolist()}")
+    # Scaled by the largest component first, so huge finite components cannot overflow the norm.
+    scale = np.max(np.abs(q)) if np.all(np.isfinite(q)) else np.nan
+    if not scale > 1e-9:
+        raise ValueError(f"pose.orientation is not a usable quaternion: {q.tolist()}")
+    q = q / scale
+    return p, quat_to_rotvec(q / np.linalg.norm(q))
+
+
+def make_pose(position, rotvec):
+    pose = Pose()
+    p = _vector("position", position, 3)
+    q = rotvec_to_quat(_vector("rotvec", rotvec, 3))
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+    pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (float(v) for v in q)
+    return pose
+
+
+def make_pose_stamped(position, rotvec, stamp=None, frame_id=BASE_FRAME):
+    msg = PoseStamped()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.pose = make_pose(position, rotvec)
+    return msg
+
+
+def reference_to_array(msg):
+    """(N, 6) [p, rotvec] of a tdcr_msgs/ReferenceWindow; ValueError for a bad window.
+
+    The window is converted as one array (one rotation conversion for all poses): the
+    controllers and the visualizer take in one window per tick.
+    """
+    if not (np.isfinite(msg.dt) and msg.dt > 0):
+        raise ValueError(f"reference dt must be positive, got {msg.dt}")
+    if msg.header.frame_id not in ("", BASE_FRAME):
+        raise ValueError(f"reference must be in {BASE_FRAME}, got frame {msg.header.frame_id!r}")
+    rows = np.array([(pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
+                      pose.orientation.z, pose.orientation.w) for pose in msg.poses], float).reshape(-1, 7)
+    q = rows[:, 3:]
+    with np.errstate(invalid="ignore"):
+        scale = np.where(np.isfinite(rows).all(axis=1), np.max(np.abs(q), axis=1, initial=0.0), np.nan)
+    usable = scale > 1e-9
+    if not usable.all():  # pose_to_arrays names what is wrong with the first bad pose
+        k = int(np.argmin(usable))
+        try:
+            pose_to_arrays(msg.poses[k])
+        except ValueError as error:
+            raise ValueError(f"reference poses[{k}]: {error}") from None
+    if len(rows) == 0:
+        return np.zeros((0, POSE_DIM))
+    q = q / scale[:, None]
+    return np.hstack([rows[:, :3], quat_to_rotvec(q / np.linalg.norm(q, axis=1, keepdims=True))])
+
+
+def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):
+    """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt."""
+    window = np.asarray(window, float)
+    if window.ndim != 2 or window.shape[1] != POSE_DIM:
+        raise ValueError(f"reference window must have shape (N, {POSE_DIM}), got {window.shape}")
+    msg = ReferenceWindow()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.dt = float(dt)
+    quats = rotvec_to_quat(window[:, 3:]).reshape(-1, 4)  # one conversion for the whole window
+    msg.poses = [Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
+                 for (x, y, z), (qx, qy, qz, qw) in zip(window[:, :3].tolist(), quats.tolist())]
+    return msg
+
+
+def make_motor_command(u, stamp=None):
+    msg = MotorCommand()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.velocity = [float(v) for v in _vector("command", u, N_MOTORS)]
+    return msg
+
+
+def command_to_array(msg):
+    return _vector("motor_command.velocity", msg.velocity, N_MOTORS)

@@ -1,0 +1,226 @@
+"""Piecewise constant curvature (PCC) kinematics of the 3-section TDCR, from tendon lengths.
+
+Model. Section k (0 = proximal) has length L_k and bends as one circular arc without
+torsion. Its configuration is the bending vector b_k = (bx_k, by_k) = beta_k (cos d_k, sin d_k):
+bending angle beta_k towards direction d_k (measured in the section's base frame about z).
+The section's rotation is exp([w_k]x) with w_k = (-by_k, bx_k, 0), and its tip offset is
+L_k ((1 - cos beta)/beta^2 bx, (1 - cos beta)/beta^2 by, sin(beta)/beta), smooth through the
+straight pose. The configuration q = (b_0, b_1, b_2) in R^6.
+
+Tendons. Tendon i of section k runs at radius r and angle theta_ki in every disk from the base
+to the end of section k, so it also passes through the proximal sections. The motor length
+l (tendon wound in, as in MotorState.position) of that tendon is
+    l_ki = r * sum_{j <= k} (bx_j cos theta_ki + by_j sin theta_ki),
+i.e. l = A q with a constant block lower-triangular A (9 x 6). Every column of A sums to zero
+within each section, so A's range is exactly the zero-net-extension subspace; a configuration
+is estimated from measured lengths by least squares, q = A^+ l.
+
+Jacobian. `jacobian(l)` is 6 x 9: rows 0-2 are d p / d l (dimensionless), rows 3-5 the tip's
+angular velocity in the base frame per unit tendon speed [rad/m] (the geometric Jacobian, NOT
+the derivative of the rotation vector). With u = dl/dt: (p_dot, omega) = J u.
+"""
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+N_SECTIONS = 3
+N_CONFIG = 2 * N_SECTIONS
+
+# Below this bending angle [rad] the even functions of beta use their Taylor series.
+_SERIES_BELOW = 0.1
+
+
+@dataclass(frozen=True)
+class PCCGeometry:
+    """Nominal geometry: section lengths [m], tendon routing radius [m], tendon angles [rad]."""
+
+    section_lengths: tuple
+    routing_radius: float
+    tendon_angles: tuple  # tendon_angles[k][i]: angle of tendon i of section k (motor 3k + i)
+
+    def __post_init__(self):
+        lengths = np.asarray(self.section_lengths, float)
+        angles = np.asarray(self.tendon_angles, float)
+        if lengths.shape != (N_SECTIONS,) or not np.all(lengths > 0):
+            raise ValueError(f"section_lengths must be {N_SECTIONS} positive lengths, got {self.section_lengths}")
+        if not self.routing_radius > 0:
+            raise ValueError(f"routing_radius must be positive, got {self.routing_radius}")
+        if angles.shape != (N_SECTIONS, 3):
+            raise ValueError(f"tendon_angles must be {N_SECTIONS} x 3, got shape {angles.shape}")
+
+    @property
+    def total_length(self):
+        return float(sum(self.section_lengths))
+
+    @classmethod
+    def from_mapping(cls, geometry):
+        """Build from a mapping with section_lengths [m], routing_radius [m] and either
+        tendon_angles [rad] (3 x 3) or tendon_angles_deg (3 x 3)."""
+        missing = {"section_lengths", "routing_radius"} - set(geometry)
+        if missing:
+            raise ValueError(f"geometry is missing {sorted(missing)}")
+        if "tendon_angles" in geometry:
+            angles = np.asarray(geometry["tendon_angles"], float)
+        elif "tendon_angles_deg" in geometry:
+            angles = np.radians(np.asarray(geometry["tendon_angles_deg"], float))
+        else:
+            raise ValueError("geometry needs tendon_angles [rad] or tendon_angles_deg")
+        return cls(
+            section_lengths=tuple(float(x) for x in geometry["section_lengths"]),
+            routing_radius=float(geometry["routing_radius"]),
+            tendon_angles=tuple(tuple(float(a) for a in row) for row in angles),
+        )
+
+
+def load_geometry(path=None):
+    """Nominal geometry from the `geometry` section of a plant configuration YAML.
+
+    Without a path, the simulated robot's tdcr_sim/config/plant.yaml is used, so the
+    nominal model and the simulation share one set of numbers.
+    """
+    import yaml
+
+    from tdcr_core.resources import config_path
+
+    path = Path(path) if path is not None else config_path("tdcr_sim", "plant.yaml")
+    with open(path) as stream:
+        document = yaml.safe_load(stream) or {}
+    if "geometry" not in document:
+        raise ValueError(f"{path} has no 'geometry' section")
+    return PCCGeometry.from_mapping(document["geometry"])
+
+
+@lru_cache(maxsize=1)
+def nominal_geometry():
+    """The default geometry (load_geometry() of the simulated robot), read once."""
+    return load_geometry()
+
+
+def _geometry(geometry):
+    return nominal_geometry() if geometry is None else geometry
+
+
+def tendon_matrix(geometry=None):
+    """A (9 x 6) with l = A q."""
+    g = _geometry(geometry)
+    a = np.zeros((3 * N_SECTIONS, N_CONFIG))
+    for k in range(N_SECTIONS):
+        for i, theta in enumerate(g.tendon_angles[k]):
+            for j in range(k + 1):
+                a[3 * k + i, 2 * j] = g.routing_radius * np.cos(theta)
+                a[3 * k + i, 2 * j + 1] = g.routing_radius * np.sin(theta)
+    return a
+
+
+@lru_cache(maxsize=8)
+def _matrices(geometry):
+    a = tendon_matrix(geometry)
+    return a, np.linalg.pinv(a)
+
+
+def configuration_from_lengths(lengths, geometry=None):
+    """Least-squares configuration q (..., 6) from motor lengths l (..., 9)."""
+    _, a_pinv = _matrices(_geometry(geometry))
+    return np.asarray(lengths, float) @ a_pinv.T
+
+
+def lengths_from_configuration(q, geometry=None):
+    """Motor lengths l (..., 9) that realise configuration q (..., 6)."""
+    a, _ = _matrices(_geometry(geometry))
+    return np.asarray(q, float) @ a.T
+
+
+def _even_functions(beta2):
+    """f1 = (1-cos b)/b^2, f2 = sin(b)/b, f3 = (b - sin b)/b^3, g1 = f1'/b, g2 = f2'/b at b^2."""
+    x = np.asarray(beta2, float)
+    small = x < _SERIES_BELOW**2
+    b2 = np.where(small, 1.0, x)  # any value: the closed form is discarded there
+    b = np.sqrt(b2)
+    s, c = np.sin(b), np.cos(b)
+    f1 = np.where(small, 0.5 - x / 24 + x**2 / 720 - x**3 / 40320, (1 - c) / b2)
+    f2 = np.where(small, 1 - x / 6 + x**2 / 120 - x**3 / 5040, s / b)
+    f3 = np.where(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880, (b - s) / (b2 * b))
+    g1 = np.where(small, -1 / 12 + x / 180 - x**2 / 6720 + x**3 / 453600, s / (b2 * b) - 2 * (1 - c) / (b2 * b2))
+    g2 = np.where(small, -1 / 3 + x / 30 - x**2 / 840 + x**3 / 45360, c / b2 - s / (b2 * b))
+    return f1, f2, f3, g1, g2
+
+
+def _sections(q, geometry):
+    """Per-section rotation R_k (..., 3, 3, 3), offset p_k (..., 3, 3), left Jacobian of SO(3)
+    (..., 3, 3, 3) and d p_k / d b_k (..., 3, 3, 2); the section axis comes before the matrix axes."""
+    b = np.asarray(q, float).reshape(np.shape(q)[:-1] + (N_SECTIONS, 2))
+    bx, by = b[..., 0], b[..., 1]
+    f1, f2, f3, g1, g2 = _even_functions(bx**2 + by**2)
+    zero = np.zeros_like(bx)
+    # [w]x for w = (-by, bx, 0)
+    wx = np.stack([np.stack([zero, zero, bx], -1),
+                   np.stack([zero, zero, by], -1),
+                   np.stack([-bx, -by, zero], -1)], -2)
+    wx2 = wx @ wx
+    eye = np.eye(3)
+    rot = eye + f2[..., None, None] * wx + f1[..., None, None] * wx2
+    left_jac = eye + f1[..., None, None] * wx + f3[..., None, None] * wx2
+    lengths = np.asarray(geometry.section_lengths, float)
+    offset = lengths[:, None] * np.stack([f1 * bx, f1 * by, f2], -1)
+    d_offset = lengths[:, None, None] * np.stack(
+        [np.stack([g1 * bx * bx + f1, g1 * bx * by, g2 * bx], -1),
+         np.stack([g1 * by * bx, g1 * by * by + f1, g2 * by], -1)], -1)
+    return rot, offset, left_jac, d_offset
+
+
+def forward_kinematics_configuration(q, geometry=None):
+    """Tip position p (..., 3) [m] and rotation matrix R (..., 3, 3) of configuration q (..., 6)."""
+    rot_k, offset_k, _, _ = _sections(q, _geometry(geometry))
+    rot = rot_k[..., 0, :, :]
+    pos = offset_k[..., 0, :]
+    for k in range(1, N_SECTIONS):
+        pos = pos + np.einsum("...ij,...j->...i", rot, offset_k[..., k, :])
+        rot = rot @ rot_k[..., k, :, :]
+    return pos, rot
+
+
+def forward_kinematics(lengths, geometry=None):
+    """Tip position p (..., 3) [m] and rotation vector phi (..., 3) [rad] from motor lengths l (..., 9)."""
+    pos, rot = forward_kinematics_configuration(configuration_from_lengths(lengths, geometry), geometry)
+    return pos, Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec().reshape(pos.shape)
+
+
+def configuration_jacobian(q, geometry=None):
+    """J_q (6 x 6): (p_dot, omega) per dq for one configuration q (6,)."""
+    rot_k, offset_k, left_jac, d_offset = _sections(np.asarray(q, float), _geometry(geometry))
+    d_omega_local = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 0.0]])  # d w_k / d (bx, by)
+    prefix = [np.eye(3)]  # orientation of each section's base
+    ends = [np.zeros(3)]  # position of each section's end
+    for k in range(N_SECTIONS):
+        ends.append(ends[-1] + prefix[-1] @ offset_k[k])
+        prefix.append(prefix[-1] @ rot_k[k])
+    jac = np.zeros((6, N_CONFIG))
+    for k in range(N_SECTIONS):
+        omega = prefix[k] @ left_jac[k] @ d_omega_local  # (3, 2) spatial angular velocity
+        x, y, z = ends[-1] - ends[k + 1]  # lever from the section's end to the tip
+        lever_cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        jac[0:3, 2 * k:2 * k + 2] = prefix[k] @ d_offset[k] - lever_cross @ omega  # + omega x lever
+        jac[3:6, 2 * k:2 * k + 2] = omega
+    return jac
+
+
+def jacobian(lengths, geometry=None):
+    """Analytic 6 x 9 Jacobian at motor lengths l (9,): rows (p_dot [m/s], omega [rad/s]) per u [m/s]."""
+    g = _geometry(geometry)
+    _, a_pinv = _matrices(g)
+    return configuration_jacobian(configuration_from_lengths(lengths, g), g) @ a_pinv
+
+
+def damped_pinv(jac, damping):
+    """Damped least-squares inverse J^T (J J^T + damping^2 I)^-1 (damping = 0 gives the pseudo-inverse)."""
+    jac = np.asarray(jac, float)
+    if damping < 0:
+        raise ValueError(f"damping must be non-negative, got {damping}")
+    if damping == 0:
+        return np.linalg.pinv(jac)
+    gram = jac @ jac.T + damping**2 * np.eye(jac.shape[0])
+    return np.linalg.solve(gram, jac).T

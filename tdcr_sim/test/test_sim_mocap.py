@@ -1,0 +1,113 @@
+"""Simulated motion capture: rate, noise, latency, dropouts and the world transform."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from tdcr_core.observation import DT
+from tdcr_sim.plant import PlantConfig
+from tdcr_sim.sim_mocap import MocapSample, SimulatedMocap, arrival_schedule
+
+
+def moving_tip(duration, substeps=10):
+    """Tip samples like TDCRPlant.tip_samples(), one batch per control step: a known motion."""
+    for k in range(int(round(duration / DT))):
+        times = (k + np.arange(1, substeps + 1) / substeps) * DT
+        positions = np.column_stack([0.05 * np.sin(times), 0.02 * times, 0.76 + 0 * times])
+        quats = Rotation.from_rotvec(np.column_stack([0.2 * np.sin(times), 0 * times, 0.1 * times])).as_quat()
+        yield times, positions, quats
+
+
+def truth(times):
+    positions = np.column_stack([0.05 * np.sin(times), 0.02 * times, 0.76 + 0 * times])
+    return positions, Rotation.from_rotvec(np.column_stack([0.2 * np.sin(times), 0 * times, 0.1 * times]))
+
+
+def collect(mocap, duration):
+    frames = []
+    for batch in moving_tip(duration):
+        arrived = mocap.update(*batch)
+        assert all(f.stamp <= batch[0][-1] + 1e-12 for f in arrived)
+        frames += arrived
+    return frames
+
+
+@pytest.fixture(scope="module")
+def config():
+    return PlantConfig.load()
+
+
+def test_rate_noise_and_latency(config):
+    clean = config.replace({"mocap": {"dropout_probability": 0.0, "gap_probability": 0.0}})
+    frames = collect(SimulatedMocap(clean, seed=1), 20.0)
+    stamps = np.array([f.stamp for f in frames])
+    assert len(frames) == pytest.approx(20.0 * 120, abs=2)
+    assert np.all(np.diff(stamps) > 0)
+    params = clean["mocap"]
+    # Exposure = the 120 Hz grid; the delay is the stamp minus the grid time just before it.
+    phase = np.median(np.mod(stamps - params["latency"], 1 / 120))
+    exposures = np.round((stamps - params["latency"] - phase) * 120) / 120 + phase
+    delay = stamps - exposures
+    assert np.mean(delay) == pytest.approx(params["latency"], abs=3e-4)
+    true_p, true_r = truth(exposures)
+    error = np.array([f.position for f in frames]) - true_p
+    assert np.std(error) == pytest.approx(params["position_noise_std"], rel=0.1)
+    assert abs(np.mean(error)) < 2e-5
+    angle = (Rotation.from_quat([f.quaternion for f in frames]) * true_r.inv()).magnitude()
+    expected = np.deg2rad(params["rotation_noise_std_deg"]) * np.sqrt(8 / np.pi)  # mean of a chi(3)
+    assert np.mean(angle) == pytest.approx(expected, rel=0.1)
+
+
+def test_dropouts_and_gaps(config):
+    gappy = config.replace({"mocap": {"dropout_probability": 0.05, "gap_probability": 0.01,
+                                      "gap_duration": [0.05, 0.1], "latency_jitter": 0.0}})
+    stamps = np.array([f.stamp for f in collect(SimulatedMocap(gappy, seed=2), 20.0)])
+    intervals = np.diff(stamps) * 120
+    assert 0.8 * 2400 < len(stamps) < 0.97 * 2400
+    assert np.sum(np.round(intervals) == 2) > 20  # single missing frames
+    assert np.sum(intervals >= 6) > 3  # short gaps of 50-100 ms
+
+
+def test_world_transform(config):
+    rotation = Rotation.from_euler("z", 90, degrees=True)
+    moved = config.replace({"mocap": {"world_from_base_translation": [1.0, 2.0, 0.5],
+                                      "world_from_base_quaternion": rotation.as_quat().tolist(),
+                                      "position_noise_std": 0.0, "rotation_noise_std_deg": 0.0,
+                                      "dropout_probability": 0.0, "gap_probability": 0.0}})
+    mocap = SimulatedMocap(moved, seed=0)
+    frame = collect(mocap, 0.2)[-1]
+    p_world, q_world = mocap.base_to_world(np.array([[0.1, 0.0, 0.7]]), np.array([[0.0, 0.0, 0.0, 1.0]]))
+    np.testing.assert_allclose(p_world[0], [1.0, 2.1, 1.2], atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_quat(q_world[0]).as_quat(canonical=True),
+                               rotation.as_quat(canonical=True), atol=1e-12)
+    assert frame.position[0] == pytest.approx(1.0 - 0.02 * (frame.stamp - 0.004), abs=2e-5)
+
+
+def test_deterministic_and_new_session(config):
+    a, b = SimulatedMocap(config, seed=5), SimulatedMocap(config, seed=5)
+    fa, fb = collect(a, 1.0), collect(b, 1.0)
+    assert [f.stamp for f in fa] == [f.stamp for f in fb]
+    np.testing.assert_array_equal(np.array([f.position for f in fa]), np.array([f.position for f in fb]))
+    again = collect(a, 1.0)  # times restart at 0: the plant was reset
+    assert len(again) > 100 and again[0].stamp < 0.05
+
+
+def test_bad_config_and_input(config):
+    with pytest.raises(ValueError):
+        SimulatedMocap(config.replace({"mocap": {"rate": 0.0}}))
+    with pytest.raises(ValueError):
+        SimulatedMocap(config.replace({"mocap": {"dropout_probability": 1.5}}))
+    with pytest.raises(ValueError):
+        SimulatedMocap(config).update(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+
+
+def test_arrival_schedule_releases_each_frame_at_its_arrival_with_increasing_stamps():
+    frames = [MocapSample(10.004, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])),
+              MocapSample(10.0123, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))]
+    tick_ns = 1_700_000_000_000_000_000
+    schedule = arrival_schedule(frames, 10.0, 500.0, tick_ns)
+    assert [round((release - 500.0) * 1e4) for release, _, _ in schedule] == [40, 123]
+    assert [stamp - tick_ns for _, stamp, _ in schedule] == [4_000_000, 12_300_000]
+    assert [frame for _, _, frame in schedule] == frames
+    # After a tick that ran late, stamps still increase past the previous frame's.
+    later = arrival_schedule(frames[:1], 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
+    assert later[0][1] == tick_ns + 5_000_001
