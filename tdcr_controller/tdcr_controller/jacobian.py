@@ -30,7 +30,7 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_MOTORS, OBS_DIM, PHI, POSE_DIM, U_MAX, L, P
+from tdcr_core.observation import DT, LENGTHS, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 from tdcr_core import pcc
 
@@ -115,13 +115,13 @@ class JacobianController:
             raise ValueError(f"reference window must have shape (n, {POSE_DIM}), got {window.shape}")
         if not (np.all(np.isfinite(o)) and np.all(np.isfinite(window))):
             raise ValueError("observation or reference contains NaN or infinite values")
-        error = pose_error(reference_now(window), o[P], o[PHI])
+        error = pose_error(reference_now(window), o[TIP_POSITION], o[TIP_ROTVEC])
         velocity = self.k_p * error
         if self.k_ff > 0:
             velocity = velocity + self.k_ff * reference_velocity(window, self.dt)
         if self.k_d > 0 and self._previous_error is not None:
             velocity = velocity + self.k_d * (error - self._previous_error) / self.dt
         self._previous_error = error
-        weighted = self._weights[:, None] * pcc.jacobian(o[L], self.geometry)
+        weighted = self._weights[:, None] * pcc.jacobian(o[LENGTHS], self.geometry)
         raw = pcc.damped_pinv(weighted, self.damping) @ (self._weights * velocity)
         return apply_constraint(raw, self.u_max, self.constraint_mode)

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tdcr_core.artifacts import load_controller_model
 from tdcr_core.constraint import MODES, apply_constraint
-from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE, POSE_DIM
+from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE
 
 # ControlStep's finiteness verdicts, in the order they are checked.
 _NON_FINITE = ("", "policy output", "policy state", "dynamics hidden state")
@@ -67,7 +67,7 @@ class ControlStep(torch.nn.Module):
         super().__init__()
         self.dynamics, self.policy, self.constraint = dynamics, policy, constraint
         self.n_f, self.obs_dim, self.pose_dim = n_f, OBS_DIM, POSE_DIM
-        self.p0, self.p1 = POSE.start, POSE.stop  # the tip pose within o
+        self.p0, self.p1 = TIP_POSE.start, TIP_POSE.stop  # the tip pose within o
         self.h = dynamics.initial_state(1)
         self.g = policy.initial_state(1)
         self.u_prev = torch.zeros(1, N_MOTORS)

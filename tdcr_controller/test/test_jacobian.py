@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tdcr_core.observation import DT, N_F, SECTIONS, U_MAX, make_observation, rotation_error
+from tdcr_core.observation import DT, N_F, SECTIONS, TIP_POSITION, TIP_ROTVEC, U_MAX, make_observation, rotation_error
 from tdcr_core.trajectories import Trajectory, make_trajectory
 
 from tdcr_controller.jacobian import JacobianController, pose_error, reference_now, reference_velocity
@@ -28,8 +28,8 @@ def _track(controller, trajectory, steps, l0=None):
         lengths = lengths + acting * DT
         acting = u
         reached = _observe(lengths)
-        errors.append((np.linalg.norm(reached[18:21] - window[0, :3]),
-                       rotation_error(reached[21:24], window[0, 3:])[0]))
+        errors.append((np.linalg.norm(reached[TIP_POSITION] - window[0, :3]),
+                       rotation_error(reached[TIP_ROTVEC], window[0, 3:])[0]))
         commands.append(u)
     return np.array(errors), np.array(commands)
 
@@ -71,7 +71,7 @@ def test_feedback_converges_at_the_gain_rate():
     controller = JacobianController("feedback", k_p=2.0, rotation_weight=0.057, damping=0.0)
     errors, _ = _track(controller, target, 50, l0=start)
     assert errors[-1, 0] < errors[0, 0] * 0.2
-    initial = np.linalg.norm(_observe(start)[18:21] - p)
+    initial = np.linalg.norm(_observe(start)[TIP_POSITION] - p)
     assert errors[24, 0] / initial == pytest.approx(np.exp(-2.0 * 25 * DT), rel=0.1)
 
 
@@ -90,7 +90,7 @@ def test_reference_velocity_and_pose_error():
 def test_modes_select_their_terms():
     lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
     o = _observe(lengths)
-    still = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
+    still = np.repeat(np.concatenate([o[TIP_POSITION] + [0.002, 0, 0], o[TIP_ROTVEC]])[None], N_F, 0)
     moving = still.copy()
     moving[:, 1] += 0.001 * np.arange(N_F)  # 50 mm/s along y, starting at the error-only target
     assert np.allclose(JacobianController("feedforward").step(o, still), 0.0)
@@ -108,7 +108,7 @@ def test_modes_select_their_terms():
 def test_pd_derivative_term_and_reset():
     lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
     o = _observe(lengths)
-    target = np.repeat(np.concatenate([o[18:21] + [0.002, 0, 0], o[21:24]])[None], N_F, 0)
+    target = np.repeat(np.concatenate([o[TIP_POSITION] + [0.002, 0, 0], o[TIP_ROTVEC]])[None], N_F, 0)
     closer = target.copy()
     closer[:, 0] -= 0.001
     pd = JacobianController("pd", k_p=2.0, k_d=0.1, k_ff=0.0)
@@ -124,7 +124,7 @@ def test_pd_derivative_term_and_reset():
 def test_position_only_ignores_the_rotation_reference():
     lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
     o = _observe(lengths)
-    window = np.repeat(np.concatenate([o[18:21] + [0.001, 0, 0], o[21:24]])[None], N_F, 0)
+    window = np.repeat(np.concatenate([o[TIP_POSITION] + [0.001, 0, 0], o[TIP_ROTVEC]])[None], N_F, 0)
     tilted = window.copy()
     tilted[:, 3:] += [0.1, -0.1, 0.0]
     controller = JacobianController("hybrid", k_p=2.0, rotation_weight=0.0)
@@ -143,7 +143,7 @@ def test_large_errors_saturate_at_u_max():
 def test_bad_input_is_an_error():
     controller = JacobianController()
     o = _observe(np.zeros(9))
-    window = np.repeat(np.concatenate([o[18:21], o[21:24]])[None], N_F, 0)
+    window = np.repeat(np.concatenate([o[TIP_POSITION], o[TIP_ROTVEC]])[None], N_F, 0)
     for bad_o, bad_window, message in [
         (o[:20], window, "shape"), (o, window[:, :5], "shape"),
         (np.where(np.arange(24) == 3, np.nan, o), window, "NaN"),

@@ -7,7 +7,7 @@ import pytest
 import torch
 from tdcr_core.artifacts import load_controller_model, sha256_file
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import N_F, SECTIONS, U_MAX
+from tdcr_core.observation import LENGTHS, N_F, SECTIONS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import make_trajectory
 
@@ -28,9 +28,9 @@ def model_dir(tmp_path_factory):
 
 def observation(k=0):
     o = np.zeros(24)
-    o[0:9] = 1e-4 * np.sin(0.1 * k + np.arange(9))
-    o[18:21] = (0.01 * np.cos(0.05 * k), 0.01 * np.sin(0.05 * k), 0.765)
-    o[21:24] = (0.0, 0.02, 0.0)
+    o[LENGTHS] = 1e-4 * np.sin(0.1 * k + np.arange(9))
+    o[TIP_POSITION] = (0.01 * np.cos(0.05 * k), 0.01 * np.sin(0.05 * k), 0.765)
+    o[TIP_ROTVEC] = (0.0, 0.02, 0.0)
     return o
 
 
@@ -173,8 +173,8 @@ def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, 
         stamp, now = 100.0 + 0.02 * k, 0.02 * k
         loop.on_reference(stamp, window(k))
         o = observation(k)
-        loop.on_motor_state(stamp, o[0:9], o[9:18], now)
-        outputs += loop.on_tip_pose(stamp, o[18:21], o[21:24], now + 0.005)
+        loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], now)
+        outputs += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], now + 0.005)
     assert len(outputs) == N_WARMUP + 2
     assert all(np.array_equal(out.command, np.zeros(9)) for out in outputs)
     assert outputs[-1].state == STATE_FAULT and "policy output is not finite" in outputs[-1].reason
@@ -195,8 +195,8 @@ def test_hold_takes_in_a_tick_with_the_predicted_pose_and_zero_command(model_dir
             u_prev = as_tensor(u)
             o_hat, h = dynamics(as_tensor(observation(k)), u_prev, h)
         # the held tick: measured motor state, the tip pose the model predicted, zero command
-        l_k, v_k = observation(50)[0:9], observation(50)[9:18]
-        held_o = torch.cat([as_tensor(np.concatenate([l_k, v_k])), o_hat[:, 18:24]], dim=1)
+        l_k, v_k = observation(50)[LENGTHS], observation(50)[VELOCITIES]
+        held_o = torch.cat([as_tensor(np.concatenate([l_k, v_k])), o_hat[:, TIP_POSE]], dim=1)
         _, h = dynamics(held_o, torch.zeros(1, 9), h)
         controller.hold(l_k, v_k)
         assert controller.ready
@@ -215,9 +215,9 @@ def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
         stamp = 100.0 + 0.02 * k
         loop.on_reference(stamp, window(k))
         o = observation(k)
-        out = loop.on_motor_state(stamp, o[0:9], o[9:18], 0.02 * k)
+        out = loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], 0.02 * k)
         if pose:
-            out += loop.on_tip_pose(stamp, o[18:21], o[21:24], 0.02 * k + 0.005)
+            out += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], 0.02 * k + 0.005)
         else:
             out += loop.check(0.02 * k + 0.06)
         return out
@@ -274,7 +274,7 @@ def test_frozen_step_gives_the_scripted_step_output(directory, model_dir):
     for k in range(500):
         if k % 97 == 96:
             for controller in (frozen, scripted):
-                controller.hold(observation(k)[:9], observation(k)[9:18])
+                controller.hold(observation(k)[LENGTHS], observation(k)[VELOCITIES])
             continue
         u_frozen, u_scripted = frozen.step(observation(k), window(k)), scripted.step(observation(k), window(k))
         np.testing.assert_allclose(u_frozen, u_scripted, rtol=0, atol=1e-6)

@@ -16,11 +16,12 @@ OBS_DIM = 24
 POSE_DIM = 6  # (p, phi)
 BASE_FRAME = "tdcr_base"
 
-L = slice(0, 9)
-V = slice(9, 18)
-P = slice(18, 21)
-PHI = slice(21, 24)
-POSE = slice(18, 24)
+# Where each part lies in o.
+LENGTHS = slice(0, 9)
+VELOCITIES = slice(9, 18)
+TIP_POSITION = slice(18, 21)
+TIP_ROTVEC = slice(21, 24)
+TIP_POSE = slice(18, 24)  # (p, phi)
 
 OBS_NAMES = (
     [f"l{i}" for i in range(9)]

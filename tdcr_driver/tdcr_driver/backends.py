@@ -14,7 +14,7 @@ import time
 from abc import ABC, abstractmethod
 
 import numpy as np
-from tdcr_core.observation import DT, N_MOTORS, L, V
+from tdcr_core.observation import DT, LENGTHS, N_MOTORS, VELOCITIES
 from tdcr_core.plc_registers import STATUS_DRIVES_ENABLED, STATUS_WATCHDOG_TRIPPED
 
 
@@ -132,7 +132,7 @@ class SimBackend(Backend):
     def read_state(self):
         if self._observation is None:
             raise BackendError("simulated robot not connected")
-        return self._observation[L].copy(), self._observation[V].copy()
+        return self._observation[LENGTHS].copy(), self._observation[VELOCITIES].copy()
 
     def take_mocap_samples(self):
         """Mocap samples that arrive during the steps since the last call (oldest first)."""

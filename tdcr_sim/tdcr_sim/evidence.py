@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_MOTORS, SECTIONS, P
+from tdcr_core.observation import DT, N_MOTORS, SECTIONS, TIP_POSITION
 
 from tdcr_core import pcc
 from tdcr_sim.plant import PlantConfig, TDCRPlant, read_overrides
@@ -110,7 +110,7 @@ def hysteresis_loop(config, motor=0, amplitude=2e-3, speed=0.5e-3, offset=0.0, p
         for _ in range(2 * leg):
             o = plant.step(section_pull(motor, direction * speed))
             lengths.append(plant.motor_lengths()[motor])
-            tip.append(o[P] @ side)
+            tip.append(o[TIP_POSITION] @ side)
     lengths, tip = np.array(lengths), np.array(tip)
     down, up = slice(0, 2 * leg), slice(2 * leg, 4 * leg)
     at_centre = [np.interp(centre, *_increasing(lengths[branch], tip[branch])) for branch in (down, up)]
@@ -157,7 +157,7 @@ def first_mode(config, payload=0.0, motor=6, seed=0):
     for direction in (1.0, -1.0):
         for _ in range(10):
             plant.step(section_pull(motor, direction * 12e-3))
-    tip = np.array([plant.step(np.zeros(N_MOTORS))[P] @ side for _ in range(250)])
+    tip = np.array([plant.step(np.zeros(N_MOTORS))[TIP_POSITION] @ side for _ in range(250)])
     tip = tip - tip[-50:].mean()
     peaks = np.nonzero((tip[1:-1] > tip[:-2]) & (tip[1:-1] >= tip[2:]) & (tip[1:-1] > 0))[0] + 1
     if len(peaks) < 3:
@@ -186,7 +186,7 @@ def pcc_gap(config, payloads=PAYLOADS, poses=None, seed=0):
     gaps, reach = [], []
     for payload in payloads:
         plant = TDCRPlant(config, seed=seed, payload=payload)
-        straight = plant.reset()[P]
+        straight = plant.reset()[TIP_POSITION]
         row_gap, row_reach = [], []
         for target in poses:
             drive_to(plant, target, 3.0)

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.observation import DT, N_MOTORS, L, V
+from tdcr_core.observation import DT, LENGTHS, N_MOTORS, VELOCITIES
 from tdcr_core.plc_registers import (
     REGISTERS_PER_VALUE,
     STATUS_DRIVES_ENABLED,
@@ -83,7 +83,7 @@ class PlcProgram:
             self._observation = self.plant.reset()
         status = (STATUS_DRIVES_ENABLED if self.drives_enabled else 0) | (
             STATUS_WATCHDOG_TRIPPED if self.watchdog_tripped else 0)
-        return self._observation[L], self._observation[V], status
+        return self._observation[LENGTHS], self._observation[VELOCITIES], status
 
 
 def register_image(register_map):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, OBS_DIM, PHI, SECTIONS, L, P, V, quat_to_rotvec
+from tdcr_core.observation import DT, LENGTHS, OBS_DIM, SECTIONS, TIP_POSITION, TIP_ROTVEC, VELOCITIES, quat_to_rotvec
 from tdcr_core.resources import config_path
 from tdcr_sim.evidence import (
     bent_pose,
@@ -91,8 +91,8 @@ def test_reset_step_api(config):
     plant = TDCRPlant(config)
     o = plant.reset()
     assert o.shape == (OBS_DIM,) and plant.time == 0.0
-    assert np.allclose(o[L], 0.0, atol=1e-5)
-    np.testing.assert_allclose(o[P], [0, 0, 0.768], atol=1e-6)
+    assert np.allclose(o[LENGTHS], 0.0, atol=1e-5)
+    np.testing.assert_allclose(o[TIP_POSITION], [0, 0, 0.768], atol=1e-6)
     o = plant.step(section_pull(0, 5e-3))
     assert plant.time == pytest.approx(DT)
     times, positions, quats = plant.tip_samples()
@@ -100,8 +100,8 @@ def test_reset_step_api(config):
     assert np.all(np.diff(times) > 0) and times[-1] == pytest.approx(plant.time)
     p, q = plant.tip_pose()
     np.testing.assert_allclose(positions[-1], p)
-    np.testing.assert_allclose(o[P], p)
-    np.testing.assert_allclose(o[PHI], quat_to_rotvec(q), atol=1e-12)
+    np.testing.assert_allclose(o[TIP_POSITION], p)
+    np.testing.assert_allclose(o[TIP_ROTVEC], quat_to_rotvec(q), atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0)
 
 
@@ -144,8 +144,8 @@ def test_deterministic_for_a_seed(config):
         plant.reset()
     o1, o2, o3 = run(first, commands), run(again, commands), run(other, commands)
     np.testing.assert_array_equal(o1, o2)
-    assert not np.array_equal(o1[:, V], o3[:, V])  # encoder noise depends on the seed
-    np.testing.assert_allclose(o1[:, P], o3[:, P])  # the physics does not
+    assert not np.array_equal(o1[:, VELOCITIES], o3[:, VELOCITIES])  # encoder noise depends on the seed
+    np.testing.assert_allclose(o1[:, TIP_POSITION], o3[:, TIP_POSITION])  # the physics does not
 
 
 def test_motor_lag_time_constant_and_slower_under_tension(config):
@@ -214,16 +214,16 @@ def test_day_drift_changes_response_and_session_rezeroes(config):
     o_nominal = (nominal.reset(), run(nominal, commands))
     o_drifted = (drifted.reset(), run(drifted, commands))
     for start, _ in (o_nominal, o_drifted):
-        assert np.allclose(start[L], 0.0, atol=1e-5)
-    gap = np.linalg.norm(o_nominal[1][-1, P] - o_drifted[1][-1, P])
+        assert np.allclose(start[LENGTHS], 0.0, atol=1e-5)
+    gap = np.linalg.norm(o_nominal[1][-1, TIP_POSITION] - o_drifted[1][-1, TIP_POSITION])
     assert gap > 1e-4
     # The same day again is the same robot; a new session starts from zeroed lengths at rest.
     again = TDCRPlant(config, day=3)
     again.reset()
-    np.testing.assert_allclose(run(again, commands)[:, P], o_drifted[1][:, P])
+    np.testing.assert_allclose(run(again, commands)[:, TIP_POSITION], o_drifted[1][:, TIP_POSITION])
     restart = drifted.reset()
-    assert drifted.time == 0.0 and np.allclose(restart[L], 0.0, atol=1e-5)
-    np.testing.assert_allclose(restart[P], o_drifted[0][P], atol=1e-9)
+    assert drifted.time == 0.0 and np.allclose(restart[LENGTHS], 0.0, atol=1e-5)
+    np.testing.assert_allclose(restart[TIP_POSITION], o_drifted[0][TIP_POSITION], atol=1e-9)
 
 
 def test_stable_with_a_stiffer_robot_and_saturating_commands(config):
@@ -237,7 +237,7 @@ def test_stable_with_a_stiffer_robot_and_saturating_commands(config):
     command = np.zeros(9)
     for _ in range(250):
         command = 0.97 * command + 0.03 * rng.normal(0, 0.04, 9)  # saturates the 12.6 mm/s limit
-        o = plant.step(apply_constraint(command - 2.0 * o[L]))
+        o = plant.step(apply_constraint(command - 2.0 * o[LENGTHS]))
     assert np.all(np.isfinite(o)) and np.abs(plant.motor_velocities()).max() < 0.05
 
 
@@ -257,7 +257,7 @@ def test_payload_at_rest_and_heavy_payload_stays_finite(config):
     commands = [section_pull(3, 12e-3)] * 50 + [np.zeros(9)] * 50
     obs = run(plant, commands)
     assert np.all(np.isfinite(obs))
-    assert obs[-1, P][2] < o[P][2]
+    assert obs[-1, TIP_POSITION][2] < o[TIP_POSITION][2]
 
 
 @pytest.fixture(scope="module")
@@ -275,10 +275,10 @@ def test_default_plant_moves_like_the_spatial_2ms_plant(config, spatial_2ms):
     fast, exact = TDCRPlant(config, seed=2), TDCRPlant(spatial_2ms, seed=2)
     fast.reset(), exact.reset()
     o_fast, o_exact = run(fast, commands), run(exact, commands)
-    stroke = np.ptp(o_exact[:, P], axis=0).max()
+    stroke = np.ptp(o_exact[:, TIP_POSITION], axis=0).max()
     assert stroke > 0.02
-    assert np.abs(o_fast[:, P] - o_exact[:, P]).max() < 0.02 * stroke
-    np.testing.assert_allclose(o_fast[:, L], o_exact[:, L], atol=0.02 * np.abs(o_exact[:, L]).max())
+    assert np.abs(o_fast[:, TIP_POSITION] - o_exact[:, TIP_POSITION]).max() < 0.02 * stroke
+    np.testing.assert_allclose(o_fast[:, LENGTHS], o_exact[:, LENGTHS], atol=0.02 * np.abs(o_exact[:, LENGTHS]).max())
     times, _, _ = fast.tip_samples()
     np.testing.assert_allclose(np.diff(times), 0.0025)
 

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tdcr_core.observation import DT, P
+from tdcr_core.observation import DT, TIP_POSITION
 
 from tdcr_training.models import pose_errors
 from tdcr_training.train_dynamics import WindowSampler, load_checkpoint_model
@@ -311,9 +311,9 @@ def _plot_long(truth, traces, phases, path):
     time = np.arange(len(truth)) * DT
     fig, axes = plt.subplots(3, 1, figsize=(12, 8), sharex=True)
     for k, ax in enumerate(axes[:2]):
-        ax.plot(time, 1e3 * truth[:, P][:, k], color="k", lw=1.5, label="measured")
+        ax.plot(time, 1e3 * truth[:, TIP_POSITION][:, k], color="k", lw=1.5, label="measured")
         for name, (predicted, _) in traces.items():
-            ax.plot(time, 1e3 * predicted[:, P][:, k], lw=0.9, label=name)
+            ax.plot(time, 1e3 * predicted[:, TIP_POSITION][:, k], lw=0.9, label=name)
         ax.set_ylabel(f"tip {'xy'[k]} [mm]")
     for name, (_, error) in traces.items():
         axes[2].plot(time[1:], 1e3 * error[1:], lw=0.9, label=name)  # row 0 is given, not predicted

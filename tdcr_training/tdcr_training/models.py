@@ -35,11 +35,11 @@ cell states as (2 * layers, width); ResMLP's state is its input window (N_i, 33)
 
 import numpy as np
 import torch
-from tdcr_core.observation import N_MOTORS, OBS_DIM, PHI, L, P, V, rotation_error
+from tdcr_core.observation import LENGTHS, N_MOTORS, OBS_DIM, TIP_POSITION, TIP_ROTVEC, VELOCITIES, rotation_error
 from torch import nn
 
 INPUT_DIM = OBS_DIM + N_MOTORS
-GROUPS = {"l": L, "v": V, "p": P, "phi": PHI}
+GROUPS = {"l": LENGTHS, "v": VELOCITIES, "p": TIP_POSITION, "phi": TIP_ROTVEC}
 
 # Loss weights of the reference code in its units (1/mm^2, 1/(mm/s)^2, 1/rad^2) and in SI:
 # an error of e metres is 1000 e millimetres, so a weight per mm^2 becomes 1e6 times larger per m^2.
@@ -379,8 +379,8 @@ def pose_errors(prediction, target):
     """Tip position error [m] (Euclidean) and geodesic rotation error [rad] per row (numpy or torch)."""
     prediction = _as_numpy(prediction).reshape(-1, OBS_DIM)
     target = _as_numpy(target).reshape(-1, OBS_DIM)
-    position = np.linalg.norm(prediction[:, P] - target[:, P], axis=-1)
-    return position, rotation_error(prediction[:, PHI], target[:, PHI])
+    position = np.linalg.norm(prediction[:, TIP_POSITION] - target[:, TIP_POSITION], axis=-1)
+    return position, rotation_error(prediction[:, TIP_ROTVEC], target[:, TIP_ROTVEC])
 
 
 def _as_numpy(x):

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE, POSE_DIM, U_MAX
+from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX
 from torch import nn
 
 HIDDEN_INPUTS = ("last", "all")
@@ -86,6 +86,7 @@ class Policy(nn.Module):
         self.use_all_layers = config.hidden_input == "all"
         self.hidden_size = config.hidden
         self.u_max = float(u_max)
+        self.pose_start, self.pose_stop = TIP_POSE.start, TIP_POSE.stop  # TorchScript takes ints, not slices
         self.max_delta = float(config.max_delta_fraction * u_max)
         h_features = shape[0] * shape[1] if self.use_all_layers else shape[1]
         obs_mean = torch.as_tensor(np.asarray(obs_mean, np.float32)).reshape(OBS_DIM)
@@ -94,7 +95,7 @@ class Policy(nn.Module):
             raise ValueError("observation standard deviations must be positive")
         self.register_buffer("obs_mean", obs_mean)
         self.register_buffer("obs_std", obs_std)
-        self.register_buffer("pose_std", obs_std[POSE].clone())
+        self.register_buffer("pose_std", obs_std[TIP_POSE].clone())
         in_features = h_features + N_MOTORS + OBS_DIM + N_F * POSE_DIM
         width = config.hidden
         self.encoder = nn.Sequential(nn.Linear(in_features, width), nn.LayerNorm(width), nn.ELU())
@@ -119,7 +120,7 @@ class Policy(nn.Module):
         else:
             h_feat = h_dyn[:, -1]
         o_n = (o - self.obs_mean) / self.obs_std
-        r_rel = (r_window - o[:, 18:24].unsqueeze(1)) / self.pose_std
+        r_rel = (r_window - o[:, self.pose_start:self.pose_stop].unsqueeze(1)) / self.pose_std
         x = torch.cat([h_feat, a_prev / self.u_max, o_n, r_rel.flatten(1)], dim=1)
         g_next = self.cell(self.encoder(x), g)
         delta = self.max_delta * torch.tanh(self.head(g_next))
@@ -164,8 +165,8 @@ def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
     targets (B, N, 6) = desired pose for o_hat[:, i]. Returns (total, parts) with parts in
     reporting units for logging (mean position error mm, rotation error deg, rms du mm/s)."""
     weights = discount_weights(o_hat.shape[1], loss.discount).to(o_hat)
-    pos_err = o_hat[..., 18:21] - targets[..., 0:3]
-    rot_err = o_hat[..., 21:24] - targets[..., 3:6]
+    pos_err = o_hat[..., TIP_POSITION] - targets[..., 0:3]
+    rot_err = o_hat[..., TIP_ROTVEC] - targets[..., 3:6]
     du = u - torch.cat([u_prev0.unsqueeze(1), u[:, :-1]], dim=1)
     per_step = ((pos_err / loss.position_tolerance).pow(2).mean(-1)
                 + (rot_err / loss.rotation_tolerance).pow(2).mean(-1)

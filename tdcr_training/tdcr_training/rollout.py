@@ -33,7 +33,18 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, make_observation, rotation_error
+from tdcr_core.observation import (
+    DT,
+    LENGTHS,
+    N_F,
+    N_MOTORS,
+    OBS_DIM,
+    POSE_DIM,
+    TIP_POSE,
+    VELOCITIES,
+    make_observation,
+    rotation_error,
+)
 from tdcr_core.timing import applied_from
 from tdcr_sim.plant import PlantConfig, TDCRPlant
 from tdcr_sim.sim_mocap import SimulatedMocap
@@ -194,7 +205,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             window = trajectory.window(t_k, n_f=n_f, dt=DT)
             if excitation is not None:
                 window = excitation.reference(t_k, window)
-            ticks[k] = (o[0:9].copy(), o[9:18].copy(), window, o[18:24].copy(), samples)
+            ticks[k] = (o[LENGTHS].copy(), o[VELOCITIES].copy(), window, o[TIP_POSE].copy(), samples)
             resampler.add_tick(t_k, k)
         for answer in resampler.resolve(now=t_k):
             j = answer.payload

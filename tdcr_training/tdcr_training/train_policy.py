@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from tdcr_core.observation import DT, N_F, POSE
+from tdcr_core.observation import DT, N_F, TIP_POSE
 from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tqdm import tqdm
 
@@ -111,13 +111,13 @@ class WindowSource:
         if source == "recorded":
             sequence = episode.ref[t0 : t0 + self.span]
         elif source == "measured":
-            sequence = episode.obs[t0 + 1 : t0 + 1 + self.span, POSE]
+            sequence = episode.obs[t0 + 1 : t0 + 1 + self.span, TIP_POSE]
         else:
             path = self.library[int(rng.integers(len(self.library)))]
             start = rng.uniform(0.0, max(path.duration - self.span * DT, 0.0))
             sequence = path.sample(start + DT * np.arange(1, self.span + 1))
-            sequence = sequence - sequence[0] + episode.obs[t0, POSE]
-        return shift_reference(sequence, episode.obs[t0, POSE], rng, self.shift)
+            sequence = sequence - sequence[0] + episode.obs[t0, TIP_POSE]
+        return shift_reference(sequence, episode.obs[t0, TIP_POSE], rng, self.shift)
 
     def batch(self, rng, size):
         """A batch of `size` random samples as float32 tensors (see `assemble`)."""

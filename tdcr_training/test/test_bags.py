@@ -11,7 +11,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, Writer
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import quat_to_rotvec, rotvec_to_quat
+from tdcr_core.observation import (
+    LENGTHS,
+    TIP_POSE,
+    TIP_POSITION,
+    TIP_ROTVEC,
+    VELOCITIES,
+    quat_to_rotvec,
+    rotvec_to_quat,
+)
 from tdcr_core.recorder import Recorder
 
 from tdcr_core import bags
@@ -31,8 +39,8 @@ def sample_ticks(steps, seed=0):
     for k in range(steps):
         o = rng.normal(0.0, 0.01, 24)
         o[20] += 0.76
-        o[21:24] = rng.normal(0.0, 0.2, 3)
-        window = np.tile(o[18:24], (50, 1)) + rng.normal(0.0, 1e-3, (50, 6))
+        o[TIP_ROTVEC] = rng.normal(0.0, 0.2, 3)
+        window = np.tile(o[TIP_POSE], (50, 1)) + rng.normal(0.0, 1e-3, (50, 6))
         out.append((START + k * bags.TICK_NS, o, apply_constraint(rng.normal(0.0, 0.005, 9)), window))
     return out
 
@@ -40,8 +48,8 @@ def sample_ticks(steps, seed=0):
 def write_bag(path, ticks, storage="mcap", tags=TAGS, skip=()):
     with Recorder(path, storage=storage, tags=tags) as recorder:
         for stamp, o, u, window in ticks:
-            recorder.motor_state(stamp, o[:9], o[9:18])
-            recorder.tip_pose(stamp, o[18:21], rotvec_to_quat(o[21:24]))
+            recorder.motor_state(stamp, o[LENGTHS], o[VELOCITIES])
+            recorder.tip_pose(stamp, o[TIP_POSITION], rotvec_to_quat(o[TIP_ROTVEC]))
             if "reference" not in skip:
                 recorder.reference(stamp, window)
             recorder.motor_command(stamp, u)
@@ -63,9 +71,9 @@ def test_round_trip_keeps_values_stamps_and_tags(tmp_path, storage):
         assert np.array_equal(rec.streams[key].log_times, stamps), key
     obs = np.array([t[1] for t in ticks])
     state, tip = rec.streams["motor_state"].fields, rec.streams["tip_pose"].fields
-    assert np.array_equal(state["position"], obs[:, :9]) and np.array_equal(state["velocity"], obs[:, 9:18])
-    assert np.array_equal(tip["position"], obs[:, 18:21])
-    assert np.allclose(quat_to_rotvec(tip["quaternion"]), obs[:, 21:24], atol=1e-12)
+    assert np.array_equal(state["position"], obs[:, LENGTHS]) and np.array_equal(state["velocity"], obs[:, VELOCITIES])
+    assert np.array_equal(tip["position"], obs[:, TIP_POSITION])
+    assert np.allclose(quat_to_rotvec(tip["quaternion"]), obs[:, TIP_ROTVEC], atol=1e-12)
     assert np.array_equal(rec.streams["motor_command"].fields["velocity"], np.array([t[2] for t in ticks]))
     poses = rec.streams["reference"].fields["poses"]
     assert poses.shape == (30, 50, 7)
@@ -175,10 +183,10 @@ def record_like_ros2_bag(path, ticks, latency_ns=3_000_000):
                    for key in bags.REQUIRED_TOPICS}
     for stamp, o, u, window in ticks:
         state = header(MotorState(), stamp)
-        state.position, state.velocity = o[:9].tolist(), o[9:18].tolist()
+        state.position, state.velocity = o[LENGTHS].tolist(), o[VELOCITIES].tolist()
         tip = header(PoseStamped(), stamp, "tdcr_base")
-        tip.pose.position.x, tip.pose.position.y, tip.pose.position.z = o[18:21].tolist()
-        q = rotvec_to_quat(o[21:24])
+        tip.pose.position.x, tip.pose.position.y, tip.pose.position.z = o[TIP_POSITION].tolist()
+        q = rotvec_to_quat(o[TIP_ROTVEC])
         tip.pose.orientation.x, tip.pose.orientation.y, tip.pose.orientation.z, tip.pose.orientation.w = q.tolist()
         ref = header(ReferenceWindow(), stamp, "tdcr_base")
         ref.dt = 0.02

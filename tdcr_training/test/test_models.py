@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import torch
-from tdcr_core.observation import PHI, P
+from tdcr_core.observation import TIP_POSITION, TIP_ROTVEC
 
 from tdcr_training.models import (
     INPUT_DIM,
@@ -98,7 +98,7 @@ def test_hidden_path_carries_gradient_and_warm_up_does_not():
         obs, cmd = window()
         obs.requires_grad_(True)
         m = model(variant)
-        m(obs, cmd)[:, -1, P].sum().backward()
+        m(obs, cmd)[:, -1, TIP_POSITION].sum().backward()
         assert obs.grad[:, :N_I].abs().sum() == 0  # warm-up runs without a graph
         assert obs.grad[:, N_I].abs().sum() > 0  # the step-0 input reaches the last step via h
 
@@ -148,7 +148,7 @@ def test_dropout_active_in_training_only():
 
 def test_loss_weights_are_the_reference_weights_in_si():
     target = torch.zeros(2, 5, 24)
-    for group, cols, error_si, error_ref in (("p", P, 1e-3, 1.0), ("phi", PHI, 0.1, 0.1),
+    for group, cols, error_si, error_ref in (("p", TIP_POSITION, 1e-3, 1.0), ("phi", TIP_ROTVEC, 0.1, 0.1),
                                               ("l", slice(0, 9), 2e-3, 2.0), ("v", slice(9, 18), 5e-4, 0.5)):
         prediction = target.clone()
         prediction[..., cols] = error_si
