@@ -19,9 +19,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.trajectories import TEST_SHAPES, load_csv, make_trajectory
-from tdcr_sim.plant import PlantDivergedError
-from tdcr_sim.plant_options import add_plant_arguments, plant_config_from_args
 
 from tdcr_controller.jacobian import (
     DEFAULT_DAMPING,
@@ -31,6 +28,9 @@ from tdcr_controller.jacobian import (
     DEFAULT_ROTATION_WEIGHT,
     JacobianController,
 )
+from tdcr_core.trajectories import TEST_SHAPES, load_csv, make_trajectory
+from tdcr_sim.plant import PlantDivergedError
+from tdcr_sim.plant_options import add_plant_arguments, plant_config_from_args
 from tdcr_training.evaluate_tracking import time_scaled
 from tdcr_training.rollout import run_episode, tracking_summary
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
+
 from tdcr_core.resources import config_path
 
 
@@ -64,9 +65,8 @@ def build_model_dir(preset, directory):
 
 
 def step_latency(model_dir, steps):
-    from tdcr_core.trajectories import make_trajectory
-
     from tdcr_controller.neural import NeuralController
+    from tdcr_core.trajectories import make_trajectory
 
     controller = NeuralController(model_dir)
     trajectory = make_trajectory("O")
@@ -109,11 +109,10 @@ def levers(presets, steps, compare=500):
     """The one TorchScript call under each lever, interleaved tick by tick so that every variant
     sees the same load: thread CPU time median / p99, and the largest |u - u_scripted| [m/s] over
     the first `compare` ticks of one input sequence (each variant runs its own closed loop)."""
+    from tdcr_controller.neural import script_control_step
     from tdcr_core.artifacts import load_controller_model
     from tdcr_core.observation import OBS_DIM
     from tdcr_core.trajectories import make_trajectory
-
-    from tdcr_controller.neural import script_control_step
 
     torch.set_num_threads(1)
     print(f"levers: the raw call, {steps} ticks each, interleaved (thread CPU time, ms)")
@@ -182,9 +181,9 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import SetBool
-    from tdcr_bringup.graphs import GraphProcesses, load_graph
 
     from benchmarks.loop_timing import LoopTiming, report
+    from tdcr_bringup.graphs import GraphProcesses, load_graph
 
     rclpy.init()
     node = rclpy.create_node("latency_observer", namespace="/tdcr")

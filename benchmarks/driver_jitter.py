@@ -49,12 +49,12 @@ def main():
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
+
     from tdcr_core.constraint import apply_constraint
     from tdcr_core.observation import DT, U_MAX
     from tdcr_core.resources import config_path
-    from tdcr_sim.plc_simulator import PlcSimulatorProcess
-
     from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
+    from tdcr_sim.plc_simulator import PlcSimulatorProcess
 
     domain = random.randint(1, 100)
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")

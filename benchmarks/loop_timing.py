@@ -19,6 +19,7 @@ the clock the stamps are taken on (one host).
 import math
 
 import numpy as np
+
 from tdcr_core.observation import DT
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
-from tests.mocap_streams import CIRCLE_PERIOD, CIRCLE_RADIUS, errors, mocap_stream, replay, tip_pose
+from tdcr_testing.mocap_streams import CIRCLE_PERIOD, CIRCLE_RADIUS, errors, mocap_stream, replay, tip_pose
 
 DURATION = 20.0
 TICKS = 0.1 + 0.02 * np.arange(int((DURATION - 0.2) / 0.02))

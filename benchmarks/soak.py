@@ -31,12 +31,12 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.observation import DT
-from tdcr_core.resources import shipped_model_dir
 
 from benchmarks.loop_timing import LoopTiming
 from benchmarks.loop_timing import report as loop_report
-from tests.graph_helpers import NS, command_violations, stamp_ns
+from tdcr_core.observation import DT
+from tdcr_core.resources import shipped_model_dir
+from tdcr_testing.graph_helpers import NS, command_violations, stamp_ns
 
 WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
 SHIPPED_MODEL = shipped_model_dir()
@@ -55,7 +55,7 @@ def resident_memory(pid):
 
 
 class _TempDirs:
-    """The mktemp() of pytest's tmp_path_factory, for tests/tiny_model.py outside pytest."""
+    """The mktemp() of pytest's tmp_path_factory, for tdcr_testing/tdcr_testing/tiny_model.py outside pytest."""
 
     def __init__(self, root):
         self.root = Path(root)
@@ -112,8 +112,8 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     `domain_id`: the ROS domain (default: a random free one); `env`: the nodes' environment."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from tdcr_bringup.graphs import GraphProcesses, load_graph
 
+    from tdcr_bringup.graphs import GraphProcesses, load_graph
     from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand, MotorState
 
     env = dict(env or os.environ)
@@ -126,7 +126,7 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
         if model_dir is None and (SHIPPED_MODEL / "metadata.json").is_file():
             model_dir = SHIPPED_MODEL
         elif model_dir is None:
-            from tests.tiny_model import tiny_model_dir
+            from tdcr_testing.tiny_model import tiny_model_dir
 
             model_dir = tiny_model_dir(_TempDirs(log_dir))
         overrides["neural_controller"] = {"model_dir": str(Path(model_dir).resolve())}

@@ -33,10 +33,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.observation import DT
 
 from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
-from tests.graph_helpers import NS, stamp_ns
+from tdcr_core.observation import DT
+from tdcr_testing.graph_helpers import NS, stamp_ns
 
 _BURNER = """
 import sys, time, torch
@@ -77,9 +77,9 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     """Run the loaded graph for `duration` s after the controller is enabled; returns the figures."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
     from tdcr_bringup.graphs import GraphProcesses, load_graph
     from tdcr_core.topics import MOTOR_COMMAND
-
     from tdcr_driver import driver_core
     from tdcr_msgs.msg import DriverStatus, MotorState
 

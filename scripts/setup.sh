@@ -60,7 +60,7 @@ export PATH="$venv/bin:$PATH"
 [ -d build ] && find build -xtype l -delete
 echo "[setup] colcon build"
 colcon --log-base log build --symlink-install \
-  --base-paths tdcr_msgs tdcr_core tdcr_sim tdcr_driver tdcr_mocap_bridge tdcr_controller tdcr_training tdcr_bringup \
+  --base-paths tdcr_msgs tdcr_core tdcr_sim tdcr_driver tdcr_mocap_bridge tdcr_controller tdcr_training tdcr_bringup tdcr_testing \
   --cmake-args -DPython3_EXECUTABLE="$venv/bin/python" -DBUILD_TESTING=OFF \
   > log/setup-build.log 2>&1 || { tail -50 log/setup-build.log; echo "[setup] colcon build failed (log/setup-build.log)"; exit 1; }
 echo "[setup] done: source scripts/env.sh to use the workspace"

@@ -16,6 +16,7 @@ setup(
         ("share/" + package_name + "/models/cpu", glob("models/cpu/*")),
     ],
     install_requires=["setuptools"],
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="TDCR control maintainers",
     maintainer_email="maintainers@tdcr-control.org",

@@ -20,6 +20,7 @@
   <!-- Python packages without rosdep keys (torch, mujoco, pymodbus, rosbags) are pinned in requirements.txt. -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>tdcr_testing</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -14,6 +14,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*")),
     ],
     install_requires=["setuptools"],
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="TDCR control maintainers",
     maintainer_email="maintainers@tdcr-control.org",

@@ -2,13 +2,13 @@
 
 import numpy as np
 import pytest
-from tdcr_core.observation import N_F, SECTIONS, U_MAX
-from tdcr_core.resources import config_path
-from tdcr_core.trajectories import straight_pose
 
 from tdcr_controller.controller_loop import STATE_HOLD, STATE_IDLE, STATE_RUNNING
 from tdcr_core import pcc
-from tests.ros_fixtures import spin_until
+from tdcr_core.observation import N_F, SECTIONS, U_MAX
+from tdcr_core.resources import config_path
+from tdcr_core.trajectories import straight_pose
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
@@ -21,8 +21,8 @@ def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from std_srvs.srv import SetBool
-    from tdcr_core.conversions import command_to_array, make_motor_state, make_pose_stamped, reference_to_array
 
+    from tdcr_core.conversions import command_to_array, make_motor_state, make_pose_stamped, reference_to_array
     from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
     reference = launch_node("tdcr_controller.reference_node", namespace="/tdcr",

@@ -1,9 +1,9 @@
 """benchmarks/baseline_tracking.py takes CSV trajectories and a plant variant, and refuses bad ones in one line."""
 
 import pytest
-from tdcr_core.trajectories import make_trajectory
 
 from benchmarks.baseline_tracking import main
+from tdcr_core.trajectories import make_trajectory
 
 
 @pytest.mark.timeout(120)

@@ -1,9 +1,9 @@
 """The hybrid Jacobian baseline on the simulated robot (in-process: plant, mocap, resampler)."""
 
 import numpy as np
-from tdcr_core.trajectories import make_trajectory
 
 from tdcr_controller.jacobian import JacobianController
+from tdcr_core.trajectories import make_trajectory
 from tdcr_training.rollout import run_episode
 
 

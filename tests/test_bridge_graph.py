@@ -6,8 +6,8 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_mocap_bridge.adapters import stamp_seconds
 from tdcr_mocap_bridge.resampler import ResamplerConfig
-from tests.mocap_streams import tip_pose, to_mocap
-from tests.ros_fixtures import spin_until
+from tdcr_testing.mocap_streams import tip_pose, to_mocap
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 

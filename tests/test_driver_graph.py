@@ -7,11 +7,11 @@ import time
 
 import numpy as np
 import pytest
+
 from tdcr_core.observation import DT
 from tdcr_core.topics import create_command_publisher
-
-from tests.graph_helpers import REST_VELOCITY
-from tests.ros_fixtures import spin_until
+from tdcr_testing.graph_helpers import REST_VELOCITY
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros]
 
@@ -336,6 +336,7 @@ def tolerant_registers(tmp_path):
 def read_plc(port, registers):
     """(setpoints (9,), enable coil, motor velocities (9,), status word) straight from the PLC."""
     from pymodbus.client import ModbusTcpClient
+
     from tdcr_core.plc_registers import PlcRegisterMap
 
     m = PlcRegisterMap.load(registers)

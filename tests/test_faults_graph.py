@@ -16,14 +16,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+
 from tdcr_bringup.graphs import load_graph
+from tdcr_controller.controller_loop import LoopConfig
+from tdcr_core import pcc
 from tdcr_core.conversions import make_pose_stamped
 from tdcr_core.observation import DT, U_MAX
 from tdcr_core.topics import COMMAND_LIVELINESS_LEASE, REFERENCE, REFERENCE_QOS, create_command_publisher
-
-from tdcr_controller.controller_loop import LoopConfig
-from tdcr_core import pcc
-from tests.graph_helpers import (
+from tdcr_testing.graph_helpers import (
     NS,
     REST_VELOCITY,
     Observer,
@@ -34,7 +34,7 @@ from tests.graph_helpers import (
     logs_of,
     stamp_ns,
 )
-from tests.tiny_model import copy_of_tiny_model, tiny_model_dir
+from tdcr_testing.tiny_model import copy_of_tiny_model, tiny_model_dir
 
 pytestmark = [pytest.mark.ros]
 
@@ -221,10 +221,10 @@ def test_a_second_reference_publisher_holds_the_controller_until_it_is_gone(ros_
     (it cannot know which publisher to follow) and answers with zero, and runs again by itself
     once the stranger's liveliness lease has run out."""
     import rclpy
+
     from tdcr_core.conversions import make_reference
     from tdcr_core.observation import N_F
     from tdcr_core.trajectories import straight_pose
-
     from tdcr_msgs.msg import ReferenceWindow
 
     nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)

@@ -18,18 +18,18 @@ import pytest
 import yaml
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+
+from tdcr_core import pcc
 from tdcr_core.conversions import make_motor_state, make_pose_stamped, make_reference, seconds_to_stamp
 from tdcr_core.observation import DT, N_F
 from tdcr_core.resources import config_path
 from tdcr_core.trajectories import straight_pose
-
-from tdcr_core import pcc
-from tests.graph_helpers import command_violations
-from tests.tiny_model import tiny_model_dir
+from tdcr_testing.graph_helpers import command_violations
+from tdcr_testing.tiny_model import tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
-FUZZ = settings(max_examples=60)  # randomness, deadline and database come from the profile (conftest.py)
+FUZZ = settings(max_examples=60)  # randomness, deadline and database come from the profile (tdcr_testing.fixtures)
 PARAMETER_FILES = [("tdcr_driver", "driver.yaml"), ("tdcr_mocap_bridge", "mocap_bridge.yaml"),
                    ("tdcr_controller", "jacobian_controller.yaml"), ("tdcr_controller", "neural_controller.yaml"),
                    ("tdcr_controller", "reference.yaml"), ("tdcr_bringup", "recorder.yaml")]
@@ -150,8 +150,8 @@ def wall_now():
 # -- driver ------------------------------------------------------------------------------------
 def test_driver_motor_command_callback(in_process):
     from rclpy.lifecycle import TransitionCallbackReturn
-    from tdcr_core.topics import create_command_publisher
 
+    from tdcr_core.topics import create_command_publisher
     from tdcr_driver.driver_node import DriverNode
     from tdcr_msgs.msg import MotorCommand
 
@@ -410,9 +410,8 @@ def test_neural_controller_callbacks(in_process, tmp_path_factory):
 
 # -- reference node ----------------------------------------------------------------------------
 def test_reference_node_callbacks(in_process):
-    from tdcr_core.conversions import reference_to_array
-
     from tdcr_controller.reference_node import ReferenceNode
+    from tdcr_core.conversions import reference_to_array
     from tdcr_msgs.msg import ControllerStatus
 
     in_process({"reference": {"start_on": "immediately"}})
@@ -449,8 +448,8 @@ def test_reference_node_callbacks(in_process):
 def test_recorder_callbacks_keep_every_message(in_process, tmp_path):
     from rclpy.serialization import serialize_message
     from rosbags.rosbag2 import Reader
-    from tdcr_bringup.recorder_node import RecorderNode
 
+    from tdcr_bringup.recorder_node import RecorderNode
     from tdcr_core import bags
     from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand
 

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
+from tdcr_testing.ros_fixtures import spin_until
 from tests.msg_echo import TYPES
-from tests.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 

@@ -8,10 +8,10 @@ import time
 
 import numpy as np
 import pytest
-from tdcr_core.resources import config_path
 
-from tests.graph_helpers import NS, Observer
-from tests.tiny_model import tiny_model_dir
+from tdcr_core.resources import config_path
+from tdcr_testing.graph_helpers import NS, Observer
+from tdcr_testing.tiny_model import tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 

@@ -2,9 +2,9 @@
 
 import pytest
 import yaml
-from tdcr_core.resources import config_path
 
-from tests.ros_fixtures import spin_until
+from tdcr_core.resources import config_path
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(60)]
 

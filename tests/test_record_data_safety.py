@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from tdcr_core import bags
-from tests.graph_helpers import NS, graph_spec, launch_graph, launch_spec, logs_of, stamp_ns
-from tests.ros_fixtures import spin_until
+from tdcr_testing.graph_helpers import NS, graph_spec, launch_graph, launch_spec, logs_of, stamp_ns
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros]
 

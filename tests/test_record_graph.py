@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from tdcr_core import bags
-from tests.graph_helpers import launch_graph
-from tests.ros_fixtures import spin_until
+from tdcr_testing.graph_helpers import launch_graph
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -77,10 +77,9 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
 
 
 def _record_in_process(tmp_path):
+    from tdcr_controller.jacobian import JacobianController
     from tdcr_core.recorder import Recorder, TickSink
     from tdcr_core.trajectories import make_trajectory
-
-    from tdcr_controller.jacobian import JacobianController
     from tdcr_training.rollout import run_episode
 
     with Recorder(tmp_path / "in_process", tags=TAGS) as recorder:

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from tdcr_core.observation import BASE_FRAME
 
-from tests.graph_helpers import Observer, launch_graph
+from tdcr_core.observation import BASE_FRAME
+from tdcr_testing.graph_helpers import Observer, launch_graph
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 

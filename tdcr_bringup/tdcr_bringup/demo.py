@@ -24,6 +24,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
+
+from tdcr_bringup.graphs import GraphProcesses, load_graph
+from tdcr_bringup.visualization import write_animation
 from tdcr_core.observation import rotation_error
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import make_trajectory
@@ -34,10 +38,6 @@ from tdcr_sim.plant_options import (
     plant_config_from_args,
     write_plant_config,
 )
-from tqdm import tqdm
-
-from tdcr_bringup.graphs import GraphProcesses, load_graph
-from tdcr_bringup.visualization import write_animation
 
 STATE_HOLD = 2  # tdcr_msgs/ControllerStatus.STATE_HOLD
 
@@ -90,9 +90,9 @@ class Monitor:
     def __init__(self, node, controller_name):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
+
         from tdcr_core.conversions import pose_to_arrays, reference_to_array
         from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC
-
         from tdcr_msgs.msg import ControllerStatus, DriverStatus, ReferenceWindow
 
         self._pose_to_arrays = pose_to_arrays

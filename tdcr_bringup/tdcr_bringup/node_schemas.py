@@ -1,9 +1,8 @@
 """Parameter schemas of the recorder and visualizer nodes (tdcr_core.parameters);
 config/recorder.yaml and config/visualizer.yaml hold the same values (a test checks them)."""
 
-from tdcr_core.parameters import Param
-
 from tdcr_core import bags
+from tdcr_core.parameters import Param
 
 DEFAULT_MIN_FREE_SPACE = 64 * 2**20  # [bytes] room to finish the bag: the open chunk, summary, metadata
 

@@ -33,12 +33,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from tdcr_core.parameters import load
-from tdcr_core.recorder import Recorder, free_space
 
 from tdcr_bringup.node_schemas import RECORDER
 from tdcr_controller.controller_node import spin_until_signal
 from tdcr_core import bags
+from tdcr_core.parameters import load
+from tdcr_core.recorder import Recorder, free_space
 
 DISCOVERY_PERIOD = 0.2  # [s] how often topics without a subscription look for publishers
 DISK_CHECK_PERIOD = 1.0  # [s] how often the free space is checked

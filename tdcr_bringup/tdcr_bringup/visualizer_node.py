@@ -20,13 +20,13 @@ from nav_msgs.msg import Path
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from tdcr_core.conversions import reference_to_array
-from tdcr_core.observation import BASE_FRAME
-from tdcr_core.parameters import load
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr_bringup.node_schemas import VISUALIZER
 from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
+from tdcr_core.conversions import reference_to_array
+from tdcr_core.observation import BASE_FRAME
+from tdcr_core.parameters import load
 from tdcr_msgs.msg import MotorState, ReferenceWindow
 
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)

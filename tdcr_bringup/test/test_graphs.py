@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+
 from tdcr_bringup.graphs import graph_names, load_graph
 from tdcr_core.resources import node_parameters
 

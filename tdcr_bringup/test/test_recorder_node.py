@@ -4,10 +4,10 @@ import signal
 
 import numpy as np
 import pytest
-from tdcr_bringup.recorder_node import parse_tags
 
+from tdcr_bringup.recorder_node import parse_tags
 from tdcr_core import bags
-from tests.ros_fixtures import spin_until
+from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
 

@@ -1,8 +1,8 @@
 """The visualizer's logic: PCC backbone from motor lengths, the plant/PCC choice, traces, the animation."""
 
 import numpy as np
-from tdcr_bringup.visualization import Trace, VisualizerState, pcc_backbone, write_animation
 
+from tdcr_bringup.visualization import Trace, VisualizerState, pcc_backbone, write_animation
 from tdcr_core import pcc
 
 
@@ -50,6 +50,7 @@ def test_shipped_rviz_and_foxglove_configs_show_the_visualizer_topics():
     import re
 
     import yaml
+
     from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS
     from tdcr_core.resources import config_path
 

@@ -28,6 +28,7 @@ ticks only (they are compared for equality and order, never against `now`).
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from tdcr_core.observation import DT, N_MOTORS, POSE_DIM, make_observation, rotation_error
 from tdcr_core.trajectories import PathLimits
 

@@ -28,14 +28,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool
+
+from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
+from tdcr_controller.node_schemas import LOOP
 from tdcr_core.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
 from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
 from tdcr_core.observation import BASE_FRAME, N_MOTORS
 from tdcr_core.parameters import load
 from tdcr_core.topics import REFERENCE, REFERENCE_QOS, create_command_publisher, publisher_endpoints
-
-from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
-from tdcr_controller.node_schemas import LOOP
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 # Inputs: best effort matches reliable and best-effort publishers alike. Depth 10: a controller

@@ -19,6 +19,7 @@ seed, so the same episode gets the same noise, and the reference previews upcomi
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from tdcr_core.observation import DT, N_MOTORS
 
 KINDS = ("control", "reference")

@@ -29,10 +29,10 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
 
 import numpy as np
 from scipy.spatial.transform import Rotation
-from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, LENGTHS, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 from tdcr_core import pcc
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, LENGTHS, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 MODES = ("feedback", "feedforward", "hybrid", "pd")
 # Gains tuned on the simulated robot (docs/baselines.md).

@@ -12,12 +12,11 @@ and the loop's timeouts and workspace.
 
 import sys
 
-from tdcr_core.parameters import load
-
 from tdcr_controller import jacobian
 from tdcr_controller.controller_node import ControllerNode, run
 from tdcr_controller.node_schemas import JACOBIAN
 from tdcr_core import pcc
+from tdcr_core.parameters import load
 
 
 def make_core(node):

@@ -29,6 +29,7 @@ import warnings
 
 import numpy as np
 import torch
+
 from tdcr_core.artifacts import load_controller_model
 from tdcr_core.constraint import MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE

@@ -13,11 +13,11 @@ the loop's timeouts and workspace.
 import sys
 
 import torch
-from tdcr_core.parameters import load
 
 from tdcr_controller.controller_node import ControllerNode, run
 from tdcr_controller.neural import NeuralController
 from tdcr_controller.node_schemas import NEURAL
+from tdcr_core.parameters import load
 
 
 def make_core(node):

@@ -2,13 +2,12 @@
 node, the controller loop both controllers share, the Jacobian and the neural controller. The
 shipped config/*.yaml files hold the same values (a test checks them against these)."""
 
-from tdcr_core.constraint import MODES
-from tdcr_core.observation import DT, N_F
-from tdcr_core.parameters import Param
-
 from tdcr_controller import jacobian
 from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
 from tdcr_core import trajectories
+from tdcr_core.constraint import MODES
+from tdcr_core.observation import DT, N_F
+from tdcr_core.parameters import Param
 
 MAX_TIMEOUT = 1.0  # [s] a safety timeout longer than this is no watch at all
 TRAJECTORY_NAMES = trajectories.TEST_SHAPES + trajectories.STRUCTURED_FAMILIES + ("structured", "random")

@@ -19,11 +19,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
-from tdcr_core.conversions import make_reference, pose_to_arrays, stamp_to_seconds
-from tdcr_core.topics import REFERENCE_QOS
 
 from tdcr_controller.node_schemas import REFERENCE
 from tdcr_core import parameters, trajectories
+from tdcr_core.conversions import make_reference, pose_to_arrays, stamp_to_seconds
+from tdcr_core.topics import REFERENCE_QOS
 from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
 
 INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)

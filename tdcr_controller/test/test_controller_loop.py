@@ -4,7 +4,6 @@ import re
 
 import numpy as np
 import pytest
-from tdcr_core.trajectories import make_trajectory
 
 from tdcr_controller.controller_loop import (
     STATE_FAULT,
@@ -16,6 +15,7 @@ from tdcr_controller.controller_loop import (
     Workspace,
 )
 from tdcr_controller.jacobian import JacobianController
+from tdcr_core.trajectories import make_trajectory
 
 TRAJECTORY = make_trajectory("O", speed=1.0)
 TIP = np.array([0.01, 0.0, 0.765])

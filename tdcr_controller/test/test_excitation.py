@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tdcr_core.observation import DT, U_MAX
 
 from tdcr_controller.excitation import Excitation, from_tags
+from tdcr_core.observation import DT, U_MAX
 
 
 def _switch_times(excitation, duration):

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from tdcr_core.observation import DT, N_F, SECTIONS, TIP_POSITION, TIP_ROTVEC, U_MAX, make_observation, rotation_error
-from tdcr_core.trajectories import Trajectory, make_trajectory
 
 from tdcr_controller.jacobian import JacobianController, pose_error, reference_now, reference_velocity
 from tdcr_core import pcc
+from tdcr_core.observation import DT, N_F, SECTIONS, TIP_POSITION, TIP_ROTVEC, U_MAX, make_observation, rotation_error
+from tdcr_core.trajectories import Trajectory, make_trajectory
 
 
 def _observe(lengths):

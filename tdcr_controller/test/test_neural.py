@@ -5,15 +5,15 @@ import json
 import numpy as np
 import pytest
 import torch
+
+from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
+from tdcr_controller.neural import NeuralController, NonFiniteOutputError, script_control_step
 from tdcr_core.artifacts import load_controller_model, sha256_file
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import LENGTHS, N_F, SECTIONS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import make_trajectory
-
-from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
-from tdcr_controller.neural import NeuralController, NonFiniteOutputError, script_control_step
-from tests.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
+from tdcr_testing.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
 
 
 @pytest.fixture(autouse=True)

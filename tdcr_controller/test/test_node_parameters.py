@@ -6,11 +6,11 @@ import math
 
 import pytest
 import yaml
+
 from tdcr_bringup.node_schemas import RECORDER, VISUALIZER
+from tdcr_controller import node_schemas
 from tdcr_core.parameters import Param, check
 from tdcr_core.resources import config_path, node_parameters
-
-from tdcr_controller import node_schemas
 from tdcr_driver.driver_schema import DRIVER
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
 

@@ -8,6 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import N_MOTORS, SECTIONS, U_MAX
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from geometry_msgs.msg import Pose
+
 from tdcr_core.conversions import make_pose, make_reference, pose_to_arrays, reference_to_array
 
 

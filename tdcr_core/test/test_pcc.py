@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import yaml
 from scipy.spatial.transform import Rotation
-from tdcr_core.observation import SECTIONS
 
 from tdcr_core import pcc
+from tdcr_core.observation import SECTIONS
 
 GEOMETRY = pcc.PCCGeometry(
     section_lengths=(0.256, 0.256, 0.256),

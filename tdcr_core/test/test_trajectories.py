@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
+from tdcr_core import pcc, trajectories
 from tdcr_core.observation import DT, N_F
 from tdcr_core.trajectories import (
     BASE_SPEED,
@@ -16,8 +18,6 @@ from tdcr_core.trajectories import (
     make_trajectory,
     straight_pose,
 )
-
-from tdcr_core import pcc, trajectories
 
 
 def _path(trajectory, dt=DT):

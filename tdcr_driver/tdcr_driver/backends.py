@@ -14,6 +14,7 @@ import time
 from abc import ABC, abstractmethod
 
 import numpy as np
+
 from tdcr_core.observation import DT, LENGTHS, N_MOTORS, VELOCITIES
 from tdcr_core.plc_registers import STATUS_DRIVES_ENABLED, STATUS_WATCHDOG_TRIPPED
 

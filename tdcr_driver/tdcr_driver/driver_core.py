@@ -27,6 +27,7 @@ every tick, so the node can log them without flooding.
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from tdcr_core.constraint import MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, U_MAX
 

@@ -33,6 +33,7 @@ from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
+
 from tdcr_core.conversions import make_motor_state
 from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS
@@ -46,13 +47,12 @@ from tdcr_core.topics import (
     publisher_endpoints,
     sender_of,
 )
-from tdcr_sim.sim_mocap import arrival_schedule
-
 from tdcr_driver import driver_core
 from tdcr_driver.backends import BackendError, PlcBackend, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
 from tdcr_driver.driver_schema import DRIVER
 from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
+from tdcr_sim.sim_mocap import arrival_schedule
 
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
 LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind

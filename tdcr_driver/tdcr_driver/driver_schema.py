@@ -4,7 +4,6 @@ same values (a test checks them against it)."""
 from tdcr_core.constraint import MODES
 from tdcr_core.observation import DT, U_MAX
 from tdcr_core.parameters import Param
-
 from tdcr_driver import driver_core
 
 BACKENDS = ("sim", "plc")

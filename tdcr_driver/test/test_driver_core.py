@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import SECTIONS, U_MAX
-
 from tdcr_driver import driver_core as dc
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule
 

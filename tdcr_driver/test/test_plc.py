@@ -6,11 +6,11 @@ import time
 import numpy as np
 import pytest
 from pymodbus.client import ModbusTcpClient
+
 from tdcr_core.plc_registers import STATUS_DRIVES_ENABLED, STATUS_WATCHDOG_TRIPPED, PlcRegisterMap, RegisterCodec
 from tdcr_core.resources import config_path
-from tdcr_sim.plc_simulator import PlcSimulatorProcess, free_loopback_port
-
 from tdcr_driver.backends import BackendError, PlcBackend
+from tdcr_sim.plc_simulator import PlcSimulatorProcess, free_loopback_port
 
 pytestmark = pytest.mark.timeout(60)
 

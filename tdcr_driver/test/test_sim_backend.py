@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from tdcr_core.observation import DT
 
+from tdcr_core.observation import DT
 from tdcr_driver.backends import BackendError, SimBackend
 
 pytestmark = pytest.mark.timeout(120)

@@ -15,10 +15,10 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
 from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
-
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig

@@ -3,7 +3,6 @@ ResamplerConfig; config/mocap_bridge.yaml holds the same values (a test checks t
 ResamplerConfig checks the transforms (unit quaternions) and the relations between the values."""
 
 from tdcr_core.parameters import Param
-
 from tdcr_mocap_bridge.adapters import ADAPTERS
 from tdcr_mocap_bridge.resampler import ResamplerConfig
 

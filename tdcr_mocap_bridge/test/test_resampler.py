@@ -16,7 +16,7 @@ from tdcr_mocap_bridge.resampler import (
     ResamplerConfig,
     load_parameters,
 )
-from tests.mocap_streams import errors, mocap_stream, replay, tip_pose, to_mocap
+from tdcr_testing.mocap_streams import errors, mocap_stream, replay, tip_pose, to_mocap
 
 PERIOD = 1.0 / 120.0
 TICKS = 0.1 + 0.02 * np.arange(200)  # 4 s of 50 Hz ticks inside a 4.4 s stream

@@ -24,10 +24,10 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_MOTORS, SECTIONS, TIP_POSITION
 
 from tdcr_core import pcc
+from tdcr_core.constraint import apply_constraint
+from tdcr_core.observation import DT, N_MOTORS, SECTIONS, TIP_POSITION
 from tdcr_sim.plant import PlantConfig, TDCRPlant, read_overrides
 
 PAYLOADS = (0.0, 0.05, 0.1)  # [kg] the tip payloads of the experiments

@@ -23,10 +23,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 import yaml
+
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_MOTORS, make_observation
 from tdcr_core.resources import config_path
-
 from tdcr_sim.mjcf import build_mjcf, layout
 
 REQUIRED = {

@@ -14,8 +14,8 @@ exist in the plant YAML, so a misspelt parameter is refused instead of silently 
 from pathlib import Path
 
 import yaml
-from tdcr_core.resources import config_path
 
+from tdcr_core.resources import config_path
 from tdcr_sim.plant import PlantConfig, TDCRPlant
 
 

@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from tdcr_core.observation import DT, LENGTHS, N_MOTORS, VELOCITIES
 from tdcr_core.plc_registers import (
     REGISTERS_PER_VALUE,

@@ -2,9 +2,12 @@
 
 import numpy as np
 import pytest
+
+from tdcr_core import pcc
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, LENGTHS, OBS_DIM, SECTIONS, TIP_POSITION, TIP_ROTVEC, VELOCITIES, quat_to_rotvec
 from tdcr_core.resources import config_path
+from tdcr_sim import evidence
 from tdcr_sim.evidence import (
     bent_pose,
     drive_to,
@@ -16,9 +19,6 @@ from tdcr_sim.evidence import (
 )
 from tdcr_sim.mjcf import build_mjcf, layout
 from tdcr_sim.plant import PlantConfig, TDCRPlant, read_overrides
-
-from tdcr_core import pcc
-from tdcr_sim import evidence
 
 pytestmark = pytest.mark.timeout(120)
 

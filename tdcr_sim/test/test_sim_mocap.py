@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
 from tdcr_sim.sim_mocap import MocapSample, SimulatedMocap, arrival_schedule

@@ -36,11 +36,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
-from tdcr_core.observation import DT, U_MAX
-from tdcr_core.trajectories import TEST_SHAPES
 from tqdm import tqdm
 
 from tdcr_core import bags
+from tdcr_core.observation import DT, U_MAX
+from tdcr_core.trajectories import TEST_SHAPES
 
 # The 16 trajectories: id -> (family, make_trajectory arguments). A fixed seed per path keeps
 # each one the same path in every episode; the family "T" is the held-out one (D_traj). The
@@ -225,11 +225,10 @@ def _init_worker(progress):
 
 def run_one(spec, out_dir, storage="mcap"):
     """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
-    from tdcr_core.recorder import Recorder, TickSink
-    from tdcr_sim.plant import PlantDivergedError
-
     from tdcr_controller.excitation import from_tags
     from tdcr_controller.jacobian import JacobianController
+    from tdcr_core.recorder import Recorder, TickSink
+    from tdcr_sim.plant import PlantDivergedError
     from tdcr_training.rollout import run_episode
 
     final = Path(out_dir) / spec.bag

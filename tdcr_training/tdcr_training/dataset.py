@@ -43,9 +43,9 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
-from tdcr_core.observation import BASE_FRAME, DT, SECTIONS, U_MAX, quat_to_rotvec
 
 from tdcr_core import bags, pcc
+from tdcr_core.observation import BASE_FRAME, DT, SECTIONS, U_MAX, quat_to_rotvec
 from tdcr_training.episode import Episode
 
 CACHE_FORMAT = 1

@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from tdcr_core.observation import DT, N_MOTORS, OBS_DIM, POSE_DIM
 
 

@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tdcr_core.observation import DT, TIP_POSITION
 
+from tdcr_core.observation import DT, TIP_POSITION
 from tdcr_training.models import pose_errors
 from tdcr_training.train_dynamics import WindowSampler, load_checkpoint_model
 

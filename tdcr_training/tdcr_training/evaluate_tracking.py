@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import TEST_SHAPES, Trajectory, load_csv, make_trajectory
 from tdcr_sim.plant_options import PlantOptionError, add_plant_arguments, is_default, plant_config_from_args
@@ -83,8 +84,8 @@ def make_reference(spec):
 def run_one(spec, model_dir, plant_config=None):
     """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
     import torch
-    from tdcr_sim.plant import PlantDivergedError
 
+    from tdcr_sim.plant import PlantDivergedError
     from tdcr_training.rollout import run_episode, tracking_summary
 
     torch.set_num_threads(1)

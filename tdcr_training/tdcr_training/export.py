@@ -27,6 +27,7 @@ import warnings
 from pathlib import Path
 
 import torch
+from torch import nn
 
 # The contract and the verified loading live with the controllers, which must not import this
 # package; they are re-exported here for the training side.
@@ -43,7 +44,6 @@ from tdcr_core.artifacts import (  # noqa: F401
     sha256_file,
 )
 from tdcr_core.artifacts import flatten as _flatten
-from torch import nn
 
 
 # ----------------------------------------------------------------------------- the dynamics module

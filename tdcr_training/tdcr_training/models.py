@@ -35,8 +35,9 @@ cell states as (2 * layers, width); ResMLP's state is its input window (N_i, 33)
 
 import numpy as np
 import torch
-from tdcr_core.observation import LENGTHS, N_MOTORS, OBS_DIM, TIP_POSITION, TIP_ROTVEC, VELOCITIES, rotation_error
 from torch import nn
+
+from tdcr_core.observation import LENGTHS, N_MOTORS, OBS_DIM, TIP_POSITION, TIP_ROTVEC, VELOCITIES, rotation_error
 
 INPUT_DIM = OBS_DIM + N_MOTORS
 GROUPS = {"l": LENGTHS, "v": VELOCITIES, "p": TIP_POSITION, "phi": TIP_ROTVEC}

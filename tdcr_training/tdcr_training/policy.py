@@ -32,9 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from torch import nn
+
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX
-from torch import nn
 
 HIDDEN_INPUTS = ("last", "all")
 

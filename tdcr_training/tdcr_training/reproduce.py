@@ -148,7 +148,6 @@ def training_rows(out, bags_dir):
 def write_summary(out, bags_dir, reports, preset, wall_s):
     """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
     from tdcr_core.observation import DT
-
     from tdcr_training.dataset import load_splits
 
     splits = load_splits(bags_dir, log=lambda *_: None)

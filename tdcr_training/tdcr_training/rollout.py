@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import (
     DT,
@@ -46,10 +47,9 @@ from tdcr_core.observation import (
     rotation_error,
 )
 from tdcr_core.timing import applied_from
+from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_sim.plant import PlantConfig, TDCRPlant
 from tdcr_sim.sim_mocap import SimulatedMocap
-
-from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 
 
 @dataclass(frozen=True)

@@ -374,7 +374,6 @@ def main(argv=None):
     if args.threads:
         torch.set_num_threads(args.threads)
     from tdcr_core.bags import BagError
-
     from tdcr_training.dataset import load_splits
 
     try:

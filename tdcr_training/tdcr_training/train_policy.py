@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from tdcr_core.observation import DT, N_F, TIP_POSE
-from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tqdm import tqdm
 
+from tdcr_core.observation import DT, N_F, TIP_POSE
+from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
 from tdcr_training import checkpoints, training_config
 from tdcr_training.checkpoints import save_epoch
 from tdcr_training.curves import TrainingCurves
@@ -360,7 +360,6 @@ def main(argv=None):
     if args.threads:
         torch.set_num_threads(args.threads)
     from tdcr_core.bags import BagError
-
     from tdcr_training.dataset import load_splits
 
     try:

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+
 from tdcr_core.constraint import MODES
 from tdcr_core.resources import config_path
-
 from tdcr_training.dataset import SPLITS
 from tdcr_training.models import LOSS_WEIGHTS, VARIANTS
 from tdcr_training.policy import HIDDEN_INPUTS, LossConfig, PolicyConfig, ShiftConfig

@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tdcr_core.recorder import Recorder
 
+from tdcr_core.recorder import Recorder
 from tdcr_training import checkpoints, dataset, train_dynamics, train_policy
 from tdcr_training.export import export_dynamics, load_dynamics, sha256_file
 from tdcr_training.models import DynamicsModel, Normalizer

@@ -10,6 +10,8 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader, Writer
+
+from tdcr_core import bags
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import (
     LENGTHS,
@@ -21,8 +23,6 @@ from tdcr_core.observation import (
     rotvec_to_quat,
 )
 from tdcr_core.recorder import Recorder
-
-from tdcr_core import bags
 from tdcr_training import dataset
 
 START = 1_767_254_400_000_000_000  # 2026-01-01 08:00 UTC [ns]

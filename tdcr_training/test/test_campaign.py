@@ -4,9 +4,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from tdcr_core.trajectories import TEST_SHAPES
 
 from tdcr_core import bags
+from tdcr_core.trajectories import TEST_SHAPES
 from tdcr_training import campaign, dataset
 
 # Two days (day 1 held out), four 2-s episodes: one "T", one on day 1, two on day 0.

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+
+from tdcr_core import bags
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import U_MAX
 from tdcr_core.recorder import Recorder
-
-from tdcr_core import bags
 from tdcr_training import dataset
 from tdcr_training.episode import content_hash
 

@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
-from tdcr_core.trajectories import make_trajectory
 
+from tdcr_core.trajectories import make_trajectory
+from tdcr_testing.tiny_model import tiny_model_dir
 from tdcr_training import evaluate_tracking
 from tdcr_training.evaluate_tracking import main, payload_table, plan, speed_table
-from tests.tiny_model import tiny_model_dir
 
 
 def test_plan_covers_both_studies_without_repeating_episodes():

@@ -6,8 +6,8 @@ import zipfile
 import numpy as np
 import pytest
 import torch
-from tdcr_core.observation import DT, OBS_NAMES, OBS_UNITS, U_MAX
 
+from tdcr_core.observation import DT, OBS_NAMES, OBS_UNITS, U_MAX
 from tdcr_training.export import export_checkpoint, export_dynamics, load_artifact, load_dynamics, write_metadata
 from tdcr_training.models import DynamicsModel, Normalizer
 from tdcr_training.train_dynamics import load_config, train

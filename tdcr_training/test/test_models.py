@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from tdcr_core.observation import TIP_POSITION, TIP_ROTVEC
 
+from tdcr_core.observation import TIP_POSITION, TIP_ROTVEC
 from tdcr_training.models import (
     INPUT_DIM,
     LOSS_WEIGHTS,

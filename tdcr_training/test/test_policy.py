@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 import torch
-from tdcr_core.observation import N_F, SECTIONS, U_MAX
 
+from tdcr_core.observation import N_F, SECTIONS, U_MAX
 from tdcr_training.export import export_dynamics
 from tdcr_training.models import DynamicsModel, Normalizer
 from tdcr_training.policy import (
@@ -201,7 +201,6 @@ def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
 
 def test_the_presets_take_their_tolerances_from_the_simulated_mocap():
     from tdcr_sim.plant import PlantConfig
-
     from tdcr_training import train_policy
 
     mocap = PlantConfig.load()["mocap"]

@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
+
+from tdcr_controller.excitation import Excitation
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_MOTORS, SECTIONS, U_MAX
 from tdcr_core.timing import COMMAND_DELAY_TICKS, applied_from
 from tdcr_core.trajectories import Trajectory, make_trajectory
-
-from tdcr_controller.excitation import Excitation
 from tdcr_training.rollout import RolloutResult, oscillation, run_episode
 
 STRAIGHT = np.array([0.0, 0.0, 0.768, 0.0, 0.0, 0.0])

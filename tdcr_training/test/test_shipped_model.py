@@ -5,10 +5,10 @@ import json
 
 import numpy as np
 import pytest
-from tdcr_core.resources import shipped_model_dir
-from tdcr_core.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
 
 from tdcr_controller.neural import NeuralController
+from tdcr_core.resources import shipped_model_dir
+from tdcr_core.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
 from tdcr_training.rollout import run_episode
 
 SHIPPED = shipped_model_dir()

@@ -6,7 +6,6 @@ import subprocess
 import sys
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +17,6 @@ from tdcr_training.models import pose_errors
 from tdcr_training.train_dynamics import WindowSampler, load_checkpoint, load_config, train
 from tdcr_training.training_config import ConfigError
 
-TEST_DIR = Path(__file__).resolve().parent
 TINY = ["model.hidden=16", "model.layers=1", "model.dropout=0.1", "train.n_warmup=5", "train.n_rollout=5",
         "train.epochs=2", "train.windows_per_epoch=128", "train.batch_size=32", "data.val_windows=32"]
 
@@ -69,8 +67,7 @@ KILLABLE = textwrap.dedent(
     import sys
     import torch
     torch.set_num_threads(1)
-    sys.path.insert(0, {test_dir!r})
-    from conftest import linear_episodes
+    from tdcr_testing.episodes import linear_episodes
     from tdcr_training.train_dynamics import load_config, train
     splits = {{"train": linear_episodes(4, 300, seed=0), "test": linear_episodes(2, 200, seed=1)}}
     train(load_config("cpu", {overrides!r}), splits, sys.argv[1], resume="--resume" in sys.argv,
@@ -82,7 +79,7 @@ KILLABLE = textwrap.dedent(
 def test_resume_after_kill(linear_splits, tmp_path):
     overrides = TINY + ["train.windows_per_epoch=2048"]
     script = tmp_path / "run.py"
-    script.write_text(KILLABLE.format(test_dir=str(TEST_DIR), overrides=overrides))
+    script.write_text(KILLABLE.format(overrides=overrides))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     run = tmp_path / "killed"
     process = subprocess.Popen([sys.executable, str(script), str(run)], env=env,
@@ -150,8 +147,7 @@ DDP_SCRIPT = textwrap.dedent(
     import sys
     import torch
     torch.set_num_threads(1)
-    sys.path.insert(0, {test_dir!r})
-    from conftest import linear_episodes
+    from tdcr_testing.episodes import linear_episodes
     from tdcr_training.train_dynamics import load_config, train
     splits = {{"train": linear_episodes(4, 300, seed=0), "test": linear_episodes(2, 200, seed=1)}}
     train(load_config("cpu", {overrides!r}), splits, sys.argv[1], progress=False)
@@ -164,7 +160,7 @@ def test_two_process_data_parallel_matches_one_process(linear_splits, tmp_path):
     # without dropout, two halves of each global batch average to the full batch's gradient
     overrides = TINY + ["train.epochs=1", "model.dropout=0.0"]
     script = tmp_path / "ddp.py"
-    script.write_text(DDP_SCRIPT.format(test_dir=str(TEST_DIR), overrides=overrides))
+    script.write_text(DDP_SCRIPT.format(overrides=overrides))
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script),

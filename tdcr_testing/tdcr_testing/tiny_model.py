@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+
 from tdcr_core.observation import N_F
 
 N_WARMUP = 5
@@ -29,9 +30,9 @@ def tiny_model_dir(tmp_path_factory):
     temporary directory (treat it as read-only; see copy_of_tiny_model)."""
     if "dir" not in _cache:
         import torch
-        from tdcr_core.trajectories import make_trajectory
 
         from tdcr_controller.jacobian import JacobianController
+        from tdcr_core.trajectories import make_trajectory
         from tdcr_training import train_dynamics, train_policy
         from tdcr_training.export import export_checkpoint
         from tdcr_training.rollout import run_episode

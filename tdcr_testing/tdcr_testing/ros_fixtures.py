@@ -1,4 +1,4 @@
-"""Fixtures shared by all tests (registered in the root conftest.py): isolated ROS 2 graphs.
+"""Fixtures shared by all tests (every test directory's conftest.py imports them): isolated ROS 2 graphs.
 
 Every test that touches ROS gets its own ROS_DOMAIN_ID and localhost-only discovery, so tests
 running at the same time (or another graph on this machine) cannot see each other's topics: the

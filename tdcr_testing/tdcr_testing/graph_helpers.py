@@ -9,10 +9,10 @@
 import time
 
 import numpy as np
+
 from tdcr_bringup.graphs import load_graph
 from tdcr_core.observation import SECTIONS, U_MAX
-
-from tests.ros_fixtures import spin_until
+from tdcr_testing.ros_fixtures import spin_until
 
 NS = "/tdcr"
 REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
