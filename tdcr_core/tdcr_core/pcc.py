@@ -27,7 +27,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-N_SECTIONS = 3
+from tdcr_core.observation import N_MOTORS, SECTIONS
+
+N_SECTIONS = len(SECTIONS)
 N_CONFIG = 2 * N_SECTIONS
 
 # Below this bending angle [rad] the even functions of beta use their Taylor series.
@@ -49,8 +51,8 @@ class PCCGeometry:
             raise ValueError(f"section_lengths must be {N_SECTIONS} positive lengths, got {self.section_lengths}")
         if not self.routing_radius > 0:
             raise ValueError(f"routing_radius must be positive, got {self.routing_radius}")
-        if angles.shape != (N_SECTIONS, 3):
-            raise ValueError(f"tendon_angles must be {N_SECTIONS} x 3, got shape {angles.shape}")
+        if angles.shape != (N_SECTIONS, len(SECTIONS[0])):
+            raise ValueError(f"tendon_angles must be {N_SECTIONS} x {len(SECTIONS[0])}, got shape {angles.shape}")
 
     @property
     def total_length(self):
@@ -76,27 +78,33 @@ class PCCGeometry:
         )
 
 
-def load_geometry(path=None):
-    """Nominal geometry from the `geometry` section of a plant configuration YAML.
+GEOMETRY_KEYS = ("section_lengths", "routing_radius", "tendon_angles_deg")  # what robot_geometry.yaml holds
 
-    Without a path, the simulated robot's tdcr_sim/config/plant.yaml is used, so the
-    nominal model and the simulation share one set of numbers.
-    """
+
+def geometry_section(path=None) -> dict:
+    """The `geometry` mapping of a YAML file; without a path, the robot's nominal geometry
+    (tdcr_core's config/robot_geometry.yaml), which the simulated robot uses too."""
     import yaml
 
     from tdcr_core.resources import config_path
 
-    path = Path(path) if path is not None else config_path("tdcr_sim", "plant.yaml")
+    path = Path(path) if path is not None else config_path("tdcr_core", "robot_geometry.yaml")
     with open(path) as stream:
         document = yaml.safe_load(stream) or {}
-    if "geometry" not in document:
+    if not isinstance(document, dict) or not isinstance(document.get("geometry"), dict):
         raise ValueError(f"{path} has no 'geometry' section")
-    return PCCGeometry.from_mapping(document["geometry"])
+    return document["geometry"]
+
+
+def load_geometry(path=None) -> "PCCGeometry":
+    """The PCC geometry of a YAML file's `geometry` section (a plant configuration or a robot's
+    own file); without a path, the nominal geometry of config/robot_geometry.yaml."""
+    return PCCGeometry.from_mapping(geometry_section(path))
 
 
 @lru_cache(maxsize=1)
 def nominal_geometry():
-    """The default geometry (load_geometry() of the simulated robot), read once."""
+    """The robot's nominal geometry (load_geometry()), read once."""
     return load_geometry()
 
 
@@ -107,12 +115,12 @@ def _geometry(geometry):
 def tendon_matrix(geometry=None):
     """A (9 x 6) with l = A q."""
     g = _geometry(geometry)
-    a = np.zeros((3 * N_SECTIONS, N_CONFIG))
-    for k in range(N_SECTIONS):
-        for i, theta in enumerate(g.tendon_angles[k]):
+    a = np.zeros((N_MOTORS, N_CONFIG))
+    for k, motors in enumerate(SECTIONS):
+        for motor, theta in zip(motors, g.tendon_angles[k], strict=True):
             for j in range(k + 1):
-                a[3 * k + i, 2 * j] = g.routing_radius * np.cos(theta)
-                a[3 * k + i, 2 * j + 1] = g.routing_radius * np.sin(theta)
+                a[motor, 2 * j] = g.routing_radius * np.cos(theta)
+                a[motor, 2 * j + 1] = g.routing_radius * np.sin(theta)
     return a
 
 

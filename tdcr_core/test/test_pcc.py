@@ -102,7 +102,7 @@ def test_damped_pinv():
         pcc.damped_pinv(jac, -1.0)
 
 
-def test_nominal_geometry_is_the_simulated_robot():
+def test_nominal_geometry_is_the_robot_of_the_paper():
     g = pcc.nominal_geometry()
     assert g.total_length == pytest.approx(0.768)
     assert g.routing_radius == pytest.approx(0.018)

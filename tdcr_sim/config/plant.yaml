@@ -4,14 +4,10 @@
 # tdcr_base: origin at the base disk centre, z along the straight backbone (up), REP 103.
 
 geometry:
-  # section_lengths, routing_radius and tendon_angles_deg are also the nominal geometry of the
-  # PCC model (tdcr_core.pcc.load_geometry reads this section).
-  section_lengths: [0.256, 0.256, 0.256]  # [m] proximal first; 0.768 m in total (paper)
+  # section_lengths, routing_radius and tendon_angles_deg come from the robot's nominal geometry
+  # (tdcr_core's config/robot_geometry.yaml) unless set here, so the PCC model and the simulation
+  # share one set of numbers.
   links_per_section: 8          # [-] rigid links per section (24 in all) approximating the continuous backbone
-  routing_radius: 0.018         # [m] tendon holes on the spacer disks (moment arm)
-  # [deg] angle of tendon i of section k (motor 3k + i) about z from +x: 120 deg apart within
-  # a section, each section turned by 40 deg so the 9 holes never coincide.
-  tendon_angles_deg: [[0.0, 120.0, 240.0], [40.0, 160.0, 280.0], [80.0, 200.0, 320.0]]
   disk_radius: 0.025            # [m] spacer disk radius (inertia only; contacts are off)
   backbone_mass: 0.25           # [kg] disks + rod, lumped at each disk
   base_to_motor: 0.06           # [m] free tendon length between motor spool and the base hole

@@ -24,6 +24,7 @@ import mujoco
 import numpy as np
 import yaml
 
+from tdcr_core import pcc
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_MOTORS, make_observation
 from tdcr_core.resources import config_path
@@ -101,13 +102,15 @@ class PlantConfig:
 
     @classmethod
     def load(cls, path=None):
-        """Read a YAML file; without a path, the package's config/plant.yaml."""
+        """Read a YAML file; without a path, the package's config/plant.yaml. The robot's nominal
+        geometry (tdcr_core.pcc.geometry_section) fills in what its geometry group leaves out."""
         path = Path(path) if path is not None else config_path("tdcr_sim", "plant.yaml")
         with open(path, encoding="utf-8") as stream:
             params = yaml.safe_load(stream)
-        if not isinstance(params, dict):
+        if not isinstance(params, dict) or not isinstance(params.get("geometry", {}), dict):
             raise ValueError(f"{path}: expected a mapping of parameter groups")
-        return cls(params)
+        nominal = {key: pcc.geometry_section()[key] for key in pcc.GEOMETRY_KEYS}
+        return cls({**params, "geometry": {**nominal, **params.get("geometry", {})}})
 
     def replace(self, overrides):
         """A copy with some parameters changed, e.g. replace({"friction": {"base": 0.0}})."""
