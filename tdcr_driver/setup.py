@@ -1,29 +1,3 @@
-from glob import glob
+from setuptools import setup
 
-from setuptools import find_packages, setup
-
-package_name = "tdcr_driver"
-
-setup(
-    name=package_name,
-    version="0.1.0",
-    packages=find_packages(exclude=["test"]),
-    data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
-        ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*")),
-        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
-    ],
-    install_requires=["setuptools"],
-    extras_require={"test": ["pytest"]},
-    zip_safe=True,
-    maintainer="TDCR control maintainers",
-    maintainer_email="maintainers@tdcr-control.org",
-    description="TDCR driver: simulated robot (tdcr_sim) and PLC (Modbus/TCP) backends.",
-    license="Apache-2.0",
-    entry_points={
-        "console_scripts": [
-            "driver_node = tdcr_driver.driver_node:main",
-        ],
-    },
-)
+setup()

@@ -16,8 +16,10 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _console_scripts(package):
-    source = (ROOT / package / "setup.py").read_text()
-    return dict(re.findall(r'"(\w+) = ([\w.]+):main"', source))
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / package / "setup.cfg")
+    lines = cfg.get("options.entry_points", "console_scripts", fallback="").split("\n")
+    return dict(re.fullmatch(r"(\w+) = ([\w.]+):main", line).groups() for line in lines if line.strip())
 
 
 @pytest.mark.parametrize("graph", graph_names())
