@@ -1,4 +1,8 @@
-"""motor_command: its QoS and how each command names its sender, one definition for the
+"""The graph's namespace, topic names and QoS: one definition for every node, launch file, test
+and benchmark. The graphs run in NAMESPACE; nodes use the topic names relative to their own
+namespace, so a graph started in another one works the same.
+
+motor_command: its QoS and how each command names its sender, one definition for the
 controllers that publish it and the driver that subscribes it; and the QoS of reference, whose
 live publishers the controllers count.
 
@@ -18,23 +22,54 @@ subscription and never delivers to it.
 from rclpy.duration import Duration
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
-MOTOR_COMMAND = "motor_command"
+NAMESPACE = "/tdcr"
+
+# Topics, relative to the namespace (docs/architecture.md lists who publishes each).
+MOTOR_STATE = "motor_state"  # tdcr_msgs/MotorState from the driver: one message per tick
+TIP_POSE = "tip_pose"  # geometry_msgs/PoseStamped in tdcr_base from the bridge, stamped with its tick
+MOTOR_COMMAND = "motor_command"  # tdcr_msgs/MotorCommand from the controller, stamped with the tick it answers
+REFERENCE = "reference"  # tdcr_msgs/ReferenceWindow from the reference node, stamped with its tick
+CONTROLLER_STATUS = "controller_status"  # tdcr_msgs/ControllerStatus
+DRIVER_STATUS = "driver_status"  # tdcr_msgs/DriverStatus
+MOCAP_POSE = "mocap/pose"  # the mocap driver's message (the simulated mocap: geometry_msgs/PoseStamped)
+BACKBONE = "backbone"  # geometry_msgs/PoseArray, the simulated plant's true body chain
+ENABLE_SERVICE = "enable"  # std_srvs/SetBool of each controller, under its node name: <controller>/enable
+
+# Streams: published reliable, subscribed best effort (which matches reliable and best-effort
+# publishers alike). Depth 10: a process that was not scheduled for a few ticks still takes each
+# tick in order (the neural core's state sees every tick, a recording has every command) and
+# catches up in a few ms; depth 3 lost ticks on a loaded 2-core machine.
+STREAM_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
+
 COMMAND_LIVELINESS_LEASE = 1.0  # [s]
-# Reliable, with the liveliness lease above. Depth 10, not 1: the driver checks the sender of
-# every message, so a stranger's command is refused and named even when the followed publisher's
-# next command arrives before the driver took it (each accepted command replaces the last).
-COMMAND_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
-                         durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
-                         liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))
+
+
+def _leased_qos():
+    """Reliable, depth 10, with the liveliness lease above: a killed publisher stops counting within it."""
+    return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
+                      durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
+                      liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))
+
+
+# Depth 10, not 1: the driver checks the sender of every message, so a stranger's command is
+# refused and named even when the followed publisher's next command arrives before the driver
+# took it (each accepted command replaces the last).
+COMMAND_QOS = _leased_qos()
+# reference: published and subscribed with the same lease, so a killed reference node stops
+# counting as a live publisher within it. The controllers count live publishers and hold while
+# there is more than one; only a subscription that requests a lease gets liveliness events, so
+# they subscribe with this profile too (a publisher without the lease never delivers to them).
+REFERENCE_QOS = _leased_qos()
 _GID_HEX = 32  # an rmw GID is 16 bytes
 
 
-def endpoint_id(gid):
+def endpoint_id(gid) -> str:
     """The sender id of an endpoint GID (rclpy TopicEndpointInfo.endpoint_gid): lowercase hex."""
     return bytes(gid).hex()
 
 
-def publisher_endpoints(node, topic):
+def publisher_endpoints(node, topic: str) -> dict[str, str]:
     """{sender id: fully qualified node name} of the publishers of `topic` in `node`'s ROS graph,
     one entry per endpoint (two processes under one node name are two entries)."""
     return {endpoint_id(info.endpoint_gid): f"{info.node_namespace.rstrip('/')}/{info.node_name}"
@@ -57,19 +92,9 @@ def create_command_publisher(node, msg_type):
     return publisher, new[0]
 
 
-def sender_of(header):
+def sender_of(header) -> str | None:
     """The sender id claimed by a motor_command header, None when it claims none."""
     claim = header.frame_id
     if len(claim) != _GID_HEX or any(c not in "0123456789abcdef" for c in claim):
         return None
     return claim
-
-
-# reference: published and subscribed with the same lease, so a killed reference node stops
-# counting as a live publisher within it. The controllers count live publishers and hold while
-# there is more than one; only a subscription that requests a lease gets liveliness events, so
-# they subscribe with this profile too (a publisher without the lease never delivers to them).
-REFERENCE = "reference"
-REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10,
-                           durability=DurabilityPolicy.VOLATILE, liveliness=LivelinessPolicy.AUTOMATIC,
-                           liveliness_lease_duration=Duration(seconds=COMMAND_LIVELINESS_LEASE))

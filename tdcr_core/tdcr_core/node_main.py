@@ -1,0 +1,87 @@
+"""The one main of every node process: start, spin, stop, in the same order for every node.
+
+    def main(args=None):
+        return run_node("reference", ReferenceNode, args)
+
+`run_node` initialises rclpy without its signal handler and installs its own for SIGINT and
+SIGTERM: rclpy's handler shuts the context down from the signal, which races the executor
+(taking a message can then raise RuntimeError) and leaves nothing to publish a last message on.
+It builds the node; a bad parameter or a missing file (ValueError, FileNotFoundError) ends the
+process with one line `<name>: <error>` on stderr and exit status 1, before any motor moved.
+It spins the node until a signal or an external shutdown, then runs the node's final action
+(the controllers publish a last zero command, the driver stops the motors, the recorder closes
+its bag) while the context is still up, waits `linger` seconds so DDS delivers what that action
+published, destroys the node and shuts rclpy down. It returns the process's exit status.
+"""
+
+import gc
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+
+import rclpy
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+START_ERRORS = (ValueError, FileNotFoundError)  # a bad parameter or file: the node refuses to start
+SPIN_TIMEOUT = 0.05  # [s] how often the spin loop looks at the stop request
+
+
+def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = None, *,
+             executor: Callable[..., Executor] = SingleThreadedExecutor, freeze_gc: bool = False,
+             final_action: Callable[[Node], None] | None = None, linger: float = 0.0,
+             start_errors: tuple[type[Exception], ...] = START_ERRORS,
+             stop_errors: tuple[type[Exception], ...] = ()) -> int:
+    """Run the node `make_node()` until SIGINT or SIGTERM; returns the exit status (0, or 1 on an error).
+
+    executor: the executor class (the controllers take rclpy's EventsExecutor). freeze_gc: move
+    everything allocated while the node was built into the garbage collector's permanent
+    generation, so a collection during the loop does not walk it (torch, a model, rclpy).
+    final_action(node): runs once on the way out, also after an error, with the context still up
+    unless it was shut down from outside. linger [s]: the wait after it. start_errors: what
+    building the node may raise for bad input (one line, status 1). stop_errors: what the
+    spin or the final action may raise to end the node (one line, status 1; e.g. a recording
+    that cannot go on).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    status = 0
+    try:
+        try:
+            node = make_node()
+        except start_errors as error:
+            print(f"{name}: {error}", file=sys.stderr)
+            return 1
+        if freeze_gc:
+            gc.freeze()
+        spinner = executor(context=node.context)
+        spinner.add_node(node)
+        try:
+            while not stop.is_set() and node.context.ok():
+                spinner.spin_once(timeout_sec=SPIN_TIMEOUT)
+        except ExternalShutdownException:
+            pass
+        except stop_errors as error:
+            print(f"{name}: {error}", file=sys.stderr)
+            status = 1
+        finally:
+            spinner.remove_node(node)
+            try:
+                if final_action is not None:
+                    final_action(node)
+                if linger > 0 and node.context.ok():
+                    time.sleep(linger)
+            except stop_errors as error:
+                print(f"{name}: {error}", file=sys.stderr)
+                status = 1
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return status
