@@ -133,16 +133,19 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, n_f, freeze=Tr
 
 
 class NeuralController:
-    """NeuralController(model_dir): reset(), step(o, ref_window) -> u (9,) [m/s], hold(l, v)."""
+    """NeuralController(model_dir): reset(), step(o, ref_window) -> u (9,) [m/s], hold(l, v).
+
+    `metadata` is the model directory's tdcr_core.artifacts.ModelMetadata, checked at load.
+    """
 
     name = "neural"
 
     def __init__(self, model_dir, constraint_mode="rescale", expect=None):
         dynamics, policy, self.metadata = load_controller_model(model_dir, expect)
         self.model_dir = str(model_dir)
-        self.u_max = float(self.metadata["u_max"])
-        self.n_f = int(self.metadata["n_f"])
-        self.n_warmup = int(self.metadata["policy"]["n_warmup"])
+        self.u_max = self.metadata.u_max
+        self.n_f = self.metadata.n_f
+        self.n_warmup = self.metadata.policy.n_warmup
         self.constraint_mode = constraint_mode
         self._step = script_control_step(dynamics, policy, self.u_max, constraint_mode, self.n_f)
         self._x = np.zeros((1, OBS_DIM + self.n_f * POSE_DIM), np.float32)  # the one input, shared with torch

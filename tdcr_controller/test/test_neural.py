@@ -41,7 +41,7 @@ def window(k=0):
 def test_warm_up_then_policy_then_constraint_then_dynamics(model_dir):
     controller = NeuralController(model_dir)
     dynamics, policy, metadata = load_controller_model(model_dir)
-    assert controller.n_warmup == N_WARMUP == metadata["policy"]["n_warmup"]
+    assert controller.n_warmup == N_WARMUP == metadata.policy.n_warmup
     h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
     for k in range(N_WARMUP + 20):
         o, r = observation(k), window(k)
@@ -120,8 +120,10 @@ def test_missing_or_mistyped_metadata_fields_are_refused_in_one_line(tmp_path_fa
 def test_a_file_that_is_not_a_torchscript_archive_is_refused(tmp_path_factory, tmp_path):
     directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
     torch.save({"policy": torch.zeros(3)}, directory / "policy.pt")  # a torch.save pickle, also a zip
+    assert (directory / "policy.pt").read_bytes()[:2] == b"PK"
     _edit_metadata(directory, lambda m: m["policy"].update(sha256=sha256_file(directory / "policy.pt")))
-    with pytest.raises(ValueError, match="policy.pt: not a TorchScript archive"):
+    with pytest.raises(ValueError, match=r"policy.pt: not a TorchScript archive \(no TorchScript code in the zip: "
+                                         r"a torch.save file\?\)"):
         NeuralController(directory)
 
 

@@ -1,13 +1,15 @@
 """Run directories of the training commands: output checks, checkpoints that survive a full disk.
 
-A run directory holds last.pt, best.pt (torch.save of tensors and plain values) and
-history.jsonl (one JSON line per epoch). At the end of an epoch every file that changes is first
-written in full to a temporary file next to it; only when all of them are on disk are they renamed
-into place. A disk that fills up (or any other write error) therefore leaves the previous
-checkpoints and history exactly as they were, and the error says which it was.
+A run directory holds last.pt, best.pt (torch.save of tensors and plain values; the entries are
+listed in tdcr_training.training_loop) and history.jsonl (one JSON line per epoch). At the end
+of an epoch every file that changes is first written in full to a temporary file next to it;
+only when all of them are on disk are they renamed into place. A disk that fills up (or any
+other write error) therefore leaves the previous checkpoints and history exactly as they were,
+and the error says which it was.
 
 Checkpoints load with torch.load(weights_only=True): torch's restricted unpickler, which builds
-tensors and plain containers only and refuses any other class or function a file names.
+tensors, plain containers and values and a fixed list of torch types (dtype, Size, ...) and
+refuses any other class or function a file names.
 """
 
 import errno
@@ -21,6 +23,9 @@ from pathlib import Path
 import torch
 
 DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
+# The `format` entry of each command's checkpoints (tdcr_training.training_loop writes them).
+DYNAMICS_CHECKPOINT = "tdcr-dynamics-checkpoint/1"
+POLICY_CHECKPOINT = "tdcr-policy-checkpoint/2"
 
 
 class CheckpointError(ValueError):

@@ -29,8 +29,9 @@ import numpy as np
 import torch
 
 from tdcr_core.observation import DT, TIP_POSITION
-from tdcr_training.models import pose_errors
-from tdcr_training.train_dynamics import WindowSampler, load_checkpoint_model
+from tdcr_training import checkpoints, dataset
+from tdcr_training.models import model_from_checkpoint, pose_errors
+from tdcr_training.windows import WindowSampler
 
 TABLE_SPLITS = ("train", "small", "2days", "clean")
 EVAL_SPLITS = ("test", "traj", "date")
@@ -45,7 +46,8 @@ def load_runs(paths, device="cpu"):
         file = path if path.is_file() else next((path / n for n in ("best.pt", "last.pt") if (path / n).exists()), None)
         if file is None:
             raise FileNotFoundError(f"{path}: neither a checkpoint nor a run directory with best.pt")
-        model, checkpoint = load_checkpoint_model(file, device)
+        checkpoint = checkpoints.load_checkpoint(file, checkpoints.DYNAMICS_CHECKPOINT, device)
+        model = model_from_checkpoint(checkpoint, device)
         config = checkpoint["config"]
         runs.append({
             "name": f"{model.variant} ({config['data']['train_split']})",
@@ -343,11 +345,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from tdcr_training.dataset import load_splits
-
     try:
         runs = load_runs(args.runs)
-        evaluate(runs, load_splits(args.data), args.out, args.horizon, args.stride, args.max_windows,
+        evaluate(runs, dataset.load_splits(args.data), args.out, args.horizon, args.stride, args.max_windows,
                  args.long_split, source=str(args.data))
     except (FileNotFoundError, ValueError) as error:
         print(f"evaluate_dynamics: {error}", file=sys.stderr)

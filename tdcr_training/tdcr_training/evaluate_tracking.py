@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr_core.artifacts import METADATA, ModelMetadata
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import TEST_SHAPES, Trajectory, load_csv, make_trajectory
 from tdcr_sim.plant_options import PlantOptionError, add_plant_arguments, is_default, plant_config_from_args
@@ -260,17 +261,20 @@ def plot_xy(rows, controllers, payloads, trajectory, path, speed=1.0):
     plt.close(fig)
 
 
-def model_description(model_dir):
+def model_description(model_dir) -> str:
+    """One sentence on the model directory's dynamics and policy (from its metadata.json) for the report."""
     if not model_dir:
         return "no neural model"
-    from tdcr_core.artifacts import read_metadata
-
-    meta = read_metadata(model_dir)
-    dyn, pol = meta.get("dynamics", {}), meta.get("policy", {})
-    return (f"model `{model_dir}`: dynamics {dyn.get('kind')} hidden {dyn.get('hidden_shape')} "
-            f"(sha256 {str(dyn.get('sha256'))[:12]}), policy {pol.get('kind')} state {pol.get('state_shape')} "
-            f"(sha256 {str(pol.get('sha256'))[:12]}), dynamics trained on "
-            f"{dyn.get('training_data', {}).get('steps', '?')} steps")
+    metadata = ModelMetadata.read(model_dir)
+    dynamics, policy = metadata.dynamics, metadata.policy
+    parts = []
+    if dynamics is not None:
+        parts.append(f"dynamics {dynamics.kind} hidden {dynamics.hidden_shape} (sha256 {dynamics.sha256[:12]})")
+    if policy is not None:
+        parts.append(f"policy {policy.kind} state {policy.state_shape} (sha256 {policy.sha256[:12]})")
+    if dynamics is not None:
+        parts.append(f"dynamics trained on {dynamics.training_data.get('steps', '?')} steps")
+    return f"model `{model_dir}`: " + ", ".join(parts)
 
 
 def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, csv=None, day=0, seed=0,
@@ -356,7 +360,7 @@ def main(argv=None):
         print(f"report: {report}")
         return 0
     if "neural" in args.controllers:
-        model_dir = model_dir or (DEFAULT_MODEL if (DEFAULT_MODEL / "metadata.json").exists() else None)
+        model_dir = model_dir or (DEFAULT_MODEL if (DEFAULT_MODEL / METADATA).exists() else None)
         if model_dir is None:
             parser.error("the neural controller needs --model DIR (an exported model directory)")
         try:

@@ -1,26 +1,19 @@
-"""Model artifacts: TorchScript modules plus one metadata.json, and their verified loading.
+"""Export trained models as a model directory: TorchScript modules plus metadata.json.
 
-A model directory holds
-    dynamics.pt    TorchScript: forward(o, u, h) -> (o_next, h_next), initial_state(batch)
-    policy.pt      TorchScript policy (written by the policy training)
-    metadata.json  the common contract (observation layout and units, dt, u_max, constraint,
-                   N_f) and one section per artifact (file, sha256, kind, shapes, config, data)
-Modules take and return SI values (layout of tdcr_core.observation); normalisation is
-inside. The modules are TorchScript archives (loaded only by torch.jit.load, whose unpickler
-builds tensors and TorchScript values, never Python objects; see tdcr_core.artifacts for
-what that does and does not protect against) and the metadata is JSON.
+    python -m tdcr_training.export runs/cpu/best.pt models/cpu     # export a trained dynamics checkpoint
 
-    python -m tdcr_training.export runs/cpu/best.pt models/cpu     # export a trained checkpoint
-
-Loading checks the sha256 of the file and the metadata against what this installation
-uses (or what the caller expects) and refuses a mismatch, naming the field.
+dynamics.pt and policy.pt are written with torch.jit.save (a TorchScript archive: code, tensor
+data and pickle-format records in one zip); metadata.json is tdcr_core.artifacts.ModelMetadata,
+built here from the trained model and written next to them. Modules take and return SI values
+(layout of tdcr_core.observation); normalisation is inside. How the controllers load and check
+these files, and what that does and does not protect against, is said in tdcr_core.artifacts.
 """
 
 import argparse
 import contextlib
 import copy
+import dataclasses
 import datetime
-import json
 import os
 import sys
 import warnings
@@ -29,21 +22,20 @@ from pathlib import Path
 import torch
 from torch import nn
 
-# The contract and the verified loading live with the controllers, which must not import this
-# package; they are re-exported here for the training side.
-from tdcr_core.artifacts import (  # noqa: F401
+from tdcr_core.artifacts import (
     ARTIFACT_FILES,
-    FORMAT,
+    DYNAMICS_INTERFACE,
     METADATA,
-    check_metadata,
-    common_metadata,
-    default_expectations,
-    load_artifact,
-    load_dynamics,
-    read_metadata,
+    POLICY_INTERFACE,
+    DynamicsSection,
+    ModelMetadata,
+    Normalization,
+    PolicySection,
     sha256_file,
 )
-from tdcr_core.artifacts import flatten as _flatten
+from tdcr_training import checkpoints
+from tdcr_training.models import DynamicsModel, model_from_checkpoint
+from tdcr_training.policy import Policy
 
 
 # ----------------------------------------------------------------------------- the dynamics module
@@ -67,7 +59,7 @@ class DynamicsStep(nn.Module):
         return torch.zeros([batch] + self.hidden_shape, dtype=torch.float32)
 
 
-def script_dynamics(model):
+def script_dynamics(model: DynamicsModel) -> torch.jit.ScriptModule:
     """TorchScript of a trained DynamicsModel (a CPU float32 copy in eval mode)."""
     model = copy.deepcopy(model).to("cpu", torch.float32).eval()
     with _torchscript():
@@ -83,35 +75,8 @@ def _torchscript():
         yield
 
 
-# ----------------------------------------------------------------------------- metadata
-def write_metadata(model_dir, **sections):
-    """Create or update metadata.json: the common contract plus the given artifact sections.
-
-    write_metadata(d, dynamics={...}) and later write_metadata(d, policy={...}) keep each
-    other's sections. An existing file whose common contract differs is refused.
-    """
-    model_dir = Path(model_dir)
-    unknown = set(sections) - set(ARTIFACT_FILES)
-    if unknown:
-        raise ValueError(f"unknown artifact sections {sorted(unknown)}; expected {sorted(ARTIFACT_FILES)}")
-    metadata = common_metadata()
-    if (model_dir / METADATA).exists():
-        existing = read_metadata(model_dir)
-        check_metadata(existing, _flatten(metadata), where=str(model_dir / METADATA))
-        metadata.update({k: v for k, v in existing.items() if k in ARTIFACT_FILES})
-    metadata.update(sections)
-    _write_atomic(model_dir / METADATA, json.dumps(metadata, indent=2, sort_keys=False) + "\n")
-    return metadata
-
-
-def _write_atomic(path, text):
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-# ----------------------------------------------------------------------------- export and load
-def save_artifact(module, model_dir, name):
+# ----------------------------------------------------------------------------- writing
+def save_artifact(module: torch.jit.ScriptModule, model_dir: str | os.PathLike, name: str) -> tuple[str, str]:
     """torch.jit.save a scripted module as the named artifact; returns (file name, sha256)."""
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)
@@ -123,97 +88,108 @@ def save_artifact(module, model_dir, name):
     return file, sha256_file(model_dir / file)
 
 
-def export_dynamics(model, model_dir, config=None, training_data=None, validation=None):
-    """Write dynamics.pt and its metadata section for a trained DynamicsModel."""
-    module = script_dynamics(model)
-    file, digest = save_artifact(module, model_dir, "dynamics")
+def _store_section(model_dir, **section):
+    """Write metadata.json with one artifact section set, keeping the other's; an existing file made
+    for another setup (ModelMetadata.check) is refused."""
+    model_dir = Path(model_dir)
+    if (model_dir / METADATA).exists():
+        metadata = ModelMetadata.read(model_dir)
+        metadata.check(where=str(model_dir / METADATA))
+    else:
+        metadata = ModelMetadata.of_this_installation()
+    dataclasses.replace(metadata, **section).write(model_dir)
+
+
+def _now():
+    return datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+
+
+def export_dynamics(model: DynamicsModel, model_dir: str | os.PathLike, config: dict | None = None,
+                    training_data: dict | None = None, validation: dict | None = None) -> DynamicsSection:
+    """Write dynamics.pt and its metadata section for a trained DynamicsModel; returns the section."""
+    file, digest = save_artifact(script_dynamics(model), model_dir, "dynamics")
     info = model.describe()
-    section = {
-        "file": file,
-        "sha256": digest,
-        "kind": info["variant"],
-        "cell": info["cell"],
-        "residual": info["residual"],
-        "training_feedback": info["feedback"],
-        "n_warmup": info["n_warmup"],
-        "hidden_shape": info["hidden_shape"],
-        "parameters": info["parameters"],
-        "dtype": "float32",
-        "interface": {
-            "forward": "(o [B, 24] SI, u [B, 9] m/s, h [B, *hidden_shape]) -> (o_next [B, 24], h_next)",
-            "initial_state": "initial_state(batch) -> zeros [batch, *hidden_shape]",
-            "usage": "per tick: h = 0 at start; o_next_pred, h = dynamics(o_t, u_t, h) after sending u_t",
-        },
-        "normalization": {k: v.tolist() for k, v in model.normalizer.state_dict().items()},
-        "config": config or {},
-        "training_data": training_data or {},
-        "validation": validation or {},
-        "torch": torch.__version__,
-        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    }
-    write_metadata(model_dir, dynamics=section)
+    section = DynamicsSection(
+        file=file,
+        sha256=digest,
+        kind=info["variant"],
+        cell=info["cell"],
+        residual=info["residual"],
+        training_feedback=info["feedback"],
+        n_warmup=info["n_warmup"],
+        hidden_shape=info["hidden_shape"],
+        parameters=info["parameters"],
+        dtype="float32",
+        interface=DYNAMICS_INTERFACE,
+        normalization=Normalization(**{k: v.tolist() for k, v in model.normalizer.state_dict().items()}),
+        config=config or {},
+        training_data=training_data or {},
+        validation=validation or {},
+        torch=str(torch.__version__),
+        created_utc=_now(),
+    )
+    _store_section(model_dir, dynamics=section)
     return section
 
 
-def export_policy(policy, model_dir, config=None, training_data=None, validation=None):
-    """Write policy.pt and its metadata section for a trained tdcr_training.policy.Policy.
+def export_policy(policy: Policy, model_dir: str | os.PathLike, config: dict | None = None,
+                  training_data: dict | None = None, validation: dict | None = None) -> PolicySection:
+    """Write policy.pt and its metadata section for a trained tdcr_training.policy.Policy; returns the section.
 
     The directory must already hold the dynamics model the policy was trained through; the
     section records that model's sha256 so a policy is never run with another dynamics model.
     """
-    metadata = read_metadata(model_dir)
-    if "dynamics" not in metadata:
+    dynamics = ModelMetadata.read(model_dir).dynamics
+    if dynamics is None:
         raise ValueError(f"{model_dir}: export the dynamics model before its policy")
     with _torchscript():
         module = torch.jit.script(copy.deepcopy(policy).to("cpu", torch.float32).eval())
     file, digest = save_artifact(module, model_dir, "policy")
-    section = {
-        "file": file,
-        "sha256": digest,
-        "kind": "RecurrentResidualPolicy",
-        "hidden_input": "all" if policy.use_all_layers else "last",
-        "state_shape": [int(policy.hidden_size)],
-        "max_delta": policy.max_delta,
-        "dynamics_sha256": metadata["dynamics"]["sha256"],
-        "dynamics_hidden_shape": metadata["dynamics"]["hidden_shape"],
-        "n_warmup": int((config or {}).get("train", {}).get("n_warmup") or metadata["dynamics"]["n_warmup"]),
-        "parameters": sum(p.numel() for p in policy.parameters()),
-        "dtype": "float32",
-        "interface": {
-            "forward": "(h_dyn [B, *dynamics.hidden_shape], a_prev [B, 9] m/s, o [B, 24] SI, r_window [B, n_f, 6] "
-                       "m and rad, g [B, *state_shape]) -> (a [B, 9] m/s raw, g_next)",
-            "initial_state": "initial_state(batch) -> zeros [batch, *state_shape]",
-            "usage": "per tick: a, g = policy(h, u_prev, o_t, r_t, g); u_t = constraint(a); send u_t; "
-                     "_, h = dynamics(o_t, u_t, h); u_prev = u_t",
-        },
-        "config": config or {},
-        "training_data": training_data or {},
-        "validation": validation or {},
-        "torch": torch.__version__,
-        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    }
-    write_metadata(model_dir, policy=section)
+    section = PolicySection(
+        file=file,
+        sha256=digest,
+        kind="RecurrentResidualPolicy",
+        hidden_input="all" if policy.use_all_layers else "last",
+        state_shape=[int(policy.hidden_size)],
+        max_delta=policy.max_delta,
+        dynamics_sha256=dynamics.sha256,
+        dynamics_hidden_shape=dynamics.hidden_shape,
+        n_warmup=int((config or {}).get("train", {}).get("n_warmup") or dynamics.n_warmup),
+        parameters=sum(parameter.numel() for parameter in policy.parameters()),
+        dtype="float32",
+        interface=POLICY_INTERFACE,
+        config=config or {},
+        training_data=training_data or {},
+        validation=validation or {},
+        torch=str(torch.__version__),
+        created_utc=_now(),
+    )
+    _store_section(model_dir, policy=section)
     return section
 
 
-def export_checkpoint(checkpoint_path, model_dir):
-    """Export the model of a train_dynamics checkpoint (typically best.pt)."""
-    from tdcr_training.train_dynamics import load_checkpoint_model
-
-    model, checkpoint = load_checkpoint_model(checkpoint_path)
-    best = checkpoint.get("best") or {}
-    validation = {"epoch": checkpoint["epoch"], "split": checkpoint["config"]["data"]["val_split"], **best}
+def export_checkpoint(checkpoint_path: str | os.PathLike, model_dir: str | os.PathLike) -> DynamicsSection:
+    """Export the model of a train_dynamics checkpoint (typically best.pt); returns its metadata section."""
+    checkpoint = checkpoints.load_checkpoint(checkpoint_path, checkpoints.DYNAMICS_CHECKPOINT)
+    model = model_from_checkpoint(checkpoint)
+    validation = {"epoch": checkpoint["epoch"], "split": checkpoint["config"]["data"]["val_split"],
+                  **(checkpoint.get("best") or {})}
     return export_dynamics(model, model_dir, checkpoint["config"], checkpoint["train_data"], validation)
 
 
 def main(argv=None):
+    """`python -m tdcr_training.export CHECKPOINT MODEL_DIR`; returns the exit status."""
     parser = argparse.ArgumentParser(description="Export a trained dynamics checkpoint as TorchScript + metadata.")
     parser.add_argument("checkpoint", type=Path, help="train_dynamics checkpoint (best.pt)")
     parser.add_argument("model_dir", type=Path, help="model directory to write")
     args = parser.parse_args(argv)
-    section = export_checkpoint(args.checkpoint, args.model_dir)
-    print(f"{args.model_dir / section['file']}: {section['kind']}, hidden {section['hidden_shape']}, "
-          f"sha256 {section['sha256'][:12]}")
+    try:
+        section = export_checkpoint(args.checkpoint, args.model_dir)
+    except (ValueError, OSError, KeyError) as error:
+        print(f"export: {checkpoints.error_line(error)}", file=sys.stderr)
+        return 1
+    print(f"{args.model_dir / section.file}: {section.kind}, hidden {section.hidden_shape}, "
+          f"sha256 {section.sha256[:12]}")
     return 0
 
 

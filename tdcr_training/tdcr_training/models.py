@@ -346,7 +346,7 @@ class DynamicsModel(nn.Module):
             "feedback": self.feedback,
             "n_warmup": self.n_warmup,
             "hidden_shape": list(self.hidden_shape),
-            "parameters": sum(p.numel() for p in self.parameters()),
+            "parameters": sum(parameter.numel() for parameter in self.parameters()),
         }
 
 
@@ -360,6 +360,13 @@ def build_model(model_config: dict, n_warmup: int, normalizer: Normalizer | None
         model_config["variant"], int(model_config["hidden"]), int(model_config["layers"]),
         float(model_config["dropout"]), int(n_warmup), normalizer,
     )
+
+
+def model_from_checkpoint(checkpoint: dict, device: str | torch.device = "cpu") -> DynamicsModel:
+    """The trained model of a train_dynamics checkpoint (tdcr_training.checkpoints.load_checkpoint), in eval mode."""
+    model = build_model(checkpoint["config"]["model"], checkpoint["config"]["train"]["n_warmup"])
+    model.load_state_dict(checkpoint["model"])
+    return model.to(device).eval()
 
 
 # ----------------------------------------------------------------------------- loss and metrics

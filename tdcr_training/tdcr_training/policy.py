@@ -25,7 +25,8 @@ Every term is dimensionless: an error in SI units divided by a stated tolerance 
 units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
 component sits at its tolerance. The presets take the position and rotation tolerances from
 the noise floor of the motion capture and the command-change tolerance as a share of u_max per
-tick; loss_tradeoff says what a steady offset costs against the command change that corrects it.
+tick; tdcr_training.loss_tradeoff says what a steady offset costs against the command change
+that corrects it.
 """
 
 from dataclasses import dataclass
@@ -182,39 +183,6 @@ def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
     return total, parts
 
 
-def loss_tradeoff(loss: LossConfig, n_rollout, offsets_mm=(0.1, 0.3, 0.5, 1.0, 5.0)):
-    """What the objective pays for a steady offset against the command change that removes it.
-
-    A steady position offset e on every axis costs (e / tol_p)^2 per step, i.e. that much in
-    total (the step weights sum to one). Removing it takes a velocity pulse: every motor's
-    command steps by du at the first step and back at the next, costing (w_0 + w_1) (du / tol_du)^2
-    with w_i the step weights. A pulse pays off while it is below the break-even height
-    du* = tol_du (e / tol_p) / sqrt(w_0 + w_1). Rows: offset [mm], offset cost, du* [mm/s], du* / u_max.
-    """
-    weights = discount_weights(n_rollout, loss.discount)
-    w0 = float(weights[0] + weights[1]) / 2
-    rows = []
-    for e_mm in offsets_mm:
-        ratio = e_mm * 1e-3 / loss.position_tolerance
-        du_star = loss.command_change_tolerance * ratio / np.sqrt(2.0 * w0)
-        rows.append((e_mm, ratio ** 2, du_star * 1e3, du_star / U_MAX))
-    return rows
-
-
-def tradeoff_markdown(loss: LossConfig, n_rollout):
-    """loss_tradeoff as a markdown table with the tolerances it rests on."""
-    lines = [f"tolerances: position {loss.position_tolerance * 1e3:.3g} mm, rotation "
-             f"{np.degrees(loss.rotation_tolerance):.3g} deg (per axis), command change "
-             f"{loss.command_change_tolerance * 1e3:.3g} mm/s per tick ({loss.command_change_tolerance / U_MAX:.3g} "
-             f"u_max); N_r {n_rollout}, lambda {loss.discount}, first-step weight "
-             f"{float(discount_weights(n_rollout, loss.discount)[0]):.4f}; a pulse below du* costs less than "
-             "the offset", "",
-             "| steady offset per axis [mm] | its cost | break-even pulse du* [mm/s] | du* / u_max |",
-             "|---|---|---|---|"]
-    lines += [f"| {e:g} | {cost:.3g} | {du:.3g} | {frac:.3g} |" for e, cost, du, frac in loss_tradeoff(loss, n_rollout)]
-    return "\n".join(lines)
-
-
 @dataclass
 class ShiftConfig:
     """Random shifts of the reference during training (the paper's augmentation).
@@ -272,38 +240,3 @@ def sliding_windows(sequence, n_windows, n_f=N_F):
         raise ValueError(f"need {n_windows + n_f - 1} poses for {n_windows} windows, got {len(sequence)}")
     index = np.arange(n_windows)[:, None] + np.arange(n_f)[None, :]
     return sequence[index]
-
-
-def main(argv=None):
-    """Print the loss trade-off of a policy preset; --doc FILE writes it between FILE's tradeoff markers."""
-    import argparse
-    import re
-    import sys
-    from pathlib import Path
-
-    from tdcr_training import training_config
-    from tdcr_training.train_policy import load_config
-
-    parser = argparse.ArgumentParser(description="The policy loss's trade-off: steady offset against correction.")
-    parser.add_argument("--config", default="cpu", help="policy preset or YAML file")
-    parser.add_argument("--doc", type=Path, default=None, help="markdown file with <!-- tradeoff:begin/end -->")
-    args = parser.parse_args(argv)
-    try:
-        config = load_config(args.config)
-    except training_config.ConfigError as error:
-        print(f"policy: {error}", file=sys.stderr)
-        return 1
-    table = tradeoff_markdown(LossConfig(**config["loss"]), int(config["train"]["n_rollout"]))
-    print(table)
-    if args.doc:
-        text = args.doc.read_text()
-        marked = re.compile(r"(<!-- tradeoff:begin -->\n).*?(<!-- tradeoff:end -->)", re.S)
-        if not marked.search(text):
-            print(f"policy: {args.doc}: no <!-- tradeoff:begin --> ... <!-- tradeoff:end --> markers", file=sys.stderr)
-            return 1
-        args.doc.write_text(marked.sub(lambda m: m.group(1) + table + "\n" + m.group(2), text))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -22,13 +22,19 @@ tdcr_bringup/models/<preset> and the reports to docs/results/<preset>.
 """
 
 import argparse
+import math
 import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from tdcr_core.artifacts import ARTIFACT_FILES, METADATA
+from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
+from tdcr_training import checkpoints, dataset, training_config
+from tdcr_training.windows import WindowSampler
 
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
@@ -64,9 +70,7 @@ def parse_args(argv=None):
 
 def split_steps(bags_dir):
     """Steps per split of the dataset built from bags_dir (read from its cache)."""
-    from tdcr_training.dataset import load_splits
-
-    splits = load_splits(bags_dir, log=lambda *_: None)
+    splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     return {name: sum(len(e) for e in episodes) for name, episodes in splits.items()}
 
 
@@ -76,9 +80,8 @@ def subset_epochs(preset, epochs, train_steps, subset_steps):
     With a fixed number of windows per epoch every split gets the same updates per epoch; with
     full passes (windows_per_epoch null) a subset with fewer steps needs proportionally more epochs.
     """
-    from tdcr_training.train_dynamics import load_config
-
-    train = load_config(preset)["train"]
+    config = training_config.load_config(preset, (), training_config.DYNAMICS, training_config.DYNAMICS_PRESETS)
+    train = config["train"]
     epochs = int(epochs or train["epochs"])
     if train["windows_per_epoch"] or subset_steps <= 0:
         return epochs
@@ -111,30 +114,24 @@ def _train(out, preset, device, data, name, split, epochs, variant=None, export=
     if (run / "last.pt").exists():
         args.append("--resume")
     # Resuming a finished run only re-reads its last checkpoint, so each run is called again.
-    _run(f"train_dynamics {name}", args, done_marker=(export / "dynamics.pt") if export else None)
+    _run(f"train_dynamics {name}", args, done_marker=(export / ARTIFACT_FILES["dynamics"]) if export else None)
     return run
 
 
 def training_rows(out, bags_dir):
     """One row per training run under out: data, epochs, updates, wall time (from its checkpoint)."""
-    import math
-
-    from tdcr_training import train_dynamics, train_policy
-    from tdcr_training.dataset import load_splits
-
-    splits = load_splits(bags_dir, log=lambda *_: None)
-    runs = [(path, train_dynamics.load_checkpoint) for path in sorted((out / "dynamics").glob("*/last.pt"))]
-    runs += [(path, train_policy.load_checkpoint) for path in [out / "policy" / "last.pt"] if path.exists()]
+    splits = dataset.load_splits(bags_dir, log=lambda *_: None)
+    runs = [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("*/last.pt"))]
+    runs += [(path, checkpoints.POLICY_CHECKPOINT) for path in [out / "policy" / "last.pt"] if path.exists()]
     rows = []
-    for path, load in runs:
-        checkpoint = load(path)
+    for path, checkpoint_format in runs:
+        checkpoint = checkpoints.load_checkpoint(path, checkpoint_format)
         config, history = checkpoint["config"], checkpoint["history"]
         train, split = config["train"], config["data"]["train_split"]
-        if load is train_dynamics.load_checkpoint:
+        if checkpoint_format == checkpoints.DYNAMICS_CHECKPOINT:
             name = f"dynamics {config['model']['variant']} ({split})"
             window = train["n_warmup"] + train["n_rollout"] + 1
-            windows = train["windows_per_epoch"] or len(
-                train_dynamics.WindowSampler(splits[split], window, train["window_stride"]))
+            windows = train["windows_per_epoch"] or len(WindowSampler(splits[split], window, train["window_stride"]))
             updates = len(history) * math.ceil(windows / train["batch_size"])
         else:
             name = f"policy ({split}, N_r {train['n_rollout']})"
@@ -147,10 +144,7 @@ def training_rows(out, bags_dir):
 
 def write_summary(out, bags_dir, reports, preset, wall_s):
     """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
-    from tdcr_core.observation import DT
-    from tdcr_training.dataset import load_splits
-
-    splits = load_splits(bags_dir, log=lambda *_: None)
+    splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     made = (f"`python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran the steps below"
             if wall_s is not None else f"`python -m tdcr_training.reproduce --preset {preset} --out "
             f"{os.path.relpath(out)} --summary-only` from the run directory's dataset and checkpoints")
@@ -184,11 +178,9 @@ def write_summary(out, bags_dir, reports, preset, wall_s):
 
 def publish(model_dir, reports, preset):
     """The model into tdcr_bringup/models/<preset>, the reports into docs/results/<preset>."""
-    import shutil
-
     target = ROOT / SHIPPED_MODEL[0] / "models" / preset
     target.mkdir(parents=True, exist_ok=True)
-    for name in ("dynamics.pt", "policy.pt", "metadata.json"):
+    for name in (*ARTIFACT_FILES.values(), METADATA):
         shutil.copy2(model_dir / name, target / name)
     docs = ROOT / "docs" / "results" / preset
     shutil.copytree(reports, docs, dirs_exist_ok=True, ignore=shutil.ignore_patterns("results.json"))
@@ -223,7 +215,7 @@ def main(argv=None):
         policy_args.append(f"train.epochs={opts.policy_epochs}")
     if (out / "policy" / "last.pt").exists():
         policy_args.append("--resume")
-    _run("train_policy", policy_args, done_marker=model_dir / "policy.pt")
+    _run("train_policy", policy_args, done_marker=model_dir / ARTIFACT_FILES["policy"])
     _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
                                "--workers", opts.workers, "--no-progress", *TRACKING_ARGS],
          done_marker=reports / "tracking" / "report.md")

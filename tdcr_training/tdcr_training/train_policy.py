@@ -18,30 +18,28 @@ One training sample (see policy.py for the policy and the loss):
 - N_r closed-loop steps: the policy acts on the model's predicted observations, every action
   is constrained before it enters the dynamics, and the loss is back-propagated through the
   whole chain.
-After every epoch the policy is evaluated on fixed validation windows and a checkpoint (policy,
-optimizer, RNG states, history) is written atomically to last.pt, the best to best.pt.
+After every epoch the policy is evaluated on fixed validation windows. The loop itself (NaN
+guard, checkpoints last.pt / best.pt, exact resume, logging) is tdcr_training.training_loop;
+the policy trains in one process.
 """
 
 import argparse
 import functools
-import math
+import os
 import shutil
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
-from tqdm import tqdm
 
+from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata, load_dynamics
+from tdcr_core.bags import BagError
 from tdcr_core.observation import DT, N_F, TIP_POSE
 from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
-from tdcr_training import checkpoints, training_config
-from tdcr_training.checkpoints import save_epoch
-from tdcr_training.curves import TrainingCurves
-from tdcr_training.episode import summarize
-from tdcr_training.export import ARTIFACT_FILES, METADATA, export_policy, load_dynamics
+from tdcr_training import checkpoints, dataset, training_config
+from tdcr_training.episode import Episode, summarize
+from tdcr_training.export import export_policy
 from tdcr_training.policy import (
     LossConfig,
     Policy,
@@ -52,31 +50,22 @@ from tdcr_training.policy import (
     shift_reference,
     sliding_windows,
 )
-from tdcr_training.train_dynamics import check_resumable
 from tdcr_training.training_config import REFERENCE_SOURCES
+from tdcr_training.training_loop import EpochPlan, Processes, fit
 
-PRESETS = training_config.POLICY_PRESETS
-CHECKPOINT_FORMAT = "tdcr-policy-checkpoint/1"
-RESUMABLE_CHANGES = {"train.epochs"}
 LIBRARY_SIZE = 48  # random data-collection paths drawn once per run
 LIBRARY_SPEEDS = (0.5, 3.0)  # range of their speed factors
 
 
-# ----------------------------------------------------------------------------- configuration
-def load_config(source="cpu", overrides=()):
+def load_config(source: str | dict = "cpu", overrides: list[str] | tuple = ()) -> dict:
     """A preset name ("paper", "cpu"), a YAML path or a dict, then `section.key=value` overrides,
     checked against the schema (tdcr_training.training_config.POLICY)."""
-    return training_config.load_config(source, overrides, training_config.POLICY, PRESETS)
-
-
-def validate_config(config):
-    """The checked config dict with defaults filled in (ConfigError names the bad field)."""
-    return training_config.check(config, training_config.POLICY)
+    return training_config.load_config(source, overrides, training_config.POLICY, training_config.POLICY_PRESETS)
 
 
 # ----------------------------------------------------------------------------- training windows
 @functools.lru_cache(maxsize=4)
-def reference_library(seed, count=LIBRARY_SIZE):
+def reference_library(seed: int, count: int = LIBRARY_SIZE) -> tuple:
     """Seeded data-collection paths (structured families and random walks), never the test shapes.
     A tuple of read-only Trajectory objects, built once per seed."""
     rng = np.random.default_rng(seed)
@@ -88,7 +77,8 @@ def reference_library(seed, count=LIBRARY_SIZE):
 class WindowSource:
     """Samples of one split: warm-up data, the start observation and shifted reference windows."""
 
-    def __init__(self, episodes, n_warmup, n_rollout, mix, shift: ShiftConfig, library):
+    def __init__(self, episodes: list[Episode], n_warmup: int, n_rollout: int, mix: dict, shift: ShiftConfig,
+                 library):
         self.n_warmup, self.n_rollout = n_warmup, n_rollout
         span = n_rollout + N_F - 1  # reference poses for t0+1 .. t0+span
         self.span = span
@@ -104,7 +94,7 @@ class WindowSource:
         self.shift = shift
         self.library = library
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.starts)
 
     def _reference(self, episode, t0, source, rng):
@@ -119,12 +109,12 @@ class WindowSource:
             sequence = sequence - sequence[0] + episode.obs[t0, TIP_POSE]
         return shift_reference(sequence, episode.obs[t0, TIP_POSE], rng, self.shift)
 
-    def batch(self, rng, size):
+    def batch(self, rng: np.random.Generator, size: int) -> dict:
         """A batch of `size` random samples as float32 tensors (see `assemble`)."""
         picks = rng.integers(len(self.starts), size=size)
         return self.assemble([self.starts[i] for i in picks], rng)
 
-    def assemble(self, starts, rng):
+    def assemble(self, starts: list, rng: np.random.Generator) -> dict:
         """warm_obs (B, N_i, 24), warm_cmd (B, N_i, 9), o0 (B, 24), u_prev0 (B, 9), refs (B, N_r, N_F, 6)."""
         warm_obs, warm_cmd, o0, u_prev0, refs = [], [], [], [], []
         for k, t0 in starts:
@@ -138,7 +128,7 @@ class WindowSource:
         parts = {"warm_obs": warm_obs, "warm_cmd": warm_cmd, "o0": o0, "u_prev0": u_prev0, "refs": refs}
         return {key: torch.from_numpy(np.stack(arrays)).float() for key, arrays in parts.items()}
 
-    def fixed(self, count, seed):
+    def fixed(self, count: int, seed: int) -> dict:
         """The same `count` evenly spaced samples (and reference draws) on every call."""
         rng = np.random.default_rng(seed)
         index = np.linspace(0, len(self.starts) - 1, min(count, len(self.starts))).round().astype(int)
@@ -146,8 +136,8 @@ class WindowSource:
 
 
 # ----------------------------------------------------------------------------- the closed loop
-def frozen_dynamics(model_dir, device="cpu"):
-    """The exported dynamics module (weights frozen, eval mode) and the model directory's metadata."""
+def frozen_dynamics(model_dir: str | os.PathLike, device: str | torch.device = "cpu"):
+    """The exported dynamics module (weights frozen, eval mode) and the model directory's ModelMetadata."""
     dynamics, metadata = load_dynamics(model_dir)
     dynamics.to(device).eval()
     for parameter in dynamics.parameters():
@@ -155,7 +145,7 @@ def frozen_dynamics(model_dir, device="cpu"):
     return dynamics, metadata
 
 
-def warm_up(dynamics, warm_obs, warm_cmd):
+def warm_up(dynamics, warm_obs: torch.Tensor, warm_cmd: torch.Tensor) -> torch.Tensor:
     """Hidden state after the true warm-up steps, from h = 0, without a graph."""
     with torch.no_grad():
         h = dynamics.initial_state(warm_obs.shape[0]).to(warm_obs.device)
@@ -164,28 +154,106 @@ def warm_up(dynamics, warm_obs, warm_cmd):
     return h
 
 
-def closed_loop_loss(policy, dynamics, batch, loss_config, constraint_mode):
-    device = policy.obs_mean.device
+def closed_loop_loss(policy, dynamics, batch: dict, loss_config: LossConfig, constraint_mode: str, device):
+    """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss)."""
     batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
     o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode)
     return policy_loss(o_hat, u, batch["u_prev0"], batch["refs"][:, :, 0], loss_config)
 
 
-def validate(policy, dynamics, batches, loss_config, constraint_mode):
-    policy.eval()
-    totals = {"val_loss": 0.0, "val_pos_mm": 0.0, "val_rot_deg": 0.0, "val_du_mm_s": 0.0}
-    count = 0
-    with torch.no_grad():
-        for batch in batches:
-            loss, parts = closed_loop_loss(policy, dynamics, batch, loss_config, constraint_mode)
-            n = batch["o0"].shape[0]
-            totals["val_loss"] += float(loss) * n
-            for key in ("pos_mm", "rot_deg", "du_mm_s"):
-                totals[f"val_{key}"] += parts[key] * n
-            count += n
-    policy.train()
-    return {k: v / count for k, v in totals.items()}
+def build_policy(config: dict, metadata: ModelMetadata) -> Policy:
+    """An untrained Policy per config["policy"] for the dynamics model of `metadata`."""
+    dynamics = metadata.dynamics
+    return Policy(PolicyConfig(**config["policy"]), dynamics.hidden_shape, dynamics.normalization.obs_mean,
+                  dynamics.normalization.obs_std, metadata.u_max)
+
+
+# ----------------------------------------------------------------------------- the task
+class PolicyTask:
+    """The policy, the frozen dynamics it learns through, its samples and its loss (training_loop.Task)."""
+
+    divergence_hint = "check the model"
+
+    def __init__(self, config: dict, splits: dict, model_dir: str | os.PathLike, device: torch.device):
+        train, data = config["train"], config["data"]
+        for name in (data["train_split"], data["val_split"]):
+            if not splits.get(name):
+                raise ValueError(f"split {name!r} is missing or empty; available: {sorted(splits)}")
+        self.device, self.model_dir = device, model_dir
+        self.dynamics, self.metadata = frozen_dynamics(model_dir, device)
+        if train["n_warmup"] is None:
+            train["n_warmup"] = self.metadata.dynamics.n_warmup
+        self.train, self.policy_config = train, config["policy"]
+        self.loss_config = LossConfig(**config["loss"])
+        shift = ShiftConfig(**config["shift"])
+        library = reference_library(train["seed"])
+        train_episodes = splits[data["train_split"]]
+        self.train_data = summarize(train_episodes)
+        self.train_set = WindowSource(train_episodes, train["n_warmup"], train["n_rollout"], train["reference_mix"],
+                                      shift, library)
+        val_set = WindowSource(splits[data["val_split"]], train["n_warmup"], train["n_rollout"],
+                               train["reference_mix"], shift, library)
+        self.val_batches = _split_batches(val_set.fixed(int(data["val_windows"]), train["seed"] + 1),
+                                          train["batch_size"])
+        torch.manual_seed(train["seed"])
+        self.sample_rng = np.random.default_rng(train["seed"])
+        self.model = build_policy(config, self.metadata).to(device)
+
+    def describe(self) -> str:
+        """Policy size, the dynamics it sees, samples and device."""
+        dynamics, skipped = self.metadata.dynamics, self.train_set.skipped_episodes
+        parameters = sum(parameter.numel() for parameter in self.model.parameters())
+        return (f"policy: {parameters:,} parameters, sees dynamics {dynamics.kind} hidden {dynamics.hidden_shape} "
+                f"({self.policy_config['hidden_input']}); N_i {self.train['n_warmup']}, N_r {self.train['n_rollout']}; "
+                f"{len(self.train_set):,} training starts from {len(self.train_set.episodes)} episodes"
+                + (f" ({skipped} too short)" if skipped else "")
+                + f"; {sum(b['o0'].shape[0] for b in self.val_batches)} validation windows; on {self.device}")
+
+    def epoch_batches(self) -> EpochPlan:
+        """train.batches_per_epoch batches of random samples, drawn as the loop asks for them."""
+        count, size = self.train["batches_per_epoch"], self.train["batch_size"]
+        return EpochPlan((self.train_set.batch(self.sample_rng, size) for _ in range(count)), count, count * size)
+
+    def loss(self, net: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, dict]:
+        """The closed-loop loss of a batch, with its mean tracking error for the progress bar."""
+        loss, parts = closed_loop_loss(net, self.dynamics, batch, self.loss_config, self.train["constraint_mode"],
+                                       self.device)
+        return loss, {"pos_mm": f"{parts['pos_mm']:.1f}"}
+
+    def validate(self) -> dict:
+        """Closed-loop loss and mean position / rotation error and command change over the validation windows."""
+        self.model.eval()
+        totals = {"val_loss": 0.0, "val_pos_mm": 0.0, "val_rot_deg": 0.0, "val_du_mm_s": 0.0}
+        count = 0
+        with torch.no_grad():
+            for batch in self.val_batches:
+                loss, parts = closed_loop_loss(self.model, self.dynamics, batch, self.loss_config,
+                                               self.train["constraint_mode"], self.device)
+                n = batch["o0"].shape[0]
+                totals["val_loss"] += float(loss) * n
+                for key in ("pos_mm", "rot_deg", "du_mm_s"):
+                    totals[f"val_{key}"] += parts[key] * n
+                count += n
+        self.model.train()
+        return {k: v / count for k, v in totals.items()}
+
+    def epoch_summary(self, record: dict) -> str:
+        """Tracking error and command change of the epoch."""
+        return (f"tracking {record['val_pos_mm']:.2f} mm {record['val_rot_deg']:.2f} deg"
+                f"  du {record['val_du_mm_s']:.3f} mm/s")
+
+    def checkpoint_entries(self) -> dict:
+        """The sample generator and the dynamics model trained through (its sha256)."""
+        return {"sample_rng": self.sample_rng.bit_generator.state, "dynamics_sha256": self.metadata.dynamics.sha256}
+
+    def restore(self, checkpoint: dict) -> None:
+        """The sample generator of a resumed run; refused if it was trained through another dynamics model."""
+        if checkpoint["dynamics_sha256"] != self.metadata.dynamics.sha256:
+            raise ValueError(f"--resume: the checkpoint was trained through another dynamics model "
+                             f"(sha256 {checkpoint['dynamics_sha256'][:12]}, {self.model_dir} has "
+                             f"{self.metadata.dynamics.sha256[:12]})")
+        self.sample_rng.bit_generator.state = checkpoint["sample_rng"]
 
 
 def _split_batches(batch, size):
@@ -193,160 +261,44 @@ def _split_batches(batch, size):
     return [{k: v[i : i + size] for k, v in batch.items()} for i in range(0, n, size)]
 
 
-# ----------------------------------------------------------------------------- training
-def load_checkpoint(path):
-    """A policy checkpoint (CheckpointError naming the file if it is missing, truncated or another kind)."""
-    return checkpoints.load_checkpoint(path, CHECKPOINT_FORMAT)
-
-
-def build_policy(config, metadata):
-    norm = metadata["dynamics"]["normalization"]
-    return Policy(PolicyConfig(**config["policy"]), metadata["dynamics"]["hidden_shape"],
-                  norm["obs_mean"], norm["obs_std"], metadata["u_max"])
-
-
-def train(config, splits, model_dir, out_dir, resume=False, progress=True, log=print, device="cpu"):
+def train(config: dict, splits: dict, model_dir: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False,
+          progress: bool = True, log=print, device: str = "cpu") -> dict:
     """Train per `config` through the dynamics of `model_dir` on `device`; returns the run's summary dict."""
-    config = validate_config(config)
-    out_dir = Path(out_dir)
-    tcfg, dcfg = config["train"], config["data"]
-    for name in (dcfg["train_split"], dcfg["val_split"]):
-        if not splits.get(name):
-            raise ValueError(f"split {name!r} is missing or empty; available: {sorted(splits)}")
-    device = torch.device("cuda" if device == "auto" and torch.cuda.is_available() else
-                          "cpu" if device == "auto" else device)
-    dynamics, metadata = frozen_dynamics(model_dir, device)
-    if tcfg["n_warmup"] is None:
-        tcfg["n_warmup"] = int(metadata["dynamics"]["n_warmup"])
-    loss_config = LossConfig(**config["loss"])
-    shift = ShiftConfig(**config["shift"])
-    library = reference_library(tcfg["seed"])
-    train_episodes = splits[dcfg["train_split"]]
-    train_set = WindowSource(train_episodes, tcfg["n_warmup"], tcfg["n_rollout"], tcfg["reference_mix"], shift, library)
-    val_set = WindowSource(splits[dcfg["val_split"]], tcfg["n_warmup"], tcfg["n_rollout"], tcfg["reference_mix"],
-                           shift, library)
-    val_batches = _split_batches(val_set.fixed(int(dcfg["val_windows"]), tcfg["seed"] + 1), tcfg["batch_size"])
-
-    torch.manual_seed(tcfg["seed"])
-    rng = np.random.default_rng(tcfg["seed"])
-    policy = build_policy(config, metadata).to(device)
-    optimizer = torch.optim.Adam(policy.parameters(), lr=float(tcfg["lr"]), weight_decay=float(tcfg["weight_decay"]))
-    state = {"epoch": 0, "history": [], "best": None, "skipped_batches": 0,
-             "train_data": summarize(train_episodes), "dynamics_sha256": metadata["dynamics"]["sha256"]}
-
-    last_path = out_dir / "last.pt"
-    if resume:
-        if not last_path.exists():
-            raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
-        checkpoint = load_checkpoint(last_path)
-        check_resumable(config, checkpoint["config"], RESUMABLE_CHANGES)
-        if checkpoint["dynamics_sha256"] != state["dynamics_sha256"]:
-            raise ValueError(f"--resume: the checkpoint was trained through another dynamics model "
-                             f"(sha256 {checkpoint['dynamics_sha256'][:12]}, {model_dir} has "
-                             f"{state['dynamics_sha256'][:12]})")
-        policy.load_state_dict(checkpoint["policy"])
-        optimizer.load_state_dict(checkpoint["optimizer"])  # moves its state to the parameters' device
-        rng.bit_generator.state = checkpoint["sample_rng"]
-        torch.set_rng_state(checkpoint["torch_rng"])
-        state = {k: checkpoint[k] for k in state}
-        log(f"resumed {last_path} after epoch {state['epoch']}")
-    else:
-        if last_path.exists():
-            raise FileExistsError(f"{out_dir} already holds a run; use --resume or another --out")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.yaml").write_text(yaml.safe_dump(config, sort_keys=False))
-
-    log(f"policy: {sum(p.numel() for p in policy.parameters()):,} parameters, sees dynamics "
-        f"{metadata['dynamics']['kind']} hidden {metadata['dynamics']['hidden_shape']} "
-        f"({config['policy']['hidden_input']});"
-        f" N_i {tcfg['n_warmup']}, N_r {tcfg['n_rollout']}; {len(train_set):,} training starts from "
-        f"{len(train_set.episodes)} episodes" + (f" ({train_set.skipped_episodes} too short)"
-                                                  if train_set.skipped_episodes else "")
-        + f"; {sum(b['o0'].shape[0] for b in val_batches)} validation windows; on {device}")
-
-    policy.train()
-    mode = tcfg["constraint_mode"]
-    curves = TrainingCurves(out_dir)
-    for epoch in range(state["epoch"] + 1, tcfg["epochs"] + 1):
-        started = time.perf_counter()
-        bar = tqdm(range(tcfg["batches_per_epoch"]), desc=f"epoch {epoch}/{tcfg['epochs']}", disable=not progress,
-                   leave=False, dynamic_ncols=True)
-        loss_sum, good, skipped, bad_run = 0.0, 0, 0, 0
-        for index in bar:
-            batch = train_set.batch(rng, tcfg["batch_size"])
-            loss, parts = closed_loop_loss(policy, dynamics, batch, loss_config, mode)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), float(tcfg["grad_clip"]))
-            if not (math.isfinite(float(loss.detach())) and math.isfinite(float(norm))):
-                skipped += 1
-                bad_run += 1
-                optimizer.zero_grad(set_to_none=True)
-                if bad_run >= tcfg["max_bad_batches"]:
-                    raise RuntimeError(
-                        f"training diverged: {bad_run} consecutive batches with non-finite loss or gradients "
-                        f"(epoch {epoch}, batch {index + 1}); lower train.lr or check the model. The last "
-                        f"good state is {last_path if last_path.exists() else 'not saved yet'}")
-                continue
-            bad_run = 0
-            optimizer.step()
-            loss_sum += float(loss.detach())
-            good += 1
-            bar.set_postfix(loss=f"{loss_sum / good:.4g}", pos_mm=f"{parts['pos_mm']:.1f}")
-        bar.close()
-
-        record = {"epoch": epoch, "train_loss": loss_sum / good if good else float("nan"), "skipped_batches": skipped}
-        record.update(validate(policy, dynamics, val_batches, loss_config, mode))
-        record["seconds"] = round(time.perf_counter() - started, 2)
-        state["history"].append(record)
-        state["skipped_batches"] += skipped
-        is_best = state["best"] is None or record["val_loss"] < state["best"]["val_loss"]
-        if is_best:
-            state["best"] = {"epoch": epoch, **{k: v for k, v in record.items() if k.startswith("val")}}
-        state["epoch"] = epoch
-        checkpoint = {"format": CHECKPOINT_FORMAT, "config": config, "policy": policy.state_dict(),
-                      "optimizer": optimizer.state_dict(), "sample_rng": rng.bit_generator.state,
-                      "torch_rng": torch.get_rng_state(), **state}
-        save_epoch(checkpoint, record, out_dir, is_best)
-        windows = tcfg["batches_per_epoch"] * tcfg["batch_size"]
-        curves.epoch(record, epoch, optimizer.param_groups[0]["lr"], windows / max(record["seconds"], 1e-3))
-        log(f"epoch {epoch:4d}/{tcfg['epochs']}  train {record['train_loss']:.4g}  val {record['val_loss']:.4g}"
-            f"  tracking {record['val_pos_mm']:.2f} mm {record['val_rot_deg']:.2f} deg"
-            f"  du {record['val_du_mm_s']:.3f} mm/s  {record['seconds']:.1f} s"
-            + (f"  skipped {skipped}" if skipped else "") + ("  *" if is_best else ""))
-    curves.close()
-    return {"out_dir": str(out_dir), "epochs": state["epoch"], "best": state["best"], "history": state["history"],
-            "skipped_batches": state["skipped_batches"]}
+    config = training_config.check(config, training_config.POLICY)
+    with Processes(device, data_parallel=False) as processes:
+        task = PolicyTask(config, splits, model_dir, processes.device)
+        return fit(task, config, out_dir, processes, checkpoints.POLICY_CHECKPOINT, resume, progress, log)
 
 
-def export_best(run_dir, model_dir, export_dir=None):
-    """Export best.pt of a run into model_dir (or a copy of it at export_dir) as policy.pt."""
+def export_best(run_dir: str | os.PathLike, model_dir: str | os.PathLike, export_dir: str | os.PathLike | None = None):
+    """Export best.pt of a run into model_dir (or a copy of it at export_dir) as policy.pt; returns its section."""
     model_dir = Path(model_dir)
     target = Path(export_dir) if export_dir else model_dir
     if target.resolve() != model_dir.resolve():
         target.mkdir(parents=True, exist_ok=True)
         for name in (ARTIFACT_FILES["dynamics"], METADATA):
             shutil.copy2(model_dir / name, target / name)
-    checkpoint = load_checkpoint(Path(run_dir) / "best.pt")
+    checkpoint = checkpoints.load_checkpoint(Path(run_dir) / "best.pt", checkpoints.POLICY_CHECKPOINT)
     _, metadata = frozen_dynamics(target)
-    if checkpoint["dynamics_sha256"] != metadata["dynamics"]["sha256"]:
+    if checkpoint["dynamics_sha256"] != metadata.dynamics.sha256:
         raise ValueError(f"{target}: its dynamics model is not the one the policy was trained through")
     policy = build_policy(checkpoint["config"], metadata)
-    policy.load_state_dict(checkpoint["policy"])
+    policy.load_state_dict(checkpoint["model"])
     validation = {"split": checkpoint["config"]["data"]["val_split"], **(checkpoint["best"] or {})}
     return export_policy(policy, target, checkpoint["config"], checkpoint["train_data"], validation)
 
 
 # ----------------------------------------------------------------------------- command line
 def main(argv=None):
+    """The train_policy command; returns the exit status (1 with one line on stderr for bad input)."""
     parser = argparse.ArgumentParser(
         description="Train the TDCR neural control policy through a frozen dynamics model "
                     "(see tdcr_training/config/policy_*.yaml).",
         epilog="Overrides: section.key=value, e.g. train.n_rollout=150 policy.hidden=256 data.path=datasets/sim",
     )
     parser.add_argument("--model", required=True, type=Path, help="exported model directory with dynamics.pt")
-    parser.add_argument("--config", default=None, help=f"preset {sorted(PRESETS)} or YAML file (default: cpu, "
-                        "or the checkpoint's config with --resume)")
+    parser.add_argument("--config", default=None, help=f"preset {sorted(training_config.POLICY_PRESETS)} or YAML "
+                        "file (default: cpu, or the checkpoint's config with --resume)")
     parser.add_argument("--out", required=True, type=Path, help="run directory (checkpoints, history)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     parser.add_argument("--export", type=Path, default=None,
@@ -359,12 +311,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from tdcr_core.bags import BagError
-    from tdcr_training.dataset import load_splits
-
     try:
         if args.resume and args.config is None:
-            source = load_checkpoint(args.out / "last.pt")["config"]
+            source = checkpoints.load_checkpoint(args.out / "last.pt", checkpoints.POLICY_CHECKPOINT)["config"]
         else:
             source = args.config or "cpu"
         config = load_config(source, args.overrides)
@@ -375,7 +324,7 @@ def main(argv=None):
             checkpoints.check_output_dir(args.export, "--export")
         elif not args.no_export and args.model.is_dir():
             checkpoints.check_output_dir(args.model, "--model (policy.pt is written there)")
-        splits = load_splits(config["data"]["path"])
+        splits = dataset.load_splits(config["data"]["path"])
         result = train(config, splits, args.model, args.out, resume=args.resume, progress=not args.no_progress,
                        device=args.device)
         best = result["best"]
@@ -383,7 +332,7 @@ def main(argv=None):
               f"{best['val_rot_deg']:.2f} deg -> {args.out / 'best.pt'}")
         if not args.no_export:
             section = export_best(args.out, args.model, args.export)
-            print(f"exported {section['file']} (sha256 {section['sha256'][:12]}) to {args.export or args.model}")
+            print(f"exported {section.file} (sha256 {section.sha256[:12]}) to {args.export or args.model}")
     except (ValueError, RuntimeError, OSError, KeyError, BagError) as error:
         print(f"train_policy: {checkpoints.error_line(error)}", file=sys.stderr)
         return 1
@@ -392,4 +341,3 @@ def main(argv=None):
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -3,16 +3,21 @@ during a checkpoint keeps the previous one; pickle payloads never run."""
 
 import errno
 import json
+import os
+import pickle
 import subprocess
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from tdcr_core.artifacts import load_dynamics, sha256_file
 from tdcr_core.recorder import Recorder
 from tdcr_training import checkpoints, dataset, train_dynamics, train_policy
-from tdcr_training.export import export_dynamics, load_dynamics, sha256_file
+from tdcr_training.checkpoints import DYNAMICS_CHECKPOINT, load_checkpoint
+from tdcr_training.export import export_dynamics
 from tdcr_training.models import DynamicsModel, Normalizer
 
 TINY = ["model.hidden=16", "model.layers=1", "train.n_warmup=5", "train.n_rollout=5", "train.epochs=1",
@@ -21,7 +26,7 @@ TINY = ["model.hidden=16", "model.layers=1", "train.n_warmup=5", "train.n_rollou
 
 def run_files(run):
     """{name: bytes} of the files of a run directory (its tensorboard/ logs are not checkpoints)."""
-    return {p.name: p.read_bytes() for p in run.iterdir() if p.is_file()}
+    return {path.name: path.read_bytes() for path in run.iterdir() if path.is_file()}
 
 
 def run_main(command, argv, capsys):
@@ -144,10 +149,10 @@ def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tiny_tmpfs, in_m
     status, err = run_main(train_dynamics, ["--resume", *argv, "train.epochs=2"], capsys)
     assert status == 1 and "disk full: the checkpoint of epoch 2" in err
     assert run_files(run) == before
-    assert train_dynamics.load_checkpoint(run / "last.pt")["epoch"] == 1 and epoch_lines(run) == [1]
+    assert load_checkpoint(run / "last.pt", DYNAMICS_CHECKPOINT)["epoch"] == 1 and epoch_lines(run) == [1]
     filler.unlink()  # space again: the run goes on from the kept checkpoint
     assert train_dynamics.main(["--resume", *argv, "train.epochs=2"]) == 0
-    assert train_dynamics.load_checkpoint(run / "last.pt")["epoch"] == 2 and epoch_lines(run) == [1, 2]
+    assert load_checkpoint(run / "last.pt", DYNAMICS_CHECKPOINT)["epoch"] == 2 and epoch_lines(run) == [1, 2]
 
 
 # ----------------------------------------------------------------------------- pickles
@@ -162,8 +167,22 @@ class Payload:
 
 
 def payload_file(path, marker):
-    torch.save({"format": train_dynamics.CHECKPOINT_FORMAT, "model": Payload(marker)}, path)
+    torch.save({"format": DYNAMICS_CHECKPOINT, "model": Payload(marker)}, path)
     return path
+
+
+def exported_model(linear_splits, model_dir):
+    export_dynamics(DynamicsModel("MultiResGRU", 8, 1, 0.0, 3, Normalizer.from_episodes(linear_splits["train"])),
+                    model_dir)
+    return model_dir
+
+
+def replace_model_file(model_dir, content):
+    """dynamics.pt replaced by `content`, its sha256 in metadata.json too: what a hostile author writes."""
+    (model_dir / "dynamics.pt").write_bytes(content)
+    metadata = json.loads((model_dir / "metadata.json").read_text())
+    metadata["dynamics"]["sha256"] = sha256_file(model_dir / "dynamics.pt")
+    (model_dir / "metadata.json").write_text(json.dumps(metadata))
 
 
 def test_a_torch_save_pickle_is_refused_and_its_payload_never_runs(linear_splits, tmp_path):
@@ -171,29 +190,48 @@ def test_a_torch_save_pickle_is_refused_and_its_payload_never_runs(linear_splits
     torch.load(payload_file(tmp_path / "probe.pt", live), weights_only=False)
     assert live.exists()  # the payload is real: an unrestricted load runs it
 
-    model_dir = tmp_path / "model"
-    export_dynamics(DynamicsModel("MultiResGRU", 8, 1, 0.0, 3, Normalizer.from_episodes(linear_splits["train"])),
-                    model_dir)
+    model_dir = exported_model(linear_splits, tmp_path / "model")
     marker = tmp_path / "ran"
-    payload_file(model_dir / "dynamics.pt", marker)
-    metadata = json.loads((model_dir / "metadata.json").read_text())
-    metadata["dynamics"]["sha256"] = sha256_file(model_dir / "dynamics.pt")  # a hostile author writes both
-    (model_dir / "metadata.json").write_text(json.dumps(metadata))
-    with pytest.raises(ValueError, match=f"{model_dir / 'dynamics.pt'}: not a TorchScript archive"):
+    replace_model_file(model_dir, payload_file(tmp_path / "pickle.pt", marker).read_bytes())
+    assert (model_dir / "dynamics.pt").read_bytes()[:2] == b"PK"  # a zip, as a TorchScript archive is
+    with pytest.raises(ValueError, match=f"^{model_dir / 'dynamics.pt'}: not a TorchScript archive "
+                                         r"\(no TorchScript code in the zip: a torch.save file\?\)"):
         load_dynamics(model_dir)
     with pytest.raises(checkpoints.CheckpointError, match="refused, it holds objects other than tensors"):
-        train_dynamics.load_checkpoint(payload_file(tmp_path / "last.pt", marker))
+        load_checkpoint(payload_file(tmp_path / "last.pt", marker), DYNAMICS_CHECKPOINT)
+    assert not marker.exists()
+
+
+class Command:
+    """Runs a shell command when unpickled by an unrestricted unpickler."""
+
+    def __init__(self, command):
+        self.command = command
+
+    def __reduce__(self):
+        return (os.system, (self.command,))
+
+
+def test_a_torchscript_archive_with_a_pickle_payload_is_refused_by_its_unpickler(linear_splits, tmp_path):
+    """A real archive whose data.pkl names a Python callable: the layout check passes, TorchScript's
+    unpickler refuses the record and the payload never runs."""
+    model_dir = exported_model(linear_splits, tmp_path / "model")
+    marker = tmp_path / "ran"
+    payload = pickle.dumps(Command(f"touch {marker}"), protocol=2)
+    hostile = tmp_path / "hostile.pt"
+    with zipfile.ZipFile(model_dir / "dynamics.pt") as archive, zipfile.ZipFile(hostile, "w") as out:
+        for name in archive.namelist():
+            out.writestr(name, payload if name.endswith("/data.pkl") else archive.read(name))
+    replace_model_file(model_dir, hostile.read_bytes())
+    with pytest.raises(ValueError, match=f"^{model_dir / 'dynamics.pt'}: not a TorchScript archive "
+                                         r"\(Unknown type name '(posix|os)\.system'"):
+        load_dynamics(model_dir)
     assert not marker.exists()
 
 
 def test_a_garbage_model_file_is_one_line(linear_splits, tmp_path):
-    model_dir = tmp_path / "model"
-    export_dynamics(DynamicsModel("MultiResGRU", 8, 1, 0.0, 3, Normalizer.from_episodes(linear_splits["train"])),
-                    model_dir)
-    (model_dir / "dynamics.pt").write_bytes(np.random.default_rng(0).bytes(5000))
-    metadata = json.loads((model_dir / "metadata.json").read_text())
-    metadata["dynamics"]["sha256"] = sha256_file(model_dir / "dynamics.pt")
-    (model_dir / "metadata.json").write_text(json.dumps(metadata))
+    model_dir = exported_model(linear_splits, tmp_path / "model")
+    replace_model_file(model_dir, np.random.default_rng(0).bytes(5000))
     with pytest.raises(ValueError, match=r"dynamics.pt: not a TorchScript archive \(.*\)$"):
         load_dynamics(model_dir)
     assert Path(model_dir / "dynamics.pt").exists()

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr_training import evaluate_dynamics, train_dynamics
+from tdcr_training import checkpoints, evaluate_dynamics, train_dynamics
 from tdcr_training.evaluate_dynamics import (
     evaluate,
     first_step_errors,
@@ -34,8 +34,8 @@ def test_first_step_errors_match_a_continuous_one_step_run(linear_splits):
     assert position.shape == (len(episode) - 5 - 1,)
     # chunks re-warm the hidden state, so compare with a run restarted the same way per chunk
     predicted = long_test(model, episode, free_from=len(episode), free_until=len(episode))
-    p, _ = pose_errors(predicted[6:43], episode.obs[6:43])
-    np.testing.assert_allclose(position[:37], p, rtol=1e-4, atol=1e-7)
+    expected, _ = pose_errors(predicted[6:43], episode.obs[6:43])
+    np.testing.assert_allclose(position[:37], expected, rtol=1e-4, atol=1e-7)
     still_p, _ = no_motion_errors([episode], 5)
     assert still_p.shape == position.shape
 
@@ -90,7 +90,7 @@ def test_command_lines_train_resume_export_and_report(linear_splits, tmp_path, m
     args = ["--out", str(run), "--no-progress", "data.path=unused"] + TINY
     assert train_dynamics.main(["--config", "cpu"] + args) == 0
     assert train_dynamics.main(["--resume", "--export", str(model_dir)] + args[:-len(TINY)] + ["train.epochs=2"]) == 0
-    assert train_dynamics.load_checkpoint(run / "last.pt")["epoch"] == 2
+    assert checkpoints.load_checkpoint(run / "last.pt", checkpoints.DYNAMICS_CHECKPOINT)["epoch"] == 2
     assert (model_dir / "dynamics.pt").exists() and (model_dir / "metadata.json").exists()
     assert train_dynamics.main(["--config", "cpu"] + args) == 1  # the run exists: refused, not overwritten
     assert "already holds a run" in capsys.readouterr().err

@@ -5,7 +5,9 @@ import pytest
 import torch
 
 from tdcr_core.observation import N_F, SECTIONS, U_MAX
+from tdcr_training import checkpoints
 from tdcr_training.export import export_dynamics
+from tdcr_training.loss_tradeoff import loss_tradeoff
 from tdcr_training.models import DynamicsModel, Normalizer
 from tdcr_training.policy import (
     LossConfig,
@@ -13,14 +15,13 @@ from tdcr_training.policy import (
     PolicyConfig,
     ShiftConfig,
     discount_weights,
-    loss_tradeoff,
     policy_loss,
     reference_offsets,
     rollout,
     shift_reference,
     sliding_windows,
 )
-from tdcr_training.train_policy import WindowSource, load_checkpoint, load_config, train
+from tdcr_training.train_policy import WindowSource, load_config, train
 
 # A looser command-change tolerance than the presets' lets 8 updates of a tiny policy move the loss.
 TINY = ["policy.hidden=16", "train.n_rollout=12", "train.batch_size=8", "train.batches_per_epoch=4",
@@ -34,8 +35,8 @@ def quiet(*_):
 def frozen_dynamics(episodes, hidden=16, layers=2):
     torch.manual_seed(0)
     model = DynamicsModel("MultiResGRU", hidden, layers, 0.3, 5, Normalizer.from_episodes(episodes)).eval()
-    for p in model.parameters():
-        p.requires_grad_(False)
+    for parameter in model.parameters():
+        parameter.requires_grad_(False)
     return model
 
 
@@ -140,7 +141,7 @@ def test_gradients_reach_the_policy_through_the_frozen_dynamics(linear_splits):
     loss.backward()
     for name, parameter in policy.named_parameters():
         assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
-    assert all(p.grad is None for p in model.parameters()), "the dynamics model must stay frozen"
+    assert all(parameter.grad is None for parameter in model.parameters()), "the dynamics model must stay frozen"
 
 
 def test_discount_weights():
@@ -201,11 +202,10 @@ def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
 
 def test_the_presets_take_their_tolerances_from_the_simulated_mocap():
     from tdcr_sim.plant import PlantConfig
-    from tdcr_training import train_policy
 
     mocap = PlantConfig.load()["mocap"]
     for preset in ("cpu", "paper"):
-        loss = train_policy.load_config(preset)["loss"]
+        loss = load_config(preset)["loss"]
         assert loss["position_tolerance"] == pytest.approx(float(mocap["position_noise_std"]))
         assert loss["rotation_tolerance"] == pytest.approx(np.radians(float(mocap["rotation_noise_std_deg"])))
         assert loss["command_change_tolerance"] == pytest.approx(U_MAX / 250)
@@ -279,10 +279,11 @@ def test_training_reduces_the_closed_loop_loss_and_resumes_exactly(linear_splits
     short = load_config(config | {"train": {**config["train"], "epochs": 1}})
     train(short, linear_splits, tmp_path / "model", tmp_path / "split", progress=False, log=quiet)
     train(config, linear_splits, tmp_path / "model", tmp_path / "split", resume=True, progress=False, log=quiet)
-    full, split = load_checkpoint(tmp_path / "full" / "last.pt"), load_checkpoint(tmp_path / "split" / "last.pt")
+    full, split = (checkpoints.load_checkpoint(tmp_path / run / "last.pt", checkpoints.POLICY_CHECKPOINT)
+                   for run in ("full", "split"))
     assert split["epoch"] == full["epoch"] == 3
-    for key, value in full["policy"].items():
-        assert torch.equal(value, split["policy"][key]), key
+    for key, value in full["model"].items():
+        assert torch.equal(value, split["model"][key]), key
     with pytest.raises(ValueError, match="differs from the checkpoint"):
         train(load_config("cpu", TINY + ["train.lr=1e-2"]), linear_splits, tmp_path / "model", tmp_path / "split",
               resume=True, progress=False, log=quiet)

@@ -1,12 +1,11 @@
 """The shipped model (tdcr_bringup/models/cpu) on the simulated robot: it holds a target off the
 axis within the mocap's noise, and it never learnt from the test shapes it is evaluated on."""
 
-import json
-
 import numpy as np
 import pytest
 
 from tdcr_controller.neural import NeuralController
+from tdcr_core.artifacts import ModelMetadata
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import SETTLE_TIME, TEST_SHAPES, Trajectory, make_trajectory
 from tdcr_training.rollout import run_episode
@@ -41,8 +40,8 @@ def test_the_shipped_policy_holds_an_off_axis_target():
 @pytest.mark.xfail(strict=True, reason="the shipped cpu model was trained on a campaign that still recorded "
                    "O, R and line (strict: a model trained on the current campaign makes this marker fail)")
 def test_the_shipped_model_never_learnt_from_the_test_shapes():
-    metadata = json.loads((SHIPPED / "metadata.json").read_text())
+    metadata = ModelMetadata.read(SHIPPED)
     for part in ("dynamics", "policy"):
-        tags = metadata[part]["training_data"]["tags"]
+        tags = getattr(metadata, part).training_data["tags"]
         seen = set(tags["trajectory"]) | set(tags["family"])
         assert seen and not seen & set(TEST_SHAPES), f"{part} was trained on {sorted(seen & set(TEST_SHAPES))}"

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr_training import train_dynamics
+from tdcr_training import checkpoints, training_config
 from tdcr_training.episode import Episode
 from tdcr_training.models import pose_errors
-from tdcr_training.train_dynamics import WindowSampler, load_checkpoint, load_config, train
+from tdcr_training.train_dynamics import load_config, train
 from tdcr_training.training_config import ConfigError
+from tdcr_training.windows import WindowSampler
 
 TINY = ["model.hidden=16", "model.layers=1", "model.dropout=0.1", "train.n_warmup=5", "train.n_rollout=5",
         "train.epochs=2", "train.windows_per_epoch=128", "train.batch_size=32", "data.val_windows=32"]
@@ -27,6 +28,10 @@ def tiny(*overrides):
 
 def quiet(*_):
     pass
+
+
+def load_checkpoint(path):
+    return checkpoints.load_checkpoint(path, checkpoints.DYNAMICS_CHECKPOINT)
 
 
 def assert_same_state(a, b):
@@ -211,4 +216,4 @@ def test_presets_load():
     assert paper["train"]["n_warmup"] == paper["train"]["n_rollout"] == 50
     assert (paper["train"]["batch_size"], paper["train"]["lr"], paper["train"]["grad_clip"]) == (512, 1e-5, 2.0)
     assert cpu["model"]["hidden"] < paper["model"]["hidden"]
-    assert train_dynamics.PRESETS.keys() == {"paper", "cpu"}
+    assert training_config.DYNAMICS_PRESETS.keys() == {"paper", "cpu"}
