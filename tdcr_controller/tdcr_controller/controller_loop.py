@@ -13,8 +13,9 @@ graph's messages into exactly one command per motor_state tick:
   come back (the driver's watchdog stops the motors as well);
 - a tick whose tip_pose was refused where it was converted (a frame other than tdcr_base, an
   unusable quaternion) is answered with zero and the loop holds with that reason; so is every
-  tick while more than one publisher of reference is live, and a tick whose reference window
-  the robot cannot follow (beyond its reach or its speed, trajectories.PathLimits);
+  tick while more than one publisher of reference is live, a tick whose reference window
+  the robot cannot follow (beyond its reach or its speed, trajectories.PathLimits), and one
+  whose window's poses are not DT apart;
 - motion only after enable(); a non-finite command (or an error of the core) and a tip outside
   the configured workspace are faults: zero velocity until the controller is enabled again;
 - a core never continues from a state that missed ticks: on a tick answered with zero, a core
@@ -35,6 +36,7 @@ from tdcr_core.trajectories import PathLimits
 STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/ControllerStatus
 WORKSPACE_SHAPES = ("cylinder", "box")
 KEEP = 4  # reference windows and early poses kept, in ticks
+DT_TOLERANCE = 1e-12  # [s] a window's dt differs from DT by float rounding at most, or it is refused
 
 
 @dataclass(frozen=True)
@@ -58,14 +60,16 @@ class Workspace:
                                         and np.all(np.asarray(self.box_max) > np.asarray(self.box_min))):
             raise ValueError("box workspace needs 3-element box_min < box_max")
 
-    def contains(self, p):
+    def contains(self, p) -> bool:
+        """True when the tip position p (3,) [m, tdcr_base] is inside."""
         p = np.asarray(p, float)
         if self.shape == "box":
             return bool(np.all(p >= self.box_min) and np.all(p <= self.box_max))
         return bool(np.hypot(p[0] - self.center[0], p[1] - self.center[1]) <= self.radius
                     and self.z_min <= p[2] <= self.z_max)
 
-    def describe(self):
+    def describe(self) -> str:
+        """The workspace in words, for log lines and fault reasons."""
         if self.shape == "box":
             return f"box {tuple(self.box_min)} .. {tuple(self.box_max)} m"
         return f"cylinder r {self.radius} m about {tuple(self.center)}, z {self.z_min} .. {self.z_max} m"
@@ -73,6 +77,8 @@ class Workspace:
 
 @dataclass(frozen=True)
 class LoopConfig:
+    """The loop's timeouts, workspace and path limits (the defaults of the controllers' parameters)."""
+
     pose_timeout: float = 0.05  # [s] wait for a tick's tip_pose before answering it with zero (> the
     #                              bridge's decision_timeout, so a pose the bridge still sends is used)
     input_timeout: float = 0.1  # [s] no motor_state for this long: zero velocity, hold
@@ -100,6 +106,8 @@ class Output:
 
 
 class ControllerLoop:
+    """One controller core on the graph's messages: one command per tick, the safety rules above."""
+
     def __init__(self, core, config: LoopConfig = LoopConfig()):
         self.core = core
         self.config = config
@@ -117,31 +125,38 @@ class ControllerLoop:
         self._needs_reset = True
 
     # ---------------------------------------------------------------- commands from the operator
-    def enable(self):
+    def enable(self) -> tuple[bool, str]:
         """Start moving (also clears a fault). Returns (accepted, message)."""
         self.enabled = True
         self._needs_reset = True
         self._set(STATE_RUNNING, "")
         return True, "enabled"
 
-    def disable(self, reason="disabled"):
+    def disable(self, reason: str = "disabled") -> tuple[bool, str]:
+        """Stop moving: zero velocity from the next answer on. Returns (accepted, message)."""
         self.enabled = False
         self._set(STATE_IDLE, reason)
         return True, reason
 
     # ---------------------------------------------------------------- inputs
-    def on_reference(self, stamp, window, dt=DT):
-        """A reference window stamped with its tick, poses dt apart. One the robot cannot follow is
-        kept as refused: its tick holds with the reason instead of using an older window."""
+    def on_reference(self, stamp: float, window, dt: float = DT) -> None:
+        """A reference window stamped with its tick, poses dt apart. A window the loop cannot use
+        is kept as refused, so its tick holds with the reason instead of using an older window:
+        poses not DT apart (the cores read the window as DT apart: the Jacobian's feed-forward
+        velocity, the policy's preview) or a path the robot cannot follow.
+        ValueError for a window that is not (n, 6)."""
         window = np.asarray(window, float)
         if window.ndim != 2 or window.shape[1] != POSE_DIM or window.shape[0] == 0:
             raise ValueError(f"reference window must have shape (n, {POSE_DIM}), got {window.shape}")
-        violation = self.config.path_limits.violation(dt * np.arange(len(window)), window[:, :3])
-        entry = (stamp, window, "") if violation is None else (
-            stamp, None, f"reference refused: poses[{violation[0]}] {violation[1]}")
+        if not abs(dt - DT) <= DT_TOLERANCE:
+            entry = (stamp, None, f"reference refused: poses {dt:g} s apart, the control period DT is {DT:g} s")
+        else:
+            violation = self.config.path_limits.violation(DT * np.arange(len(window)), window[:, :3])
+            entry = (stamp, window, "") if violation is None else (
+                stamp, None, f"reference refused: poses[{violation[0]}] {violation[1]}")
         self._windows = [w for w in self._windows if w[0] < stamp][-KEEP:] + [entry]
 
-    def set_reference_publishers(self, count, names=()):
+    def set_reference_publishers(self, count: int, names=()) -> None:
         """How many publishers of reference are live (and their names, where known): more than one
         holds every tick until one is left, and the windows received until then are dropped."""
         if count > 1:
@@ -152,7 +167,7 @@ class ControllerLoop:
         else:
             self._reference_conflict = ""
 
-    def on_motor_state(self, stamp, position, velocity, now):
+    def on_motor_state(self, stamp: float, position, velocity, now: float) -> list[Output]:
         """A new tick; returns the Outputs it completes (its answer, if its pose came first)."""
         if stamp <= self._last_tick and not self._tick_order_lapsed(now):
             return []  # a repeated or out-of-order tick, answered or not: each tick is answered once
@@ -168,7 +183,7 @@ class ControllerLoop:
         tick stamped far ahead (or a driver whose clock restarted) cannot block every later one."""
         return self._last_state_time is not None and now - self._last_state_time > self.config.input_timeout
 
-    def on_tip_pose(self, stamp, position, rotvec, now):
+    def on_tip_pose(self, stamp: float, position, rotvec, now: float) -> list[Output]:
         """Returns the Outputs this pose completes: zero for older ticks that never got a pose,
         then the answer of its own tick."""
         self._poses[stamp] = position if isinstance(position, str) else (np.asarray(position, float),
@@ -181,12 +196,12 @@ class ControllerLoop:
             return self._complete(stamp)
         return []
 
-    def on_refused_tip_pose(self, stamp, reason, now):
+    def on_refused_tip_pose(self, stamp: float, reason: str, now: float) -> list[Output]:
         """The tip_pose of tick `stamp` came but cannot be used (`reason`): that tick is answered
         with zero and the loop holds, saying why. Returns the Outputs it completes."""
         return self.on_tip_pose(stamp, reason, None, now)
 
-    def check(self, now):
+    def check(self, now: float) -> list[Output]:
         """Periodic timeouts; returns the Outputs to send now."""
         outputs = []
         while self._pending and now - self._pending[0][1] > self.config.pose_timeout:

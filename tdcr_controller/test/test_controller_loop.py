@@ -15,6 +15,7 @@ from tdcr_controller.controller_loop import (
     Workspace,
 )
 from tdcr_controller.jacobian import JacobianController
+from tdcr_core.observation import DT
 from tdcr_core.trajectories import make_trajectory
 
 TRAJECTORY = make_trajectory("O", speed=1.0)
@@ -225,3 +226,19 @@ def test_a_reference_window_jumping_faster_than_the_robot_holds():
     (out,) = graph.loop.on_tip_pose(stamp, TIP, ROT, 0.005)
     assert out.state == STATE_HOLD
     assert "reference refused: poses[10] moves 0.2" in out.reason and "faster than the robot's 0.89 m/s" in out.reason
+
+
+@pytest.mark.parametrize("dt", [0.01, 0.04, float("nan")])
+def test_a_reference_window_not_dt_apart_holds_with_the_reason(dt):
+    """The cores read every window as DT apart (the feed-forward velocity, the policy's preview):
+    one published with another spacing is refused, its tick held at zero velocity."""
+    graph = _running_graph()
+    stamp = 1000.0 + 0.02 * graph.k
+    graph.loop.on_reference(stamp, TRAJECTORY.window(8.4), dt)
+    graph.loop.on_motor_state(stamp, LENGTHS, np.zeros(9), 0.0)
+    (out,) = graph.loop.on_tip_pose(stamp, TIP, ROT, 0.005)
+    graph.k += 1
+    assert out.state == STATE_HOLD and not out.active and not np.any(out.command)
+    assert out.reason == f"reference refused: poses {dt:g} s apart, the control period DT is {DT:g} s"
+    (out,) = graph.tick()  # the next window is DT apart again
+    assert out.state == STATE_RUNNING and out.active
