@@ -39,6 +39,7 @@ import typing
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from tdcr_core.observation import (
     BASE_FRAME,
@@ -51,6 +52,9 @@ from tdcr_core.observation import (
     SECTIONS,
     U_MAX,
 )
+
+if TYPE_CHECKING:  # torch is imported where a model is loaded
+    import torch
 
 FORMAT = "tdcr-model/1"
 METADATA = "metadata.json"
@@ -367,13 +371,14 @@ def _check_torchscript_archive(path):
             names = archive.namelist()
     except (zipfile.BadZipFile, OSError) as error:
         raise ValueError(f"{path}: not a TorchScript archive ({error})") from None
-    parts = [name.split("/") for name in names]
-    if not (any(p[1:] == ["constants.pkl"] for p in parts) and any(p[1:2] == ["code"] for p in parts)):
+    entries = [name.split("/")[1:] for name in names]  # below the archive's one top-level folder
+    if not (["constants.pkl"] in entries and any(entry[:1] == ["code"] for entry in entries)):
         raise ValueError(f"{path}: not a TorchScript archive (no TorchScript code in the zip: a torch.save "
                          "file?); refused before reading any of its records")
 
 
-def load_artifact(model_dir: str | os.PathLike, name: str, expect: dict | None = None):
+def load_artifact(model_dir: str | os.PathLike, name: str,
+                  expect: dict | None = None) -> tuple["torch.jit.ScriptModule", ModelMetadata]:
     """A verified TorchScript artifact of `model_dir`: (module, ModelMetadata).
 
     Reads and checks metadata.json (ModelMetadata.read, then check with `expect`), then the file's
@@ -412,7 +417,8 @@ def _state_shape(module, path):
         raise ValueError(f"{path}: the module has no usable initial_state(batch) ({type(error).__name__})") from None
 
 
-def load_dynamics(model_dir: str | os.PathLike, expect: dict | None = None):
+def load_dynamics(model_dir: str | os.PathLike,
+                  expect: dict | None = None) -> tuple["torch.jit.ScriptModule", ModelMetadata]:
     """The verified dynamics module and the metadata: (module, ModelMetadata) (see load_artifact)."""
     module, metadata = load_artifact(model_dir, "dynamics", expect)
     shape = _state_shape(module, Path(model_dir) / metadata.dynamics.file)
@@ -422,7 +428,8 @@ def load_dynamics(model_dir: str | os.PathLike, expect: dict | None = None):
     return module, metadata
 
 
-def load_controller_model(model_dir: str | os.PathLike, expect: dict | None = None):
+def load_controller_model(model_dir: str | os.PathLike, expect: dict | None = None
+                          ) -> tuple["torch.jit.ScriptModule", "torch.jit.ScriptModule", ModelMetadata]:
     """Verified dynamics and policy of one model directory: (dynamics, policy, ModelMetadata).
 
     Besides each file's checks, the policy must have been trained through exactly this dynamics

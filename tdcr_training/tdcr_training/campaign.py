@@ -40,7 +40,7 @@ from tqdm import tqdm
 
 from tdcr_core import bags
 from tdcr_core.observation import DT, U_MAX
-from tdcr_core.trajectories import TEST_SHAPES
+from tdcr_core.trajectories import TEST_SHAPES, Trajectory
 
 # The 16 trajectories: id -> (family, make_trajectory arguments). A fixed seed per path keeps
 # each one the same path in every episode; the family "T" is the held-out one (D_traj). The
@@ -76,6 +76,8 @@ PARTIAL_DIR = ".partial"  # bags being written
 
 @dataclass(frozen=True)
 class Scale:
+    """The size and make-up of a campaign: steps, path durations, days and the shares of the held-out parts."""
+
     steps: int  # target number of recorded ticks
     path_duration: tuple  # [s] range of the structured and random paths' duration
     days: int = 6
@@ -93,6 +95,8 @@ SCALES = {
 
 @dataclass(frozen=True)
 class EpisodeSpec:
+    """One planned episode: trajectory, speed, controller, excitation noise, payload, seed, day and stamps."""
+
     index: int
     name: str
     day: int
@@ -110,10 +114,12 @@ class EpisodeSpec:
     steps: int = field(default=0)
 
     @property
-    def bag(self):
+    def bag(self) -> str:
+        """The bag's path below the campaign directory."""
         return f"day{self.day}/{self.name}"
 
-    def tags(self):
+    def tags(self) -> dict:
+        """The tags recorded with the bag (tdcr_core.bags): where the episode came from."""
         gains = {k: v for k, v in self.controller.items() if k != "mode"}
         return {"trajectory": self.trajectory, "family": self.family, "speed": self.speed,
                 "controller": f"jacobian_{self.controller['mode']}", "gains": gains, "noise": self.noise,
@@ -121,7 +127,7 @@ class EpisodeSpec:
                 "episode": self.index, "source": "campaign (in-process, simulated robot)"}
 
 
-def make_trajectory(trajectory_id, speed=1.0, path_duration=30.0):
+def make_trajectory(trajectory_id: str, speed: float = 1.0, path_duration: float = 30.0) -> Trajectory:
     """The reference of one of the 16 trajectories (path_duration: structured and random paths only)."""
     from tdcr_core.trajectories import make_trajectory as build
 
@@ -158,7 +164,7 @@ def _noise(rng, clean):
     return noise
 
 
-def plan(scale, seed=0):
+def plan(scale: Scale, seed: int = 0) -> list[EpisodeSpec]:
     """The campaign's episodes (deterministic in scale and seed), in recording order."""
     rng = np.random.default_rng(seed)
     held_out_day = scale.days - 1
@@ -223,7 +229,7 @@ def _init_worker(progress):
     _progress = progress
 
 
-def run_one(spec, out_dir, storage="mcap"):
+def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
     """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
     from tdcr_controller.excitation import from_tags
     from tdcr_controller.jacobian import JacobianController
@@ -317,8 +323,9 @@ def _interleaved(specs):
     return sorted(specs, key=lambda spec: (rank[spec.name], spec.day))
 
 
-def run_campaign(out_dir, scale="small", seed=0, workers=1, storage="mcap", progress=True, overrides=None,
-                 max_episodes=None):
+def run_campaign(out_dir: str | Path, scale: str | Scale = "small", seed: int = 0, workers: int = 1,
+                 storage: str = "mcap", progress: bool = True, overrides: dict | None = None,
+                 max_episodes: int | None = None) -> dict:
     """Plan and record the campaign into out_dir; returns the manifest (also out_dir/manifest.json).
 
     max_episodes: record only the first that many episodes of the plan in recording order (turns
@@ -386,7 +393,8 @@ def _drain(ticks, bar):
             return
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
+    """The campaign command; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      epilog="Then: build_dataset OUT (bags -> episodes and the paper's splits).")
     parser.add_argument("--out", type=Path, required=True, help="output directory (bags and manifest.json)")

@@ -32,13 +32,13 @@ class CheckpointError(ValueError):
     """A checkpoint or run directory that cannot be read or written; the message names the file."""
 
 
-def error_line(error):
+def error_line(error: BaseException) -> str:
     """The first line of an exception's message (KeyError without its quotes)."""
     text = error.args[0] if isinstance(error, KeyError) and error.args else str(error)
     return str(text).strip().splitlines()[0] if str(text).strip() else type(error).__name__
 
 
-def check_output_dir(path, what):
+def check_output_dir(path: str | os.PathLike, what: str) -> None:
     """Create directory `path` if needed and write a probe file into it, so that an output that
     cannot be written is refused before any work; `what` names it (e.g. "--out")."""
     path = Path(path)
@@ -50,7 +50,7 @@ def check_output_dir(path, what):
         raise CheckpointError(f"{what} {path}: cannot write there ({error.strerror or error_line(error)})") from None
 
 
-def load_checkpoint(path, checkpoint_format, device="cpu"):
+def load_checkpoint(path: str | os.PathLike, checkpoint_format: str, device: str | torch.device = "cpu") -> dict:
     """The checkpoint dict of `path`, which must carry `format` == checkpoint_format."""
     path = Path(path)
     if not path.is_file():
@@ -68,7 +68,7 @@ def load_checkpoint(path, checkpoint_format, device="cpu"):
     return checkpoint
 
 
-def save_epoch(checkpoint, record, out_dir, is_best):
+def save_epoch(checkpoint: dict, record: dict, out_dir: str | os.PathLike, is_best: bool) -> None:
     """End of an epoch: last.pt (and best.pt when it improved) and one more history line, all or nothing."""
     out_dir = Path(out_dir)
     buffer = io.BytesIO()

@@ -9,10 +9,11 @@ Every number of an epoch's record goes out as a scalar: losses under loss/, vali
 """
 
 import math
+import os
 from pathlib import Path
 
 
-def scalar_name(key):
+def scalar_name(key: str) -> str:
     """TensorBoard tag of a record key."""
     if key.endswith("_loss"):
         return f"loss/{key[:-len('_loss')]}"
@@ -28,7 +29,7 @@ class TrainingCurves:
     they stop, so the error that matters (the checkpoint's, which keeps the earlier epochs) is the
     one the run reports, not masked by a failing flush on the way out."""
 
-    def __init__(self, out_dir):
+    def __init__(self, out_dir: str | os.PathLike):
         from torch.utils.tensorboard import SummaryWriter
 
         self.log_dir = Path(out_dir) / "tensorboard"
@@ -37,7 +38,7 @@ class TrainingCurves:
         except OSError as error:
             self._stop(error)
 
-    def epoch(self, record, epoch, lr, windows_per_second):
+    def epoch(self, record: dict, epoch: int, lr: float, windows_per_second: float) -> None:
         """Write the numbers of one epoch's record plus the learning rate and throughput."""
         if self._writer is None:
             return
@@ -50,7 +51,8 @@ class TrainingCurves:
         except OSError as error:
             self._stop(error)
 
-    def close(self):
+    def close(self) -> None:
+        """Flush and close the writer."""
         if self._writer is None:
             return
         try:

@@ -70,6 +70,8 @@ CHECKS = {  # plausibility check -> what a failing tick holds
 
 @dataclass(frozen=True)
 class AlignConfig:
+    """How bag messages become rows: topic namespace, stamp matching, short pieces, tip-pose gaps, bad bags."""
+
     namespace: str = bags.DEFAULT_NAMESPACE
     stamp_tolerance: float = 1e-3  # [s] header stamps closer than this are the same tick
     min_length: int = 2  # [rows] shorter pieces are left out (and counted)
@@ -79,6 +81,8 @@ class AlignConfig:
 
 @dataclass(frozen=True)
 class SplitConfig:
+    """How episodes are split (module docstring): held-out family and day, test share, subsets, seed."""
+
     held_out_family: str = "T"
     held_out_day: int = 5
     test_fraction: float = 0.2
@@ -90,6 +94,8 @@ class SplitConfig:
 
 @dataclass
 class AlignmentReport:
+    """What aligning one bag kept and left out, by cause."""
+
     bag: str
     tags_source: str
     ticks: int = 0  # motor_state messages with distinct stamps
@@ -106,7 +112,7 @@ class AlignmentReport:
     skipped: bool = False  # the whole bag was left out (--on-bad-episode skip, or a bag-wide check)
     cut: int = 0  # ticks left out by --on-bad-episode cut
 
-    def problems(self):
+    def problems(self) -> list[str]:
         """Human-readable list of everything that did not become a row."""
         out = []
         for label, counts in (("ticks without", self.missing), ("unmatched", self.unmatched),
@@ -130,7 +136,8 @@ class DatasetError(ValueError):
     """A bag whose content cannot form dataset rows (the message names the bag)."""
 
 
-def align(recording, config=AlignConfig(), name=None):
+def align(recording: bags.Recording, config: AlignConfig = AlignConfig(),
+          name: str | None = None) -> tuple[list[Episode], AlignmentReport]:
     """Episodes and AlignmentReport of one Recording (see module docstring); `name` (default: the
     bag directory's name) identifies the bag in the episodes' tags ("bag", "name")."""
     name = name or recording.path.name
@@ -333,7 +340,7 @@ def _json_tags(tags):
     return json.loads(json.dumps(bags._plain(tags)))
 
 
-def bag_hash(path):
+def bag_hash(path: Path) -> str:
     """sha256 over the names and contents of a bag's files (metadata, storage, tags.yaml)."""
     digest = hashlib.sha256()
     for file in bags.bag_files(path):
@@ -366,11 +373,13 @@ class Dataset:
     build: dict  # what the last build did: bags read, messages, seconds, rate
 
     @property
-    def messages(self):
+    def messages(self) -> int:
+        """Messages read from all bags."""
         return sum(r.messages for r in self.reports)
 
 
-def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, log=print):
+def build(root: str | Path, cache_dir: str | Path | None = None, config: AlignConfig = AlignConfig(), workers: int = 1,
+          force: bool = False, log=print) -> Dataset:
     """Read (or update from the cache) every bag below `root`; writes and returns the Dataset.
 
     Bags whose content hash matches the cache come from it; others are read (in `workers`
@@ -378,13 +387,13 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     """
     root = Path(root)
     cache_dir = Path(cache_dir) if cache_dir else root / DEFAULT_CACHE
-    paths = [p for p in bags.find_bags(root) if cache_dir not in p.parents]
+    paths = [path for path in bags.find_bags(root) if cache_dir not in path.parents]
     if not paths:
         raise FileNotFoundError(f"no rosbag2 directories (with metadata.yaml) found below {root}")
-    names = [_bag_name(root, p) for p in paths]
+    names = [_bag_name(root, path) for path in paths]
     if len(set(names)) != len(names):
         raise DatasetError(f"bag names below {root} are not unique")
-    hashes = {name: bag_hash(p) for name, p in zip(names, paths)}
+    hashes = {name: bag_hash(path) for name, path in zip(names, paths)}
     cached = None if force else _load_cache(cache_dir, config)
     reuse = {}
     if cached is not None:
@@ -392,7 +401,7 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
             if cached.hashes.get(name) == digest:
                 reuse[name] = ([e for e in cached.episodes if e.tags["bag"] == name],
                                next(r for r in cached.reports if r.bag == name))
-    todo = [(p, name, config) for name, p in zip(names, paths) if name not in reuse]
+    todo = [(path, name, config) for name, path in zip(names, paths) if name not in reuse]
     if cached is not None and not todo and set(cached.hashes) == set(hashes):
         log(f"all {len(names)} bag(s) unchanged: dataset loaded from {cache_dir}")
         cached.build = {"bags": len(names), "bags_read": 0, "bags_from_cache": len(names), "messages_read": 0,
@@ -439,7 +448,7 @@ def build(root, cache_dir=None, config=AlignConfig(), workers=1, force=False, lo
     return dataset
 
 
-def bad_episode_counts(reports, policy):
+def bad_episode_counts(reports: list[AlignmentReport], policy: str) -> dict:
     """What --on-bad-episode did: bags skipped, bags cut and ticks cut out, ticks failing each check."""
     failing = {}
     for report in reports:
@@ -510,7 +519,8 @@ def _load_cache(cache_dir, config=None):
                    build=doc.get("build", {}))
 
 
-def load_dataset(path, cache_dir=None, config=AlignConfig(), workers=1, log=print):
+def load_dataset(path: str | Path, cache_dir: str | Path | None = None, config: AlignConfig = AlignConfig(),
+                 workers: int = 1, log=print) -> Dataset:
     """Dataset of a bag directory (updating its cache) or of a cache directory.
 
     A cache whose bag directory still exists is checked against it (and rebuilt where bags
@@ -556,7 +566,7 @@ def _take(groups, names, fraction, at_least=1):
     return taken
 
 
-def split(episodes, config=SplitConfig()):
+def split(episodes: list[Episode], config: SplitConfig = SplitConfig()) -> dict[str, list[Episode]]:
     """The seven splits (see module docstring) as name -> list of Episode."""
     for e in episodes:
         hint = e.tags.get("split")
@@ -596,12 +606,14 @@ def split(episodes, config=SplitConfig()):
     return out
 
 
-def load_splits(cache_or_bag_dir, split_config=SplitConfig(), workers=1, log=print):
+def load_splits(cache_or_bag_dir: str | Path, split_config: SplitConfig = SplitConfig(), workers: int = 1,
+                log=print) -> dict[str, list[Episode]]:
     """name -> list of Episode for train, test, traj, date, small, 2days, clean."""
     return split(load_dataset(cache_or_bag_dir, workers=workers, log=log).episodes, split_config)
 
 
-def describe_splits(splits):
+def describe_splits(splits: dict[str, list[Episode]]) -> str:
+    """One line per split: episodes, steps, hours."""
     lines = []
     for name in SPLITS:
         episodes = splits[name]
@@ -610,7 +622,8 @@ def describe_splits(splits):
     return "\n".join(lines)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
+    """The build_dataset command; returns the exit status."""
     parser = argparse.ArgumentParser(
         description="Build the dataset (aligned episodes, cached) from a directory of TDCR bags and print its splits.")
     parser.add_argument("bags", type=Path, help="directory with rosbag2 recordings (searched recursively)")

@@ -17,6 +17,8 @@ from tdcr_core.observation import DT, N_MOTORS, OBS_DIM, POSE_DIM
 
 @dataclass(frozen=True)
 class Episode:
+    """One episode's rows (module docstring), checked at construction: shapes, lengths, finite values."""
+
     obs: np.ndarray  # (T, 24) o_t
     cmd: np.ndarray  # (T, 9) u_t, applied after observing o_t
     ref: np.ndarray  # (T, 6) desired [p, rotvec], the target for o_{t+1}
@@ -55,16 +57,16 @@ class Episode:
         if length < 2:
             raise ValueError(f"{name}: an episode needs at least 2 steps, got {length}")
 
-    def __len__(self):
+    def __len__(self) -> int:
         return self.obs.shape[0]
 
     @property
-    def duration(self):
+    def duration(self) -> float:
         """Duration [s] covered by the rows (T * DT)."""
         return len(self) * DT
 
 
-def content_hash(episodes):
+def content_hash(episodes: list[Episode]) -> str:
     """sha256 over the arrays and tags of a sequence of episodes, in order."""
     digest = hashlib.sha256()
     for episode in episodes:
@@ -74,7 +76,7 @@ def content_hash(episodes):
     return digest.hexdigest()
 
 
-def summarize(episodes):
+def summarize(episodes: list[Episode]) -> dict:
     """A JSON-ready description of a sequence of episodes (counts, duration, tag values, hash)."""
     steps = sum(len(e) for e in episodes)
     tag_values = {}

@@ -30,7 +30,8 @@ import torch
 
 from tdcr_core.observation import DT, TIP_POSITION
 from tdcr_training import checkpoints, dataset
-from tdcr_training.models import model_from_checkpoint, pose_errors
+from tdcr_training.episode import Episode
+from tdcr_training.models import DynamicsModel, model_from_checkpoint, pose_errors
 from tdcr_training.windows import WindowSampler
 
 TABLE_SPLITS = ("train", "small", "2days", "clean")
@@ -39,7 +40,7 @@ FULL_PHASES_S = (150.0, 300.0, 350.0)  # one-step until 150 s, free until 300 s,
 
 
 # ----------------------------------------------------------------------------- models
-def load_runs(paths, device="cpu"):
+def load_runs(paths: list, device: str = "cpu") -> list[dict]:
     """[{name, variant, train_split, model, checkpoint}] from run directories or checkpoint files."""
     runs = []
     for path in map(Path, paths):
@@ -63,7 +64,8 @@ def load_runs(paths, device="cpu"):
 
 
 # ----------------------------------------------------------------------------- metrics
-def first_step_errors(model, episodes, chunk=500, batch=64):
+def first_step_errors(model: DynamicsModel, episodes: list[Episode], chunk: int = 500,
+                      batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """Position [m] and rotation [rad] errors of one-step predictions, in episode and row order."""
     n_i = model.n_warmup
     segments = []
@@ -90,13 +92,14 @@ def first_step_errors(model, episodes, chunk=500, batch=64):
     return tuple(np.concatenate(part) for part in zip(*errors))
 
 
-def no_motion_errors(episodes, n_warmup):
+def no_motion_errors(episodes: list[Episode], n_warmup: int) -> tuple[np.ndarray, np.ndarray]:
     """Errors of predicting o_{t+1} = o_t on the same steps first_step_errors scores."""
     parts = [pose_errors(e.obs[n_warmup:-1], e.obs[n_warmup + 1 :]) for e in episodes if len(e) > n_warmup + 1]
-    return tuple(np.concatenate(p) for p in zip(*parts))
+    return tuple(np.concatenate(errors) for errors in zip(*parts))
 
 
-def rollout_errors(model, episodes, horizon, stride, max_windows, batch=64):
+def rollout_errors(model: DynamicsModel, episodes: list[Episode], horizon: int, stride: int, max_windows: int,
+                   batch: int = 64) -> tuple[np.ndarray, np.ndarray, int]:
     """Mean position [m] and rotation [rad] error at each auto-regressive step (horizon,)."""
     sampler = WindowSampler(episodes, model.n_warmup + horizon + 1, stride)
     starts = sampler.evenly_spaced(max_windows)
@@ -106,9 +109,9 @@ def rollout_errors(model, episodes, horizon, stride, max_windows, batch=64):
         for i in range(0, len(starts), batch):
             obs, cmd = sampler.batch(starts[i : i + batch])
             prediction = model.rollout(obs, cmd, "grad")
-            p, r = pose_errors(prediction, obs[:, model.n_warmup + 1 :])
-            position += p.reshape(len(obs), horizon).sum(0)
-            rotation += r.reshape(len(obs), horizon).sum(0)
+            position_error, rotation_error = pose_errors(prediction, obs[:, model.n_warmup + 1 :])
+            position += position_error.reshape(len(obs), horizon).sum(0)
+            rotation += rotation_error.reshape(len(obs), horizon).sum(0)
     return position / len(starts), rotation / len(starts), len(starts)
 
 
@@ -116,7 +119,7 @@ MIN_FREE_S = 100.0  # [s] shortest free run of a shortened long test, where the 
 MIN_ONE_STEP_S = 10.0  # [s] of one-step prediction it keeps before and after the free run
 
 
-def long_phases(duration_s, full=FULL_PHASES_S, min_free=MIN_FREE_S):
+def long_phases(duration_s: float, full: tuple = FULL_PHASES_S, min_free: float = MIN_FREE_S) -> tuple[tuple, float]:
     """Phase boundaries [s] (free from, free until, end) and the scale applied to fit the episode.
 
     A shorter episode scales the three phases; if that leaves the free run below min_free and the
@@ -131,7 +134,7 @@ def long_phases(duration_s, full=FULL_PHASES_S, min_free=MIN_FREE_S):
     return (t1, t2, end), scale
 
 
-def long_test(model, episode, free_from, free_until):
+def long_test(model: DynamicsModel, episode: Episode, free_from: int, free_until: int) -> np.ndarray:
     """Predictions along one episode; true o_t is fed except on steps [free_from, free_until)."""
     obs = torch.tensor(episode.obs, dtype=torch.float32)
     cmd = torch.tensor(episode.cmd, dtype=torch.float32)
@@ -147,8 +150,11 @@ def long_test(model, episode, free_from, free_until):
 
 
 # ----------------------------------------------------------------------------- report
-def evaluate(runs, splits, out_dir, horizon=None, stride=None, max_windows=2000, long_split="test",
-             table_variant="MultiResGRU", curve_split="train", log=print, source=""):
+def evaluate(runs: list[dict], splits: dict, out_dir: str | Path, horizon: int | None = None, stride: int | None = None,
+             max_windows: int = 2000, long_split: str = "test", table_variant: str = "MultiResGRU",
+             curve_split: str = "train", log=print, source: str = "") -> dict:
+    """Every part of the report (module docstring) for `runs` (load_runs) on `splits`; writes report.md,
+    results.json and the PNGs into out_dir and returns the results."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if not runs:
@@ -169,15 +175,16 @@ def evaluate(runs, splits, out_dir, horizon=None, stride=None, max_windows=2000,
             if not splits.get(split):
                 row[column] = None
                 continue
-            p, r = first_step_errors(run["model"], splits[split])
-            row[column] = {"mm": 1e3 * float(p.mean()), "deg": float(np.degrees(r.mean())), "steps": int(p.size)}
+            position, rotation = first_step_errors(run["model"], splits[split])
+            row[column] = {"mm": 1e3 * float(position.mean()), "deg": float(np.degrees(rotation.mean())),
+                           "steps": int(position.size)}
             log(f"table: {run['name']} on {split}: {row[column]['mm']:.3f} mm {row[column]['deg']:.3f} deg")
         table.append(row)
     n_warmup = table_runs[0]["model"].n_warmup if table_runs else runs[0]["model"].n_warmup
     still = {}
     for column in columns[1:]:
-        p, r = no_motion_errors(splits[column], n_warmup)
-        still[column] = {"mm": 1e3 * float(p.mean()), "deg": float(np.degrees(r.mean()))}
+        position, rotation = no_motion_errors(splits[column], n_warmup)
+        still[column] = {"mm": 1e3 * float(position.mean()), "deg": float(np.degrees(rotation.mean()))}
     results["table"] = {"variant": table_variant, "columns": columns, "rows": table, "no_motion": still}
 
     # error vs auto-regressive step
@@ -187,9 +194,10 @@ def evaluate(runs, splits, out_dir, horizon=None, stride=None, max_windows=2000,
     if splits.get("test") and curve_runs:
         stride = stride or horizon
         for run in curve_runs:
-            p, r, count = rollout_errors(run["model"], splits["test"], horizon, stride, max_windows)
-            curves[run["name"]] = {"mm": (1e3 * p).tolist(), "deg": np.degrees(r).tolist(), "windows": count}
-            log(f"steps: {run['name']}: step 1 {1e3 * p[0]:.3f} mm, step {horizon} {1e3 * p[-1]:.2f} mm "
+            position, rotation, count = rollout_errors(run["model"], splits["test"], horizon, stride, max_windows)
+            curves[run["name"]] = {"mm": (1e3 * position).tolist(), "deg": np.degrees(rotation).tolist(),
+                                   "windows": count}
+            log(f"steps: {run['name']}: step 1 {1e3 * position[0]:.3f} mm, step {horizon} {1e3 * position[-1]:.2f} mm "
                 f"({count} windows)")
         _plot_steps(curves, out_dir / "step_errors.png")
     results["steps"] = {"split": "test", "horizon": horizon, "stride": stride, "curves": curves}
@@ -203,13 +211,13 @@ def evaluate(runs, splits, out_dir, horizon=None, stride=None, max_windows=2000,
         traces = {}
         for run in curve_runs:
             predicted = long_test(run["model"], episode, steps[0], steps[1])
-            p, r = pose_errors(predicted, episode.obs)
+            position, rotation = pose_errors(predicted, episode.obs)
             phases = [(run["model"].n_warmup, steps[0]), (steps[0], steps[1]), (steps[1], steps[2])]
             long[run["name"]] = {
-                "mm": [1e3 * float(p[a:b].mean()) if b > a else None for a, b in phases],
-                "deg": [float(np.degrees(r[a:b].mean())) if b > a else None for a, b in phases],
+                "mm": [1e3 * float(position[a:b].mean()) if b > a else None for a, b in phases],
+                "deg": [float(np.degrees(rotation[a:b].mean())) if b > a else None for a, b in phases],
             }
-            traces[run["name"]] = (predicted[: steps[2]], p[: steps[2]])
+            traces[run["name"]] = (predicted[: steps[2]], position[: steps[2]])
             log(f"long: {run['name']}: " + ", ".join(f"{v:.2f} mm" for v in long[run["name"]]["mm"] if v is not None))
         _plot_long(episode.obs[: steps[2]], traces, (t1, t2), out_dir / "long_test.png")
         results["long"] = {"split": long_split, "episode": episode.tags.get("name", "longest"),
@@ -332,7 +340,8 @@ def _plot_long(truth, traces, phases, path):
     plt.close(fig)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
+    """The evaluate_dynamics command; returns the exit status."""
     parser = argparse.ArgumentParser(description="Evaluate trained dynamics models; writes report.md and PNGs.")
     parser.add_argument("runs", nargs="+", type=Path, help="train_dynamics run directories or checkpoints")
     parser.add_argument("--data", required=True, help="dataset directory (tdcr_training.dataset)")

@@ -50,6 +50,8 @@ DEFAULT_MODEL = shipped_model_dir()
 
 @dataclass(frozen=True)
 class EpisodeSpec:
+    """One tracking episode: study, controller, trajectory, speed, payload, day, seed."""
+
     study: str  # "speed", "payload" or "csv"
     controller: str
     trajectory: str  # a test shape or a CSV path
@@ -59,7 +61,8 @@ class EpisodeSpec:
     seed: int
 
 
-def make_controller(name, model_dir):
+def make_controller(name: str, model_dir: str | Path | None):
+    """The controller core `name`: "neural" (the model in model_dir) or a JacobianController mode."""
     if name == "neural":
         from tdcr_controller.neural import NeuralController
 
@@ -69,20 +72,21 @@ def make_controller(name, model_dir):
     return JacobianController(name)
 
 
-def time_scaled(trajectory, speed):
+def time_scaled(trajectory: Trajectory, speed: float) -> Trajectory:
     """The trajectory with its path (from tracking_start on) played `speed` times faster."""
     start = trajectory.tracking_start
     times = np.where(trajectory.times > start, start + (trajectory.times - start) / speed, trajectory.times)
     return Trajectory(times, trajectory.poses, name=trajectory.name, tracking_start=start)
 
 
-def make_reference(spec):
+def make_reference(spec: EpisodeSpec) -> Trajectory:
+    """The reference of an episode: its test shape or CSV trajectory at its speed."""
     if spec.study == "csv":
         return time_scaled(load_csv(spec.trajectory), spec.speed)
     return make_trajectory(spec.trajectory, speed=spec.speed)
 
 
-def run_one(spec, model_dir, plant_config=None):
+def run_one(spec: EpisodeSpec, model_dir: str | None, plant_config=None) -> dict:
     """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
     import torch
 
@@ -119,7 +123,8 @@ def _run_star(args):
     return run_one(*args)
 
 
-def run_all(specs, model_dir, workers=1, progress=True, plant_config=None):
+def run_all(specs: list[EpisodeSpec], model_dir: str | Path | None, workers: int = 1, progress: bool = True,
+            plant_config=None) -> list[dict]:
     """Run the episodes (in `workers` processes); plant_config: a PlantConfig for every episode, or None."""
     from tqdm import tqdm
 
@@ -139,7 +144,8 @@ def run_all(specs, model_dir, workers=1, progress=True, plant_config=None):
     return rows
 
 
-def plan(controllers, shapes, speeds, payloads, csv=None, speed_study=True, payload_study=True, day=0, seed=0):
+def plan(controllers: list[str], shapes: list[str], speeds: list[float], payloads: list[float], csv: str | None = None,
+         speed_study: bool = True, payload_study: bool = True, day: int = 0, seed: int = 0) -> list[EpisodeSpec]:
     """The episodes of the requested studies."""
     specs = []
     if csv is not None:
@@ -179,7 +185,7 @@ def _select(rows, **match):
     return [r for r in rows if all(r[k] == v for k, v in match.items())]
 
 
-def speed_table(rows, controllers, speeds):
+def speed_table(rows: list[dict], controllers: list[str], speeds: list[float]) -> str:
     """Table II analog: mean over the shapes of position [mm] / rotation [deg] error."""
     base = [r for r in rows if r["payload"] == 0.0 and r["study"] in ("speed", "payload")]
     lines = ["| Speed | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 1) + "|"]
@@ -189,7 +195,8 @@ def speed_table(rows, controllers, speeds):
     return "\n".join(lines)
 
 
-def per_shape_table(rows, controllers, speeds, shapes):
+def per_shape_table(rows: list[dict], controllers: list[str], speeds: list[float], shapes: list[str]) -> str:
+    """Position / rotation error per speed and shape (no payload)."""
     lines = ["| Speed | Shape | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 2) + "|"]
     for speed, shape in itertools.product(speeds, shapes):
         cells = [_cell(_select(rows, controller=c, speed=speed, trajectory=shape, payload=0.0)) for c in controllers]
@@ -197,7 +204,7 @@ def per_shape_table(rows, controllers, speeds, shapes):
     return "\n".join(lines)
 
 
-def payload_table(rows, controllers, payloads, speed=1.0):
+def payload_table(rows: list[dict], controllers: list[str], payloads: list[float], speed: float = 1.0) -> str:
     """Mean error and oscillation per controller and payload (at `speed`, mean over the shapes)."""
     at_1x = [r for r in rows if r["speed"] == speed]
     lines = ["| Payload | Controller | error mm / deg | oscillation RMS mm | dominant Hz | max error mm |",
@@ -214,7 +221,8 @@ def payload_table(rows, controllers, payloads, speed=1.0):
     return "\n".join(lines)
 
 
-def plot_xy(rows, controllers, payloads, trajectory, path, speed=1.0):
+def plot_xy(rows: list[dict], controllers: list[str], payloads: list[float], trajectory: str, path: Path,
+            speed: float = 1.0) -> None:
     """Grid of xy paths (mm): one row per payload, one column per controller. Every panel shows
     the reference's extent plus a margin, so a path that runs away leaves the frame (the title
     gives its largest error)."""
@@ -261,7 +269,7 @@ def plot_xy(rows, controllers, payloads, trajectory, path, speed=1.0):
     plt.close(fig)
 
 
-def model_description(model_dir) -> str:
+def model_description(model_dir: str | Path | None) -> str:
     """One sentence on the model directory's dynamics and policy (from its metadata.json) for the report."""
     if not model_dir:
         return "no neural model"
@@ -277,8 +285,10 @@ def model_description(model_dir) -> str:
     return f"model `{model_dir}`: " + ", ".join(parts)
 
 
-def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, csv=None, day=0, seed=0,
-                 plant="the nominal plant"):
+def write_report(rows: list[dict], out: str | Path, controllers: list[str], shapes: list[str], speeds: list[float],
+                 payloads: list[float], model_dir: str | Path | None, csv: str | None = None, day: int = 0,
+                 seed: int | str = 0, plant: str = "the nominal plant") -> Path:
+    """results.json, report.md (tables, plots) of the episodes' rows into `out`; returns the report's path."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(rows) + "\n")
@@ -316,7 +326,8 @@ def write_report(rows, out, controllers, shapes, speeds, payloads, model_dir, cs
 
 
 # ----------------------------------------------------------------------------- command line
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
+    """The evaluate_tracking command; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=Path, default=None,
                         help=f"model directory for the neural controller (default {DEFAULT_MODEL} if present)")
@@ -374,7 +385,7 @@ def main(argv=None):
         except (ValueError, FileNotFoundError) as error:
             print(f"evaluate_tracking: {error}", file=sys.stderr)
             return 1
-    if any(p < 0 for p in args.payloads) or any(s <= 0 for s in args.speeds):
+    if any(payload < 0 for payload in args.payloads) or any(s <= 0 for s in args.speeds):
         parser.error("payloads must be >= 0 kg and speeds > 0")
     seeds = args.seeds or [args.seed]
     specs = [spec for seed in seeds for spec in plan(args.controllers, args.shapes, args.speeds, args.payloads,

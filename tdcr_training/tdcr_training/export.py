@@ -52,10 +52,12 @@ class DynamicsStep(nn.Module):
         self.hidden_shape = [int(s) for s in model.hidden_shape]
 
     def forward(self, o: torch.Tensor, u: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One tick: (o_next, h_next) in float32."""
         return self.model.step(o.to(torch.float32), u.to(torch.float32), h.to(torch.float32))
 
     @torch.jit.export
     def initial_state(self, batch: int = 1) -> torch.Tensor:
+        """h_0 = 0 for `batch` samples."""
         return torch.zeros([batch] + self.hidden_shape, dtype=torch.float32)
 
 
@@ -177,7 +179,7 @@ def export_checkpoint(checkpoint_path: str | os.PathLike, model_dir: str | os.Pa
     return export_dynamics(model, model_dir, checkpoint["config"], checkpoint["train_data"], validation)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """`python -m tdcr_training.export CHECKPOINT MODEL_DIR`; returns the exit status."""
     parser = argparse.ArgumentParser(description="Export a trained dynamics checkpoint as TorchScript + metadata.")
     parser.add_argument("checkpoint", type=Path, help="train_dynamics checkpoint (best.pt)")

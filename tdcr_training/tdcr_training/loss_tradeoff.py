@@ -18,7 +18,8 @@ from tdcr_training import training_config
 from tdcr_training.policy import LossConfig, discount_weights
 
 
-def loss_tradeoff(loss: LossConfig, n_rollout: int, offsets_mm=(0.1, 0.3, 0.5, 1.0, 5.0)) -> list[tuple]:
+def loss_tradeoff(loss: LossConfig, n_rollout: int,
+                  offsets_mm: tuple[float, ...] = (0.1, 0.3, 0.5, 1.0, 5.0)) -> list[tuple]:
     """What the objective pays for a steady offset against the command change that removes it.
 
     A steady position offset e on every axis costs (e / tol_p)^2 per step, i.e. that much in
@@ -51,7 +52,7 @@ def tradeoff_markdown(loss: LossConfig, n_rollout: int) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """Print the loss trade-off of a policy preset; --doc FILE writes it between FILE's tradeoff markers."""
     parser = argparse.ArgumentParser(description="The policy loss's trade-off: steady offset against correction.")
     parser.add_argument("--config", default="cpu", help="policy preset or YAML file")

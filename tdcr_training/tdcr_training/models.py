@@ -63,7 +63,7 @@ class Normalizer(nn.Module):
             self.register_buffer(f"{name}_std", torch.ones(dim))
 
     @classmethod
-    def from_episodes(cls, episodes):
+    def from_episodes(cls, episodes: list) -> "Normalizer":
         """Statistics of a training split (a list of Episode), in float64, stored as float32."""
         if not episodes:
             raise ValueError("cannot compute normalisation statistics from an empty training split")
@@ -78,12 +78,15 @@ class Normalizer(nn.Module):
         return norm
 
     def inputs(self, o: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The standardised (o, u) side by side: the cells' input (B, 33)."""
         return torch.cat([(o - self.obs_mean) / self.obs_std, (u - self.cmd_mean) / self.cmd_std], dim=-1)
 
     def delta(self, normalised: torch.Tensor) -> torch.Tensor:
+        """A one-step delta o_{t+1} - o_t in SI from the head's standardised output."""
         return normalised * self.delta_std + self.delta_mean
 
     def obs(self, normalised: torch.Tensor) -> torch.Tensor:
+        """An observation in SI from the head's standardised output (the non-residual variants)."""
         return normalised * self.obs_std + self.obs_mean
 
 
@@ -119,6 +122,7 @@ class LayerNormGRUCell(nn.Module):
         _init_linear_pair(self.x_net, self.h_net, 3)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """The next hidden state (B, hidden) from the input x (B, in) and h (B, hidden)."""
         x_z, x_r, x_n = self.x_net(x).chunk(3, dim=-1)
         h_z, h_r, h_n = self.h_net(h).chunk(3, dim=-1)
         z = torch.sigmoid(self.ln_z(x_z + h_z))
@@ -141,6 +145,7 @@ class LayerNormLSTMCell(nn.Module):
             self.x_net.bias[hidden : 2 * hidden].fill_(1.0)  # forget gate starts open
 
     def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The next (h, c), each (B, hidden)."""
         pre = (self.x_net(x) + self.h_net(h)).chunk(4, dim=-1)
         i = torch.sigmoid(self.ln[0](pre[0]))
         f = torch.sigmoid(self.ln[1](pre[1]))
@@ -162,6 +167,7 @@ class LayerNormRNNCell(nn.Module):
         _init_linear_pair(self.x_net, self.h_net, 1)
 
     def forward(self, x: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """The next hidden state (B, hidden)."""
         return self.dropout(torch.tanh(self.ln(self.x_net(x) + self.h_net(h))))
 
 
@@ -177,6 +183,7 @@ class StackedCells(nn.Module):
         self.cells = nn.ModuleList([cell(INPUT_DIM if k == 0 else hidden, hidden, dropout) for k in range(layers)])
 
     def forward(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features for the head, next state)."""
         layers = []
         for k, cell in enumerate(self.cells):
             x = cell(x, state[:, k])
@@ -184,6 +191,7 @@ class StackedCells(nn.Module):
         return x, torch.stack(layers, dim=1)
 
     def advance(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The next state only (warm-up)."""
         return self.forward(x, state)[1]
 
 
@@ -199,6 +207,7 @@ class StackedLSTM(nn.Module):
         )
 
     def forward(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features for the head, next state)."""
         hs = []
         cs = []
         for k, cell in enumerate(self.cells):
@@ -208,6 +217,7 @@ class StackedLSTM(nn.Module):
         return x, torch.stack(hs + cs, dim=1)
 
     def advance(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The next state only (warm-up)."""
         return self.forward(x, state)[1]
 
 
@@ -225,14 +235,18 @@ class WindowMLP(nn.Module):
         self.net = nn.Sequential(*blocks)
 
     def forward(self, x: torch.Tensor, state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(features for the head, next state)."""
         window = self.advance(x, state)
         return self.net(window.flatten(1)), window
 
     def advance(self, x: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The next state only (warm-up)."""
         return torch.cat([state[:, 1:], x.unsqueeze(1)], dim=1)
 
 
 class Head(nn.Module):
+    """Linear, LayerNorm, ELU, dropout, Linear -> 24: the backbone's features to a standardised output."""
+
     def __init__(self, hidden: int, dropout: float):
         super().__init__()
         self.net = nn.Sequential(
@@ -240,6 +254,7 @@ class Head(nn.Module):
         )
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """The standardised output (B, 24)."""
         return self.net(features)
 
 
@@ -258,6 +273,8 @@ VARIANTS = {
 
 
 class DynamicsModel(nn.Module):
+    """One variant of the dynamics model (module docstring): normaliser, backbone and head."""
+
     def __init__(self, variant: str, hidden: int, layers: int, dropout: float, n_warmup: int,
                  normalizer: Normalizer | None = None):
         super().__init__()
@@ -339,6 +356,7 @@ class DynamicsModel(nn.Module):
         return self.rollout(obs, cmd, self.feedback)
 
     def describe(self) -> dict:
+        """Variant, cell, residual, feedback, N_i, hidden shape and parameter count."""
         return {
             "variant": self.variant,
             "cell": self.cell,
@@ -370,7 +388,8 @@ def model_from_checkpoint(checkpoint: dict, device: str | torch.device = "cpu") 
 
 
 # ----------------------------------------------------------------------------- loss and metrics
-def prediction_loss(prediction: torch.Tensor, target: torch.Tensor, weights: dict | None = None):
+def prediction_loss(prediction: torch.Tensor, target: torch.Tensor,
+                    weights: dict | None = None) -> tuple[torch.Tensor, dict]:
     """sum_g w_g * mean((pred_g - target_g)^2) over steps, batch and the group's channels (SI).
 
     Returns the scalar loss and the per-group weighted terms (detached) for logging.
@@ -383,7 +402,7 @@ def prediction_loss(prediction: torch.Tensor, target: torch.Tensor, weights: dic
     return total, {g: t.detach() for g, t in terms.items()}
 
 
-def pose_errors(prediction, target):
+def pose_errors(prediction, target) -> tuple[np.ndarray, np.ndarray]:
     """Tip position error [m] (Euclidean) and geodesic rotation error [rad] per row (numpy or torch)."""
     prediction = _as_numpy(prediction).reshape(-1, OBS_DIM)
     target = _as_numpy(target).reshape(-1, OBS_DIM)

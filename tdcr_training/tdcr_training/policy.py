@@ -43,6 +43,8 @@ HIDDEN_INPUTS = ("last", "all")
 
 @dataclass
 class PolicyConfig:
+    """The network's size and inputs (config section `policy`)."""
+
     hidden: int = 1024  # width of the encoder and of the policy's GRU
     hidden_input: str = "last"  # which part of the dynamics hidden state the policy sees
     max_delta_fraction: float = 0.25  # |delta_a_i| <= this * u_max per tick
@@ -58,6 +60,8 @@ class PolicyConfig:
 
 @dataclass
 class LossConfig:
+    """The objective's discount and tolerances (config section `loss`; module docstring)."""
+
     discount: float = 0.98  # lambda
     position_tolerance: float = 2.0e-4  # [m] per axis: the simulated mocap's position noise (0.2 mm)
     rotation_tolerance: float = float(np.radians(0.2))  # [rad] per axis: its rotation noise (0.2 deg)
@@ -68,7 +72,7 @@ class LossConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f"loss.{name} must be positive, got {getattr(self, name)}")
 
-    def weights(self):
+    def weights(self) -> tuple[float, float, float]:
         """The weights 1 / tolerance^2: position [1/m^2], rotation [1/rad^2], command change [1/(m/s)^2]."""
         return (self.position_tolerance ** -2, self.rotation_tolerance ** -2, self.command_change_tolerance ** -2)
 
@@ -129,7 +133,8 @@ class Policy(nn.Module):
         return a_prev + delta, g_next
 
 
-def rollout(policy, dynamics_step, h, o, u_prev, ref_windows, constraint_mode="rescale"):
+def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_prev: torch.Tensor,
+            ref_windows: torch.Tensor, constraint_mode: str = "rescale") -> tuple[torch.Tensor, torch.Tensor]:
     """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
 
     dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
@@ -154,7 +159,7 @@ def rollout(policy, dynamics_step, h, o, u_prev, ref_windows, constraint_mode="r
     return torch.stack(predictions, 1), torch.stack(commands, 1)
 
 
-def discount_weights(n_steps, discount):
+def discount_weights(n_steps: int, discount: float) -> torch.Tensor:
     """lambda^i for i = 0 .. n_steps-1, normalised to sum to one."""
     if not 0 < discount <= 1:
         raise ValueError(f"discount must be in (0, 1], got {discount}")
@@ -162,7 +167,8 @@ def discount_weights(n_steps, discount):
     return (w / w.sum()).float()
 
 
-def policy_loss(o_hat, u, u_prev0, targets, loss: LossConfig):
+def policy_loss(o_hat: torch.Tensor, u: torch.Tensor, u_prev0: torch.Tensor, targets: torch.Tensor,
+                loss: LossConfig) -> tuple[torch.Tensor, dict]:
     """Discounted tracking + command-change loss. o_hat (B, N, 24), u (B, N, 9), u_prev0 (B, 9),
     targets (B, N, 6) = desired pose for o_hat[:, i]. Returns (total, parts) with parts in
     reporting units for logging (mean position error mm, rotation error deg, rms du mm/s)."""
@@ -201,7 +207,7 @@ class ShiftConfig:
     jump_size: float = 0.010  # m (rotation: jump_size * rotation_bias / position_bias)
 
 
-def reference_offsets(n_steps, rng: np.random.Generator, shift: ShiftConfig, dt=DT):
+def reference_offsets(n_steps: int, rng: np.random.Generator, shift: ShiftConfig, dt: float = DT) -> np.ndarray:
     """Additive pose offsets (n_steps, 6) [m, rad] of one sample: bias + slow sine + jumps."""
     rot_per_m = shift.rotation_bias / shift.position_bias if shift.position_bias > 0 else 0.0
     t = np.arange(n_steps) * dt
@@ -222,7 +228,8 @@ def reference_offsets(n_steps, rng: np.random.Generator, shift: ShiftConfig, dt=
     return offset
 
 
-def shift_reference(sequence, current_pose, rng: np.random.Generator, shift: ShiftConfig):
+def shift_reference(sequence: np.ndarray, current_pose: np.ndarray, rng: np.random.Generator,
+                    shift: ShiftConfig) -> np.ndarray:
     """Randomly shift one sample's reference sequence (n, 6); element k is the target for t0 + k + 1.
 
     The whole sequence first moves towards the tip pose at t0 (current_pose, (6,)) by a random
@@ -233,7 +240,7 @@ def shift_reference(sequence, current_pose, rng: np.random.Generator, shift: Shi
     return sequence + towards + reference_offsets(len(sequence), rng, shift)
 
 
-def sliding_windows(sequence, n_windows, n_f=N_F):
+def sliding_windows(sequence: np.ndarray, n_windows: int, n_f: int = N_F) -> np.ndarray:
     """Windows (n_windows, n_f, 6) of a pose sequence: window i = sequence[i : i + n_f]."""
     sequence = np.asarray(sequence)
     if len(sequence) < n_windows + n_f - 1:

@@ -46,7 +46,8 @@ ROOT = Path(__file__).resolve().parents[2]
 TIMES = []  # (step, seconds) of the steps run by this process
 
 
-def parse_args(argv=None):
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line of reproduce (module docstring)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", choices=sorted(CAMPAIGN_SCALE), default="cpu")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/<preset>)")
@@ -68,13 +69,13 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def split_steps(bags_dir):
+def split_steps(bags_dir: Path) -> dict[str, int]:
     """Steps per split of the dataset built from bags_dir (read from its cache)."""
     splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     return {name: sum(len(e) for e in episodes) for name, episodes in splits.items()}
 
 
-def subset_epochs(preset, epochs, train_steps, subset_steps):
+def subset_epochs(preset: str, epochs: int | None, train_steps: int, subset_steps: int) -> int:
     """Epochs for a subset so that it gets as many updates as train with `epochs` (None: the preset's).
 
     With a fixed number of windows per epoch every split gets the same updates per epoch; with
@@ -118,7 +119,7 @@ def _train(out, preset, device, data, name, split, epochs, variant=None, export=
     return run
 
 
-def training_rows(out, bags_dir):
+def training_rows(out: Path, bags_dir: Path) -> list[tuple]:
     """One row per training run under out: data, epochs, updates, wall time (from its checkpoint)."""
     splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     runs = [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("*/last.pt"))]
@@ -142,7 +143,7 @@ def training_rows(out, bags_dir):
     return rows
 
 
-def write_summary(out, bags_dir, reports, preset, wall_s):
+def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s: float | None) -> Path:
     """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
     splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     made = (f"`python -m tdcr_training.reproduce --preset {preset}` (`make reproduce`), which ran the steps below"
@@ -176,7 +177,7 @@ def write_summary(out, bags_dir, reports, preset, wall_s):
     return reports / "README.md"
 
 
-def publish(model_dir, reports, preset):
+def publish(model_dir: Path, reports: Path, preset: str) -> None:
     """The model into tdcr_bringup/models/<preset>, the reports into docs/results/<preset>."""
     target = ROOT / SHIPPED_MODEL[0] / "models" / preset
     target.mkdir(parents=True, exist_ok=True)
@@ -187,7 +188,8 @@ def publish(model_dir, reports, preset):
     print(f"[reproduce] published {target} and {docs}")
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> None:
+    """Run the pipeline's steps (module docstring), skipping those already done."""
     opts = parse_args(argv)
     started = time.monotonic()
     out = (opts.out or Path("runs") / opts.preset).resolve()

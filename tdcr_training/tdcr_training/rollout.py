@@ -85,7 +85,7 @@ class RolloutResult:
     def __len__(self):
         return len(self.time)
 
-    def tracking_errors(self, start=None):
+    def tracking_errors(self, start: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position [m] and rotation [rad] errors of the TRUE tip at tick k+1 against r_k[0],
         for the rows with time >= start (default: tracking_start). Returns (time, e_p, e_r)."""
         start = self.tracking_start if start is None else start
@@ -102,7 +102,8 @@ OSCILLATION_CUTOFF = 1.0  # [Hz] error content above this counts as oscillation
 TRANSIENT_TIME = 2.0  # [s] after the path starts, left out of the oscillation measure
 
 
-def oscillation(result, cutoff=OSCILLATION_CUTOFF, transient=TRANSIENT_TIME):
+def oscillation(result: RolloutResult, cutoff: float = OSCILLATION_CUTOFF,
+                transient: float = TRANSIENT_TIME) -> tuple[float, float]:
     """RMS [m] of the position tracking error's content above `cutoff` and its dominant frequency [Hz].
 
     Measured on the error vector (true tip at k+1 minus r_k[0]) from `transient` seconds after
@@ -133,7 +134,7 @@ def _detrend(t, values):
     return values - design @ coefficients
 
 
-def tracking_summary(result):
+def tracking_summary(result: RolloutResult) -> dict:
     """Mean position [m] / rotation [rad] error over the path and the oscillation measure."""
     _, e_p, e_r = result.tracking_errors()
     rms, peak = oscillation(result)
@@ -141,7 +142,8 @@ def tracking_summary(result):
             "rotation_mean": float(e_r.mean()), "oscillation_rms": rms, "oscillation_frequency": peak}
 
 
-def make_plant(payload=0.0, day=0, seed=0, plant_config=None):
+def make_plant(payload: float = 0.0, day: int = 0, seed: int = 0, plant_config=None) -> TDCRPlant:
+    """A TDCRPlant of a PlantConfig, a plant YAML path or (None) the default plant.yaml."""
     config = plant_config if isinstance(plant_config, PlantConfig) else PlantConfig.load(plant_config)
     return TDCRPlant(config, seed=seed, payload=payload, day=day)
 

@@ -19,6 +19,7 @@ Data parallel: under torchrun every process takes a disjoint share of each globa
 import argparse
 import os
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,7 @@ from tdcr_core.bags import BagError
 from tdcr_training import checkpoints, dataset, training_config
 from tdcr_training.episode import summarize
 from tdcr_training.export import export_checkpoint
-from tdcr_training.models import Normalizer, build_model, pose_errors, prediction_loss
+from tdcr_training.models import DynamicsModel, Normalizer, build_model, pose_errors, prediction_loss
 from tdcr_training.training_loop import EpochPlan, Processes, fit
 from tdcr_training.windows import WindowSampler
 
@@ -109,7 +110,7 @@ class DynamicsTask:
         self.order_rng.bit_generator.state = checkpoint["order_rng"]
 
 
-def validate(model, sampler: WindowSampler, starts: np.ndarray, weights: dict, batch_size: int) -> dict:
+def validate(model: DynamicsModel, sampler: WindowSampler, starts: np.ndarray, weights: dict, batch_size: int) -> dict:
     """Auto-regressive loss and tip errors of evenly spaced windows (eval mode, no dropout)."""
     model.eval()
     total, count, first, last = 0.0, 0, [], []
@@ -135,7 +136,7 @@ def validate(model, sampler: WindowSampler, starts: np.ndarray, weights: dict, b
     }
 
 
-def batches_of_epoch(order: np.ndarray, batch_size: int, world: int, rank: int):
+def batches_of_epoch(order: np.ndarray, batch_size: int, world: int, rank: int) -> Iterator[np.ndarray]:
     """The slices of `order` this rank trains on: equal-sized shares of each global batch."""
     batch_size = min(batch_size, len(order) // world * world)
     if batch_size < world:
@@ -146,7 +147,7 @@ def batches_of_epoch(order: np.ndarray, batch_size: int, world: int, rank: int):
 
 
 def train(config: dict, splits: dict, out_dir: str | os.PathLike, resume: bool = False, device: str = "cpu",
-          progress: bool = True, log=print) -> dict:
+          progress: bool = True, log: Callable[[str], None] = print) -> dict:
     """Train per `config` on `splits` (name -> list of Episode); returns the run's summary dict."""
     config = training_config.check(config, training_config.DYNAMICS)
     with Processes(device) as processes:
@@ -155,7 +156,7 @@ def train(config: dict, splits: dict, out_dir: str | os.PathLike, resume: bool =
 
 
 # ----------------------------------------------------------------------------- command line
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """The train_dynamics command; returns the exit status (1 with one line on stderr for bad input)."""
     presets = sorted(training_config.DYNAMICS_PRESETS)
     parser = argparse.ArgumentParser(

@@ -28,12 +28,13 @@ import functools
 import os
 import shutil
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata, load_dynamics
+from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata, PolicySection, load_dynamics
 from tdcr_core.bags import BagError
 from tdcr_core.observation import DT, N_F, TIP_POSE
 from tdcr_core.trajectories import STRUCTURED_FAMILIES, make_trajectory
@@ -136,7 +137,8 @@ class WindowSource:
 
 
 # ----------------------------------------------------------------------------- the closed loop
-def frozen_dynamics(model_dir: str | os.PathLike, device: str | torch.device = "cpu"):
+def frozen_dynamics(model_dir: str | os.PathLike,
+                    device: str | torch.device = "cpu") -> tuple[torch.jit.ScriptModule, ModelMetadata]:
     """The exported dynamics module (weights frozen, eval mode) and the model directory's ModelMetadata."""
     dynamics, metadata = load_dynamics(model_dir)
     dynamics.to(device).eval()
@@ -145,7 +147,7 @@ def frozen_dynamics(model_dir: str | os.PathLike, device: str | torch.device = "
     return dynamics, metadata
 
 
-def warm_up(dynamics, warm_obs: torch.Tensor, warm_cmd: torch.Tensor) -> torch.Tensor:
+def warm_up(dynamics: torch.jit.ScriptModule, warm_obs: torch.Tensor, warm_cmd: torch.Tensor) -> torch.Tensor:
     """Hidden state after the true warm-up steps, from h = 0, without a graph."""
     with torch.no_grad():
         h = dynamics.initial_state(warm_obs.shape[0]).to(warm_obs.device)
@@ -154,7 +156,8 @@ def warm_up(dynamics, warm_obs: torch.Tensor, warm_cmd: torch.Tensor) -> torch.T
     return h
 
 
-def closed_loop_loss(policy, dynamics, batch: dict, loss_config: LossConfig, constraint_mode: str, device):
+def closed_loop_loss(policy: torch.nn.Module, dynamics: torch.jit.ScriptModule, batch: dict, loss_config: LossConfig,
+                     constraint_mode: str, device: torch.device) -> tuple[torch.Tensor, dict]:
     """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss)."""
     batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
@@ -262,7 +265,7 @@ def _split_batches(batch, size):
 
 
 def train(config: dict, splits: dict, model_dir: str | os.PathLike, out_dir: str | os.PathLike, resume: bool = False,
-          progress: bool = True, log=print, device: str = "cpu") -> dict:
+          progress: bool = True, log: Callable[[str], None] = print, device: str = "cpu") -> dict:
     """Train per `config` through the dynamics of `model_dir` on `device`; returns the run's summary dict."""
     config = training_config.check(config, training_config.POLICY)
     with Processes(device, data_parallel=False) as processes:
@@ -270,7 +273,8 @@ def train(config: dict, splits: dict, model_dir: str | os.PathLike, out_dir: str
         return fit(task, config, out_dir, processes, checkpoints.POLICY_CHECKPOINT, resume, progress, log)
 
 
-def export_best(run_dir: str | os.PathLike, model_dir: str | os.PathLike, export_dir: str | os.PathLike | None = None):
+def export_best(run_dir: str | os.PathLike, model_dir: str | os.PathLike,
+                export_dir: str | os.PathLike | None = None) -> PolicySection:
     """Export best.pt of a run into model_dir (or a copy of it at export_dir) as policy.pt; returns its section."""
     model_dir = Path(model_dir)
     target = Path(export_dir) if export_dir else model_dir
@@ -289,7 +293,7 @@ def export_best(run_dir: str | os.PathLike, model_dir: str | os.PathLike, export
 
 
 # ----------------------------------------------------------------------------- command line
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """The train_policy command; returns the exit status (1 with one line on stderr for bad input)."""
     parser = argparse.ArgumentParser(
         description="Train the TDCR neural control policy through a frozen dynamics model "

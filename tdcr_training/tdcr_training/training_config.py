@@ -58,7 +58,7 @@ class Limits:
     keys: tuple | None = None  # a mapping with exactly these keys, each value within the bounds
     positive_sum: bool = False  # a mapping whose values must not all be zero
 
-    def text(self):
+    def text(self) -> str:
         """The range in words, e.g. ">= 1", "in (0, 1]", "one of ('a', 'b')"."""
         if self.choices is not None:
             return f"one of {self.choices}"
@@ -84,7 +84,7 @@ def _num(value):
     return f"{value:g}" if isinstance(value, float) else str(value)
 
 
-def option(default, description, **limits):
+def option(default: object, description: str, **limits) -> dataclasses.Field:
     """A dataclass field with its default, description and range (Limits keywords)."""
     meta = {"limits": Limits(description, **limits)}
     if isinstance(default, dict):
@@ -95,6 +95,8 @@ def option(default, description, **limits):
 # ----------------------------------------------------------------------------- the schema
 @dataclass
 class DynamicsModelOptions:
+    """train_dynamics `model`: the variant and its size."""
+
     variant: str = option("MultiResGRU", "dynamics model (the paper's and its ablations)", choices=tuple(VARIANTS))
     hidden: int = option(1024, "width of each recurrent layer", ge=1)
     layers: int = option(3, "stacked recurrent layers", ge=1)
@@ -103,6 +105,8 @@ class DynamicsModelOptions:
 
 @dataclass
 class DynamicsTrainOptions:
+    """train_dynamics `train`: windows, optimizer, epochs, seed, NaN guard, loss weights."""
+
     n_warmup: int = option(50, "N_i: true steps that warm up the hidden state from h = 0", ge=1)
     n_rollout: int = option(50, "N_r: auto-regressive steps in the loss", ge=1)
     batch_size: int = option(512, "global batch (split over data-parallel processes)", ge=1)
@@ -120,6 +124,8 @@ class DynamicsTrainOptions:
 
 @dataclass
 class DataOptions:
+    """`data` of both commands: the dataset and its splits."""
+
     path: str | None = option(None, "dataset: bag directory or dataset cache (tdcr_training.dataset)")
     train_split: str = option("train", "split trained on", choices=SPLITS)
     val_split: str = option("test", "split validated on after every epoch", choices=SPLITS)
@@ -128,6 +134,8 @@ class DataOptions:
 
 @dataclass
 class PolicyTrainOptions:
+    """train_policy `train`: rollout, optimizer, epochs, seed, NaN guard, constraint, reference sources."""
+
     n_warmup: int | None = option(None, "N_i: true steps that warm up the dynamics state (null: the model's)", ge=1)
     n_rollout: int = option(250, "N_r: closed-loop steps through the dynamics model", ge=1)
     batch_size: int = option(256, "samples per batch", ge=1)
@@ -172,13 +180,15 @@ POLICY = {"policy": (PolicyConfig, POLICY_LIMITS), "loss": (LossConfig, LOSS_LIM
 
 @dataclass(frozen=True)
 class Spec:
+    """One field of a schema: its dotted key, type, default and range."""
+
     key: str
     type: object
     default: object
     limits: Limits
 
 
-def specs(schema):
+def specs(schema: dict) -> list[Spec]:
     """Every field of a schema as Spec, in order."""
     out = []
     for section, (cls, overlay) in schema.items():
@@ -190,7 +200,7 @@ def specs(schema):
 
 
 # ----------------------------------------------------------------------------- the checker
-def check(config, schema):
+def check(config: dict, schema: dict) -> dict:
     """The config with defaults filled in and values normalised; ConfigError for the first bad field."""
     if not isinstance(config, dict):
         raise ConfigError("", f"a config is a mapping of sections {sorted(schema)}, got {type(config).__name__}")
@@ -216,7 +226,7 @@ def check(config, schema):
     return out
 
 
-def check_value(spec, value):
+def check_value(spec: Spec, value: object) -> object:
     """One field's value, normalised (ints stay ints, numbers become floats); ConfigError if it is bad."""
     kinds = typing.get_args(spec.type) if isinstance(spec.type, types.UnionType) else (spec.type,)
     nullable = type(None) in kinds
@@ -279,7 +289,7 @@ def _bounds(value, limits, bad):
 
 
 # ----------------------------------------------------------------------------- reading
-def read_config(source, overrides, presets):
+def read_config(source: str | dict, overrides: list[str] | tuple, presets: dict) -> tuple[dict, str, list]:
     """(config, origin of the file values) from a key of `presets`, a YAML path or a dict, with overrides
     applied; the overrides as a list of (dotted key, text) for naming them in errors."""
     if isinstance(source, dict):
@@ -321,7 +331,7 @@ def _set_key(config, dotted, value, item):
     node[leaf] = value
 
 
-def load_config(source, overrides, schema, presets):
+def load_config(source: str | dict, overrides: list[str] | tuple, schema: dict, presets: dict) -> dict:
     """The checked config of a preset, YAML file or dict plus `section.key=value` overrides.
 
     Raises ConfigError with one line that names the override or the file that set the bad field.
@@ -336,7 +346,7 @@ def load_config(source, overrides, schema, presets):
         raise ConfigError(error.key, f"{origin}: {error}") from None
 
 
-def markdown(schema):
+def markdown(schema: dict) -> str:
     """The schema as a Markdown table: key, type, default, range, description."""
     lines = ["| key | type | default | range | description |", "|---|---|---|---|---|"]
     for spec in specs(schema):
@@ -347,7 +357,7 @@ def markdown(schema):
     return "\n".join(lines)
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     """Print the schemas of both training commands as Markdown."""
     del argv
     print("### train_dynamics\n\n" + markdown(DYNAMICS) + "\n\n### train_policy\n\n" + markdown(POLICY))

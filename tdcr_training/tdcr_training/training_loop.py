@@ -35,7 +35,7 @@ batch. Only rank 0 validates and writes files.
 import math
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -140,7 +140,7 @@ class Task(Protocol):
     def epoch_batches(self) -> EpochPlan:
         """The batches of the next epoch."""
 
-    def loss(self, net: torch.nn.Module, batch) -> tuple[torch.Tensor, dict]:
+    def loss(self, net: torch.nn.Module, batch: object) -> tuple[torch.Tensor, dict]:
         """(scalar loss with a graph, extra progress-bar fields) of one batch; `net` is `model`, wrapped
         for data parallel where there is more than one process."""
 
@@ -159,7 +159,7 @@ class Task(Protocol):
 
 # ----------------------------------------------------------------------------- the loop
 def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Processes, checkpoint_format: str,
-        resume: bool = False, progress: bool = True, log=print) -> dict:
+        resume: bool = False, progress: bool = True, log: Callable[[str], None] = print) -> dict:
     """Train `task` per config["train"] into `out_dir`; returns the run's summary
     {out_dir, epochs, best, history, skipped_batches} (history and best only on rank 0)."""
     train = config["train"]

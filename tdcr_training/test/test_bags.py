@@ -115,8 +115,9 @@ def test_reference_codec_matches_rosbags(frame_id, count, stamp, dt):
         header=types["std_msgs/msg/Header"](
             stamp=types["builtin_interfaces/msg/Time"](sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=frame_id),
         dt=dt, poses=[types["geometry_msgs/msg/Pose"](
-            position=types["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]),
-            orientation=types["geometry_msgs/msg/Quaternion"](x=p[3], y=p[4], z=p[5], w=p[6])) for p in poses])
+            position=types["geometry_msgs/msg/Point"](x=pose[0], y=pose[1], z=pose[2]),
+            orientation=types["geometry_msgs/msg/Quaternion"](x=pose[3], y=pose[4], z=pose[5], w=pose[6]))
+            for pose in poses])
     expected = bytes(store.serialize_cdr(msg, "tdcr_msgs/msg/ReferenceWindow"))
     assert bags.encode_reference(stamp, poses, dt, frame_id) == expected
     got_stamp, got_frame, got_dt, got_poses = bags.decode_reference(expected)
@@ -142,7 +143,7 @@ def test_missing_topic_is_named(tmp_path):
     ("mcap", "truncate"), ("mcap", "garbage"), ("sqlite3", "truncate"), ("sqlite3", "garbage")])
 def test_corrupt_or_truncated_bag_names_the_file(tmp_path, storage, damage):
     path = write_bag(tmp_path / "ep", sample_ticks(400), storage)
-    data_file = next(p for p in path.iterdir() if p.suffix in (".mcap", ".db3"))
+    data_file = next(file for file in path.iterdir() if file.suffix in (".mcap", ".db3"))
     raw = data_file.read_bytes()
     if damage == "truncate":
         data_file.write_bytes(raw[: len(raw) // 2])

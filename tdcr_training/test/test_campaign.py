@@ -26,7 +26,7 @@ def test_tiny_campaign_builds_into_the_expected_splits(tmp_path):
     assert manifest["totals"]["ok"] == len(specs) == 4, manifest["totals"]
     assert manifest["totals"]["steps"] == sum(s.steps for s in specs) == 4 * 101
     assert (tmp_path / "manifest.json").is_file()
-    assert sorted(str(p.relative_to(tmp_path)) for p in bags.find_bags(tmp_path)) == sorted(s.bag for s in specs)
+    assert sorted(str(bag.relative_to(tmp_path)) for bag in bags.find_bags(tmp_path)) == sorted(s.bag for s in specs)
 
     rec = bags.read_bag(tmp_path / specs[0].bag)
     assert rec.tags["day"] == specs[0].day and rec.tags["trajectory"] == specs[0].trajectory

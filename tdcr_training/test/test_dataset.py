@@ -86,7 +86,7 @@ def test_missing_messages_cut_the_episode_and_are_counted(tmp_path):
     assert report.short_rows == 4 and report.rows == 52
     assert [e.tags["piece"] for e in episodes] == [0, 1, 2]
     assert episodes[1].tags["start_stamp_ns"] == START + 21 * bags.TICK_NS
-    assert any("1 ticks without motor_command" in p for p in report.problems())
+    assert any("1 ticks without motor_command" in problem for problem in report.problems())
 
 
 def test_short_mocap_gaps_are_bridged_and_counted(tmp_path):
@@ -99,7 +99,7 @@ def test_short_mocap_gaps_are_bridged_and_counted(tmp_path):
     expected = obs[9, 18:21] + fraction[:, None] * (obs[13, 18:21] - obs[9, 18:21])
     assert np.allclose(episodes[0].obs[10:13, 18:21], expected)
     assert np.allclose(episodes[0].obs[:10, 18:21], obs[:10, 18:21])
-    assert any("3 ticks without tip_pose bridged" in p for p in report.problems())
+    assert any("3 ticks without tip_pose bridged" in problem for problem in report.problems())
 
 
 def test_tip_pose_in_another_frame_is_refused(tmp_path):
