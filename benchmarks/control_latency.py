@@ -123,11 +123,11 @@ def levers(presets, steps, compare=500):
 
             def build(freeze, optimize=False):  # (step, n_f, n_warmup)
                 dynamics, policy, meta = load_controller_model(directory)
-                step = script_control_step(dynamics, policy, float(meta["u_max"]), "rescale", int(meta["n_f"]),
+                step = script_control_step(dynamics, policy, meta.u_max, "rescale", meta.n_f,
                                            freeze=freeze and not optimize)
                 if optimize:  # it freezes the module itself
                     step = torch.jit.optimize_for_inference(step, other_methods=["warm", "hold", "reset"])
-                return step, int(meta["n_f"]), int(meta["policy"]["n_warmup"])
+                return step, meta.n_f, meta.policy.n_warmup
 
             def legacy_executor(built):
                 # A method's executor is chosen at its first call: run each once under the switch.
@@ -184,9 +184,10 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
 
     from benchmarks.loop_timing import LoopTiming, report
     from tdcr_bringup.graphs import GraphProcesses, load_graph
+    from tdcr_core.topics import ENABLE_SERVICE, NAMESPACE
 
     rclpy.init()
-    node = rclpy.create_node("latency_observer", namespace="/tdcr")
+    node = rclpy.create_node("latency_observer", namespace=NAMESPACE)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     timing = LoopTiming(node)
@@ -196,7 +197,7 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
     processes = GraphProcesses(load_graph("sim_neural"), log_dir=log_dir, overrides=overrides)
     processes.start()
     try:
-        client = node.create_client(SetBool, "/tdcr/neural_controller/enable")
+        client = node.create_client(SetBool, f"neural_controller/{ENABLE_SERVICE}")
         deadline = time.monotonic() + startup_timeout
         while not client.service_is_ready():
             if time.monotonic() > deadline or processes.dead():

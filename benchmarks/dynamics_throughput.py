@@ -22,7 +22,8 @@ import torch
 
 from tdcr_training.episode import Episode
 from tdcr_training.models import Normalizer, build_model, prediction_loss
-from tdcr_training.train_dynamics import WindowSampler, load_config
+from tdcr_training.train_dynamics import load_config
+from tdcr_training.windows import WindowSampler
 
 
 def random_episodes(count=4, steps=3000, seed=0):
@@ -37,14 +38,16 @@ def random_episodes(count=4, steps=3000, seed=0):
 
 def measure(preset, batch_size, iterations, device, overrides=()):
     config = load_config(preset, overrides)
-    tcfg = config["train"]
-    batch_size = batch_size or tcfg["batch_size"]
+    train_config = config["train"]
+    batch_size = batch_size or train_config["batch_size"]
     episodes = random_episodes()
-    window = tcfg["n_warmup"] + tcfg["n_rollout"] + 1
+    window = train_config["n_warmup"] + train_config["n_rollout"] + 1
     sampler = WindowSampler(episodes, window, device=device)
-    model = build_model(config["model"], tcfg["n_warmup"], Normalizer.from_episodes(episodes)).to(device).train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=float(tcfg["lr"]), weight_decay=float(tcfg["weight_decay"]))
-    weights = {k: float(v) for k, v in tcfg["loss_weights"].items()}
+    normalizer = Normalizer.from_episodes(episodes)
+    model = build_model(config["model"], train_config["n_warmup"], normalizer).to(device).train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=float(train_config["lr"]),
+                                 weight_decay=float(train_config["weight_decay"]))
+    weights = {k: float(v) for k, v in train_config["loss_weights"].items()}
     rng = np.random.default_rng(0)
 
     def sync():
@@ -57,14 +60,14 @@ def measure(preset, batch_size, iterations, device, overrides=()):
         obs, cmd = sampler.batch(rng.choice(sampler.starts, batch_size))
         sync()
         t1 = time.perf_counter()
-        loss, _ = prediction_loss(model(obs, cmd), obs[:, tcfg["n_warmup"] + 1 :], weights)
+        loss, _ = prediction_loss(model(obs, cmd), obs[:, train_config["n_warmup"] + 1 :], weights)
         sync()
         t2 = time.perf_counter()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         sync()
         t3 = time.perf_counter()
-        norm = torch.nn.utils.clip_grad_norm_(model.parameters(), float(tcfg["grad_clip"]))
+        norm = torch.nn.utils.clip_grad_norm_(model.parameters(), float(train_config["grad_clip"]))
         if math.isfinite(loss.detach().item()) and math.isfinite(norm.item()):
             optimizer.step()
         sync()
