@@ -13,7 +13,7 @@
     pose_timeout: 0.05         # [s] a tick's tip_pose must arrive this soon (> the bridge's decision_timeout)
     input_timeout: 0.1         # [s] motor_state older than this: hold
     reference_timeout: 0.1     # [s] reference window older than this (by stamp): hold
-    check_period: 0.02         # [s] how often the timeouts are checked
+    check_period: 0.02         # [s] how often the timeouts are checked (one control period DT)
     workspace:                 # the tip must stay inside, else fault until re-enabled
       shape: cylinder          # cylinder or box
       center: [0.0, 0.0]       # [m] cylinder axis (x, y) in tdcr_base

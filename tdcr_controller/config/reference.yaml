@@ -1,4 +1,6 @@
 # Reference node parameters (SI units). Write floats as floats (1.0, not 1): ROS parameters are typed.
+# Each window holds N_F poses DT apart (tdcr_core.observation): no parameters, since the
+# controllers and the exported models read every window that way.
 # "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
 /**/reference:
   ros__parameters:
@@ -11,7 +13,5 @@
     height: 0.76               # [m] plane of the test shapes in tdcr_base
     center: [0.05, 0.0]        # [m] centre of the test shapes in that plane
     size: 0.08                 # [m] letter height, circle diameter, line length
-    n_f: 50                    # poses per window (the policy's preview N_f)
-    dt: 0.02                   # [s] spacing of the poses (the control period)
     start_on: controller       # controller: start when a controller is enabled; immediately: first tick
     approach_from_tip: true    # approach the path from the measured tip pose (else the straight pose)

@@ -1,12 +1,17 @@
 """Parameter schemas of the tdcr_controller nodes (tdcr_core.parameters): the reference
 node, the controller loop both controllers share, the Jacobian and the neural controller. The
-shipped config/*.yaml files hold the same values (a test checks them against these)."""
+defaults are defined here or taken from the plain cores (LoopConfig, Workspace, jacobian,
+trajectories); the shipped config/*.yaml files list the same values (a test checks them).
+
+The reference window's spacing and length are no parameters: the reference node publishes N_F
+poses DT apart (tdcr_core.observation), the values the controllers and the exported models use.
+"""
 
 from tdcr_controller import jacobian
 from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
 from tdcr_core import trajectories
 from tdcr_core.constraint import MODES
-from tdcr_core.observation import DT, N_F
+from tdcr_core.observation import DT
 from tdcr_core.parameters import Param
 
 MAX_TIMEOUT = 1.0  # [s] a safety timeout longer than this is no watch at all
@@ -27,8 +32,6 @@ REFERENCE = {
                     low=-1.0, high=1.0, length=2),
     "size": Param(trajectories.DEFAULT_SIZE, "[m] letter height, circle diameter, line length", low=0.0, high=0.5,
                   low_open=True),
-    "n_f": Param(N_F, "poses per window (the policy's preview N_f)", low=1, high=1000),
-    "dt": Param(DT, "[s] spacing of the poses (the control period)", low=0.0, high=1.0, low_open=True),
     "start_on": Param("controller", "controller: start when a controller is enabled; immediately: at the first tick",
                       choices=trajectories.START_MODES),
     "approach_from_tip": Param(True, "approach the path from the measured tip pose (else from the straight pose)"),
@@ -41,7 +44,7 @@ LOOP = {
     "input_timeout": Param(LoopConfig.input_timeout, "[s] motor_state older than this: hold", **_TIMEOUT),
     "reference_timeout": Param(LoopConfig.reference_timeout, "[s] reference window older than this (by stamp): hold",
                                **_TIMEOUT),
-    "check_period": Param(0.02, "[s] how often the timeouts are checked", **_TIMEOUT),
+    "check_period": Param(DT, "[s] how often the timeouts are checked (one control period DT)", **_TIMEOUT),
     "workspace.shape": Param(Workspace.shape, "the tip must stay inside, else fault", choices=WORKSPACE_SHAPES),
     "workspace.center": Param(list(Workspace.center), "[m] cylinder axis (x, y) in tdcr_base", length=2),
     "workspace.radius": Param(Workspace.radius, "[m] cylinder radius", low=0.0, low_open=True),
@@ -51,6 +54,7 @@ LOOP = {
     "workspace.box_max": Param(list(Workspace.box_max), "[m] opposite box corner (shape box)", length=3),
 }
 
+_CONSTRAINT_MODE = Param("rescale", "zero-net-extension constraint mode", choices=MODES)
 _GAIN = dict(low=0.0, high=100.0)
 JACOBIAN = {
     "mode": Param("hybrid", "control law (pd: the data-collection law)", choices=jacobian.MODES),
@@ -60,12 +64,12 @@ JACOBIAN = {
     "rotation_weight": Param(jacobian.DEFAULT_ROTATION_WEIGHT,
                              "[m/rad] weight of rotation against position (0: position only)", low=0.0, high=1.0),
     "damping": Param(jacobian.DEFAULT_DAMPING, "[-] damped least-squares inverse of the PCC Jacobian", **_GAIN),
-    "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
+    "constraint_mode": _CONSTRAINT_MODE,
     "geometry_file": Param("", "YAML with a geometry section for the PCC model (empty: the simulated robot's)"),
 }
 
 NEURAL = {
     "model_dir": Param("", "exported model directory (dynamics.pt, policy.pt, metadata.json); required"),
-    "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
+    "constraint_mode": _CONSTRAINT_MODE,
     "threads": Param(1, "torch CPU threads for the per-tick forward passes", low=1, high=64),
 }

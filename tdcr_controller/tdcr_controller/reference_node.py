@@ -2,7 +2,8 @@
 
 Subscribes motor_state (the tick), tip_pose (where the approach starts) and controller_status
 (when to start); publishes reference (tdcr_msgs/ReferenceWindow, topics.REFERENCE_QOS) stamped
-with each motor_state stamp, holding the next n_f desired tip poses after that tick. Service
+with each motor_state stamp, holding the next N_F desired tip poses after that tick, DT apart
+(tdcr_core.observation: the window the controllers and the exported models read). Service
 ~/restart (std_srvs/Trigger) restarts the trajectory at the next tick. Parameters:
 tdcr_controller.node_schemas.REFERENCE, values in config/reference.yaml; a bad value, or a
 trajectory the robot cannot follow (trajectories.PathLimits), stops the node with one line.
@@ -13,39 +14,33 @@ trajectory the robot cannot follow (trajectories.PathLimits), stops the node wit
 import sys
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from tdcr_controller.node_schemas import REFERENCE
+from tdcr_controller import node_schemas
 from tdcr_core import parameters, trajectories
 from tdcr_core.conversions import make_reference, pose_to_arrays, stamp_to_seconds
-from tdcr_core.topics import REFERENCE_QOS
+from tdcr_core.node_main import run_node
+from tdcr_core.observation import DT, N_F
+from tdcr_core.topics import CONTROLLER_STATUS, INPUT_QOS, MOTOR_STATE, REFERENCE, REFERENCE_QOS, TIP_POSE
 from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
-
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
 
 
 class ReferenceNode(Node):
     def __init__(self):
         super().__init__("reference")
-        values = parameters.load(self, REFERENCE)
-        value = values.__getitem__
-        self.n_f = value("n_f")
-        self.dt = value("dt")
-        csv_file = value("csv_file")
-        name = value("trajectory")
+        values = parameters.load(self, node_schemas.REFERENCE)
+        csv_file = values["csv_file"]
+        name = values["trajectory"]
         limits = trajectories.PathLimits()
 
         def build(start_pose):
             if csv_file:
                 return trajectories.load_csv(csv_file, start_pose=start_pose, limits=limits)
             trajectory = trajectories.make_trajectory(
-                name, speed=value("speed"), seed=value("seed"), height=value("height"),
-                center=tuple(value("center")), size=value("size"), duration=value("duration"),
+                name, speed=values["speed"], seed=values["seed"], height=values["height"],
+                center=tuple(values["center"]), size=values["size"], duration=values["duration"],
                 start_pose=start_pose)
             times = trajectory.times
             violation = limits.violation(times, trajectory.poses[:, :3])
@@ -53,22 +48,22 @@ class ReferenceNode(Node):
                 raise ValueError(f"trajectory {name} at t = {times[violation[0]]:.2f} s: {violation[1]}")
             return trajectory
 
-        self.schedule = trajectories.ReferenceSchedule(build, value("start_on"))
-        self._approach_from_tip = bool(value("approach_from_tip"))
+        self.schedule = trajectories.ReferenceSchedule(build, values["start_on"])
+        self._approach_from_tip = bool(values["approach_from_tip"])
         self._finished_logged = False
-        self._publisher = self.create_publisher(ReferenceWindow, "reference", REFERENCE_QOS)
-        self.create_subscription(MotorState, "motor_state", self._on_tick, INPUT_QOS)
-        self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
-        self.create_subscription(ControllerStatus, "controller_status", self._on_status, 10)
+        self._publisher = self.create_publisher(ReferenceWindow, REFERENCE, REFERENCE_QOS)
+        self.create_subscription(MotorState, MOTOR_STATE, self._on_tick, INPUT_QOS)
+        self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
+        self.create_subscription(ControllerStatus, CONTROLLER_STATUS, self._on_status, 10)
         self.create_service(Trigger, "~/restart", self._on_restart)
-        source = csv_file or f"{name} at {value('speed')}x"
-        when = "at the first tick" if value("start_on") == "immediately" else "when a controller is enabled"
-        self.get_logger().info(f"reference {source}: starts {when}; {self.n_f} poses every {self.dt} s")
+        source = csv_file or f"{name} at {values['speed']}x"
+        when = "at the first tick" if values["start_on"] == "immediately" else "when a controller is enabled"
+        self.get_logger().info(f"reference {source}: starts {when}; {N_F} poses every {DT} s")
 
     def _on_tick(self, msg):
         stamp = stamp_to_seconds(msg.header.stamp)
         started = self.schedule.trajectory
-        window = self.schedule.window(stamp, self.n_f, self.dt)
+        window = self.schedule.window(stamp, N_F, DT)
         if self.schedule.trajectory is not started:
             self._finished_logged = False
             self.get_logger().info(f"trajectory {self.schedule.trajectory.name} started "
@@ -76,7 +71,7 @@ class ReferenceNode(Node):
         if not self._finished_logged and self.schedule.finished(stamp):
             self._finished_logged = True
             self.get_logger().info("trajectory finished: holding its final pose")
-        self._publisher.publish(make_reference(window, msg.header.stamp, self.dt))
+        self._publisher.publish(make_reference(window, msg.header.stamp, DT))
 
     def _on_tip_pose(self, msg):
         if not self._approach_from_tip:
@@ -96,21 +91,8 @@ class ReferenceNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ReferenceNode()
-        rclpy.spin(node)
-    except (ValueError, FileNotFoundError) as error:
-        print(f"reference_node: {error}", file=sys.stderr)
-        return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the reference node until SIGINT or SIGTERM; returns the exit status."""
+    return run_node("reference", ReferenceNode, args)
 
 
 if __name__ == "__main__":

@@ -1,14 +1,16 @@
 """Node parameters: every shipped parameter file matches its node's schema (names, types,
-ranges), every schema default is a legal value, and bad values are refused in one line naming
-the parameter, before the node does anything (tdcr_core.parameters)."""
+ranges, the defaults), every schema default is a legal value, and bad values are refused in one
+line naming the parameter, before the node does anything (tdcr_core.parameters)."""
 
 import math
+import re
 
 import pytest
 import yaml
 
 from tdcr_bringup.node_schemas import RECORDER, VISUALIZER
 from tdcr_controller import node_schemas
+from tdcr_core.observation import DT, U_MAX
 from tdcr_core.parameters import Param, check
 from tdcr_core.resources import config_path, node_parameters
 from tdcr_driver.driver_schema import DRIVER
@@ -43,6 +45,21 @@ def _file_values(package, name, node):
         return _flat(node_parameters(yaml.safe_load(stream), node))
 
 
+def _line_comments(text):
+    """{flat parameter name: the comment on its line} of a parameter file (nesting by indentation)."""
+    comments, path = {}, []  # path: (indent, key) of the enclosing keys
+    for line in text.splitlines():
+        match = re.match(r"^(\s*)([\w./*]+):(.*)$", line)
+        if not match:
+            continue
+        indent = len(match[1])
+        path = [entry for entry in path if entry[0] < indent] + [(indent, match[2])]
+        keys = [key for _, key in path]
+        if "ros__parameters" in keys[:-1]:
+            comments[".".join(keys[keys.index("ros__parameters") + 1:])] = match[3].partition("#")[2].strip()
+    return comments
+
+
 def test_every_parameter_file_is_listed():
     from pathlib import Path
 
@@ -58,6 +75,9 @@ def test_every_parameter_file_is_listed():
 
 @pytest.mark.parametrize("package, name, node, schema", PARAMETER_FILES, ids=[p[1] for p in PARAMETER_FILES])
 def test_parameter_file_matches_the_schema(package, name, node, schema):
+    """The schema's parameters and no others, each of the declared type and in range, each the
+    schema's default (the file documents the defaults; a launch or graph overrides what differs)
+    unless the comment on its line says why, with the words "instead of the default"."""
     values = _file_values(package, name, node)
     assert sorted(values) == sorted(schema), f"{name}: parameters differ from the node's declarations"
     for key, value in values.items():
@@ -68,13 +88,26 @@ def test_parameter_file_matches_the_schema(package, name, node, schema):
         assert isinstance(value, list) == isinstance(default, list), f"{name}: {key}"
         assert all(type(v) is kind for v in elements), f"{name}: {key} should be {kind.__name__}"
     assert check(schema, values) == values  # every value in range
+    comments = _line_comments(config_path(package, name).read_text())
+    assert set(comments) >= set(values), f"{name}: parameter lines not found"
+    unexplained = {key: value for key, value in values.items()
+                   if value != schema[key].default and "instead of the default" not in comments[key]}
+    assert unexplained == {}, f"{name}: values other than the defaults, without a reason on their line"
 
 
-@pytest.mark.parametrize("package, name, node, schema", PARAMETER_FILES, ids=[p[1] for p in PARAMETER_FILES])
-def test_shipped_values_are_the_defaults(package, name, node, schema):
-    """Each file documents the defaults (a launch or graph overrides what differs)."""
-    values = _file_values(package, name, node)
-    assert {k: v for k, v in values.items() if values[k] != schema[k].default} == {}
+def test_line_comments_follow_the_nesting():
+    text = ("/**/node:\n  ros__parameters:\n    rate: 5.0  # [Hz] instead of the default 10.0: a slow PC\n"
+            "    group:\n      rate: 1.0\n    other: [1, 2]  # two\n")
+    assert _line_comments(text) == {"rate": "[Hz] instead of the default 10.0: a slow PC", "group": "",
+                                    "group.rate": "", "other": "two"}
+
+
+def test_contract_values_come_from_the_contract():
+    """The driver's velocity limit is U_MAX or lower; the reference window's spacing and length
+    are no parameters (N_F poses DT apart, tdcr_core.observation); the timeouts are checked once a tick."""
+    assert DRIVER["u_max"].default == U_MAX and DRIVER["u_max"].high == U_MAX
+    assert not {"dt", "n_f"} & set(node_schemas.REFERENCE)
+    assert node_schemas.LOOP["check_period"].default == DT
 
 
 def test_schema_defaults_are_legal_and_described():
@@ -100,7 +133,7 @@ def test_schema_defaults_are_legal_and_described():
     (node_schemas.LOOP, "input_timeout", math.inf, r"parameter 'input_timeout' must be in \(0, 1\]"),
     (node_schemas.LOOP, "check_period", 0.0, r"'check_period' must be in \(0, 1\]"),
     (node_schemas.LOOP, "workspace.center", [0.0], r"'workspace.center' must have 2 elements"),
-    (node_schemas.REFERENCE, "n_f", 0, r"parameter 'n_f' must be in \[1, 1000\], got 0"),
+    (node_schemas.REFERENCE, "dt", 0.01, r"unknown parameter 'dt'"),
     (node_schemas.REFERENCE, "speed", 0.0, r"parameter 'speed' must be in \(0, 10\]"),
     (node_schemas.REFERENCE, "trajectory", "Z", r"parameter 'trajectory' must be one of"),
     (node_schemas.REFERENCE, "duration", 1e12, r"parameter 'duration' must be in \(0, 3600\]"),

@@ -6,7 +6,7 @@
     backend: sim              # sim: MuJoCo robot in this process; plc: motor PLC over Modbus/TCP
     rate: 50.0                # [Hz] tick rate; the simulated robot runs at 50 Hz only
     command_timeout: 0.1      # [s] no fresh motor_command for longer -> zero velocity (watchdog)
-    u_max: 0.012566370614359173  # [m/s] 4*pi mm/s, limit of the constraint applied again in the driver
+    u_max: 0.012566370614359173  # [m/s] U_MAX (4*pi mm/s, tdcr_core.observation); a robot may need less, never more
     constraint_mode: rescale  # rescale (keeps zero net extension exactly) or clip (paper's literal clip)
     autostart: false          # true: configure and activate at start (demos); false: wait for lifecycle requests
 
@@ -16,7 +16,7 @@
     plc_port: 0               # 0: connection.port of the register map
 
     # backend: sim
-    plant_config: ""          # plant YAML; empty: tdcr_driver's config/plant.yaml
+    plant_config: ""          # plant YAML; empty: tdcr_sim's config/plant.yaml
     payload: 0.0              # [kg] tip payload (the paper's robust-control case uses 0.1)
     day: 0                    # parameter drift of day N (0 = nominal robot)
     seed: 0                   # noise seed of encoders and mocap

@@ -16,8 +16,10 @@ DRIVER = {
     "command_timeout": Param(driver_core.DEFAULT_COMMAND_TIMEOUT,
                              "[s] without a fresh motor_command the motors get zero velocity (watchdog)",
                              low=0.0, high=1.0, low_open=True),
-    "u_max": Param(U_MAX, "[m/s] motor velocity limit of the constraint applied again here", low=0.0, high=U_MAX,
-                   low_open=True),
+    # The contract's U_MAX, which the controllers and the exported models use; a robot whose
+    # motors must run slower sets a lower limit here, never a higher one.
+    "u_max": Param(U_MAX, "[m/s] motor velocity limit of the constraint applied again here (at most U_MAX)",
+                   low=0.0, high=U_MAX, low_open=True),
     "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
     "plc_registers": Param("", "PLC register map YAML (empty: tdcr_core's config/plc_registers.yaml)"),
     "plc_host": Param("", "PLC address (empty: the register map's connection.host)"),
