@@ -18,7 +18,8 @@ Parameters:
   min_free_space (int, 64 MiB): bytes that must stay free on the output's file system: below it
     the node refuses to start, and a recording stops (bag closed, exit status 1) so the bag can
     still be finished; 0 turns the check off
-SIGINT and SIGTERM close the bag cleanly. A failed write stops the recording with exit status 1.
+SIGINT and SIGTERM close the bag cleanly. A failed write stops the recording with exit status 1;
+so does a bag that cannot be finished.
 """
 
 import importlib
@@ -28,15 +29,14 @@ from pathlib import Path
 
 import rclpy
 import yaml
-from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
 from tdcr_bringup.node_schemas import RECORDER
-from tdcr_controller.controller_node import spin_until_signal
 from tdcr_core import bags
+from tdcr_core.node_main import START_ERRORS, run_node
 from tdcr_core.parameters import load
 from tdcr_core.recorder import Recorder, free_space
 
@@ -47,7 +47,8 @@ UNKNOWN_HASH = "RIHS01_" + "0" * 64
 
 
 class RecordingStopped(Exception):
-    """The recording cannot go on (disk almost full, a failed write); the message says why."""
+    """The recording cannot go on (disk almost full, a failed write) or its bag cannot be finished;
+    the message says why."""
 
 
 def parse_tags(text):
@@ -99,6 +100,8 @@ def request_qos(offers):
 
 
 class RecorderNode(Node):
+    """Records the TDCR topics of its namespace into one bag (module docstring)."""
+
     def __init__(self):
         super().__init__("recorder")
         values = load(self, RECORDER)
@@ -167,7 +170,13 @@ class RecorderNode(Node):
             raise RecordingStopped(f"writing {self.recorder.path} failed ({error}); recording stopped") from error
 
     def close(self):
-        counts = self.recorder.close()
+        """Finish the bag; RecordingStopped when it cannot be finished (it is then incomplete)."""
+        try:
+            counts = self.recorder.close()
+        except Exception as error:  # the storage's own error types (OSError, sqlite3.Error)
+            raise RecordingStopped(
+                f"bag {self.recorder.path} could not be finished ({error}): it is incomplete and may not read "
+                "back (keep min_free_space above the storage's open chunk)") from error
         summary = ", ".join(f"{k}: {n}" for k, n in counts.items()) or "no messages"
         # After an external shutdown the context is gone, and the node logger's rosout publisher with it.
         logger = self.get_logger() if self.context.ok() else rclpy.logging.get_logger("recorder_shutdown")
@@ -175,32 +184,10 @@ class RecorderNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    status = 0
-    try:
-        node = RecorderNode()
-        spin_until_signal(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, bags.BagError) as error:
-        rclpy.logging.get_logger("recorder").fatal(str(error))
-        status = 1
-    except RecordingStopped as error:
-        rclpy.logging.get_logger("recorder").error(str(error))
-        status = 1
-    finally:
-        if node is not None:
-            try:
-                node.close()
-            except Exception as error:  # the storage's own error types (OSError, sqlite3.Error)
-                rclpy.logging.get_logger("recorder").fatal(
-                    f"bag {node.recorder.path} could not be finished ({error}): it is incomplete and may not read "
-                    "back (keep min_free_space above the storage's open chunk)")
-                status = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return status
+    """Record until SIGINT or SIGTERM, then close the bag; returns the exit status (1: the bag was
+    not started, the recording stopped early, or the bag could not be finished)."""
+    return run_node("recorder", RecorderNode, args, executor=EventsExecutor, final_action=RecorderNode.close,
+                    start_errors=(*START_ERRORS, bags.BagError), stop_errors=(RecordingStopped,))
 
 
 if __name__ == "__main__":

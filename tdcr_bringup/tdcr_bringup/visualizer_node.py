@@ -14,22 +14,20 @@ All at `rate` (5 Hz). The logic lives in tdcr_bringup.visualization; configs for
 import sys
 import time
 
-import rclpy
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr_bringup.node_schemas import VISUALIZER
 from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
 from tdcr_core.conversions import reference_to_array
+from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
+from tdcr_core.topics import BACKBONE, INPUT_QOS, MOTOR_STATE, REFERENCE, TIP_POSE
 from tdcr_msgs.msg import MotorState, ReferenceWindow
 
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
 COLORS = {"plant": (0.1, 0.45, 0.85), "pcc": (0.95, 0.55, 0.1)}  # true body chain blue, PCC estimate orange
 
 
@@ -40,6 +38,8 @@ def _point(xyz):
 
 
 class Visualizer(Node):
+    """Markers and paths of the robot for rviz2 and Foxglove (module docstring)."""
+
     def __init__(self):
         super().__init__("visualizer")
         values = load(self, VISUALIZER)
@@ -47,11 +47,10 @@ class Visualizer(Node):
         self.state = VisualizerState(values["trace_points"], values["backbone_timeout"])
         self._markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
         self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in PATH_TOPICS.items()}
-        self.create_subscription(PoseArray, "backbone", self._on_backbone, INPUT_QOS)
-        self.create_subscription(MotorState, "motor_state", lambda m: self.state.on_motor_state(m.position),
-                                 INPUT_QOS)
-        self.create_subscription(PoseStamped, "tip_pose", self._on_tip, INPUT_QOS)
-        self.create_subscription(ReferenceWindow, "reference", self._on_reference, INPUT_QOS)
+        self.create_subscription(PoseArray, BACKBONE, self._on_backbone, INPUT_QOS)
+        self.create_subscription(MotorState, MOTOR_STATE, lambda m: self.state.on_motor_state(m.position), INPUT_QOS)
+        self.create_subscription(PoseStamped, TIP_POSE, self._on_tip, INPUT_QOS)
+        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, INPUT_QOS)
         self.create_timer(1.0 / rate, self._publish)
 
     def _on_backbone(self, msg):
@@ -99,21 +98,9 @@ class Visualizer(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = Visualizer()
-    except ValueError as error:
-        print(f"visualizer: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        raise SystemExit(1) from None
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the visualizer node until SIGINT or SIGTERM; returns the exit status."""
+    return run_node("visualizer", Visualizer, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -2,7 +2,7 @@
 
 A controller node is `ControllerNode(name, kind, make_core)`: it declares the loop's parameters
 (tdcr_controller.node_schemas.LOOP: timeouts, workspace), builds the core with `make_core(node)`
-and runs a ControllerLoop on the graph:
+and runs a ControllerLoop on the graph (names and QoS: tdcr_core.topics):
 
     subscribes  motor_state (MotorState), tip_pose (PoseStamped), reference (ReferenceWindow)
     publishes   motor_command (MotorCommand, stamped with the tick it answers), controller_status
@@ -11,70 +11,70 @@ and runs a ControllerLoop on the graph:
 All decisions live in the loop; this class only converts messages and keeps time.
 """
 
-import gc
-import signal
-import sys
-import threading
-import time
-
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from std_srvs.srv import SetBool
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
 from tdcr_controller.node_schemas import LOOP
 from tdcr_core.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
 from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
+from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, N_MOTORS
 from tdcr_core.parameters import load
-from tdcr_core.topics import REFERENCE, REFERENCE_QOS, create_command_publisher, publisher_endpoints
+from tdcr_core.topics import (
+    CONTROLLER_STATUS,
+    ENABLE_SERVICE,
+    INPUT_QOS,
+    MOTOR_STATE,
+    REFERENCE,
+    REFERENCE_QOS,
+    STREAM_QOS,
+    TIP_POSE,
+    create_command_publisher,
+    publisher_endpoints,
+)
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
-# Inputs: best effort matches reliable and best-effort publishers alike. Depth 10: a controller
-# process that was not scheduled for a few ticks still answers each tick in order (the neural
-# core's state sees every tick, a recording has every command) and catches up in a few ms; depth 3
-# lost ticks on a loaded 2-core machine.
-INPUT_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=10)
-STATUS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 STAMPS_KEPT = 16
+ZERO_DELIVERY = 0.1  # [s] the process stays this long after its last zero command, so DDS delivers it
+
 
 class ControllerNode(Node):
+    """A controller core on the graph: topics, ~/enable, status and the safety timer around a ControllerLoop."""
+
     def __init__(self, name, kind, make_core):
         super().__init__(name)
-        value = load(self, LOOP).__getitem__
+        values = load(self, LOOP)
         workspace = Workspace(
-            shape=value("workspace.shape"), center=tuple(value("workspace.center")),
-            radius=float(value("workspace.radius")), z_min=float(value("workspace.z_min")),
-            z_max=float(value("workspace.z_max")), box_min=tuple(value("workspace.box_min")),
-            box_max=tuple(value("workspace.box_max")))
-        config = LoopConfig(pose_timeout=float(value("pose_timeout")), input_timeout=float(value("input_timeout")),
-                            reference_timeout=float(value("reference_timeout")), workspace=workspace)
+            shape=values["workspace.shape"], center=tuple(values["workspace.center"]),
+            radius=float(values["workspace.radius"]), z_min=float(values["workspace.z_min"]),
+            z_max=float(values["workspace.z_max"]), box_min=tuple(values["workspace.box_min"]),
+            box_max=tuple(values["workspace.box_max"]))
+        config = LoopConfig(pose_timeout=float(values["pose_timeout"]), input_timeout=float(values["input_timeout"]),
+                            reference_timeout=float(values["reference_timeout"]), workspace=workspace)
         self.kind = kind
         self.loop = ControllerLoop(make_core(self), config)
         self._stamps = {}  # tick time [s] -> the motor_state stamp message, to stamp answers exactly
         self._last_status = None
         self._command_pub, self._sender = create_command_publisher(self, MotorCommand)
-        self._status_pub = self.create_publisher(ControllerStatus, "controller_status", STATUS_QOS)
+        self._status_pub = self.create_publisher(ControllerStatus, CONTROLLER_STATUS, STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._last_status_msg = None
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
-        self.create_subscription(MotorState, "motor_state", self._on_motor_state, INPUT_QOS)
-        self.create_subscription(PoseStamped, "tip_pose", self._on_tip_pose, INPUT_QOS)
+        self.create_subscription(MotorState, MOTOR_STATE, self._on_motor_state, INPUT_QOS)
+        self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
         # Live publishers of reference are counted by liveliness (tdcr_core.topics.REFERENCE_QOS).
         self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
-        self.create_service(SetBool, "~/enable", self._on_enable)
-        self.create_timer(float(value("check_period")), self._on_check)
-        self.get_logger().info(f"{kind} controller ready, workspace {workspace.describe()}; "
-                               f"zero velocity until {self.resolve_service_name('~/enable')} is called with true")
+        self.create_service(SetBool, f"~/{ENABLE_SERVICE}", self._on_enable)
+        self.create_timer(float(values["check_period"]), self._on_check)
+        self.get_logger().info(f"{kind} controller ready, workspace {workspace.describe()}; zero velocity until "
+                               f"{self.resolve_service_name(f'~/{ENABLE_SERVICE}')} is called with true")
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -118,6 +118,7 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- output
     def send_zero(self):
+        """Publish one zero-velocity command now (the last command of a controller that stops)."""
         self._publish_command(make_motor_command(np.zeros(N_MOTORS), self.get_clock().now().to_msg()))
 
     def _publish_command(self, command):
@@ -153,55 +154,24 @@ class ControllerNode(Node):
 
     def _publish_diagnostics(self):
         """/diagnostics: the state and reason of the latest controller_status (idle before the first)."""
-        s = self._last_status_msg or ControllerStatus(controller=self.kind, position_error=float("nan"),
-                                                      rotation_error=float("nan"))
-        self._diag_pub.publish(controller_diagnostics(self.get_clock().now().to_msg(), self.get_name(), s.controller,
-                                                      s.state, s.reason, s.position_error, s.rotation_error))
+        latest = self._last_status_msg or ControllerStatus(controller=self.kind, position_error=float("nan"),
+                                                           rotation_error=float("nan"))
+        self._diag_pub.publish(controller_diagnostics(
+            self.get_clock().now().to_msg(), self.get_name(), latest.controller, latest.state, latest.reason,
+            latest.position_error, latest.rotation_error))
 
 
-def spin_until_signal(node):
-    """Spin `node` until SIGINT or SIGTERM (or an external shutdown), leaving the context up so the
-    caller can still publish on the way out. Initialise rclpy with
-    signal_handler_options=SignalHandlerOptions.NO: rclpy's own handler shuts the context down from
-    the signal, which races the executor (taking a message can then raise RuntimeError) and leaves
-    nothing to publish a last message on."""
-    stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    executor = EventsExecutor(context=node.context)
-    executor.add_node(node)
-    try:
-        while not stop.is_set() and node.context.ok():
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        executor.remove_node(node)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+def _send_last_zero(node):
+    if node.context.ok():  # after an external shutdown there is nothing left to publish on
+        node.send_zero()
 
 
-def run(make_node, name, args=None):
-    """Spin a controller node until SIGINT or SIGTERM; on the way out send zero velocity once.
-
-    Returns the process exit code: 1, with the reason on stderr, when the node cannot be set up
-    (bad parameters, a missing or mismatching model).
-    """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = make_node()
-        # What start-up allocated (torch, the model, rclpy) lives as long as the process; a full
-        # collection over it took 70-260 ms on a loaded machine, a stall of several ticks.
-        gc.freeze()
-        spin_until_signal(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError) as error:
-        print(f"{name}: {error}", file=sys.stderr)
-        return 1
-    finally:
-        if node is not None:
-            if rclpy.ok():
-                node.send_zero()
-                time.sleep(0.1)  # let DDS deliver it before the publisher goes
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+def run_controller(name, kind, make_core, args=None):
+    """Run ControllerNode(name, kind, make_core) until SIGINT or SIGTERM, on rclpy's EventsExecutor
+    with the garbage collector's view of the set-up frozen; on the way out it sends zero velocity
+    once. Returns the exit status: 1, with the reason on stderr, when the node cannot be set up
+    (bad parameters, a missing or mismatching model)."""
+    # What start-up allocated (torch, the model, rclpy) lives as long as the process; a full
+    # collection over it took 70-260 ms on a loaded machine, a stall of several ticks.
+    return run_node(name, lambda: ControllerNode(name, kind, make_core), args, executor=EventsExecutor,
+                    freeze_gc=True, final_action=_send_last_zero, linger=ZERO_DELIVERY)

@@ -13,20 +13,21 @@ and the loop's timeouts and workspace.
 import sys
 
 from tdcr_controller import jacobian
-from tdcr_controller.controller_node import ControllerNode, run
+from tdcr_controller.controller_node import run_controller
 from tdcr_controller.node_schemas import JACOBIAN
 from tdcr_core import pcc
 from tdcr_core.parameters import load
 
 
 def make_core(node):
-    value = load(node, JACOBIAN).__getitem__
-    geometry_file = value("geometry_file")
+    """The Jacobian core from the node's parameters (node_schemas.JACOBIAN); names the node's kind by its mode."""
+    values = load(node, JACOBIAN)
+    geometry_file = values["geometry_file"]
     geometry = pcc.load_geometry(geometry_file) if geometry_file else pcc.nominal_geometry()
     core = jacobian.JacobianController(
-        mode=value("mode"), k_p=float(value("k_p")), k_ff=float(value("k_ff")), k_d=float(value("k_d")),
-        rotation_weight=float(value("rotation_weight")), damping=float(value("damping")), geometry=geometry,
-        constraint_mode=value("constraint_mode"))
+        mode=values["mode"], k_p=float(values["k_p"]), k_ff=float(values["k_ff"]), k_d=float(values["k_d"]),
+        rotation_weight=float(values["rotation_weight"]), damping=float(values["damping"]), geometry=geometry,
+        constraint_mode=values["constraint_mode"])
     node.kind = core.name  # controller_status names the mode, e.g. jacobian_hybrid
     node.get_logger().info(
         f"{core.name}: k_p {core.k_p} 1/s, k_ff {core.k_ff}, k_d {core.k_d}, rotation weight "
@@ -35,7 +36,8 @@ def make_core(node):
 
 
 def main(args=None):
-    return run(lambda: ControllerNode("jacobian_controller", "jacobian", make_core), "jacobian_controller", args)
+    """Run the Jacobian controller node until SIGINT or SIGTERM; returns the exit status."""
+    return run_controller("jacobian_controller", "jacobian", make_core, args)
 
 
 if __name__ == "__main__":

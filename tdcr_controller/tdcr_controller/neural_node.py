@@ -14,13 +14,14 @@ import sys
 
 import torch
 
-from tdcr_controller.controller_node import ControllerNode, run
+from tdcr_controller.controller_node import run_controller
 from tdcr_controller.neural import NeuralController
 from tdcr_controller.node_schemas import NEURAL
 from tdcr_core.parameters import load
 
 
 def make_core(node):
+    """The neural core from the node's parameters (node_schemas.NEURAL): the exported model, checked at load."""
     values = load(node, NEURAL)
     model_dir = values["model_dir"]
     if not model_dir:
@@ -29,13 +30,14 @@ def make_core(node):
     core = NeuralController(model_dir, constraint_mode=values["constraint_mode"])
     meta = core.metadata
     node.get_logger().info(
-        f"model {model_dir}: dynamics {meta['dynamics']['kind']} hidden {meta['dynamics']['hidden_shape']}, "
-        f"policy state {meta['policy']['state_shape']}, warm-up {core.n_warmup} ticks")
+        f"model {model_dir}: dynamics {meta.dynamics.kind} hidden {meta.dynamics.hidden_shape}, "
+        f"policy state {meta.policy.state_shape}, warm-up {core.n_warmup} ticks")
     return core
 
 
 def main(args=None):
-    return run(lambda: ControllerNode("neural_controller", NeuralController.name, make_core), "neural_controller", args)
+    """Run the neural controller node until SIGINT or SIGTERM; returns the exit status."""
+    return run_controller("neural_controller", NeuralController.name, make_core, args)
 
 
 if __name__ == "__main__":

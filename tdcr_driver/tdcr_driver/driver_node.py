@@ -18,32 +18,33 @@ lives in tdcr_driver.driver_core.
 """
 
 import math
-import signal
 import sys
 import threading
 import time
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 
 from tdcr_core.conversions import make_motor_state
 from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, ERROR, OK, WARN, diagnostic_array
+from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS
 from tdcr_core.parameters import load
 from tdcr_core.plc_registers import PlcRegisterMap
 from tdcr_core.timing import DeadlineMonitor
 from tdcr_core.topics import (
+    BACKBONE,
     COMMAND_LIVELINESS_LEASE,
     COMMAND_QOS,
+    DRIVER_STATUS,
+    MOCAP_POSE,
     MOTOR_COMMAND,
+    MOTOR_STATE,
+    STREAM_QOS,
     publisher_endpoints,
     sender_of,
 )
@@ -58,12 +59,11 @@ STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishe
 LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind
 BACKBONE_PERIOD = 0.1  # [s] sim only: the true body chain on `backbone`, for visualization
 STALL_TICKS = 3  # a tick thread that starts this many periods after its previous start stalled: say why
+STATUS_DELIVERY = 0.3  # [s] the process stays this long after shutting down, so the last status is delivered
 # /diagnostics level of each stop_reason: a safety stop warns, a failed backend is an error.
 DIAGNOSTIC_LEVELS = {driver_core.RUNNING: OK, driver_core.NOT_ENABLED: OK, driver_core.WATCHDOG: WARN,
                      driver_core.BAD_COMMAND: WARN, driver_core.MULTIPLE_PUBLISHERS: WARN,
                      driver_core.BACKEND_ERROR: ERROR, driver_core.SHUTDOWN: WARN}
-
-STREAM_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
 
 
 def _stamp(nanoseconds):
@@ -71,6 +71,8 @@ def _stamp(nanoseconds):
 
 
 class DriverNode(LifecycleNode):
+    """The driver: lifecycle transitions, the tick thread, command arbitration and status (module docstring)."""
+
     def __init__(self, **kwargs):
         super().__init__("driver", **kwargs)
         # Checked once here: a bad value ends the process before the backend connects.
@@ -93,11 +95,11 @@ class DriverNode(LifecycleNode):
         self._live_publishers = 0
         self._finalized = False
         self._command_topic = self.resolve_topic_name(MOTOR_COMMAND)
-        self._state_pub = self.create_publisher(MotorState, "motor_state", STREAM_QOS)
-        self._status_pub = self.create_publisher(DriverStatus, "driver_status", STREAM_QOS)
+        self._state_pub = self.create_publisher(MotorState, MOTOR_STATE, STREAM_QOS)
+        self._status_pub = self.create_publisher(DriverStatus, DRIVER_STATUS, STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self._diagnostics_sent = (None, -math.inf)  # (status key, monotonic time)
-        self._backbone_pub = self.create_publisher(PoseArray, "backbone", STREAM_QOS)
+        self._backbone_pub = self.create_publisher(PoseArray, BACKBONE, STREAM_QOS)
         self.create_timer(BACKBONE_PERIOD, self._publish_backbone)
         self.create_subscription(MotorCommand, MOTOR_COMMAND, self._on_command, COMMAND_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_liveliness))
@@ -120,7 +122,7 @@ class DriverNode(LifecycleNode):
             self._deadlines = DeadlineMonitor()
             self._last_output = None
         if isinstance(backend, SimBackend) and backend.mocap is not None:
-            self._mocap_pub = self.create_publisher(PoseStamped, "mocap/pose", STREAM_QOS)
+            self._mocap_pub = self.create_publisher(PoseStamped, MOCAP_POSE, STREAM_QOS)
         self._start_ticks()
         self.get_logger().info(f"configured: {summary}")
         self._publish_status()
@@ -163,6 +165,7 @@ class DriverNode(LifecycleNode):
 
     @property
     def finalized(self):
+        """True once the node has shut down (motors at zero, disabled, backend disconnected)."""
         return self._finalized
 
     def on_error(self, state):
@@ -172,27 +175,28 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def _build(self):
-        p = self._config
-        rate = p["rate"]
-        core = DriverCore(float(p["command_timeout"]), float(p["u_max"]), str(p["constraint_mode"]),
+        config = self._config
+        rate = config["rate"]
+        core = DriverCore(float(config["command_timeout"]), float(config["u_max"]), str(config["constraint_mode"]),
                           COMMAND_LIVELINESS_LEASE)
-        if p["backend"] == "sim":
+        if config["backend"] == "sim":
             if abs(rate * DT - 1.0) > 1e-9:
                 raise ValueError(f"the simulated robot steps {DT} s per tick: rate must be {1.0 / DT:g} Hz")
             # A parameter set here wins over the plant YAML; mocap_rate 0 leaves the YAML's mocap.rate.
-            backend = SimBackend(p["plant_config"] or None, float(p["payload"]), int(p["day"]), int(p["seed"]),
-                                 bool(p["mocap"]), float(p["mocap_rate"]) or None)
-            rate_text = f"{float(p['mocap_rate']):g} Hz" if float(p["mocap_rate"]) else "at the plant YAML's rate"
-            where = f"simulated robot (payload {float(p['payload']) * 1e3:.0f} g, day {p['day']}, seed {p['seed']}" + (
-                f", mocap {rate_text})" if p["mocap"] else ", no mocap)")
-        elif p["backend"] == "plc":
-            register_map = PlcRegisterMap.load(p["plc_registers"] or None)
-            backend = PlcBackend(register_map, p["plc_host"] or None, int(p["plc_port"]) or None)
+            payload, mocap_rate = float(config["payload"]), float(config["mocap_rate"])
+            backend = SimBackend(config["plant_config"] or None, payload, int(config["day"]), int(config["seed"]),
+                                 bool(config["mocap"]), mocap_rate or None)
+            rate_text = f"{mocap_rate:g} Hz" if mocap_rate else "at the plant YAML's rate"
+            where = f"simulated robot (payload {payload * 1e3:.0f} g, day {config['day']}, seed {config['seed']}" + (
+                f", mocap {rate_text})" if config["mocap"] else ", no mocap)")
+        elif config["backend"] == "plc":
+            register_map = PlcRegisterMap.load(config["plc_registers"] or None)
+            backend = PlcBackend(register_map, config["plc_host"] or None, int(config["plc_port"]) or None)
             where = f"PLC at {backend.host}:{backend.port} (unit {register_map.unit_id}, {register_map.codec.kind})"
         else:
-            raise ValueError(f"backend must be 'sim' or 'plc', got {p['backend']!r}")
+            raise ValueError(f"backend must be 'sim' or 'plc', got {config['backend']!r}")
         self._period = 1.0 / rate
-        self._mocap_frame = str(p["mocap_frame"])
+        self._mocap_frame = str(config["mocap_frame"])
         summary = (f"{where}, {rate:g} Hz, command timeout {core.command_timeout * 1e3:.0f} ms, "
                    f"u_max {core.u_max * 1e3:.3f} mm/s ({core.constraint_mode})")
         return core, backend, summary
@@ -467,42 +471,24 @@ def _run_queue_wait(thread_id):
         return None
 
 
+def _start():
+    """The driver node, configured and activated at once where `autostart` is set."""
+    node = DriverNode()
+    if node.get_parameter("autostart").value and node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
+        node.trigger_activate()
+    return node
+
+
+def _shut_down(node):
+    """The way out, by a signal or after an error: zero velocity, motors disabled, backend disconnected."""
+    if not node.finalized:
+        node.trigger_shutdown()
+
+
 def main(args=None):
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = DriverNode()
-    except ValueError as error:  # a bad parameter: nothing was connected, the motors were never enabled
-        print(f"driver: {error}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 1
-    stop = threading.Event()
-
-    def request_stop(signum, frame):
-        stop.set()
-
-    signal.signal(signal.SIGINT, request_stop)
-    signal.signal(signal.SIGTERM, request_stop)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    if node.get_parameter("autostart").value:
-        if node.trigger_configure() == TransitionCallbackReturn.SUCCESS:
-            node.trigger_activate()
-    try:
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if not node.finalized:
-            node.trigger_shutdown()
-        # Let the last status reach its subscribers before the node goes.
-        deadline = time.monotonic() + 0.3
-        while time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.05)
-        executor.remove_node(node)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the driver node until SIGINT or SIGTERM; returns the exit status (1: a bad parameter,
+    nothing was connected and the motors were never enabled)."""
+    return run_node("driver", _start, args, final_action=_shut_down, linger=STATUS_DELIVERY)
 
 
 if __name__ == "__main__":

@@ -9,16 +9,16 @@ All resampling logic lives in tdcr_mocap_bridge.resampler.
 import importlib
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 
 from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
+from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
+from tdcr_core.topics import INPUT_QOS, MOCAP_POSE, MOTOR_STATE, STREAM_QOS, TIP_POSE
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
@@ -41,6 +41,8 @@ def _message_class(type_name):
 
 
 class MocapBridge(Node):
+    """The bridge: mocap samples into the resampler, one tip_pose per decided tick out (module docstring)."""
+
     def __init__(self):
         super().__init__("mocap_bridge")
         values = load(self, BRIDGE)
@@ -50,18 +52,16 @@ class MocapBridge(Node):
         self._health = None
         self._future_stamps = 0
 
-        tick_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                              reliability=ReliabilityPolicy.BEST_EFFORT)  # matches any publisher
-        self._tip_pub = self.create_publisher(PoseStamped, "tip_pose", 10)
+        self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
-        self.create_subscription(_message_class(self._adapter.message_type), "mocap/pose",
+        self.create_subscription(_message_class(self._adapter.message_type), MOCAP_POSE,
                                  self._on_mocap, qos_profile_sensor_data)
-        self.create_subscription(MotorState, "motor_state", self._on_tick, tick_qos)
+        self.create_subscription(MotorState, MOTOR_STATE, self._on_tick, INPUT_QOS)
         self.create_timer(RESOLVE_PERIOD, self._resolve)
         self.create_timer(values["diagnostics_period"], self._publish_diagnostics)
         self.get_logger().info(
-            f"bridging {self.resolve_topic_name('mocap/pose')} ({self._adapter.message_type}) to "
-            f"{self.resolve_topic_name('tip_pose')} at the ticks of {self.resolve_topic_name('motor_state')}")
+            f"bridging {self.resolve_topic_name(MOCAP_POSE)} ({self._adapter.message_type}) to "
+            f"{self.resolve_topic_name(TIP_POSE)} at the ticks of {self.resolve_topic_name(MOTOR_STATE)}")
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -140,21 +140,9 @@ class MocapBridge(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args)
-    try:
-        node = MocapBridge()
-    except ValueError as error:  # invalid parameters: refuse to start
-        rclpy.logging.get_logger("mocap_bridge").fatal(str(error))
-        rclpy.try_shutdown()
-        sys.exit(1)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    """Run the mocap bridge node until SIGINT or SIGTERM; returns the exit status."""
+    return run_node("mocap_bridge", MocapBridge, args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
