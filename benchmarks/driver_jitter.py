@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-NS = "/tdcr"
 
 
 def percentiles(values_s):
@@ -53,6 +52,7 @@ def main():
     from tdcr_core.constraint import apply_constraint
     from tdcr_core.observation import DT, U_MAX
     from tdcr_core.resources import config_path
+    from tdcr_core.topics import DRIVER_STATUS, MOCAP_POSE, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
     from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
     from tdcr_sim.plc_simulator import PlcSimulatorProcess
 
@@ -71,18 +71,18 @@ def main():
             params += ["-p", f"plc_registers:={registers}"]
     log_path = workdir / "driver.log"
     driver = subprocess.Popen(
-        [sys.executable, "-m", "tdcr_driver.driver_node", "--ros-args", "-r", f"__ns:={NS}",
+        [sys.executable, "-m", "tdcr_driver.driver_node", "--ros-args", "-r", f"__ns:={NAMESPACE}",
          "--params-file", str(config_path("tdcr_driver", "driver.yaml")), *params],
         env=env, stdout=open(log_path, "wb"), stderr=subprocess.STDOUT, cwd=ROOT, start_new_session=True)
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     rclpy.init(domain_id=domain)
-    node = rclpy.create_node("jitter_probe", namespace=NS)
+    node = rclpy.create_node("jitter_probe", namespace=NAMESPACE)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     states, poses, statuses, sent = [], [], [], []
     answering = [True]
-    command_pub = node.create_publisher(MotorCommand, "motor_command", 10)
+    command_pub = node.create_publisher(MotorCommand, MOTOR_COMMAND, 10)
 
     def on_state(msg):
         now = time.monotonic()
@@ -96,9 +96,9 @@ def main():
             command_pub.publish(command)
             sent.append(time.monotonic())
 
-    node.create_subscription(MotorState, "motor_state", on_state, 10)
-    node.create_subscription(PoseStamped, "mocap/pose", lambda m: poses.append(time.monotonic()), 50)
-    node.create_subscription(DriverStatus, "driver_status", lambda m: statuses.append((time.monotonic(), m)), 10)
+    node.create_subscription(MotorState, MOTOR_STATE, on_state, 10)
+    node.create_subscription(PoseStamped, MOCAP_POSE, lambda m: poses.append(time.monotonic()), 50)
+    node.create_subscription(DriverStatus, DRIVER_STATUS, lambda m: statuses.append((time.monotonic(), m)), 10)
 
     def spin(seconds, until=lambda: False):
         end = time.monotonic() + seconds

@@ -34,6 +34,7 @@ class LoopTiming:
         from geometry_msgs.msg import PoseStamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+        from tdcr_core.topics import DRIVER_STATUS, MOCAP_POSE, MOTOR_COMMAND, MOTOR_STATE, TIP_POSE
         from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
         self.node = node
@@ -44,11 +45,11 @@ class LoopTiming:
         self.misses_at_start = None
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth)
         reliable = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
-        node.create_subscription(MotorState, "motor_state", lambda m: self._note(self.state, m), qos)
-        node.create_subscription(PoseStamped, "tip_pose", lambda m: self._note(self.pose, m), qos)
-        node.create_subscription(MotorCommand, "motor_command", lambda m: self._note(self.command, m), qos)
-        node.create_subscription(PoseStamped, "mocap/pose", self._on_frame, qos)
-        node.create_subscription(DriverStatus, "driver_status", self._on_status, reliable)
+        node.create_subscription(MotorState, MOTOR_STATE, lambda m: self._note(self.state, m), qos)
+        node.create_subscription(PoseStamped, TIP_POSE, lambda m: self._note(self.pose, m), qos)
+        node.create_subscription(MotorCommand, MOTOR_COMMAND, lambda m: self._note(self.command, m), qos)
+        node.create_subscription(PoseStamped, MOCAP_POSE, self._on_frame, qos)
+        node.create_subscription(DriverStatus, DRIVER_STATUS, self._on_status, reliable)
 
     def _now(self):
         return self.node.get_clock().now().nanoseconds

@@ -36,7 +36,8 @@ from benchmarks.loop_timing import LoopTiming
 from benchmarks.loop_timing import report as loop_report
 from tdcr_core.observation import DT
 from tdcr_core.resources import shipped_model_dir
-from tdcr_testing.graph_helpers import NS, command_violations, stamp_ns
+from tdcr_core.topics import CONTROLLER_STATUS, DRIVER_STATUS, ENABLE_SERVICE, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
+from tdcr_testing.graph_helpers import command_violations, stamp_ns
 
 WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
 SHIPPED_MODEL = shipped_model_dir()
@@ -75,7 +76,7 @@ def _empty_domain(domain_id=None, tries=10, listen=2.0):
         domain = domain_id if domain_id is not None else random.randint(1, 100)
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain)
-        node = rclpy.create_node("soak_observer", namespace=NS, context=context)
+        node = rclpy.create_node("soak_observer", namespace=NAMESPACE, context=context)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         end = time.monotonic() + listen
@@ -94,7 +95,7 @@ def enable_when_up(executor, node, controller, processes, ready, startup_timeout
     then enable the controller; RuntimeError when the graph does not come up or refuses."""
     from std_srvs.srv import SetBool
 
-    client = node.create_client(SetBool, f"{controller}/enable")
+    client = node.create_client(SetBool, f"{controller}/{ENABLE_SERVICE}")
     deadline = time.monotonic() + startup_timeout
     while not (client.service_is_ready() and ready()):
         if time.monotonic() > deadline or processes.dead():
@@ -143,10 +144,10 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
         commands.append((time.time_ns(), stamp_ns(msg.header), bool(np.any(u))))
         violations.extend(command_violations([u]))
 
-    node.create_subscription(MotorState, "motor_state", lambda m: ticks.append(stamp_ns(m.header)), qos)
-    node.create_subscription(MotorCommand, "motor_command", on_command, qos)
-    node.create_subscription(ControllerStatus, "controller_status", lambda m: states.update([m.state]), qos)
-    node.create_subscription(DriverStatus, "driver_status", lambda m: reasons.update([m.stop_reason or "running"]),
+    node.create_subscription(MotorState, MOTOR_STATE, lambda m: ticks.append(stamp_ns(m.header)), qos)
+    node.create_subscription(MotorCommand, MOTOR_COMMAND, on_command, qos)
+    node.create_subscription(ControllerStatus, CONTROLLER_STATUS, lambda m: states.update([m.state]), qos)
+    node.create_subscription(DriverStatus, DRIVER_STATUS, lambda m: reasons.update([m.stop_reason or "running"]),
                              qos)
     processes = GraphProcesses(load_graph(graph), env=env, log_dir=log_dir, overrides=overrides)
     processes.start()

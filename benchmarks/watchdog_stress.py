@@ -36,7 +36,8 @@ import numpy as np
 
 from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
 from tdcr_core.observation import DT
-from tdcr_testing.graph_helpers import NS, stamp_ns
+from tdcr_core.topics import DRIVER_STATUS, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
+from tdcr_testing.graph_helpers import stamp_ns
 
 _BURNER = """
 import sys, time, torch
@@ -50,17 +51,18 @@ while time.monotonic() < end:
 _CHURN = """
 import sys, time, rclpy
 from rclpy.qos import qos_profile_sensor_data
+from tdcr_core.topics import MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
 from tdcr_msgs.msg import MotorCommand, MotorState
 period, end, topics = float(sys.argv[1]), time.monotonic() + float(sys.argv[2]), sys.argv[3].split(",")
 k = 0
 while time.monotonic() < end:
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = rclpy.create_node(f"churn_{k}", namespace="/tdcr", context=context)
-    if "motor_state" in topics:
-        node.create_subscription(MotorState, "motor_state", lambda m: None, qos_profile_sensor_data)
-    if "motor_command" in topics:
-        node.create_publisher(MotorCommand, "motor_command", 10)
+    node = rclpy.create_node(f"churn_{k}", namespace=NAMESPACE, context=context)
+    if MOTOR_STATE in topics:
+        node.create_subscription(MotorState, MOTOR_STATE, lambda m: None, qos_profile_sensor_data)
+    if MOTOR_COMMAND in topics:
+        node.create_publisher(MotorCommand, MOTOR_COMMAND, 10)
     time.sleep(period)
     node.destroy_node()
     rclpy.try_shutdown(context=context)
@@ -73,13 +75,12 @@ STALL_LINE = re.compile(r"tick thread stalled: (\d+) ms since the previous tick(
 
 
 def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, startup_timeout=120.0,
-        churn_topics=("motor_state", "motor_command")):
+        churn_topics=(MOTOR_STATE, MOTOR_COMMAND)):
     """Run the loaded graph for `duration` s after the controller is enabled; returns the figures."""
     import rclpy
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
     from tdcr_bringup.graphs import GraphProcesses, load_graph
-    from tdcr_core.topics import MOTOR_COMMAND
     from tdcr_driver import driver_core
     from tdcr_msgs.msg import DriverStatus, MotorState
 
@@ -95,15 +96,15 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     env["ROS_DOMAIN_ID"] = str(context.get_domain_id())
     qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100)
     ticks, ages, queries = [], [], []
-    node.create_subscription(MotorState, "motor_state", lambda m: ticks.append((stamp_ns(m.header),
-                                                                                time.monotonic_ns())), qos)
+    node.create_subscription(MotorState, MOTOR_STATE, lambda m: ticks.append((stamp_ns(m.header),
+                                                                              time.monotonic_ns())), qos)
 
     def on_status(msg):
         if msg.enabled and msg.stop_reason in (driver_core.RUNNING, driver_core.WATCHDOG):
             ages.append(msg.command_age)
 
-    node.create_subscription(DriverStatus, "driver_status", on_status, qos)
-    topic = f"{NS}/{MOTOR_COMMAND}"
+    node.create_subscription(DriverStatus, DRIVER_STATUS, on_status, qos)
+    topic = f"{NAMESPACE}/{MOTOR_COMMAND}"
 
     def query():
         start = time.perf_counter()
@@ -163,7 +164,7 @@ def main(argv=None):
     parser.add_argument("--duration", type=float, default=60.0, help="[s] loaded run after enable")
     parser.add_argument("--torch-threads", type=int, default=2)
     parser.add_argument("--churn-period", type=float, default=0.5, help="[s] each churn node's life")
-    parser.add_argument("--churn-topics", default="motor_state,motor_command",
+    parser.add_argument("--churn-topics", default=f"{MOTOR_STATE},{MOTOR_COMMAND}",
                         help="what each churn node has: a motor_state subscription, a motor_command publisher, "
                              "both (comma-separated) or neither ('')")
     parser.add_argument("--domain-id", type=int, default=None)

@@ -7,6 +7,15 @@ from tdcr_controller.controller_loop import STATE_HOLD, STATE_IDLE, STATE_RUNNIN
 from tdcr_core import pcc
 from tdcr_core.observation import N_F, SECTIONS, U_MAX
 from tdcr_core.resources import config_path
+from tdcr_core.topics import (
+    CONTROLLER_STATUS,
+    ENABLE_SERVICE,
+    MOTOR_COMMAND,
+    MOTOR_STATE,
+    NAMESPACE,
+    REFERENCE,
+    TIP_POSE,
+)
 from tdcr_core.trajectories import straight_pose
 from tdcr_testing.ros_fixtures import spin_until
 
@@ -25,20 +34,20 @@ def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node
     from tdcr_core.conversions import command_to_array, make_motor_state, make_pose_stamped, reference_to_array
     from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
-    reference = launch_node("tdcr_controller.reference_node", namespace="/tdcr",
+    reference = launch_node("tdcr_controller.reference_node", namespace=NAMESPACE,
                             params_file=config_path("tdcr_controller", "reference.yaml"),
                             params={"trajectory": "line", "speed": 2.5})
-    controller = launch_node("tdcr_controller.jacobian_node", namespace="/tdcr",
+    controller = launch_node("tdcr_controller.jacobian_node", namespace=NAMESPACE,
                              params_file=config_path("tdcr_controller", "jacobian_controller.yaml"))
-    node = rclpy.create_node("baseline_tester", namespace="/tdcr", context=ros_context)
-    state_pub = node.create_publisher(MotorState, "motor_state", 10)
-    tip_pub = node.create_publisher(PoseStamped, "tip_pose", 10)
+    node = rclpy.create_node("baseline_tester", namespace=NAMESPACE, context=ros_context)
+    state_pub = node.create_publisher(MotorState, MOTOR_STATE, 10)
+    tip_pub = node.create_publisher(PoseStamped, TIP_POSE, 10)
     windows, commands, statuses = {}, {}, []
-    node.create_subscription(ReferenceWindow, "reference", lambda m: windows.setdefault(_key(m.header.stamp), m), 10)
-    node.create_subscription(MotorCommand, "motor_command", lambda m: commands.setdefault(_key(m.header.stamp), m),
+    node.create_subscription(ReferenceWindow, REFERENCE, lambda m: windows.setdefault(_key(m.header.stamp), m), 10)
+    node.create_subscription(MotorCommand, MOTOR_COMMAND, lambda m: commands.setdefault(_key(m.header.stamp), m),
                              10)
-    node.create_subscription(ControllerStatus, "controller_status", statuses.append, 10)
-    enable = node.create_client(SetBool, "jacobian_controller/enable")
+    node.create_subscription(ControllerStatus, CONTROLLER_STATUS, statuses.append, 10)
+    enable = node.create_client(SetBool, f"jacobian_controller/{ENABLE_SERVICE}")
     ready = spin_until(ros_context, node, lambda: state_pub.get_subscription_count() >= 2
                        and tip_pub.get_subscription_count() >= 2 and enable.service_is_ready(), timeout=40.0)
     assert ready, f"nodes not on the graph:\n{reference.output()}\n{controller.output()}"
@@ -59,7 +68,7 @@ def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node
     def on_command(msg):
         robot["u"] = command_to_array(msg)
 
-    node.create_subscription(MotorCommand, "motor_command", on_command, 10)
+    node.create_subscription(MotorCommand, MOTOR_COMMAND, on_command, 10)
     node.create_timer(0.02, tick)
     # Both answers flowing (discovery completes in both directions), then 20 more ticks.
     flowing = spin_until(ros_context, node, lambda: bool(set(windows) & set(commands)), timeout=20.0)

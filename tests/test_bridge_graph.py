@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC
+from tdcr_core.topics import MOCAP_POSE, MOTOR_STATE, NAMESPACE, TIP_POSE
 from tdcr_mocap_bridge.adapters import stamp_seconds
 from tdcr_mocap_bridge.resampler import ResamplerConfig
 from tdcr_testing.mocap_streams import tip_pose, to_mocap
@@ -32,14 +34,14 @@ def test_bridge_answers_each_tick_with_its_stamp_and_stops_without_mocap(ros_con
     from tdcr_msgs.msg import MotorState
 
     params = {name: CONFIG.parameters()[name] for name in ("mocap_to_base.translation", "mocap_to_base.rotation")}
-    bridge = launch_node("tdcr_mocap_bridge.bridge_node", namespace="/tdcr",
+    bridge = launch_node("tdcr_mocap_bridge.bridge_node", namespace=NAMESPACE,
                          params={**params, "diagnostics_period": 0.2})
-    node = rclpy.create_node("bridge_tester", namespace="/tdcr", context=ros_context)
-    mocap_pub = node.create_publisher(PoseStamped, "mocap/pose", qos_profile_sensor_data)
-    tick_pub = node.create_publisher(MotorState, "motor_state", 10)
+    node = rclpy.create_node("bridge_tester", namespace=NAMESPACE, context=ros_context)
+    mocap_pub = node.create_publisher(PoseStamped, MOCAP_POSE, qos_profile_sensor_data)
+    tick_pub = node.create_publisher(MotorState, MOTOR_STATE, 10)
     tips, reports = {}, []
-    node.create_subscription(PoseStamped, "tip_pose", lambda m: tips.setdefault(_key(m.header.stamp), m), 10)
-    node.create_subscription(DiagnosticArray, "/diagnostics", reports.append, 10)
+    node.create_subscription(PoseStamped, TIP_POSE, lambda m: tips.setdefault(_key(m.header.stamp), m), 10)
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, reports.append, 10)
     connected = spin_until(ros_context, node, lambda: mocap_pub.get_subscription_count() > 0
                            and tick_pub.get_subscription_count() > 0 and bool(reports), timeout=30.0)
     assert connected, f"bridge not on the graph; its output:\n{bridge.output()}"

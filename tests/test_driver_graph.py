@@ -9,13 +9,19 @@ import numpy as np
 import pytest
 
 from tdcr_core.observation import DT
-from tdcr_core.topics import create_command_publisher
+from tdcr_core.topics import (
+    DRIVER_STATUS,
+    MOCAP_POSE,
+    MOTOR_COMMAND,
+    MOTOR_STATE,
+    NAMESPACE,
+    create_command_publisher,
+)
 from tdcr_testing.graph_helpers import REST_VELOCITY
 from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros]
 
-NS = "/tdcr"
 U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, -2.0, 1.0, 1.0]) * 1e-3  # constrained [m/s]
 
 
@@ -30,16 +36,16 @@ class Probe:
         from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
 
         self.context = context
-        self.node = rclpy.create_node(name, namespace=NS, context=context)
+        self.node = rclpy.create_node(name, namespace=NAMESPACE, context=context)
         self.states, self.statuses, self.poses = [], [], []
-        self.node.create_subscription(MotorState, "motor_state",
+        self.node.create_subscription(MotorState, MOTOR_STATE,
                                       lambda m: self.states.append((time.monotonic(), m)), 10)
-        self.node.create_subscription(DriverStatus, "driver_status",
+        self.node.create_subscription(DriverStatus, DRIVER_STATUS,
                                       lambda m: self.statuses.append((time.monotonic(), m)), 10)
-        self.node.create_subscription(PoseStamped, "mocap/pose", lambda m: self.poses.append((time.monotonic(), m)), 50)
+        self.node.create_subscription(PoseStamped, MOCAP_POSE, lambda m: self.poses.append((time.monotonic(), m)), 50)
         self.command_pub, self.sender = create_command_publisher(self.node, MotorCommand)
-        self.change_state = self.node.create_client(ChangeState, f"{NS}/driver/change_state")
-        self.get_state = self.node.create_client(GetState, f"{NS}/driver/get_state")
+        self.change_state = self.node.create_client(ChangeState, f"{NAMESPACE}/driver/change_state")
+        self.get_state = self.node.create_client(GetState, f"{NAMESPACE}/driver/get_state")
         self.command = None  # velocity sent at 50 Hz while not None
         self.sent = []  # monotonic send times
         self.sent_commands = []
@@ -108,8 +114,8 @@ class Probe:
 def start_driver(launch_node, **params):
     from tdcr_core.resources import config_path
 
-    return launch_node("tdcr_driver.driver_node", namespace=NS, params_file=config_path("tdcr_driver", "driver.yaml"),
-                       params={"seed": 3, **params})
+    return launch_node("tdcr_driver.driver_node", namespace=NAMESPACE,
+                       params_file=config_path("tdcr_driver", "driver.yaml"), params={"seed": 3, **params})
 
 
 def stamp_seconds(msg):
@@ -162,8 +168,9 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     dl = np.array(moving[-1].position) - np.array(moving[0].position)
     assert dl[0] > 2e-3 and dl[1] < -1e-3 and dl[6] < -0.8e-3, dl
     np.testing.assert_allclose(np.array(moving[-1].velocity)[[0, 6]], U[[0, 6]], atol=1.5e-3)
-    assert probe.last_status().command_publishers == [f"{NS}/driver_probe"]
-    assert probe.last_status().followed_publisher == f"{NS}/driver_probe" and probe.last_status().live_publishers == 1
+    assert probe.last_status().command_publishers == [f"{NAMESPACE}/driver_probe"]
+    assert probe.last_status().followed_publisher == f"{NAMESPACE}/driver_probe"
+    assert probe.last_status().live_publishers == 1
 
     assert probe.transition("deactivate", driver.output)
     probe.wait_until_at_rest(driver.output)
@@ -244,12 +251,12 @@ def test_two_command_publishers_stop_the_motors(ros_context, launch_node):
                    "active driver", driver.output)
     probe.command = U
     probe.wait_for(lambda: probe.last_status().stop_reason == "", 5.0, "running driver", driver.output)
-    rogue = rclpy.create_node("rogue_controller", namespace=NS, context=ros_context)
+    rogue = rclpy.create_node("rogue_controller", namespace=NAMESPACE, context=ros_context)
     create_command_publisher(rogue, MotorCommand)  # a second controller: same QoS, live, sends nothing
     probe.wait_for(lambda: probe.last_status().stop_reason == "multiple_publishers", 5.0,
                    "multiple_publishers", driver.output)
     probe.wait_for(lambda: sorted(probe.last_status().command_publishers)
-                   == [f"{NS}/driver_probe", f"{NS}/rogue_controller"], 5.0, "both named", driver.output)
+                   == [f"{NAMESPACE}/driver_probe", f"{NAMESPACE}/rogue_controller"], 5.0, "both named", driver.output)
     assert probe.last_status().live_publishers == 2
     probe.wait_until_at_rest(driver.output)
     assert probe.last_status().stop_reason == "multiple_publishers"
@@ -273,9 +280,9 @@ def test_a_default_qos_publisher_never_reaches_the_driver(ros_context, launch_no
     probe = Probe(ros_context)
     probe.wait_for(lambda: probe.last_status() is not None and probe.last_status().enabled, 30.0,
                    "active driver", driver.output)
-    rogue = rclpy.create_node("plain_publisher", namespace=NS, context=ros_context)
-    plain = rogue.create_publisher(MotorCommand, "motor_command", 10)
-    probe.wait_for(lambda: f"{NS}/plain_publisher" in probe.last_status().command_publishers, 10.0,
+    rogue = rclpy.create_node("plain_publisher", namespace=NAMESPACE, context=ros_context)
+    plain = rogue.create_publisher(MotorCommand, MOTOR_COMMAND, 10)
+    probe.wait_for(lambda: f"{NAMESPACE}/plain_publisher" in probe.last_status().command_publishers, 10.0,
                    "the plain publisher in the graph", driver.output)
     probe.wait_for(lambda: "incompatible QoS" in driver.output(), 10.0, "the driver's QoS warning", driver.output)
     sent = time.monotonic()

@@ -22,9 +22,17 @@ from tdcr_controller.controller_loop import LoopConfig
 from tdcr_core import pcc
 from tdcr_core.conversions import make_pose_stamped
 from tdcr_core.observation import DT, U_MAX
-from tdcr_core.topics import COMMAND_LIVELINESS_LEASE, REFERENCE, REFERENCE_QOS, create_command_publisher
+from tdcr_core.topics import (
+    COMMAND_LIVELINESS_LEASE,
+    MOCAP_POSE,
+    MOTOR_STATE,
+    NAMESPACE,
+    REFERENCE,
+    REFERENCE_QOS,
+    TIP_POSE,
+    create_command_publisher,
+)
 from tdcr_testing.graph_helpers import (
-    NS,
     REST_VELOCITY,
     Observer,
     command_violations,
@@ -42,9 +50,10 @@ COMMAND_TIMEOUT = 0.1  # [s] the driver's default (config/driver.yaml)
 TICK_NS = 20_000_000
 REACTION_LIMIT = 0.5  # [s] far above the design reaction times (0.05-0.12 s), far below "never"
 OVERRIDES = {"driver_sim": {"autostart": True, "seed": 1}, "reference": {"trajectory": "O", "speed": 1.0}}
-CONTROLLER = f"{NS}/jacobian_controller"
+CONTROLLER = f"{NAMESPACE}/jacobian_controller"
 # The visualizer only listens, and on a 2-core machine it takes CPU time the loop under test needs.
 NO_VIEWER = ("visualizer",)
+RAW_MOCAP = "mocap/raw"  # where the lost-mocap test sends the simulated mocap, to relay it or cut it
 # 10x u_max, zero sum per section: constrained by the driver to u_max on motors 0, 3 and 6.
 ROGUE_U = 10 * U_MAX * np.array([1.0, -0.5, -0.5, -1.0, 0.5, 0.5, 1.0, -0.5, -0.5])
 
@@ -156,7 +165,7 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
     driver = nodes["driver_sim"]
     observer = Observer(ros_context)
     logs = nodes.values()
-    rogue = rclpy.create_node("rogue", namespace=NS, context=ros_context)
+    rogue = rclpy.create_node("rogue", namespace=NAMESPACE, context=ros_context)
 
     def following():
         status = observer.driver_status()
@@ -168,7 +177,7 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
         # Readiness: the driver's subscription matched it (it counts two live publishers), so the
         # rogue's first message reaches the driver; and the driver lists it by name.
         observer.wait_for(lambda: observer.driver_status().live_publishers == 2
-                          and f"{NS}/rogue" in observer.driver_status().command_publishers, 10.0,
+                          and f"{NAMESPACE}/rogue" in observer.driver_status().command_publishers, 10.0,
                           "the rogue publisher matched by the driver", logs)
         refused = driver.output().count("refused motor_command from")
         sent = time.monotonic()
@@ -182,7 +191,8 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
         rogue.destroy_publisher(publisher)
         observer.wait_for(lambda: driver.output().count("refused motor_command from") > refused, 5.0,
                           "the driver to refuse the rogue", logs)
-        observer.wait_for(lambda: first_after(observer.driver_statuses, sent, lambda m: f"{NS}/rogue" in m.intruder)[0],
+        observer.wait_for(lambda: first_after(observer.driver_statuses, sent,
+                                              lambda m: f"{NAMESPACE}/rogue" in m.intruder)[0],
                           5.0, "driver_status naming the intruder", logs)
         observer.wait_for(following, 10.0, "the driver to follow the controller again", logs)
         observer.wait_for(lambda: observer.states and observer.states[-1][1] > sent_ns + 0.6e9, 10.0,
@@ -233,7 +243,7 @@ def test_a_second_reference_publisher_holds_the_controller_until_it_is_gone(ros_
     enabled_and_moving(observer, logs)
     running_now(observer, logs)
 
-    stranger = rclpy.create_node("stranger", namespace=NS, context=ros_context)
+    stranger = rclpy.create_node("stranger", namespace=NAMESPACE, context=ros_context)
     publisher = stranger.create_publisher(ReferenceWindow, REFERENCE, REFERENCE_QOS)
     target = straight_pose() + np.array([0.1, 0.0, -0.02, 0.0, 0.0, 0.0])
     stranger.create_timer(DT, lambda: publisher.publish(
@@ -272,18 +282,18 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
 
     # The driver's simulated mocap goes to mocap/raw; the test relays it to mocap/pose and can cut it.
     specs = {spec.key: spec for spec in load_graph("sim_jacobian") if spec.key not in NO_VIEWER}
-    specs["driver_sim"] = replace(specs["driver_sim"], remappings={"mocap/pose": "mocap/raw"})
+    specs["driver_sim"] = replace(specs["driver_sim"], remappings={MOCAP_POSE: RAW_MOCAP})
     nodes = {key: launch_spec(launch_node, spec, OVERRIDES.get(key)) for key, spec in specs.items()}
     logs = nodes.values()
     observer = Observer(ros_context)
     relay = {"on": True}
-    relay_pub = observer.node.create_publisher(PoseStamped, "mocap/pose", qos_profile_sensor_data)
+    relay_pub = observer.node.create_publisher(PoseStamped, MOCAP_POSE, qos_profile_sensor_data)
 
     def forward(msg):
         if relay["on"]:
             relay_pub.publish(msg)
 
-    observer.node.create_subscription(PoseStamped, "mocap/raw", forward, 50)
+    observer.node.create_subscription(PoseStamped, RAW_MOCAP, forward, 50)
     enabled_and_moving(observer, logs)
 
     def zero_with_reason(what):
@@ -332,7 +342,7 @@ class TipPoseInjector:
         from tdcr_msgs.msg import MotorState
 
         self.node = observer.node
-        self.publisher = self.node.create_publisher(PoseStamped, "tip_pose", 10)
+        self.publisher = self.node.create_publisher(PoseStamped, TIP_POSE, 10)
         self.delay, self.swap, self.decoys = 0.0, False, None
         self.queue = []  # (due, order, message)
         self.sent = {}  # stamp ns -> monotonic send time of its true pose
@@ -342,7 +352,7 @@ class TipPoseInjector:
         self.held_ticks = []
         self.ticks = []
         self._order = 0
-        self.node.create_subscription(MotorState, "motor_state", self._on_tick, 10)
+        self.node.create_subscription(MotorState, MOTOR_STATE, self._on_tick, 10)
         self.node.create_timer(0.005, self._flush)  # delays are 30 ms and more: 5 ms resolution is plenty
 
     def _push(self, due, msg):
@@ -510,7 +520,7 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     started = time.monotonic()
     neural = launch_spec(launch_node, neural_spec, {"model_dir": str(model_dir)})
     logs = [*nodes.values(), neural]
-    both = [CONTROLLER, f"{NS}/neural_controller"]
+    both = [CONTROLLER, f"{NAMESPACE}/neural_controller"]
 
     def named_conflict():
         return first_after(observer.driver_statuses, started,
@@ -530,8 +540,8 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     assert observer.driver_status().stop_reason == "multiple_publishers" and observer.at_rest()
 
     assert nodes["jacobian_controller"].stop(signal.SIGINT) == 0
-    observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [f"{NS}/neural_controller"], 10.0,
-                      "a single publisher", logs)
+    observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [f"{NAMESPACE}/neural_controller"],
+                      10.0, "a single publisher", logs)
     single = time.monotonic()
     observer.spin(1.0)
     assert observer.driver_status().stop_reason == "" and observer.at_rest()  # follows the idle neural: zero

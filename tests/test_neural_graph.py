@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from tdcr_core.resources import config_path
-from tdcr_testing.graph_helpers import NS, Observer
+from tdcr_core.topics import NAMESPACE
+from tdcr_testing.graph_helpers import Observer
 from tdcr_testing.tiny_model import tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
@@ -20,13 +21,13 @@ def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_co
                                                                           tmp_path_factory):
     model_dir = tiny_model_dir(tmp_path_factory)
     nodes = [
-        launch_node("tdcr_driver.driver_node", namespace=NS, name="driver",
+        launch_node("tdcr_driver.driver_node", namespace=NAMESPACE, name="driver",
                     params_file=config_path("tdcr_driver", "driver.yaml"), params={"autostart": True}),
-        launch_node("tdcr_mocap_bridge.bridge_node", namespace=NS, name="mocap_bridge",
+        launch_node("tdcr_mocap_bridge.bridge_node", namespace=NAMESPACE, name="mocap_bridge",
                     params_file=config_path("tdcr_mocap_bridge", "mocap_bridge.yaml")),
-        launch_node("tdcr_controller.reference_node", namespace=NS, name="reference",
+        launch_node("tdcr_controller.reference_node", namespace=NAMESPACE, name="reference",
                     params_file=config_path("tdcr_controller", "reference.yaml"), params={"trajectory": "O"}),
-        launch_node("tdcr_controller.neural_node", namespace=NS, name="neural_controller",
+        launch_node("tdcr_controller.neural_node", namespace=NAMESPACE, name="neural_controller",
                     params_file=config_path("tdcr_controller", "neural_controller.yaml"),
                     params={"model_dir": str(model_dir)}),
     ]

@@ -12,6 +12,7 @@ import pytest
 import yaml
 
 from tdcr_core import bags
+from tdcr_core.topics import ENABLE_SERVICE, NAMESPACE
 from tdcr_testing.graph_helpers import launch_graph
 from tdcr_testing.ros_fixtures import spin_until
 
@@ -52,8 +53,9 @@ def _record_through_graph(tmp_path, ros_context, launch_node):
     nodes = launch_graph(launch_node, "record_sim", overrides, skip=("visualizer",))
     recorder = nodes["recorder"]
     node = rclpy.create_node("record_tester", context=ros_context)
-    client = node.create_client(SetBool, "/tdcr/jacobian_controller/enable")
-    subscribed = lambda: all(f"subscribed to /tdcr/{k}" in recorder.output() for k in bags.REQUIRED_TOPICS)  # noqa: E731
+    client = node.create_client(SetBool, f"{NAMESPACE}/jacobian_controller/{ENABLE_SERVICE}")
+    subscribed = lambda: all(f"subscribed to {NAMESPACE}/{k}" in recorder.output()  # noqa: E731
+                             for k in bags.REQUIRED_TOPICS)
     # Ready: the recorder subscribes to every topic and every topic has been flowing for a while
     # (some idle ticks before the start, whatever the machine's load).
     received = {key: 0 for key in MESSAGE_CLASSES}

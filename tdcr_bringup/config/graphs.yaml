@@ -4,8 +4,8 @@
 # Each node: package and executable (as for `ros2 run`), the Python module behind the
 # executable (the runner starts `python -m <module>` where ros2cli is not available),
 # parameter files as <package>/<file> under that package's config/, parameter overrides and
-# remappings; `lifecycle: true` marks managed (lifecycle) nodes. All nodes live in the namespace given by `namespace`.
-namespace: /tdcr
+# remappings; `lifecycle: true` marks managed (lifecycle) nodes. All nodes live in one namespace,
+# tdcr_core.topics.NAMESPACE (/tdcr), unless the runner or the launch file is given another.
 
 graphs:
   sim_neural:

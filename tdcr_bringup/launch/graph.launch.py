@@ -18,6 +18,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 
 from tdcr_bringup.graphs import graph_names, load_graph
+from tdcr_core.topics import NAMESPACE
 
 
 def _nodes(context):
@@ -42,7 +43,7 @@ def generate_launch_description():
     return LaunchDescription([
         DeclareLaunchArgument("graph", default_value="sim_neural", choices=graph_names(),
                               description="graph of config/graphs.yaml to start"),
-        DeclareLaunchArgument("namespace", default_value="/tdcr", description="namespace of all nodes"),
+        DeclareLaunchArgument("namespace", default_value=NAMESPACE, description="namespace of all nodes"),
         DeclareLaunchArgument("model_dir", default_value=shipped_model,
                               description="exported model for the neural controller (default: the shipped cpu model)"),
         OpaqueFunction(function=_nodes),

@@ -30,6 +30,7 @@ from tdcr_bringup.graphs import GraphProcesses, load_graph
 from tdcr_bringup.visualization import write_animation
 from tdcr_core.observation import rotation_error
 from tdcr_core.resources import shipped_model_dir
+from tdcr_core.topics import BACKBONE, CONTROLLER_STATUS, DRIVER_STATUS, ENABLE_SERVICE, NAMESPACE, REFERENCE, TIP_POSE
 from tdcr_core.trajectories import make_trajectory
 from tdcr_sim.plant_options import (
     PlantOptionError,
@@ -45,6 +46,7 @@ DEFAULT_MODEL = shipped_model_dir()
 
 
 def parse_args(argv=None):
+    """The demo's command line (module docstring); plant options from tdcr_sim.plant_options."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--shape", default="O", help='reference shape: R, O, B, T or line (default O)')
     parser.add_argument("--speed", type=float, default=1.0, help="speed factor (1.0x is about 23 mm/s)")
@@ -106,11 +108,12 @@ class Monitor:
         self.watchdog_stops = 0
         self._watchdog = False
         self._stale = []  # the bridge's stale_ticks counter while tracking
-        node.create_subscription(PoseStamped, "/tdcr/tip_pose", self._on_tip, 10)
-        node.create_subscription(ReferenceWindow, "/tdcr/reference", self._on_reference, 10)
-        node.create_subscription(ControllerStatus, "/tdcr/controller_status", self._on_status, 10)
-        node.create_subscription(PoseArray, "/tdcr/backbone", self._on_backbone, 10)
-        node.create_subscription(DriverStatus, "/tdcr/driver_status", self._on_driver_status, 10)
+        # The monitor node runs in the root namespace: the graph's topics by their full names.
+        node.create_subscription(PoseStamped, f"{NAMESPACE}/{TIP_POSE}", self._on_tip, 10)
+        node.create_subscription(ReferenceWindow, f"{NAMESPACE}/{REFERENCE}", self._on_reference, 10)
+        node.create_subscription(ControllerStatus, f"{NAMESPACE}/{CONTROLLER_STATUS}", self._on_status, 10)
+        node.create_subscription(PoseArray, f"{NAMESPACE}/{BACKBONE}", self._on_backbone, 10)
+        node.create_subscription(DriverStatus, f"{NAMESPACE}/{DRIVER_STATUS}", self._on_driver_status, 10)
         node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
 
     @staticmethod
@@ -173,6 +176,7 @@ class Monitor:
         return np.linalg.norm(tip - target, axis=1)[on_path]
 
     def errors(self):
+        """Measured errors of every tracked tick: position [m] and rotation [rad] against its target."""
         if not self.rows:
             return np.zeros(0), np.zeros(0)
         p = np.array([r[1] for r in self.rows])
@@ -213,6 +217,7 @@ def write_robot_animation(monitor, trajectory, out, title):
 
 
 def write_report(monitor, args, out):
+    """xy.png, the robot animation, summary.json and summary.md in `out`; returns the summary."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -269,6 +274,7 @@ def _mm(value):
 
 
 def main(argv=None):
+    """Run the demo: start the graph, enable the controller, track for --duration, stop, report."""
     args = parse_args(argv)
     if args.controller == "neural" and not (args.model / "metadata.json").exists():
         raise SystemExit(f"no model in {args.model}: train one with `make reproduce` or pass --model")
@@ -294,7 +300,7 @@ def main(argv=None):
     print(f"[demo] starting graph {graph}: {', '.join(s.name for s in processes.specs)} (logs in {args.out / 'logs'})")
     processes.start()
     try:
-        _call_enable(node, executor, f"/tdcr/{controller_node}/enable", args.startup_timeout)
+        _call_enable(node, executor, f"{NAMESPACE}/{controller_node}/{ENABLE_SERVICE}", args.startup_timeout)
         monitor.tracking = True
         start = time.monotonic()
         with tqdm(total=math.ceil(args.duration), unit="s", desc=f"tracking {args.shape}") as bar:

@@ -1,8 +1,8 @@
 """The one description of each ROS graph (config/graphs.yaml), for launch files and the runner.
 
-`load_graph(name)` gives the node specifications; launch files turn them into launch_ros
-actions, and `GraphProcesses` starts them as `python -m <module> --ros-args ...` processes
-where ros2cli and launch are not installed.
+`load_graph(name)` gives the node specifications, in tdcr_core.topics.NAMESPACE unless another
+namespace is given; launch files turn them into launch_ros actions, and `GraphProcesses` starts
+them as `python -m <module> --ros-args ...` processes where ros2cli and launch are not installed.
 """
 
 import os
@@ -15,10 +15,13 @@ from pathlib import Path
 import yaml
 
 from tdcr_core.resources import config_path
+from tdcr_core.topics import NAMESPACE
 
 
 @dataclass
 class NodeSpec:
+    """One node of a graph: what to start, under which name and namespace, with which parameters."""
+
     key: str
     name: str
     package: str
@@ -58,12 +61,14 @@ def _description(path=None):
         return yaml.safe_load(f)
 
 
-def graph_names(path=None):
+def graph_names(path=None) -> list[str]:
+    """The names of the graphs of config/graphs.yaml (or of the description at `path`)."""
     return sorted(_description(path)["graphs"])
 
 
-def load_graph(name, path=None, namespace=None):
-    """Node specifications of graph `name`, parameter files resolved to absolute paths."""
+def load_graph(name: str, path=None, namespace: str | None = None) -> list[NodeSpec]:
+    """Node specifications of graph `name` in `namespace` (default NAMESPACE), parameter files
+    resolved to absolute paths."""
     desc = _description(path)
     if name not in desc["graphs"]:
         raise KeyError(f"unknown graph {name!r}; known graphs: {', '.join(sorted(desc['graphs']))}")
@@ -76,7 +81,7 @@ def load_graph(name, path=None, namespace=None):
             files.append(config_path(package, file_name))
         specs.append(NodeSpec(
             key=key, name=node["name"], package=node["package"], executable=node["executable"],
-            module=node["module"], namespace=namespace or desc.get("namespace", "/"),
+            module=node["module"], namespace=namespace or NAMESPACE,
             parameter_files=files, parameters=dict(node.get("parameters") or {}),
             remappings=dict(node.get("remappings") or {}), lifecycle=bool(node.get("lifecycle", False)),
         ))

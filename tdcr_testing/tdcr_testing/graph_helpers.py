@@ -12,9 +12,18 @@ import numpy as np
 
 from tdcr_bringup.graphs import load_graph
 from tdcr_core.observation import SECTIONS, U_MAX
+from tdcr_core.topics import (
+    CONTROLLER_STATUS,
+    DRIVER_STATUS,
+    ENABLE_SERVICE,
+    MOTOR_COMMAND,
+    MOTOR_STATE,
+    NAMESPACE,
+    TIP_POSE,
+)
 from tdcr_testing.ros_fixtures import spin_until
 
-NS = "/tdcr"
+NS = NAMESPACE  # tests/test_record_data_safety.py imports it under this name
 REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
 
 
@@ -68,7 +77,7 @@ class Observer:
         from tdcr_msgs.msg import ControllerStatus, DriverStatus, MotorCommand, MotorState
 
         self.context = context
-        self.node = rclpy.create_node(name, namespace=NS, context=context)
+        self.node = rclpy.create_node(name, namespace=NAMESPACE, context=context)
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
         self.ticks, self.states, self.commands, self.statuses, self.driver_statuses, self.tip_poses = \
             [], [], [], [], [], []
@@ -78,15 +87,15 @@ class Observer:
             self.ticks.append(stamp_ns(m.header))
             self.states.append((time.monotonic(), stamp_ns(m.header), np.array(m.velocity)))
 
-        self.node.create_subscription(MotorState, "motor_state", on_state, qos)
+        self.node.create_subscription(MotorState, MOTOR_STATE, on_state, qos)
         self.node.create_subscription(
-            MotorCommand, "motor_command",
+            MotorCommand, MOTOR_COMMAND,
             lambda m: self.commands.append((time.monotonic(), stamp_ns(m.header), np.array(m.velocity))), qos)
-        self.node.create_subscription(ControllerStatus, "controller_status",
+        self.node.create_subscription(ControllerStatus, CONTROLLER_STATUS,
                                       lambda m: self.statuses.append((time.monotonic(), m)), qos)
-        self.node.create_subscription(DriverStatus, "driver_status",
+        self.node.create_subscription(DriverStatus, DRIVER_STATUS,
                                       lambda m: self.driver_statuses.append((time.monotonic(), m)), qos)
-        self.node.create_subscription(PoseStamped, "tip_pose",
+        self.node.create_subscription(PoseStamped, TIP_POSE,
                                       lambda m: self.tip_poses.append((time.monotonic(), stamp_ns(m.header))), qos)
 
     def spin(self, seconds):
@@ -97,15 +106,15 @@ class Observer:
         assert ok, f"timed out waiting for {what}\n" + logs_of(logs)
 
     def enable(self, controller, logs, data=True):
-        """Call <controller>/enable (std_srvs/SetBool); returns the response."""
+        """Call <controller>/enable (std_srvs/SetBool, topics.ENABLE_SERVICE); returns the response."""
         from std_srvs.srv import SetBool
 
         if controller not in self._clients:
-            self._clients[controller] = self.node.create_client(SetBool, f"{controller}/enable")
+            self._clients[controller] = self.node.create_client(SetBool, f"{controller}/{ENABLE_SERVICE}")
         client = self._clients[controller]
-        self.wait_for(client.service_is_ready, 60.0, f"the {controller}/enable service", logs)
+        self.wait_for(client.service_is_ready, 60.0, f"the {controller}/{ENABLE_SERVICE} service", logs)
         future = client.call_async(SetBool.Request(data=data))
-        self.wait_for(future.done, 10.0, f"the {controller}/enable response", logs)
+        self.wait_for(future.done, 10.0, f"the {controller}/{ENABLE_SERVICE} response", logs)
         return future.result()
 
     def driver_status(self):
