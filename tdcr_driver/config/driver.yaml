@@ -1,5 +1,5 @@
 # Driver node parameters (SI units). Write floats as floats (0.0, not 0): ROS parameters are typed.
-# Read at every configure transition; change them while the node is unconfigured.
+# Read once at start (read-only): a bad value ends the process before any backend connects.
 # "/**/<name>" matches the node in any namespace (the graphs run it in /tdcr).
 /**/driver:
   ros__parameters:
