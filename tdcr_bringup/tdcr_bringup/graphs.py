@@ -100,6 +100,7 @@ class GraphProcesses:
         self.processes = {}
 
     def start(self):
+        """Start every node's process (output to log_dir/<name>.log when given); returns self."""
         for spec in self.specs:
             cmd = [sys.executable, "-m", spec.module, *spec.ros_args(self.overrides.get(spec.key))]
             out = subprocess.DEVNULL
@@ -115,6 +116,7 @@ class GraphProcesses:
         return [key for key, proc in self.processes.items() if proc.poll() is not None]
 
     def stop(self, timeout=5.0):
+        """SIGINT to every node, last started first; SIGKILL to one still running after `timeout` s."""
         for key in reversed(list(self.processes)):
             proc = self.processes[key]
             if proc.poll() is None:

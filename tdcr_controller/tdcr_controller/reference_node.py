@@ -28,6 +28,8 @@ from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
 
 
 class ReferenceNode(Node):
+    """The reference window at every tick, from a trajectory started by a controller's enable (module docstring)."""
+
     def __init__(self):
         super().__init__("reference")
         values = parameters.load(self, node_schemas.REFERENCE)

@@ -1,9 +1,11 @@
 """Node parameters declared once: type, default, range and description, checked at load.
 
-Each node has a schema, {name: Param}, next to the plain logic it configures; the node declares
-its parameters from it (`declare`) and reads them back checked (`load`): a value of the wrong
-type or out of range raises ValueError with one line naming the parameter, so the node exits
-non-zero before any motor moves. Every parameter is read once at start, so every one is
+Each node has a schema, {name: Param}, next to the plain logic it configures; it is the one
+definition of each default (taken from a plain core's dataclass where that core has one), and a
+test checks every shipped parameter file against it. The node declares its parameters from it
+(`declare`) and reads them back checked (`load`): a value of the wrong type or out of range
+raises ValueError with one line naming the parameter, so the node exits non-zero before any
+motor moves (tdcr_core.node_main). Every parameter is read once at start, so every one is
 read_only: a later `ros2 param set` is refused instead of silently doing nothing.
 
     SCHEMA = {"rate": Param(10.0, "[Hz] of every topic", low=0.0, low_open=True)}
@@ -34,12 +36,12 @@ class Param:
     length: int | None = None  # lists: the number of elements
 
     @property
-    def kind(self):
+    def kind(self) -> type:
         """The Python type of the value (list elements for a list)."""
         value = self.default[0] if isinstance(self.default, list) else self.default
         return type(value)
 
-    def allowed(self):
+    def allowed(self) -> str:
         """The allowed values in words, e.g. "in (0, 1]", "one of ('sim', 'plc')", "" when any."""
         if self.choices:
             return f"one of {self.choices}"
@@ -51,7 +53,7 @@ class Param:
             return f"{'<' if self.high_open else '<='} {self.high:g}"
         return ""
 
-    def descriptor(self, name):
+    def descriptor(self, name: str) -> ParameterDescriptor:
         """The rcl_interfaces ParameterDescriptor: description with the allowed values, read_only,
         and an integer or floating-point range where both ends are finite."""
         allowed = self.allowed()
@@ -65,7 +67,7 @@ class Param:
             descriptor.integer_range = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=1)]
         return descriptor
 
-    def check(self, name, value):
+    def check(self, name: str, value):
         """`value` if it fits, else ValueError naming the parameter."""
         values = value if isinstance(self.default, list) else [value]
         if isinstance(self.default, list):
@@ -91,7 +93,7 @@ class Param:
         return not (self.high is not None and (value > self.high or (self.high_open and value == self.high)))
 
 
-def check(schema, values):
+def check(schema: dict[str, Param], values: dict) -> dict:
     """{name: checked value} for every parameter of `schema` (defaults where `values` has none);
     ValueError naming the first parameter that does not fit, or one `schema` does not know."""
     unknown = sorted(set(values) - set(schema))
@@ -100,7 +102,7 @@ def check(schema, values):
     return {name: param.check(name, values.get(name, param.default)) for name, param in schema.items()}
 
 
-def declare(node, schema):
+def declare(node, schema: dict[str, Param]) -> None:
     """Declare every parameter of `schema` on `node` (typed by its default, with its descriptor);
     ValueError naming the parameter when ROS refuses the value given (a wrong type, out of range)."""
     from rclpy.exceptions import ParameterException  # here only: the schemas and checks need no rclpy
@@ -113,7 +115,7 @@ def declare(node, schema):
                              f"{' ' + param.allowed() if param.allowed() else ''} ({error})") from None
 
 
-def load(node, schema):
+def load(node, schema: dict[str, Param]) -> dict:
     """Declare `schema` on `node`, then read every value back checked: {name: value}."""
     declare(node, schema)
     return check(schema, {name: node.get_parameter(name).value for name in schema})
