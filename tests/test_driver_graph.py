@@ -9,14 +9,8 @@ import numpy as np
 import pytest
 
 from tdcr_core.observation import DT
-from tdcr_core.topics import (
-    DRIVER_STATUS,
-    MOCAP_POSE,
-    MOTOR_COMMAND,
-    MOTOR_STATE,
-    NAMESPACE,
-    create_command_publisher,
-)
+from tdcr_core.qos import create_command_publisher
+from tdcr_core.topics import DRIVER_STATUS, MOCAP_POSE, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
 from tdcr_testing.graph_helpers import REST_VELOCITY
 from tdcr_testing.ros_fixtures import spin_until
 

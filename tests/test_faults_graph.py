@@ -22,16 +22,8 @@ from tdcr_controller.controller_loop import LoopConfig
 from tdcr_core import pcc
 from tdcr_core.conversions import make_pose_stamped
 from tdcr_core.observation import DT, U_MAX
-from tdcr_core.topics import (
-    COMMAND_LIVELINESS_LEASE,
-    MOCAP_POSE,
-    MOTOR_STATE,
-    NAMESPACE,
-    REFERENCE,
-    REFERENCE_QOS,
-    TIP_POSE,
-    create_command_publisher,
-)
+from tdcr_core.qos import REFERENCE_QOS, create_command_publisher
+from tdcr_core.topics import COMMAND_LIVELINESS_LEASE, MOCAP_POSE, MOTOR_STATE, NAMESPACE, REFERENCE, TIP_POSE
 from tdcr_testing.graph_helpers import (
     REST_VELOCITY,
     Observer,

@@ -151,7 +151,7 @@ def wall_now():
 def test_driver_motor_command_callback(in_process):
     from rclpy.lifecycle import TransitionCallbackReturn
 
-    from tdcr_core.topics import create_command_publisher
+    from tdcr_core.qos import create_command_publisher
     from tdcr_driver.driver_node import DriverNode
     from tdcr_msgs.msg import MotorCommand
 

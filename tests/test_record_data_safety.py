@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from tdcr_core import bags
-from tdcr_testing.graph_helpers import NS, graph_spec, launch_graph, launch_spec, logs_of, stamp_ns
+from tdcr_core.topics import NAMESPACE
+from tdcr_testing.graph_helpers import graph_spec, launch_graph, launch_spec, logs_of, stamp_ns
 from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros]
@@ -68,7 +69,7 @@ def test_sigterm_and_sigint_leave_bags_that_read_back_up_to_the_stop(tmp_path, r
     nodes = launch_graph(launch_node, "record_sim", overrides, skip=("visualizer",))
     second = replace(graph_spec("record_sim", "recorder"), name="recorder_sigint")
     nodes["recorder_sigint"] = launch_spec(launch_node, second, {"output_dir": str(tmp_path), "bag_name": "sigint"})
-    node = rclpy.create_node("record_safety_tester", namespace=NS, context=ros_context)
+    node = rclpy.create_node("record_safety_tester", namespace=NAMESPACE, context=ros_context)
     published = StampLog(node)
     from std_srvs.srv import SetBool
 
@@ -76,7 +77,7 @@ def test_sigterm_and_sigint_leave_bags_that_read_back_up_to_the_stop(tmp_path, r
     recorders = (nodes["recorder"], nodes["recorder_sigint"])
 
     def subscribed():
-        return all(f"subscribed to {NS}/{key}" in r.output() for r in recorders for key in bags.REQUIRED_TOPICS)
+        return all(f"subscribed to {NAMESPACE}/{key}" in r.output() for r in recorders for key in bags.REQUIRED_TOPICS)
 
     def flowing():  # this node hears every topic too, so the whole recording can be compared
         return all(published.stamps[key] for key in ("motor_state", "tip_pose", "reference"))
@@ -169,7 +170,7 @@ def test_full_disk_stops_the_recording_cleanly_and_keeps_the_bag(tmp_path, ros_c
         assert "free" in refused.output() and "subscribed to" not in refused.output()
 
         recorder = start_recorder(launch_node, disk, min_free_space=2 * 2**20, topics="[motor_state, reference]")
-        node = rclpy.create_node("disk_filler", namespace=NS, context=ros_context)
+        node = rclpy.create_node("disk_filler", namespace=NAMESPACE, context=ros_context)
         publishers = {"motor_state": node.create_publisher(MotorState, "motor_state", 10),
                       "reference": node.create_publisher(ReferenceWindow, "reference", 10)}
         ready = spin_until(ros_context, node, lambda: all(p.get_subscription_count() for p in publishers.values()),

@@ -3,10 +3,9 @@
 import numpy as np
 import pytest
 
-from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS
 from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC
 from tdcr_core.observation import BASE_FRAME
-from tdcr_core.topics import BACKBONE
+from tdcr_core.topics import BACKBONE, VISUALIZATION_BACKBONE, VISUALIZATION_PATHS
 from tdcr_testing.graph_helpers import Observer, launch_graph
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
@@ -38,12 +37,13 @@ def test_markers_follow_the_plant_and_every_node_reports_diagnostics(ros_context
         for status in msg.status:
             seen["diagnostics"][status.name.split(":")[0]] = status
 
-    observer.node.create_subscription(MarkerArray, MARKER_TOPIC, on_markers, qos)
+    observer.node.create_subscription(MarkerArray, VISUALIZATION_BACKBONE, on_markers, qos)
     observer.node.create_subscription(
         PoseArray, BACKBONE,
         lambda m: seen["bodies"].append(np.array([(p.position.x, p.position.y, p.position.z) for p in m.poses])), qos)
-    observer.node.create_subscription(Path, PATH_TOPICS["tip_path"], lambda m: seen["tip_path"].append(m), qos)
-    observer.node.create_subscription(Path, PATH_TOPICS["reference_window"], lambda m: seen["window"].append(m), qos)
+    observer.node.create_subscription(Path, VISUALIZATION_PATHS["tip_path"], lambda m: seen["tip_path"].append(m), qos)
+    observer.node.create_subscription(Path, VISUALIZATION_PATHS["reference_window"],
+                                      lambda m: seen["window"].append(m), qos)
     observer.node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, qos)
     try:
         observer.wait_for(lambda: seen["markers"] and seen["bodies"]

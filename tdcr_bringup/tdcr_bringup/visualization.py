@@ -17,11 +17,6 @@ import numpy as np
 from tdcr_core import pcc
 
 POINTS_PER_SECTION = 8
-# What the visualizer node publishes, relative to its namespace (config/tdcr.rviz and
-# config/foxglove_layout.json subscribe these under /tdcr).
-MARKER_TOPIC = "visualization/backbone"
-PATH_TOPICS = {"tip_path": "visualization/tip_path", "reference_path": "visualization/reference_path",
-               "reference_window": "visualization/reference_window"}
 _LAST = 1e-12  # [m] length of the sections beyond the one being sampled (PCCGeometry wants > 0)
 
 
@@ -139,7 +134,7 @@ class VisualizerState:
     The backbone is the driver's true body chain while it is fresher than `backbone_timeout`
     (simulated robot), otherwise the PCC shape of the newest motor lengths (real robot)."""
 
-    def __init__(self, trace_points=1500, backbone_timeout=0.5, geometry=None):
+    def __init__(self, trace_points, backbone_timeout, geometry=None):
         self.backbone_timeout = float(backbone_timeout)
         self.geometry = geometry
         self.tip_trace = Trace(trace_points)

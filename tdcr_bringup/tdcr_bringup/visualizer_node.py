@@ -20,12 +20,13 @@ from rclpy.node import Node
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr_bringup.node_schemas import VISUALIZER
-from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS, VisualizerState
+from tdcr_bringup.visualization import VisualizerState
 from tdcr_core.conversions import reference_to_array
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
-from tdcr_core.topics import BACKBONE, INPUT_QOS, MOTOR_STATE, REFERENCE, TIP_POSE
+from tdcr_core.qos import INPUT_QOS
+from tdcr_core.topics import BACKBONE, MOTOR_STATE, REFERENCE, TIP_POSE, VISUALIZATION_BACKBONE, VISUALIZATION_PATHS
 from tdcr_msgs.msg import MotorState, ReferenceWindow
 
 COLORS = {"plant": (0.1, 0.45, 0.85), "pcc": (0.95, 0.55, 0.1)}  # true body chain blue, PCC estimate orange
@@ -45,8 +46,8 @@ class Visualizer(Node):
         values = load(self, VISUALIZER)
         rate = values["rate"]
         self.state = VisualizerState(values["trace_points"], values["backbone_timeout"])
-        self._markers = self.create_publisher(MarkerArray, MARKER_TOPIC, 10)
-        self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in PATH_TOPICS.items()}
+        self._markers = self.create_publisher(MarkerArray, VISUALIZATION_BACKBONE, 10)
+        self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in VISUALIZATION_PATHS.items()}
         self.create_subscription(PoseArray, BACKBONE, self._on_backbone, INPUT_QOS)
         self.create_subscription(MotorState, MOTOR_STATE, lambda m: self.state.on_motor_state(m.position), INPUT_QOS)
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip, INPUT_QOS)

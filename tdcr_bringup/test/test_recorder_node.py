@@ -7,6 +7,7 @@ import pytest
 
 from tdcr_bringup.recorder_node import parse_tags
 from tdcr_core import bags
+from tdcr_core.topics import NAMESPACE
 from tdcr_testing.ros_fixtures import spin_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(90)]
@@ -17,10 +18,10 @@ def test_sigterm_closes_a_bag_with_every_message_and_the_tags(tmp_path, ros_cont
 
     from tdcr_msgs.msg import MotorState
 
-    recorder = launch_node("tdcr_bringup.recorder_node", namespace="/tdcr", params={
+    recorder = launch_node("tdcr_bringup.recorder_node", namespace=NAMESPACE, params={
         "output_dir": str(tmp_path), "bag_name": "ep", "storage": "sqlite3", "topics": "[motor_state]",
         "tags": '"{trajectory: O, day: 2, gains: {k_p: 1.5}}"'})
-    node = rclpy.create_node("publisher", namespace="/tdcr", context=ros_context)
+    node = rclpy.create_node("publisher", namespace=NAMESPACE, context=ros_context)
     publisher = node.create_publisher(MotorState, "motor_state", 10)
     subscribed = spin_until(ros_context, node, lambda: publisher.get_subscription_count() > 0, timeout=30.0)
     assert subscribed, recorder.output()

@@ -51,13 +51,13 @@ def test_shipped_rviz_and_foxglove_configs_show_the_visualizer_topics():
 
     import yaml
 
-    from tdcr_bringup.visualization import MARKER_TOPIC, PATH_TOPICS
     from tdcr_core.resources import config_path
+    from tdcr_core.topics import NAMESPACE, VISUALIZATION_BACKBONE, VISUALIZATION_PATHS
 
-    published = {f"/tdcr/{t}" for t in [MARKER_TOPIC, *PATH_TOPICS.values()]}
+    published = {f"{NAMESPACE}/{t}" for t in [VISUALIZATION_BACKBONE, *VISUALIZATION_PATHS.values()]}
     rviz = yaml.safe_load(config_path("tdcr_bringup", "tdcr.rviz").read_text())
     rviz_topics = {d["Topic"]["Value"] for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d}
     assert rviz_topics == published and rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "tdcr_base"
     layout = config_path("tdcr_bringup", "foxglove_layout.json").read_text()
     json.loads(layout)
-    assert set(re.findall(r'"(/tdcr/visualization/\w+)"', layout)) == published
+    assert set(re.findall(rf'"({NAMESPACE}/visualization/\w+)"', layout)) == published

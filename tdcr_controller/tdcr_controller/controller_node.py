@@ -26,18 +26,8 @@ from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, control
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, N_MOTORS
 from tdcr_core.parameters import load
-from tdcr_core.topics import (
-    CONTROLLER_STATUS,
-    ENABLE_SERVICE,
-    INPUT_QOS,
-    MOTOR_STATE,
-    REFERENCE,
-    REFERENCE_QOS,
-    STREAM_QOS,
-    TIP_POSE,
-    create_command_publisher,
-    publisher_endpoints,
-)
+from tdcr_core.qos import INPUT_QOS, REFERENCE_QOS, STREAM_QOS, create_command_publisher, publisher_endpoints
+from tdcr_core.topics import CONTROLLER_STATUS, ENABLE_SERVICE, MOTOR_STATE, REFERENCE, TIP_POSE
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 STAMPS_KEPT = 16
@@ -68,7 +58,7 @@ class ControllerNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         self.create_subscription(MotorState, MOTOR_STATE, self._on_motor_state, INPUT_QOS)
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
-        # Live publishers of reference are counted by liveliness (tdcr_core.topics.REFERENCE_QOS).
+        # Live publishers of reference are counted by liveliness (tdcr_core.qos.REFERENCE_QOS).
         self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
         self.create_service(SetBool, f"~/{ENABLE_SERVICE}", self._on_enable)

@@ -1,7 +1,7 @@
 """Reference node: publishes the reference window at every driver tick.
 
 Subscribes motor_state (the tick), tip_pose (where the approach starts) and controller_status
-(when to start); publishes reference (tdcr_msgs/ReferenceWindow, topics.REFERENCE_QOS) stamped
+(when to start); publishes reference (tdcr_msgs/ReferenceWindow, qos.REFERENCE_QOS) stamped
 with each motor_state stamp, holding the next N_F desired tip poses after that tick, DT apart
 (tdcr_core.observation: the window the controllers and the exported models read). Service
 ~/restart (std_srvs/Trigger) restarts the trajectory at the next tick. Parameters:
@@ -23,7 +23,8 @@ from tdcr_core import parameters, trajectories
 from tdcr_core.conversions import make_reference, pose_to_arrays, stamp_to_seconds
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import DT, N_F
-from tdcr_core.topics import CONTROLLER_STATUS, INPUT_QOS, MOTOR_STATE, REFERENCE, REFERENCE_QOS, TIP_POSE
+from tdcr_core.qos import INPUT_QOS, REFERENCE_QOS
+from tdcr_core.topics import CONTROLLER_STATUS, MOTOR_STATE, REFERENCE, TIP_POSE
 from tdcr_msgs.msg import ControllerStatus, MotorState, ReferenceWindow
 
 

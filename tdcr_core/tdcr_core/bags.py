@@ -31,8 +31,16 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, Reader, StorageP
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from tdcr_core.observation import BASE_FRAME, DT, rotvec_to_quat
+from tdcr_core.topics import (
+    CONTROLLER_STATUS,
+    DRIVER_STATUS,
+    MOTOR_COMMAND,
+    MOTOR_STATE,
+    NAMESPACE,
+    REFERENCE,
+    TIP_POSE,
+)
 
-DEFAULT_NAMESPACE = "/tdcr"
 BAG_VERSION = 9  # rosbag2 metadata version of ROS 2 Jazzy
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 TAGS_KEY = "tdcr_tags"
@@ -50,12 +58,12 @@ class TopicSpec:
 TOPICS = {
     spec.key: spec
     for spec in (
-        TopicSpec("motor_state", "tdcr_msgs/msg/MotorState", True),
-        TopicSpec("tip_pose", "geometry_msgs/msg/PoseStamped", True),
-        TopicSpec("motor_command", "tdcr_msgs/msg/MotorCommand", True),
-        TopicSpec("reference", "tdcr_msgs/msg/ReferenceWindow", True),
-        TopicSpec("controller_status", "tdcr_msgs/msg/ControllerStatus", False),
-        TopicSpec("driver_status", "tdcr_msgs/msg/DriverStatus", False),
+        TopicSpec(MOTOR_STATE, "tdcr_msgs/msg/MotorState", True),
+        TopicSpec(TIP_POSE, "geometry_msgs/msg/PoseStamped", True),
+        TopicSpec(MOTOR_COMMAND, "tdcr_msgs/msg/MotorCommand", True),
+        TopicSpec(REFERENCE, "tdcr_msgs/msg/ReferenceWindow", True),
+        TopicSpec(CONTROLLER_STATUS, "tdcr_msgs/msg/ControllerStatus", False),
+        TopicSpec(DRIVER_STATUS, "tdcr_msgs/msg/DriverStatus", False),
     )
 }
 REQUIRED_TOPICS = tuple(key for key, spec in TOPICS.items() if spec.required)
@@ -90,7 +98,7 @@ class MissingTopicError(BagError):
     """A bag without a topic the caller needs; the message names the topic."""
 
 
-def topic_name(key, namespace=DEFAULT_NAMESPACE):
+def topic_name(key, namespace=NAMESPACE):
     """Fully qualified topic name of `key` (e.g. "motor_state") in `namespace`."""
     return f"{namespace.rstrip('/')}/{key}"
 
@@ -437,7 +445,7 @@ def _decoder(msgtype):
     return names, decode
 
 
-def read_bag(path, topics=REQUIRED_TOPICS, namespace=DEFAULT_NAMESPACE, optional=()):
+def read_bag(path, topics=REQUIRED_TOPICS, namespace=NAMESPACE, optional=()):
     """Read the streams `topics` (required) and `optional` (if present) of a bag into arrays.
 
     Raises BagError naming the file for unreadable, corrupt or truncated bags, and

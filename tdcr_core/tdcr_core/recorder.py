@@ -17,13 +17,14 @@ import numpy as np
 
 from tdcr_core import bags
 from tdcr_core.observation import BASE_FRAME, DT, rotvec_to_quat
+from tdcr_core.topics import NAMESPACE
 
 
 class Recorder(bags.FinishOnExit):
     """Writes one bag. Topic keys are the names of docs/architecture.md; in the bag they live under `namespace`
     unless `topic_names` maps a key to another name (a remapped topic)."""
 
-    def __init__(self, path, storage="mcap", tags=None, namespace=bags.DEFAULT_NAMESPACE, compress=True,
+    def __init__(self, path, storage="mcap", tags=None, namespace=NAMESPACE, compress=True,
                  topic_names=None):
         self.path = Path(path)
         self._names = {key: bags.topic_name(key, namespace) for key in bags.TOPICS}

@@ -17,11 +17,13 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode
 from launch_ros.parameter_descriptions import ParameterValue
 
+from tdcr_core.topics import NAMESPACE
+
 
 def generate_launch_description():
     parameters = os.path.join(get_package_share_directory("tdcr_driver"), "config", "driver.yaml")
     return LaunchDescription([
-        DeclareLaunchArgument("namespace", default_value="/tdcr", description="namespace of the driver"),
+        DeclareLaunchArgument("namespace", default_value=NAMESPACE, description="namespace of the driver"),
         DeclareLaunchArgument("backend", default_value="sim", choices=["sim", "plc"],
                               description="sim: MuJoCo robot; plc: motor PLC over Modbus/TCP"),
         DeclareLaunchArgument("autostart", default_value="false", choices=["true", "false"],

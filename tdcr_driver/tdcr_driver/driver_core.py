@@ -30,6 +30,7 @@ import numpy as np
 
 from tdcr_core.constraint import MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, U_MAX
+from tdcr_core.topics import COMMAND_LIVELINESS_LEASE
 
 # stop_reason values of tdcr_msgs/msg/DriverStatus.msg
 RUNNING = ""
@@ -49,7 +50,6 @@ NOT_FINITE = "not_finite"
 NOT_FOLLOWED = "not_followed"
 
 DEFAULT_COMMAND_TIMEOUT = 0.1  # [s]
-DEFAULT_LIVELINESS_LEASE = 1.0  # [s] the liveliness lease of motor_command (tdcr_core.topics)
 
 
 @dataclass(frozen=True)
@@ -86,7 +86,7 @@ class DriverCore:
     """Decides the motor velocity at every tick from the commands and the safety rules."""
 
     def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode="rescale",
-                 liveliness_lease=DEFAULT_LIVELINESS_LEASE):
+                 liveliness_lease=COMMAND_LIVELINESS_LEASE):
         if not 0 < command_timeout <= 1.0:
             raise ValueError(f"command_timeout must be in (0, 1] s, got {command_timeout}")
         if not 0 < liveliness_lease < float("inf"):

@@ -35,17 +35,15 @@ from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS
 from tdcr_core.parameters import load
 from tdcr_core.plc_registers import PlcRegisterMap
+from tdcr_core.qos import COMMAND_QOS, STREAM_QOS, publisher_endpoints
 from tdcr_core.timing import DeadlineMonitor
 from tdcr_core.topics import (
     BACKBONE,
     COMMAND_LIVELINESS_LEASE,
-    COMMAND_QOS,
     DRIVER_STATUS,
     MOCAP_POSE,
     MOTOR_COMMAND,
     MOTOR_STATE,
-    STREAM_QOS,
-    publisher_endpoints,
     sender_of,
 )
 from tdcr_driver import driver_core

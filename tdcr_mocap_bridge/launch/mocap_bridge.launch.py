@@ -11,12 +11,14 @@ from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from tdcr_core.topics import NAMESPACE
+
 
 def generate_launch_description():
     default_parameters = os.path.join(get_package_share_directory("tdcr_mocap_bridge"), "config",
                                       "mocap_bridge.yaml")
     return LaunchDescription([
-        DeclareLaunchArgument("namespace", default_value="/tdcr", description="namespace of the TDCR graph"),
+        DeclareLaunchArgument("namespace", default_value=NAMESPACE, description="namespace of the TDCR graph"),
         DeclareLaunchArgument("params_file", default_value=default_parameters,
                               description="mocap_bridge parameter file"),
         DeclareLaunchArgument("mocap_topic", default_value="mocap/pose",

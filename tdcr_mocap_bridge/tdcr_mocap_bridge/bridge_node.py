@@ -18,7 +18,8 @@ from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
-from tdcr_core.topics import INPUT_QOS, MOCAP_POSE, MOTOR_STATE, STREAM_QOS, TIP_POSE
+from tdcr_core.qos import INPUT_QOS, STREAM_QOS
+from tdcr_core.topics import MOCAP_POSE, MOTOR_STATE, TIP_POSE
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig

@@ -23,7 +23,6 @@ from tdcr_core.topics import (
 )
 from tdcr_testing.ros_fixtures import spin_until
 
-NS = NAMESPACE  # tests/test_record_data_safety.py imports it under this name
 REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
 
 

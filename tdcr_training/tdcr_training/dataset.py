@@ -46,6 +46,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_core import bags, pcc
 from tdcr_core.observation import BASE_FRAME, DT, SECTIONS, U_MAX, quat_to_rotvec
+from tdcr_core.topics import NAMESPACE
 from tdcr_training.episode import Episode
 
 CACHE_FORMAT = 1
@@ -72,7 +73,7 @@ CHECKS = {  # plausibility check -> what a failing tick holds
 class AlignConfig:
     """How bag messages become rows: topic namespace, stamp matching, short pieces, tip-pose gaps, bad bags."""
 
-    namespace: str = bags.DEFAULT_NAMESPACE
+    namespace: str = NAMESPACE
     stamp_tolerance: float = 1e-3  # [s] header stamps closer than this are the same tick
     min_length: int = 2  # [rows] shorter pieces are left out (and counted)
     max_fill: int = 10  # [ticks] longest run without a tip pose that is interpolated (0: none)
@@ -630,7 +631,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None, help=f"cache directory (default: BAGS/{DEFAULT_CACHE})")
     parser.add_argument("--force", action="store_true", help="re-read every bag even if unchanged")
     parser.add_argument("--workers", type=int, default=1, help="processes reading bags in parallel")
-    parser.add_argument("--namespace", default=bags.DEFAULT_NAMESPACE)
+    parser.add_argument("--namespace", default=NAMESPACE)
     parser.add_argument("--stamp-tolerance", type=float, default=AlignConfig.stamp_tolerance, metavar="SECONDS")
     parser.add_argument("--min-length", type=int, default=AlignConfig.min_length, metavar="ROWS")
     parser.add_argument("--max-fill", type=int, default=AlignConfig.max_fill, metavar="TICKS",
