@@ -31,6 +31,7 @@ import numpy as np
 import torch
 import yaml
 
+from tdcr_core.constraint import DEFAULT_MODE
 from tdcr_core.resources import config_path
 
 
@@ -123,7 +124,7 @@ def levers(presets, steps, compare=500):
 
             def build(freeze, optimize=False):  # (step, n_f, n_warmup)
                 dynamics, policy, meta = load_controller_model(directory)
-                step = script_control_step(dynamics, policy, meta.u_max, "rescale", meta.n_f,
+                step = script_control_step(dynamics, policy, meta.u_max, DEFAULT_MODE, meta.n_f,
                                            freeze=freeze and not optimize)
                 if optimize:  # it freezes the module itself
                     step = torch.jit.optimize_for_inference(step, other_methods=["warm", "hold", "reset"])

@@ -10,7 +10,7 @@
     rotation_weight: 0.057     # [m/rad] weight of rotation against position (0.057: 1 deg ~ 1 mm; 0: position only)
     damping: 1.0               # [-] damped least-squares inverse of the PCC Jacobian
     constraint_mode: rescale   # rescale (keeps both invariants exactly) or clip (the paper's literal clip)
-    geometry_file: ""          # YAML with a `geometry` section for the PCC model; empty: the simulated robot's
+    geometry_file: ""          # YAML with a `geometry` section for the PCC model; empty: tdcr_core's robot_geometry.yaml
 
     # Safety (tdcr_controller.controller_loop): any of these gives zero velocity and a reason
     # on controller_status.

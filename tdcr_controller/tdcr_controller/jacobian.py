@@ -31,7 +31,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr_core import pcc
-from tdcr_core.constraint import apply_constraint
+from tdcr_core.constraint import DEFAULT_MODE, apply_constraint
 from tdcr_core.observation import DT, LENGTHS, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 MODES = ("feedback", "feedforward", "hybrid", "pd")
@@ -74,7 +74,7 @@ class JacobianController:
 
     def __init__(self, mode="hybrid", k_p=DEFAULT_K_P, k_ff=DEFAULT_K_FF, k_d=DEFAULT_K_D,
                  rotation_weight=DEFAULT_ROTATION_WEIGHT, damping=DEFAULT_DAMPING, geometry=None,
-                 u_max=U_MAX, constraint_mode="rescale", dt=DT):
+                 u_max=U_MAX, constraint_mode=DEFAULT_MODE, dt=DT):
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; expected one of {MODES}")
         for label, value in (("k_p", k_p), ("k_ff", k_ff), ("k_d", k_d), ("rotation_weight", rotation_weight),

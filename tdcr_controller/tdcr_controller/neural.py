@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from tdcr_core.artifacts import load_controller_model
-from tdcr_core.constraint import MODES, apply_constraint
+from tdcr_core.constraint import DEFAULT_MODE, MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE
 
 # ControlStep's finiteness verdicts, in the order they are checked.
@@ -140,7 +140,7 @@ class NeuralController:
 
     name = "neural"
 
-    def __init__(self, model_dir, constraint_mode="rescale", expect=None):
+    def __init__(self, model_dir, constraint_mode=DEFAULT_MODE, expect=None):
         dynamics, policy, self.metadata = load_controller_model(model_dir, expect)
         self.model_dir = str(model_dir)
         self.u_max = self.metadata.u_max

@@ -10,7 +10,7 @@ poses DT apart (tdcr_core.observation), the values the controllers and the expor
 from tdcr_controller import jacobian
 from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
 from tdcr_core import trajectories
-from tdcr_core.constraint import MODES
+from tdcr_core.constraint import DEFAULT_MODE, MODES
 from tdcr_core.observation import DT
 from tdcr_core.parameters import Param
 
@@ -54,7 +54,7 @@ LOOP = {
     "workspace.box_max": Param(list(Workspace.box_max), "[m] opposite box corner (shape box)", length=3),
 }
 
-_CONSTRAINT_MODE = Param("rescale", "zero-net-extension constraint mode", choices=MODES)
+_CONSTRAINT_MODE = Param(DEFAULT_MODE, "zero-net-extension constraint mode", choices=MODES)
 _GAIN = dict(low=0.0, high=100.0)
 JACOBIAN = {
     "mode": Param("hybrid", "control law (pd: the data-collection law)", choices=jacobian.MODES),
@@ -65,7 +65,8 @@ JACOBIAN = {
                              "[m/rad] weight of rotation against position (0: position only)", low=0.0, high=1.0),
     "damping": Param(jacobian.DEFAULT_DAMPING, "[-] damped least-squares inverse of the PCC Jacobian", **_GAIN),
     "constraint_mode": _CONSTRAINT_MODE,
-    "geometry_file": Param("", "YAML with a geometry section for the PCC model (empty: the simulated robot's)"),
+    "geometry_file": Param("", "YAML with a geometry section for the PCC model "
+                                "(empty: tdcr_core's config/robot_geometry.yaml)"),
 }
 
 NEURAL = {

@@ -11,13 +11,14 @@ import numpy as np
 from tdcr_core.observation import N_MOTORS, U_MAX
 
 MODES = ("rescale", "clip")
+DEFAULT_MODE = "rescale"
 
 
 def _is_torch(x):
     return type(x).__module__.startswith("torch")
 
 
-def apply_constraint(a, u_max=U_MAX, mode="rescale"):
+def apply_constraint(a, u_max=U_MAX, mode=DEFAULT_MODE):
     """Constrain raw commands a (..., 9) into actual commands u (same type and shape).
 
     Works on numpy arrays and on torch tensors (differentiable). Raises ValueError for a

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tdcr_core.constraint import MODES, apply_constraint
+from tdcr_core.constraint import DEFAULT_MODE, MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, U_MAX
 from tdcr_core.topics import COMMAND_LIVELINESS_LEASE
 
@@ -85,7 +85,7 @@ class TickOutput:
 class DriverCore:
     """Decides the motor velocity at every tick from the commands and the safety rules."""
 
-    def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode="rescale",
+    def __init__(self, command_timeout=DEFAULT_COMMAND_TIMEOUT, u_max=U_MAX, constraint_mode=DEFAULT_MODE,
                  liveliness_lease=COMMAND_LIVELINESS_LEASE):
         if not 0 < command_timeout <= 1.0:
             raise ValueError(f"command_timeout must be in (0, 1] s, got {command_timeout}")

@@ -1,7 +1,7 @@
 """Parameter schema of the driver node (tdcr_core.parameters); config/driver.yaml holds the
 same values (a test checks them against it)."""
 
-from tdcr_core.constraint import MODES
+from tdcr_core.constraint import DEFAULT_MODE, MODES
 from tdcr_core.observation import DT, U_MAX
 from tdcr_core.parameters import Param
 from tdcr_driver import driver_core
@@ -20,7 +20,7 @@ DRIVER = {
     # motors must run slower sets a lower limit here, never a higher one.
     "u_max": Param(U_MAX, "[m/s] motor velocity limit of the constraint applied again here (at most U_MAX)",
                    low=0.0, high=U_MAX, low_open=True),
-    "constraint_mode": Param("rescale", "zero-net-extension constraint mode", choices=MODES),
+    "constraint_mode": Param(DEFAULT_MODE, "zero-net-extension constraint mode", choices=MODES),
     "plc_registers": Param("", "PLC register map YAML (empty: tdcr_core's config/plc_registers.yaml)"),
     "plc_host": Param("", "PLC address (empty: the register map's connection.host)"),
     "plc_port": Param(0, "PLC TCP port (0: the register map's connection.port)", low=0, high=65535),
