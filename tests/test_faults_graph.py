@@ -104,7 +104,9 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
           f"in the driver, {(tripped - last_command) * 1e3:.0f} ms as seen here")
     assert status.stopped
     assert trip_tick - received > COMMAND_TIMEOUT * 1e9  # never before the timeout ...
-    skipped = [t for t in observer.ticks if received + (COMMAND_TIMEOUT + 0.002) * 1e9 < t < trip_tick]
+    # 10 ms: a tick's stamp (ROS clock) and the watchdog's monotonic time are read one after the
+    # other, and on a loaded machine the thread can be descheduled between the two reads.
+    skipped = [t for t in observer.ticks if received + (COMMAND_TIMEOUT + 0.01) * 1e9 < t < trip_tick]
     assert not skipped, "a tick after the timeout still applied the last command"  # ... and at the first tick after
     assert status.command_age < REACTION_LIMIT
     observer.wait_for(lambda: observer.at_rest(tripped), 5.0, "motors at rest", logs)

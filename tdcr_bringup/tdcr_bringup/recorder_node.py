@@ -29,7 +29,6 @@ from pathlib import Path
 
 import rclpy
 import yaml
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -186,7 +185,7 @@ class RecorderNode(Node):
 def main(args=None):
     """Record until SIGINT or SIGTERM, then close the bag; returns the exit status (1: the bag was
     not started, the recording stopped early, or the bag could not be finished)."""
-    return run_node("recorder", RecorderNode, args, executor=EventsExecutor, final_action=RecorderNode.close,
+    return run_node("recorder", RecorderNode, args, final_action=RecorderNode.close,
                     start_errors=(*START_ERRORS, bags.BagError), stop_errors=(RecordingStopped,))
 
 

@@ -15,7 +15,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from std_srvs.srv import SetBool
 
@@ -163,5 +162,5 @@ def run_controller(name, kind, make_core, args=None):
     (bad parameters, a missing or mismatching model)."""
     # What start-up allocated (torch, the model, rclpy) lives as long as the process; a full
     # collection over it took 70-260 ms on a loaded machine, a stall of several ticks.
-    return run_node(name, lambda: ControllerNode(name, kind, make_core), args, executor=EventsExecutor,
+    return run_node(name, lambda: ControllerNode(name, kind, make_core), args,
                     freeze_gc=True, final_action=_send_last_zero, linger=ZERO_DELIVERY)

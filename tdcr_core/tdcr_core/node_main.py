@@ -22,7 +22,8 @@ import time
 from collections.abc import Callable
 
 import rclpy
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -31,13 +32,15 @@ SPIN_TIMEOUT = 0.05  # [s] how often the spin loop looks at the stop request
 
 
 def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = None, *,
-             executor: Callable[..., Executor] = SingleThreadedExecutor, freeze_gc: bool = False,
+             freeze_gc: bool = False,
              final_action: Callable[[Node], None] | None = None, linger: float = 0.0,
              start_errors: tuple[type[Exception], ...] = START_ERRORS,
              stop_errors: tuple[type[Exception], ...] = ()) -> int:
     """Run the node `make_node()` until SIGINT or SIGTERM; returns the exit status (0, or 1 on an error).
 
-    executor: the executor class (the controllers take rclpy's EventsExecutor). freeze_gc: move
+    Every node spins on rclpy's EventsExecutor: on the 50 Hz graph it takes about 30 % less CPU
+    per tick than the SingleThreadedExecutor, whose wait set is rebuilt in Python at every spin
+    (benchmarks/graph_cpu.py). freeze_gc: move
     everything allocated while the node was built into the garbage collector's permanent
     generation, so a collection during the loop does not walk it (torch, a model, rclpy).
     final_action(node): runs once on the way out, also after an error, with the context still up
@@ -58,7 +61,7 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
             return 1
         if freeze_gc:
             gc.freeze()
-        spinner = executor(context=node.context)
+        spinner = EventsExecutor(context=node.context)
         spinner.add_node(node)
         try:
             while not stop.is_set() and node.context.ok():

@@ -246,7 +246,8 @@ class DriverNode(LifecycleNode):
             delay = schedule.deadline - time.monotonic()
             if delay > 0 and self._stop_ticks.wait(delay):
                 break
-            start = time.monotonic()
+            # The tick's stamp and the watchdog's clock are read together, before anything else.
+            start, stamp_ns = time.monotonic(), self.get_clock().now().nanoseconds
             self._timing.record(start, schedule.deadline, self._period)
             now_waited = _run_queue_wait(threading.get_native_id())
             if previous is not None and start - previous > STALL_TICKS * self._period:
@@ -257,7 +258,7 @@ class DriverNode(LifecycleNode):
                                           f"previous tick{ready}", throttle_duration_sec=LOG_THROTTLE)
             previous, waited = start, now_waited
             try:
-                self._tick(start, self.get_clock().now().nanoseconds)
+                self._tick(start, stamp_ns)
             except Exception as error:  # the tick must go on: stop the motors and say why
                 self.get_logger().error(f"internal error in the tick: {error!r}", throttle_duration_sec=LOG_THROTTLE)
                 with self._lock:
