@@ -19,6 +19,8 @@ The bag's log time is the time the recorder received the message; in-process rec
 each message at its tick, so there log time equals header stamp. The dataset aligns streams by header stamp only.
 """
 
+from __future__ import annotations
+
 import json
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -50,6 +52,8 @@ TICK_NS = round(DT * 1e9)  # control period in stamp units
 
 @dataclass(frozen=True)
 class TopicSpec:
+    """A topic of the bag format: its key, its message type and whether the dataset needs it."""
+
     key: str  # topic name relative to the namespace
     msgtype: str
     required: bool  # needed to build dataset rows
@@ -98,12 +102,12 @@ class MissingTopicError(BagError):
     """A bag without a topic the caller needs; the message names the topic."""
 
 
-def topic_name(key, namespace=NAMESPACE):
+def topic_name(key: str, namespace: str = NAMESPACE) -> str:
     """Fully qualified topic name of `key` (e.g. "motor_state") in `namespace`."""
     return f"{namespace.rstrip('/')}/{key}"
 
 
-def message_definitions_dir():
+def message_definitions_dir() -> Path:
     """Directory with the tdcr_msgs .msg files: installed share directory, else the source tree."""
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
@@ -133,7 +137,8 @@ def typestore():
     return store
 
 
-def stamp_to_ns(stamp):
+def stamp_to_ns(stamp) -> int:
+    """A header stamp (sec, nanosec) as integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
@@ -153,22 +158,22 @@ def _pose(position, quat_xyzw):
         orientation=types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
 
 
-def motor_state_cdr(stamp_ns, position, velocity):
+def motor_state_cdr(stamp_ns: int, position: np.ndarray, velocity: np.ndarray) -> bytes:
     """Serialized MotorState of one tick: motor lengths l [m] and velocities v [m/s] (9 each)."""
     msg = typestore().types["tdcr_msgs/msg/MotorState"](
         header=_header(stamp_ns), position=_float9(position, "position"), velocity=_float9(velocity, "velocity"))
     return _serialize(msg)
 
 
-def motor_command_cdr(stamp_ns, velocity):
+def motor_command_cdr(stamp_ns: int, velocity: np.ndarray) -> bytes:
     """Serialized MotorCommand answering the tick `stamp_ns`: constrained u [m/s]."""
     msg = typestore().types["tdcr_msgs/msg/MotorCommand"](
         header=_header(stamp_ns), velocity=_float9(velocity, "velocity"))
     return _serialize(msg)
 
 
-def tip_pose_cdr(stamp_ns, position, quat_xyzw, frame_id=BASE_FRAME):
-    """Serialized PoseStamped of the tip at tick `stamp_ns` in `frame_id`."""
+def tip_pose_cdr(stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray, frame_id: str = BASE_FRAME) -> bytes:
+    """Serialized PoseStamped of the tip at tick `stamp_ns` in `frame_id`: p (3,) [m], quaternion (4,) xyzw."""
     msg = typestore().types["geometry_msgs/msg/PoseStamped"](
         header=_header(stamp_ns, frame_id), pose=_pose(position, quat_xyzw))
     return _serialize(msg)
@@ -192,7 +197,7 @@ def _align8(offset):
     return (offset + 7) & ~7
 
 
-def reference_cdr(stamp_ns, window, dt=DT, frame_id=BASE_FRAME):
+def reference_cdr(stamp_ns: int, window: np.ndarray, dt: float = DT, frame_id: str = BASE_FRAME) -> bytes:
     """Serialized ReferenceWindow published at tick `stamp_ns`; window (N, 6) rows [p (m), rotvec (rad)]."""
     window = np.asarray(window, float)
     if window.ndim != 2 or window.shape[1] != 6:
@@ -205,8 +210,8 @@ def reference_cdr(stamp_ns, window, dt=DT, frame_id=BASE_FRAME):
     return encode_reference(stamp_ns, poses, dt, frame_id)
 
 
-def encode_reference(stamp_ns, poses, dt, frame_id):
-    """CDR bytes of a ReferenceWindow from poses (N, 7) = [x, y, z, qx, qy, qz, qw]."""
+def encode_reference(stamp_ns: int, poses: np.ndarray, dt: float, frame_id: str) -> bytes:
+    """CDR bytes of a ReferenceWindow from poses (N, 7) = [x, y, z (m), qx, qy, qz, qw], dt [s]."""
     name = frame_id.encode() + b"\x00"
     sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
     dt_at = _align8(12 + len(name))
@@ -221,8 +226,8 @@ def encode_reference(stamp_ns, poses, dt, frame_id):
     return _CDR_LE + bytes(body)
 
 
-def decode_reference(raw):
-    """(stamp_ns, frame_id, dt, poses (N, 7)) of a serialized ReferenceWindow."""
+def decode_reference(raw: bytes) -> tuple[int, str, float, np.ndarray]:
+    """(stamp_ns, frame_id, dt [s], poses (N, 7) [x, y, z (m), qx, qy, qz, qw]) of a serialized ReferenceWindow."""
     raw = memoryview(raw)
     if bytes(raw[:2]) != _CDR_LE[:2]:
         msg = typestore().deserialize_cdr(raw, "tdcr_msgs/msg/ReferenceWindow")
@@ -287,11 +292,12 @@ class BagWriter(FinishOnExit):
         self._connections = {}
         self.counts = {}
 
-    def set_tags(self, tags):
+    def set_tags(self, tags: dict) -> None:
         """Store the episode's tags in the bag metadata (possible until close())."""
         self._writer.set_custom_data(TAGS_KEY, json.dumps(_plain(tags), sort_keys=True))
 
-    def add_topic(self, topic, msgtype, offered_qos=(DEFAULT_OFFERED_QOS,)):
+    def add_topic(self, topic: str, msgtype: str, offered_qos: tuple[Qos, ...] = (DEFAULT_OFFERED_QOS,)):
+        """Add a connection for `topic` with the QoS its publishers offered; returns it. BagError if added twice."""
         if topic in self._connections:
             raise BagError(f"{self.path}: topic {topic} added twice")
         self._connections[topic] = self._writer.add_connection(
@@ -299,10 +305,11 @@ class BagWriter(FinishOnExit):
         self.counts[topic] = 0
         return self._connections[topic]
 
-    def has_topic(self, topic):
+    def has_topic(self, topic: str) -> bool:
+        """Whether `topic` was added."""
         return topic in self._connections
 
-    def write(self, topic, log_time_ns, data):
+    def write(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """Write serialized CDR bytes on a topic added before."""
         try:
             connection = self._connections[topic]
@@ -311,10 +318,11 @@ class BagWriter(FinishOnExit):
         self._writer.write(connection, int(log_time_ns), data)
         self.counts[topic] += 1
 
-    def close(self):
+    def close(self) -> None:
+        """Finish the bag: write its metadata.yaml and close the storage files."""
         self._writer.close()
 
-    def abort(self):
+    def abort(self) -> None:
         """Stop without finishing the files (after an error)."""
         self._writer.abort()
 
@@ -332,11 +340,12 @@ def _plain(value):
     return value
 
 
-def is_bag(path):
+def is_bag(path: str | Path) -> bool:
+    """Whether `path` is a bag directory (holds a metadata.yaml)."""
     return (Path(path) / "metadata.yaml").is_file()
 
 
-def find_bags(root):
+def find_bags(root: str | Path) -> list[Path]:
     """All bag directories (holding a metadata.yaml) at or below `root`, sorted; hidden
     directories (such as a campaign's bags in progress) are skipped."""
     root = Path(root)
@@ -346,7 +355,7 @@ def find_bags(root):
     return sorted(p for p in found if not any(part.startswith(".") for part in p.relative_to(root).parts))
 
 
-def bag_files(path):
+def bag_files(path: str | Path) -> list[Path]:
     """Files that make up a bag: metadata.yaml, its storage files and a tags.yaml if present."""
     path = Path(path)
     meta = _load_metadata(path)
@@ -369,7 +378,7 @@ def _load_metadata(path):
         raise BagError(f"{meta_path}: unreadable bag metadata: {exc}") from exc
 
 
-def read_tags(path):
+def read_tags(path: str | Path) -> tuple[dict, str]:
     """(tags, source) of a bag: DEFAULT_TAGS <- metadata custom_data <- tags.yaml, key by key."""
     path = Path(path)
     tags = dict(DEFAULT_TAGS)
@@ -412,6 +421,8 @@ class Stream:
 
 @dataclass
 class Recording:
+    """A bag read into arrays: its tags, where they came from and one Stream per topic key."""
+
     path: Path
     storage: str
     tags: dict
@@ -445,7 +456,8 @@ def _decoder(msgtype):
     return names, decode
 
 
-def read_bag(path, topics=REQUIRED_TOPICS, namespace=NAMESPACE, optional=()):
+def read_bag(path: str | Path, topics: tuple[str, ...] = REQUIRED_TOPICS, namespace: str = NAMESPACE,
+             optional: tuple[str, ...] = ()) -> Recording:
     """Read the streams `topics` (required) and `optional` (if present) of a bag into arrays.
 
     Raises BagError naming the file for unreadable, corrupt or truncated bags, and

@@ -6,6 +6,8 @@ exactly: every section sums to zero and every |u_i| <= u_max. The literal per-el
 of the paper ("clip") breaks the zero sum when it saturates and is kept only as an option.
 """
 
+from __future__ import annotations
+
 import numpy as np
 
 from tdcr_core.observation import N_MOTORS, U_MAX
@@ -18,8 +20,8 @@ def _is_torch(x):
     return type(x).__module__.startswith("torch")
 
 
-def apply_constraint(a, u_max=U_MAX, mode=DEFAULT_MODE):
-    """Constrain raw commands a (..., 9) into actual commands u (same type and shape).
+def apply_constraint(a, u_max: float = U_MAX, mode: str = DEFAULT_MODE):
+    """Constrain raw commands a (..., 9) [m/s] into actual commands u (same type and shape) [m/s].
 
     Works on numpy arrays and on torch tensors (differentiable). Raises ValueError for a
     wrong last dimension, a non-finite numpy input or an unknown mode; torch inputs are not
@@ -76,10 +78,12 @@ class _NUMPY_OPS:
 
     @staticmethod
     def amax_abs(u):
+        """Largest |u_i| over the last axis, shape (..., 1)."""
         return np.max(np.abs(u), axis=-1, keepdims=True)
 
     @staticmethod
     def at_least(x, bound):
+        """Elementwise max(x, bound)."""
         return np.maximum(x, bound)
 
 

@@ -11,6 +11,8 @@ Imports only message classes (no rclpy node code), so cores and tests can use it
 Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp convert.
 """
 
+from __future__ import annotations
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
@@ -19,11 +21,13 @@ from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_ro
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
 
 
-def stamp_to_seconds(stamp):
+def stamp_to_seconds(stamp: Time) -> float:
+    """A builtin_interfaces/Time as seconds [s]."""
     return stamp.sec + stamp.nanosec * 1e-9
 
 
-def seconds_to_stamp(seconds):
+def seconds_to_stamp(seconds: float) -> Time:
+    """A builtin_interfaces/Time for `seconds` [s], rounded to the nanosecond."""
     nanoseconds = int(round(float(seconds) * 1e9))
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
@@ -35,13 +39,14 @@ def _vector(name, values, size):
     return array
 
 
-def motor_state_to_arrays(msg):
+def motor_state_to_arrays(msg: MotorState) -> tuple[np.ndarray, np.ndarray]:
     """(l, v) (9,) each [m, m/s] from a tdcr_msgs/MotorState."""
     return _vector("motor_state.position", msg.position, N_MOTORS), _vector("motor_state.velocity", msg.velocity,
                                                                            N_MOTORS)
 
 
-def make_motor_state(position, velocity, stamp=None):
+def make_motor_state(position: np.ndarray, velocity: np.ndarray, stamp: Time | None = None) -> MotorState:
+    """A tdcr_msgs/MotorState from l (9,) [m] and v (9,) [m/s]; ValueError for a wrong shape."""
     msg = MotorState()
     if stamp is not None:
         msg.header.stamp = stamp
@@ -50,7 +55,7 @@ def make_motor_state(position, velocity, stamp=None):
     return msg
 
 
-def pose_to_arrays(pose):
+def pose_to_arrays(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
     """(p (3,) [m], rotvec (3,) [rad]) of a geometry_msgs/Pose, the quaternion normalised.
 
     ValueError for a non-finite position or a quaternion that is not finite or has (near) zero
@@ -69,7 +74,8 @@ def pose_to_arrays(pose):
     return p, quat_to_rotvec(q / np.linalg.norm(q))
 
 
-def make_pose(position, rotvec):
+def make_pose(position: np.ndarray, rotvec: np.ndarray) -> Pose:
+    """A geometry_msgs/Pose from p (3,) [m] and rotvec (3,) [rad]; ValueError for a wrong shape."""
     pose = Pose()
     p = _vector("position", position, 3)
     q = rotvec_to_quat(_vector("rotvec", rotvec, 3))
@@ -78,7 +84,9 @@ def make_pose(position, rotvec):
     return pose
 
 
-def make_pose_stamped(position, rotvec, stamp=None, frame_id=BASE_FRAME):
+def make_pose_stamped(position: np.ndarray, rotvec: np.ndarray, stamp: Time | None = None,
+                      frame_id: str = BASE_FRAME) -> PoseStamped:
+    """A geometry_msgs/PoseStamped in `frame_id` from p (3,) [m] and rotvec (3,) [rad]."""
     msg = PoseStamped()
     if stamp is not None:
         msg.header.stamp = stamp
@@ -87,7 +95,7 @@ def make_pose_stamped(position, rotvec, stamp=None, frame_id=BASE_FRAME):
     return msg
 
 
-def reference_to_array(msg):
+def reference_to_array(msg: ReferenceWindow) -> np.ndarray:
     """(N, 6) [p, rotvec] of a tdcr_msgs/ReferenceWindow; ValueError for a bad window.
 
     The window is converted as one array (one rotation conversion for all poses): the
@@ -115,7 +123,8 @@ def reference_to_array(msg):
     return np.hstack([rows[:, :3], quat_to_rotvec(q / np.linalg.norm(q, axis=1, keepdims=True))])
 
 
-def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):
+def make_reference(window: np.ndarray, stamp: Time | None = None, dt: float = DT,
+                   frame_id: str = BASE_FRAME) -> ReferenceWindow:
     """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt."""
     window = np.asarray(window, float)
     if window.ndim != 2 or window.shape[1] != POSE_DIM:
@@ -131,7 +140,8 @@ def make_reference(window, stamp=None, dt=DT, frame_id=BASE_FRAME):
     return msg
 
 
-def make_motor_command(u, stamp=None):
+def make_motor_command(u: np.ndarray, stamp: Time | None = None) -> MotorCommand:
+    """A tdcr_msgs/MotorCommand from u (9,) [m/s]; ValueError for a wrong shape."""
     msg = MotorCommand()
     if stamp is not None:
         msg.header.stamp = stamp
@@ -139,5 +149,6 @@ def make_motor_command(u, stamp=None):
     return msg
 
 
-def command_to_array(msg):
+def command_to_array(msg: MotorCommand) -> np.ndarray:
+    """u (9,) [m/s] of a tdcr_msgs/MotorCommand; ValueError for a wrong length."""
     return _vector("motor_command.velocity", msg.velocity, N_MOTORS)

@@ -4,6 +4,8 @@ o = (l, v, p, phi) in R^24: motor rotation length l [m], motor velocity v [m/s],
 p [m] and tip rotation vector phi [rad] (axis * angle), all in the robot base frame tdcr_base.
 """
 
+from __future__ import annotations
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -31,7 +33,8 @@ OBS_NAMES = (
 OBS_UNITS = ["m"] * 9 + ["m/s"] * 9 + ["m"] * 3 + ["rad"] * 3
 
 
-def make_observation(position, velocity, tip_position, tip_rotvec):
+def make_observation(position: np.ndarray, velocity: np.ndarray, tip_position: np.ndarray,
+                     tip_rotvec: np.ndarray) -> np.ndarray:
     """Stack the four parts into one (24,) observation."""
     return np.concatenate(
         [np.asarray(position, float), np.asarray(velocity, float),
@@ -39,18 +42,18 @@ def make_observation(position, velocity, tip_position, tip_rotvec):
     )
 
 
-def quat_to_rotvec(quat_xyzw):
-    """Unit quaternion(s) (x, y, z, w) to rotation vector(s) [rad]."""
+def quat_to_rotvec(quat_xyzw: np.ndarray) -> np.ndarray:
+    """Unit quaternion(s) (4,) or (n, 4) (x, y, z, w) to rotation vector(s) (3,) or (n, 3) [rad]."""
     return Rotation.from_quat(np.asarray(quat_xyzw, float)).as_rotvec()
 
 
-def rotvec_to_quat(rotvec):
-    """Rotation vector(s) [rad] to unit quaternion(s) (x, y, z, w)."""
+def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vector(s) (3,) or (n, 3) [rad] to unit quaternion(s) (4,) or (n, 4) (x, y, z, w)."""
     return Rotation.from_rotvec(np.asarray(rotvec, float)).as_quat()
 
 
-def rotation_error(phi_a, phi_b):
-    """Geodesic angle [rad] between rotations given as rotation vectors (broadcasts over rows)."""
+def rotation_error(phi_a: np.ndarray, phi_b: np.ndarray) -> np.ndarray:
+    """Geodesic angles (n,) [rad] between rotations given as rotation vectors (3,) or (n, 3), broadcast over rows."""
     ra = Rotation.from_rotvec(np.atleast_2d(phi_a))
     rb = Rotation.from_rotvec(np.atleast_2d(phi_b))
     return (ra.inv() * rb).magnitude()

@@ -20,6 +20,8 @@ angular velocity in the base frame per unit tendon speed [rad/m] (the geometric 
 the derivative of the rotation vector). With u = dl/dt: (p_dot, omega) = J u.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -55,11 +57,12 @@ class PCCGeometry:
             raise ValueError(f"tendon_angles must be {N_SECTIONS} x {len(SECTIONS[0])}, got shape {angles.shape}")
 
     @property
-    def total_length(self):
+    def total_length(self) -> float:
+        """Length of the whole backbone, the sum of the section lengths [m]."""
         return float(sum(self.section_lengths))
 
     @classmethod
-    def from_mapping(cls, geometry):
+    def from_mapping(cls, geometry: dict) -> PCCGeometry:
         """Build from a mapping with section_lengths [m], routing_radius [m] and either
         tendon_angles [rad] (3 x 3) or tendon_angles_deg (3 x 3)."""
         missing = {"section_lengths", "routing_radius"} - set(geometry)
@@ -81,7 +84,7 @@ class PCCGeometry:
 GEOMETRY_KEYS = ("section_lengths", "routing_radius", "tendon_angles_deg")  # what robot_geometry.yaml holds
 
 
-def geometry_section(path=None) -> dict:
+def geometry_section(path: str | Path | None = None) -> dict:
     """The `geometry` mapping of a YAML file; without a path, the robot's nominal geometry
     (tdcr_core's config/robot_geometry.yaml), which the simulated robot uses too."""
     import yaml
@@ -96,14 +99,14 @@ def geometry_section(path=None) -> dict:
     return document["geometry"]
 
 
-def load_geometry(path=None) -> "PCCGeometry":
+def load_geometry(path: str | Path | None = None) -> PCCGeometry:
     """The PCC geometry of a YAML file's `geometry` section (a plant configuration or a robot's
     own file); without a path, the nominal geometry of config/robot_geometry.yaml."""
     return PCCGeometry.from_mapping(geometry_section(path))
 
 
 @lru_cache(maxsize=1)
-def nominal_geometry():
+def nominal_geometry() -> PCCGeometry:
     """The robot's nominal geometry (load_geometry()), read once."""
     return load_geometry()
 
@@ -112,8 +115,8 @@ def _geometry(geometry):
     return nominal_geometry() if geometry is None else geometry
 
 
-def tendon_matrix(geometry=None):
-    """A (9 x 6) with l = A q."""
+def tendon_matrix(geometry: PCCGeometry | None = None) -> np.ndarray:
+    """A (9, 6) [m/rad] with l = A q (None: the nominal geometry)."""
     g = _geometry(geometry)
     a = np.zeros((N_MOTORS, N_CONFIG))
     for k, motors in enumerate(SECTIONS):
@@ -130,14 +133,14 @@ def _matrices(geometry):
     return a, np.linalg.pinv(a)
 
 
-def configuration_from_lengths(lengths, geometry=None):
-    """Least-squares configuration q (..., 6) from motor lengths l (..., 9)."""
+def configuration_from_lengths(lengths: np.ndarray, geometry: PCCGeometry | None = None) -> np.ndarray:
+    """Least-squares configuration q (..., 6) [rad] from motor lengths l (..., 9) [m]."""
     _, a_pinv = _matrices(_geometry(geometry))
     return np.asarray(lengths, float) @ a_pinv.T
 
 
-def lengths_from_configuration(q, geometry=None):
-    """Motor lengths l (..., 9) that realise configuration q (..., 6)."""
+def lengths_from_configuration(q: np.ndarray, geometry: PCCGeometry | None = None) -> np.ndarray:
+    """Motor lengths l (..., 9) [m] that realise configuration q (..., 6) [rad]."""
     a, _ = _matrices(_geometry(geometry))
     return np.asarray(q, float) @ a.T
 
@@ -180,8 +183,9 @@ def _sections(q, geometry):
     return rot, offset, left_jac, d_offset
 
 
-def forward_kinematics_configuration(q, geometry=None):
-    """Tip position p (..., 3) [m] and rotation matrix R (..., 3, 3) of configuration q (..., 6)."""
+def forward_kinematics_configuration(q: np.ndarray,
+                                     geometry: PCCGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Tip position p (..., 3) [m] and rotation matrix R (..., 3, 3) of configuration q (..., 6) [rad]."""
     rot_k, offset_k, _, _ = _sections(q, _geometry(geometry))
     rot = rot_k[..., 0, :, :]
     pos = offset_k[..., 0, :]
@@ -191,14 +195,15 @@ def forward_kinematics_configuration(q, geometry=None):
     return pos, rot
 
 
-def forward_kinematics(lengths, geometry=None):
+def forward_kinematics(lengths: np.ndarray,
+                       geometry: PCCGeometry | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Tip position p (..., 3) [m] and rotation vector phi (..., 3) [rad] from motor lengths l (..., 9)."""
     pos, rot = forward_kinematics_configuration(configuration_from_lengths(lengths, geometry), geometry)
     return pos, Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_rotvec().reshape(pos.shape)
 
 
-def configuration_jacobian(q, geometry=None):
-    """J_q (6 x 6): (p_dot, omega) per dq for one configuration q (6,)."""
+def configuration_jacobian(q: np.ndarray, geometry: PCCGeometry | None = None) -> np.ndarray:
+    """J_q (6, 6): (p_dot [m/s], omega [rad/s]) per dq [rad/s] for one configuration q (6,) [rad]."""
     rot_k, offset_k, left_jac, d_offset = _sections(np.asarray(q, float), _geometry(geometry))
     d_omega_local = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 0.0]])  # d w_k / d (bx, by)
     prefix = [np.eye(3)]  # orientation of each section's base
@@ -216,15 +221,15 @@ def configuration_jacobian(q, geometry=None):
     return jac
 
 
-def jacobian(lengths, geometry=None):
-    """Analytic 6 x 9 Jacobian at motor lengths l (9,): rows (p_dot [m/s], omega [rad/s]) per u [m/s]."""
+def jacobian(lengths: np.ndarray, geometry: PCCGeometry | None = None) -> np.ndarray:
+    """Analytic (6, 9) Jacobian at motor lengths l (9,) [m]: rows (p_dot [m/s], omega [rad/s]) per u [m/s]."""
     g = _geometry(geometry)
     _, a_pinv = _matrices(g)
     return configuration_jacobian(configuration_from_lengths(lengths, g), g) @ a_pinv
 
 
-def damped_pinv(jac, damping):
-    """Damped least-squares inverse J^T (J J^T + damping^2 I)^-1 (damping = 0 gives the pseudo-inverse)."""
+def damped_pinv(jac: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least-squares inverse (n, m) J^T (J J^T + damping^2 I)^-1 of J (m, n); damping = 0: the pseudo-inverse."""
     jac = np.asarray(jac, float)
     if damping < 0:
         raise ValueError(f"damping must be non-negative, got {damping}")

@@ -37,6 +37,8 @@ class RegisterCodec:
         self._datatype = ModbusTcpClient.DATATYPE.FLOAT32 if kind == "float32" else ModbusTcpClient.DATATYPE.INT32
 
     def encode(self, values):
+        """Holding-register words (2 per value) of the values in this encoding; ValueError for non-finite
+        values or an int32 overflow."""
         values = np.asarray(values, dtype=float).reshape(-1)
         if not np.all(np.isfinite(values)):
             raise ValueError(f"cannot encode non-finite values {values}")
@@ -50,6 +52,7 @@ class RegisterCodec:
         return self._client.convert_to_registers(payload, self._datatype, word_order=self.word_order)
 
     def decode(self, registers):
+        """Values (n,) of 2n register words in this encoding (int32 counts divided by the scale)."""
         registers = list(registers)
         if len(registers) % REGISTERS_PER_VALUE:
             raise ValueError(f"need an even number of registers, got {len(registers)}")
@@ -111,6 +114,8 @@ class PlcRegisterMap:
         return register_map
 
     def check(self, source="register map"):
+        """ValueError naming `source` for an out-of-range port, unit id or timing, overlapping register
+        blocks, or state registers that do not fit in one read."""
         if not 0 < self.port < 65536:
             raise ValueError(f"{source}: port {self.port} out of range")
         if not 0 <= self.unit_id <= 255:

@@ -10,6 +10,8 @@ types and definitions, header stamps = the tick's stamp, tip pose and reference 
     # or by hand, per tick k: recorder.tick(start_ns + k * bags.TICK_NS, l, v, tip_pose, window, u)
 """
 
+from __future__ import annotations
+
 import shutil
 from pathlib import Path
 
@@ -33,17 +35,17 @@ class Recorder(bags.FinishOnExit):
         self._closed = False
 
     @property
-    def counts(self):
+    def counts(self) -> dict[str, int]:
         """Messages written per topic key."""
         return {key: self._writer.counts[name] for key, name in self._names.items() if name in self._writer.counts}
 
-    def add_topic(self, key, offered_qos=(bags.DEFAULT_OFFERED_QOS,)):
+    def add_topic(self, key: str, offered_qos: tuple = (bags.DEFAULT_OFFERED_QOS,)) -> None:
         """Declare a topic with the QoS its publishers offered (the node knows them from discovery)."""
         if key not in bags.TOPICS:
             raise ValueError(f"unknown topic {key!r}; known: {', '.join(bags.TOPICS)}")
         self._writer.add_topic(self._names[key], bags.TOPICS[key].msgtype, offered_qos)
 
-    def write_serialized(self, key, log_time_ns, data):
+    def write_serialized(self, key: str, log_time_ns: int, data: bytes) -> None:
         """One serialized (CDR) message on topic `key`, received at `log_time_ns`."""
         topic = self._names[key]
         if not self._writer.has_topic(topic):
@@ -51,20 +53,24 @@ class Recorder(bags.FinishOnExit):
         self._writer.write(topic, log_time_ns, data)
 
     # Messages from arrays, logged at their stamp (an in-process run receives them at the tick).
-    def motor_state(self, stamp_ns, position, velocity):
+    def motor_state(self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray) -> None:
+        """motor_state of the tick `stamp_ns`: l (9,) [m], v (9,) [m/s]."""
         self.write_serialized("motor_state", stamp_ns, bags.motor_state_cdr(stamp_ns, position, velocity))
 
-    def tip_pose(self, stamp_ns, position, quat_xyzw):
+    def tip_pose(self, stamp_ns: int, position: np.ndarray, quat_xyzw: np.ndarray) -> None:
+        """tip_pose of the tick `stamp_ns` in tdcr_base: p (3,) [m], quaternion (4,) xyzw."""
         self.write_serialized("tip_pose", stamp_ns, bags.tip_pose_cdr(stamp_ns, position, quat_xyzw, BASE_FRAME))
 
-    def motor_command(self, stamp_ns, velocity):
+    def motor_command(self, stamp_ns: int, velocity: np.ndarray) -> None:
+        """motor_command answering the tick `stamp_ns`: u (9,) [m/s]."""
         self.write_serialized("motor_command", stamp_ns, bags.motor_command_cdr(stamp_ns, velocity))
 
-    def reference(self, stamp_ns, window, dt=DT):
+    def reference(self, stamp_ns: int, window: np.ndarray, dt: float = DT) -> None:
         """window (N, 6): the next N desired tip poses [p (m), rotvec (rad)] after this tick."""
         self.write_serialized("reference", stamp_ns, bags.reference_cdr(stamp_ns, window, dt, BASE_FRAME))
 
-    def tick(self, stamp_ns, position, velocity, tip_pose, reference, command):
+    def tick(self, stamp_ns: int, position: np.ndarray, velocity: np.ndarray, tip_pose: np.ndarray | None,
+             reference: np.ndarray, command: np.ndarray | None) -> None:
         """Everything the graph publishes at one tick, from arrays: motor_state (l, v); tip_pose
         (6,) [p, rotvec] or None when the bridge had no pose for the tick; the reference window
         (N_F, 6); the command (9,) answering the tick (None: none was sent)."""
@@ -76,20 +82,21 @@ class Recorder(bags.FinishOnExit):
         if command is not None:
             self.motor_command(stamp_ns, command)
 
-    def close(self):
+    def close(self) -> dict[str, int]:
         """Finish the bag; returns the message counts per topic key."""
         if not self._closed:
             self._closed = True
             self._writer.close()
         return self.counts
 
-    def abort(self):
+    def abort(self) -> None:
+        """Stop without finishing the bag (after an error); a closed recorder is left as it is."""
         if not self._closed:
             self._closed = True
             self._writer.abort()
 
 
-def free_space(path):
+def free_space(path: str | Path) -> int:
     """Bytes this process may still write on the file system that holds `path` (or would hold it:
     the nearest existing parent is asked)."""
     path = Path(path).absolute()

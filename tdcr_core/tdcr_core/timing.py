@@ -17,7 +17,7 @@ COMMAND_DELAY_TICKS = 1  # the answer to tick k is applied from tick k + 1 on
 RECENT_TICKS = 8  # ticks remembered to tell a late command for a tick of this run from a stray one
 
 
-def applied_from(tick):
+def applied_from(tick: int) -> int:
     """Index of the first tick at which the command answering `tick` is applied."""
     return tick + COMMAND_DELAY_TICKS
 
@@ -31,7 +31,7 @@ class DeadlineMonitor:
     newest command does not answer the tick COMMAND_DELAY_TICKS before it.
     """
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.misses = 0
         self.last_miss_ns = 0  # stamp of the latest tick that was a miss (0: none)
         self.delay = math.nan  # [s] arrival of the newest command after its tick
@@ -39,7 +39,7 @@ class DeadlineMonitor:
         self._ticks = deque(maxlen=RECENT_TICKS)  # stamps of the recent ticks, oldest first
         self._newest_ns = None  # stamp of the newest accepted command
 
-    def command(self, stamp_ns, received_ns):
+    def command(self, stamp_ns: int, received_ns: int) -> None:
         """An accepted command answering the tick stamped `stamp_ns` arrived at `received_ns`."""
         if self._newest_ns is None or stamp_ns > self._newest_ns:
             self._newest_ns = stamp_ns
@@ -47,7 +47,7 @@ class DeadlineMonitor:
             self.delay = (received_ns - stamp_ns) * 1e-9
             self.delay_max = self.delay if math.isnan(self.delay_max) else max(self.delay_max, self.delay)
 
-    def tick(self, stamp_ns, expecting):
+    def tick(self, stamp_ns: int, expecting: bool) -> bool:
         """The tick stamped `stamp_ns` starts; returns True when it is a deadline miss."""
         due = self._ticks[-COMMAND_DELAY_TICKS] if len(self._ticks) >= COMMAND_DELAY_TICKS else None
         miss = bool(expecting and due is not None and self._newest_ns != due)

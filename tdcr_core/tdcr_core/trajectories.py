@@ -27,6 +27,8 @@ the family's name directly) and "random" (a smooth random walk of the three sect
 bending vectors). Both are seeded and vary their height as well.
 """
 
+from __future__ import annotations
+
 import csv
 from pathlib import Path
 
@@ -80,11 +82,11 @@ class Trajectory:
         self._quats = quats * signs[:, None]
 
     @property
-    def duration(self):
+    def duration(self) -> float:
         """Time of the last pose [s]; the trajectory holds that pose afterwards."""
         return float(self.times[-1])
 
-    def sample(self, t):
+    def sample(self, t: float | np.ndarray) -> np.ndarray:
         """Poses at times t (scalar or array): shape t.shape + (6,)."""
         t = np.asarray(t, float)
         flat = np.clip(t.reshape(-1), self.times[0], self.times[-1])
@@ -105,11 +107,11 @@ class Trajectory:
         rotvec = quat_to_rotvec(quat / np.linalg.norm(quat, axis=1, keepdims=True))
         return np.concatenate([position, rotvec], -1).reshape(t.shape + (POSE_DIM,))
 
-    def window(self, t, n_f=N_F, dt=DT):
+    def window(self, t: float, n_f: int = N_F, dt: float = DT) -> np.ndarray:
         """The next n_f poses after time t: at t + dt, ..., t + n_f * dt, shape (n_f, 6)."""
         return self.sample(float(t) + dt * np.arange(1, n_f + 1))
 
-    def to_csv(self, path, dt=DT):
+    def to_csv(self, path: str | Path, dt: float = DT) -> None:
         """Write the trajectory sampled every dt in the format load_csv reads."""
         times = np.arange(0.0, self.duration + 0.5 * dt, dt)
         with open(path, "w", newline="", encoding="utf-8") as stream:
@@ -119,14 +121,14 @@ class Trajectory:
                 writer.writerow([f"{t:.6f}"] + [f"{v:.9g}" for v in pose])
 
 
-def straight_pose(geometry=None):
-    """Tip pose (6,) of the straight robot: (0, 0, L), no rotation."""
+def straight_pose(geometry: pcc.PCCGeometry | None = None) -> np.ndarray:
+    """Tip pose (6,) of the straight robot: (0, 0, L) [m], no rotation."""
     g = geometry if geometry is not None else pcc.nominal_geometry()
     return np.array([0.0, 0.0, g.total_length, 0.0, 0.0, 0.0])
 
 
-def arc_orientation(positions, total_length):
-    """Rotation vectors (..., 3) of the orientation model (module docstring) at positions (..., 3)."""
+def arc_orientation(positions: np.ndarray, total_length: float) -> np.ndarray:
+    """Rotation vectors (..., 3) [rad] of the orientation model (module docstring) at positions (..., 3) [m]."""
     positions = np.asarray(positions, float)
     offset = np.hypot(positions[..., 0], positions[..., 1])
     ratio = offset / total_length
@@ -249,8 +251,9 @@ def _check_speed(speed):
         raise ValueError(f"speed factor must be a positive number, got {speed}")
 
 
-def make_trajectory(name, speed=1.0, seed=None, height=DEFAULT_HEIGHT, center=DEFAULT_CENTER,
-                    size=DEFAULT_SIZE, duration=60.0, geometry=None, start_pose=None):
+def make_trajectory(name: str, speed: float = 1.0, seed: int | None = None, height: float = DEFAULT_HEIGHT,
+                    center: tuple[float, float] = DEFAULT_CENTER, size: float = DEFAULT_SIZE, duration: float = 60.0,
+                    geometry: pcc.PCCGeometry | None = None, start_pose: np.ndarray | None = None) -> Trajectory:
     """Build a reference trajectory.
 
     name: a test shape ("R", "O", "B", "T", "line"), "structured" (family drawn from the seed),
@@ -392,7 +395,8 @@ def _random_configuration(rng):
 
 # -- CSV ----------------------------------------------------------------------------------------
 
-def load_csv(path, approach=True, geometry=None, start_pose=None, limits=None):
+def load_csv(path: str | Path, approach: bool = True, geometry: pcc.PCCGeometry | None = None,
+             start_pose: np.ndarray | None = None, limits: PathLimits | None = None) -> Trajectory:
     """Read a user trajectory: a header row t,x,y,z,rx,ry,rz then one row per pose (SI units:
     s, m, rad; the rotation vector in tdcr_base; a byte-order mark is skipped). Times must lie in
     [0, MAX_DURATION] and increase strictly, and every pose must be one the robot can follow
@@ -452,7 +456,7 @@ def load_csv(path, approach=True, geometry=None, start_pose=None, limits=None):
 
 # -- what the robot can follow ----------------------------------------------------------------
 
-def max_tip_speed(geometry=None, u_max=U_MAX):
+def max_tip_speed(geometry: pcc.PCCGeometry | None = None, u_max: float = U_MAX) -> float:
     """[m/s] an upper bound of the tip speed the motors can drive: u_max times the sum of the
     column norms of the PCC position Jacobian at the straight pose, where the lever of every
     section is longest (0.89 m/s for the nominal robot; the test shapes run at 23-58 mm/s)."""
@@ -470,8 +474,9 @@ class PathLimits:
         self.reach = float(g.total_length)
         self.speed = max_tip_speed(g, u_max)
 
-    def violation(self, times, positions):
-        """(index, reason) of the first pose the robot cannot follow, None when all can be."""
+    def violation(self, times: np.ndarray, positions: np.ndarray) -> tuple[int, str] | None:
+        """(index, reason) of the first pose the robot cannot follow, None when all can be; times (n,) [s],
+        positions (n, 3) [m]."""
         times, positions = np.asarray(times, float), np.asarray(positions, float)
         distance = np.linalg.norm(positions, axis=1)
         far = np.flatnonzero(distance > self.reach + 1e-6)  # the straight tip is at the reach itself
@@ -526,22 +531,25 @@ class ReferenceSchedule:
         # place to plan an approach from.
         self.reach = float(reach) if reach is not None else pcc.nominal_geometry().total_length
 
-    def request_start(self):
+    def request_start(self) -> None:
+        """(Re)start the trajectory at the next tick."""
         self._start_pending = True
 
-    def on_controller_state(self, state):
+    def on_controller_state(self, state: int) -> None:
+        """A ControllerStatus state: the first RUNNING after idle or fault starts the trajectory at the next tick."""
         if state == CONTROLLER_RUNNING and self._armed:
             self._start_pending = True
             self._armed = False
         elif state not in (CONTROLLER_RUNNING, CONTROLLER_HOLD):  # idle or fault: the next run is a new start
             self._armed = True
 
-    def on_tip_pose(self, pose):
+    def on_tip_pose(self, pose: np.ndarray) -> None:
+        """The newest measured tip pose (6,) [p (m), rotvec (rad)]; a non-finite or out-of-reach one is ignored."""
         pose = np.asarray(pose, float)
         if pose.shape == (POSE_DIM,) and np.all(np.isfinite(pose)) and np.linalg.norm(pose[:3]) <= self.reach:
             self._tip = pose
 
-    def window(self, stamp, n_f=N_F, dt=DT):
+    def window(self, stamp: float, n_f: int = N_F, dt: float = DT) -> np.ndarray:
         """The window (n_f, 6) to publish with the tick `stamp` [s]: poses at stamp + dt ... + n_f dt."""
         if self._start_pending:
             self.trajectory = self._build(self._tip)
@@ -552,6 +560,6 @@ class ReferenceSchedule:
             return np.repeat(hold[None], n_f, axis=0)
         return self.trajectory.window(float(stamp) - self.start_stamp, n_f=n_f, dt=dt)
 
-    def finished(self, stamp):
+    def finished(self, stamp: float) -> bool:
         """True once the running trajectory has reached its final pose."""
         return self.trajectory is not None and float(stamp) - self.start_stamp >= self.trajectory.duration
