@@ -88,6 +88,7 @@ class SimBackend(Backend):
         self._mocap_samples = []
 
     def connect(self):
+        """Build the MuJoCo plant (and the simulated mocap) at rest; the motors start disabled at zero velocity."""
         from tdcr_sim.plant import PlantConfig, TDCRPlant
         from tdcr_sim.sim_mocap import SimulatedMocap
 
@@ -104,14 +105,17 @@ class SimBackend(Backend):
         self._enabled = False
 
     def enable(self):
+        """Let the simulated motors follow write_velocity, starting from zero velocity."""
         self._velocity = np.zeros(N_MOTORS)
         self._enabled = True
 
     def disable(self):
+        """Zero velocity; the simulated motors hold still whatever they are sent next."""
         self._velocity = np.zeros(N_MOTORS)
         self._enabled = False
 
     def write_velocity(self, u):
+        """Velocity u (9,) [m/s] for the coming step (zero while disabled); BackendError for a bad u."""
         u = np.asarray(u, dtype=float)
         if u.shape != (N_MOTORS,) or not np.all(np.isfinite(u)):
             raise BackendError(f"refusing velocity {u!r}: need {N_MOTORS} finite values")
@@ -119,6 +123,7 @@ class SimBackend(Backend):
         self._velocity = u.copy() if self._enabled else np.zeros(N_MOTORS)
 
     def step(self, dt):
+        """Advance the plant one tick (dt must be DT) [s] and collect the mocap samples of the period."""
         if abs(dt - DT) > 1e-9:
             raise BackendError(f"the simulated robot steps {DT} s per tick, asked for {dt} s")
         if self.plant is None:
@@ -131,6 +136,7 @@ class SimBackend(Backend):
             self._mocap_samples.extend(self.mocap.update(*self.plant.tip_samples()))
 
     def read_state(self):
+        """Motor lengths l (9,) [m] and velocities v (9,) [m/s] of the plant after the last step."""
         if self._observation is None:
             raise BackendError("simulated robot not connected")
         return self._observation[LENGTHS].copy(), self._observation[VELOCITIES].copy()
@@ -154,6 +160,7 @@ class SimBackend(Backend):
         return np.vstack([data.xpos[links], data.site_xpos[tip][None]])
 
     def close(self):
+        """Zero velocity, disable and drop the plant; safe to call more than once."""
         self._velocity = np.zeros(N_MOTORS)
         self._enabled = False
         self.plant = None
@@ -187,6 +194,7 @@ class PlcBackend(Backend):
         self._enabled_at = 0.0
 
     def connect(self):
+        """Connect to the PLC, clear the enable coil, write zero setpoints and read the state once."""
         from pymodbus.client import ModbusTcpClient
 
         self._client = ModbusTcpClient(
@@ -202,6 +210,7 @@ class PlcBackend(Backend):
         self.read_state()
 
     def enable(self):
+        """Zero setpoints, then a rising edge on the enable coil (which also clears a watchdog trip)."""
         self._write_setpoints(np.zeros(N_MOTORS))
         # The PLC enables on a rising edge (which also clears its watchdog trip) that it must
         # see in one of its scans.
@@ -214,17 +223,21 @@ class PlcBackend(Backend):
         self._drives_on = False
 
     def disable(self):
+        """Zero setpoints, then clear the enable coil so the drives stop."""
         self._enabled = False
         self._write_setpoints(np.zeros(N_MOTORS))
         self._write_coil(False)
 
     def write_velocity(self, u):
+        """Write the setpoints u (9,) [m/s] with the next heartbeat; BackendError for a bad u or a Modbus failure."""
         self._write_setpoints(u)
 
     def step(self, dt):
         """Nothing to do: the real motors move in real time."""
 
     def read_state(self):
+        """Motor lengths l (9,) [m] and velocities v (9,) [m/s] from the PLC; BackendError for a watchdog
+        trip, drives that dropped out while enabled, or non-finite values."""
         first, count = self.map.read_span
         response = self._call("read state", lambda c: c.read_input_registers(
             first, count=count, device_id=self.map.unit_id))
@@ -236,6 +249,7 @@ class PlcBackend(Backend):
         return position, velocity
 
     def close(self):
+        """Zero setpoints, clear the enable coil and disconnect; safe to call more than once."""
         if self._client is None:
             return
         try:

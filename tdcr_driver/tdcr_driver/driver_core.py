@@ -118,9 +118,9 @@ class DriverCore:
         self.refused_count = 0
 
     # inputs -------------------------------------------------------------------------------------
-    def submit_command(self, velocity, now, sender):
-        """Check the sender, then validate, constrain and store one received command (receive
-        time `now`). `sender` is the sender id the command claims, None when it claims none."""
+    def submit_command(self, velocity: np.ndarray, now: float, sender: str | None) -> CommandResult:
+        """Check the sender, then validate, constrain and store one received command u (9,) [m/s] (receive
+        time `now` [s]). `sender` is the sender id the command claims, None when it claims none."""
         refusal = self._check_sender(sender, now)
         if refusal is not None:
             return refusal
@@ -143,7 +143,7 @@ class DriverCore:
         self._command_time = float(now)
         return CommandResult(True, correction=float(np.max(np.abs(constrained - values))))
 
-    def set_enabled(self, enabled, now):
+    def set_enabled(self, enabled: bool, now: float) -> None:
         """Enable or disable the motors. Enabling clears a latched backend error and forgets
         every earlier command: the motors start only on a command received after this call."""
         enabled = bool(enabled)
@@ -155,7 +155,7 @@ class DriverCore:
             self._forget_command()
         self._enabled = enabled
 
-    def set_command_publishers(self, endpoints):
+    def set_command_publishers(self, endpoints: dict[str, str]) -> None:
         """The publishers of motor_command in the graph: {sender id: fully qualified node name}.
         A killed process's endpoint stays listed until DDS drops it; set_live_publishers counts
         the ones alive."""
@@ -164,7 +164,7 @@ class DriverCore:
             self._unfollow("left the graph")
         self._update_conflict()
 
-    def set_live_publishers(self, count, now):
+    def set_live_publishers(self, count: int, now: float) -> None:
         """How many matched publishers of motor_command are live (the subscription's liveliness
         events). When one stops being live and the followed one has been silent for the lease,
         it is the followed one that died: it is not followed any more."""
@@ -221,56 +221,60 @@ class DriverCore:
             self._events.append(Event("info", f"single command publisher again "
                                               f"({self._endpoints.get(self._followed, 'none followed yet')})"))
 
-    def report_backend_error(self, message):
+    def report_backend_error(self, message: str) -> None:
         """A backend call failed; the motors stay stopped until the next enable."""
         if self._backend_error is None:
             self._events.append(Event("error", f"backend error, motors stopped until re-activated: {message}"))
         self._backend_error = str(message)
 
-    def shutdown(self):
+    def shutdown(self) -> None:
         """Stop for good (node shutdown)."""
         self._shut_down = True
         self._enabled = False
 
     # state --------------------------------------------------------------------------------------
     @property
-    def enabled(self):
+    def enabled(self) -> bool:
+        """Whether the motors are enabled (set_enabled)."""
         return self._enabled
 
     @property
-    def command_publishers(self):
+    def command_publishers(self) -> tuple[str, ...]:
         """Node names of the publishers in the graph, sorted (live or not)."""
         return tuple(sorted(self._endpoints.values()))
 
     @property
-    def endpoints(self):
+    def endpoints(self) -> dict[str, str]:
         """{sender id: node name} of the publishers in the graph."""
         return dict(self._endpoints)
 
     @property
-    def live_publishers(self):
+    def live_publishers(self) -> int:
+        """Number of live motor_command publishers (set_live_publishers)."""
         return self._live
 
     @property
-    def followed(self):
+    def followed(self) -> str:
         """Node name of the followed publisher, "" when none."""
         return self._endpoints.get(self._followed, "") if self._followed is not None else ""
 
     @property
-    def intruder(self):
+    def intruder(self) -> str:
         """The last sender whose commands were refused, "" when none since the last enable."""
         return self._last_intruder
 
     @property
-    def backend_error(self):
+    def backend_error(self) -> str | None:
+        """The latched backend error message, None when there is none (cleared by the next enable)."""
         return self._backend_error
 
-    def command_age(self, now):
+    def command_age(self, now: float) -> float:
+        """Seconds [s] since the last accepted command was received, inf when there is none."""
         return float("inf") if self._command_time is None else float(now) - self._command_time
 
     # the decision -------------------------------------------------------------------------------
-    def tick(self, now):
-        """Velocity to apply at time `now` and the reason when it is forced to zero."""
+    def tick(self, now: float) -> TickOutput:
+        """Velocity (9,) [m/s] to apply at time `now` [s], and the reason when it is forced to zero."""
         age = self.command_age(now)
         reason = self._stop_reason(age)
         self._update_watchdog(reason, age)
@@ -334,7 +338,7 @@ class PeriodicSchedule:
         self.deadline = float(start)
         self.skipped = 0
 
-    def advance(self, now):
+    def advance(self, now: float) -> float:
         """Move to the next deadline after the tick that just ran; returns it."""
         self.deadline += self.period
         behind = now - self.deadline
@@ -362,8 +366,8 @@ class TickTiming:
         self._last_start = None
         self.ticks = 0
 
-    def record(self, start, deadline, period):
-        """One tick that started at `start` for `deadline`, on a grid of `period`."""
+    def record(self, start: float, deadline: float, period: float) -> None:
+        """One tick that started at `start` [s] for `deadline` [s], on a grid of `period` [s]."""
         lateness = start - deadline
         self._lateness[self._bin(lateness)] += 1
         self._lateness_max = max(self._lateness_max, lateness)
@@ -381,9 +385,9 @@ class TickTiming:
         rank = np.searchsorted(np.cumsum(histogram), q / 100.0 * histogram.sum())
         return float(min(rank * self.BIN, self.SPAN))
 
-    def summary(self, period=None):
+    def summary(self, period: float | None = None) -> dict[str, float] | None:
         """Percentiles [s] of lateness and of the period error |t_k - t_{k-1} - period|, and
-        the maxima, over every tick recorded."""
+        the maxima, over every tick recorded; None before two ticks."""
         if self.ticks < 2:
             return None
         return {

@@ -105,6 +105,8 @@ class DriverNode(LifecycleNode):
 
     # -- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state):
+        """Build the core and connect the backend with the motors disabled, then start the ticks (they
+        send zero velocity until activation); FAILURE, naming the cause, for a bad parameter or backend."""
         try:
             core, backend, summary = self._build()
             backend.connect()
@@ -127,6 +129,8 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
+        """Enable the motors at zero velocity; they move only on a command received after this.
+        FAILURE (motors stay disabled) when the backend cannot enable."""
         with self._lock:
             try:
                 self._backend.enable()
@@ -139,6 +143,7 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state):
+        """Write zero velocity and disable the motors; the ticks go on publishing the state."""
         self._stop_motors(disable=True)
         self.get_logger().info("inactive: zero velocity, motors disabled")
         self._log_timing()
@@ -146,12 +151,14 @@ class DriverNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS
 
     def on_cleanup(self, state):
+        """Zero velocity, motors disabled, ticks stopped and the backend disconnected."""
         self._disconnect()
         self.get_logger().info("unconfigured: backend disconnected")
         self._publish_status()
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state):
+        """Stop for good: zero velocity, motors disabled, backend disconnected; they never move again."""
         with self._lock:
             if self._core is not None:
                 self._core.shutdown()
@@ -167,6 +174,7 @@ class DriverNode(LifecycleNode):
         return self._finalized
 
     def on_error(self, state):
+        """After a failed transition: zero velocity, motors disabled, backend disconnected."""
         self._disconnect()
         self.get_logger().error("error during a transition: zero velocity, backend disconnected")
         self._publish_status()
