@@ -11,7 +11,7 @@ import numpy as np
 
 
 def stamp_seconds(stamp):
-    """builtin_interfaces/Time -> seconds."""
+    """builtin_interfaces/Time -> seconds [s]."""
     return stamp.sec + stamp.nanosec * 1e-9
 
 
@@ -33,11 +33,15 @@ def _rigid_bodies(message, rigid_body_name):
 
 @dataclass(frozen=True)
 class Adapter:
+    """How to read pose samples out of one mocap driver's message type."""
+
     message_type: str  # "package/msg/Type"
     needs_rigid_body_name: bool
     extract: Callable  # (message, rigid_body_name) -> list of samples
 
     def samples(self, message, rigid_body_name=""):
+        """Pose samples (stamp [s], p (3,) [m], quat (4,) xyzw) of one message, for `rigid_body_name`
+        where the message carries several bodies."""
         return self.extract(message, rigid_body_name)
 
 

@@ -52,6 +52,8 @@ it asks; in the graph the tip pose follows the tick by up to one mocap period pl
 `decision_timeout` should exceed max_gap + mocap_latency + the transport delay of the samples.
 """
 
+from __future__ import annotations
+
 import bisect
 import math
 from collections import deque
@@ -145,17 +147,17 @@ class ResamplerConfig:
             raise ValueError("buffer_duration must be at least max_gap")
 
     @classmethod
-    def from_parameters(cls, parameters):
+    def from_parameters(cls, parameters: dict) -> ResamplerConfig:
         """Build from ROS parameter names (PARAMETER_FIELDS keys); other keys are ignored."""
         return cls(**{PARAMETER_FIELDS[name]: value for name, value in parameters.items()
                       if name in PARAMETER_FIELDS})
 
     @classmethod
-    def load(cls, path=None):
+    def load(cls, path: str | Path | None = None) -> ResamplerConfig:
         """Read a `/**/mocap_bridge: ros__parameters:` YAML file (default: the package's config)."""
         return cls.from_parameters(load_parameters(path))
 
-    def parameters(self):
+    def parameters(self) -> dict:
         """ROS parameter name -> value (plain floats, lists and ints, as the node declares them)."""
         values = {}
         for name, attribute in PARAMETER_FIELDS.items():
@@ -164,7 +166,7 @@ class ResamplerConfig:
         return values
 
 
-def load_parameters(path=None):
+def load_parameters(path: str | Path | None = None) -> dict:
     """Flattened `ros__parameters` of the bridge's YAML file ("group.name" keys, as ROS names them)."""
     path = Path(path) if path is not None else config_path("tdcr_mocap_bridge", "mocap_bridge.yaml")
     with open(path) as f:
@@ -197,6 +199,8 @@ class TickPose:
 
 @dataclass(frozen=True)
 class TickAnswer:
+    """The answer to one queued tick: its pose, or None with the reason it is stale."""
+
     tick: float  # [s]
     payload: object  # what add_tick was given
     pose: TickPose | None  # None: no valid pose for this tick (reason says why)
@@ -205,6 +209,8 @@ class TickAnswer:
 
 @dataclass
 class Counters:
+    """What the resampler did with the samples and ticks it was given, since it was made."""
+
     accepted: int = 0  # samples taken into the buffer
     rejected_nan: int = 0  # non-finite stamp, position or quaternion
     rejected_invalid: int = 0  # quaternion norm not 1
@@ -215,7 +221,8 @@ class Counters:
     stale_ticks: int = 0
     consecutive_stale: int = 0  # stale ticks since the last answered one
 
-    def as_dict(self):
+    def as_dict(self) -> dict[str, int]:
+        """Counter name -> count."""
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
@@ -228,13 +235,15 @@ class _Track:
     rotations: list = field(default_factory=list)  # scipy Rotation
     quats: list = field(default_factory=list)  # the same, (4,) xyzw, for cheap angle checks
 
-    def append(self, stamp, p, rotation):
+    def append(self, stamp: float, p: np.ndarray, rotation: Rotation) -> None:
+        """Add the newest sample: stamp [s], p (3,) [m], its rotation."""
         self.stamps.append(stamp)
         self.positions.append(p)
         self.rotations.append(rotation)
         self.quats.append(rotation.as_quat())
 
-    def drop_before(self, stamp):
+    def drop_before(self, stamp: float) -> None:
+        """Forget the samples older than `stamp` [s]."""
         keep = bisect.bisect_left(self.stamps, stamp)
         del self.stamps[:keep], self.positions[:keep], self.rotations[:keep], self.quats[:keep]
 
@@ -257,8 +266,9 @@ class Resampler:
         self._last_tick = -math.inf
 
     # -- input ---------------------------------------------------------------------------------
-    def add_sample(self, stamp, p, quat):
-        """Offer one mocap sample (mocap world frame). Returns True if it was accepted."""
+    def add_sample(self, stamp: float, p: np.ndarray, quat: np.ndarray) -> bool:
+        """Offer one mocap sample (mocap world frame): stamp [s], p (3,) [m], quat (4,) xyzw. Returns True if
+        it was accepted."""
         p = np.asarray(p, dtype=float)
         quat = np.asarray(quat, dtype=float)
         if p.shape != (3,) or quat.shape != (4,):
@@ -321,11 +331,11 @@ class Resampler:
                 f"at {stamp:.6f} s")
 
     # -- output --------------------------------------------------------------------------------
-    def decidable(self, tick, now=None):
+    def decidable(self, tick: float, now: float | None = None) -> bool:
         """True when pose_at(tick, now) is final (a pose, or stale), False while it would be pending."""
         return self._decide(float(tick), now)[2]
 
-    def pose_at(self, tick, now=None):
+    def pose_at(self, tick: float, now: float | None = None) -> TickPose | None:
         """Tip pose at `tick` [s] in tdcr_base, or None (then `last_reason` says why).
 
         `now`: current time on the stamps' clock, if known; lets a tick without any later sample
@@ -375,7 +385,7 @@ class Resampler:
         rotation = start * Rotation.from_rotvec(weight * step)
         return TickPose(stamp=tick, p=position, rotvec=rotation.as_rotvec(), quat=rotation.as_quat(), span=span)
 
-    def add_tick(self, tick, payload=None):
+    def add_tick(self, tick: float, payload: object = None) -> None:
         """Queue a tick for `resolve`; ticks must be queued in increasing order."""
         tick = float(tick)
         if not tick > self._last_tick:
@@ -383,7 +393,7 @@ class Resampler:
         self._last_tick = tick
         self._pending.append((tick, payload))
 
-    def resolve(self, now=None):
+    def resolve(self, now: float | None = None) -> list[TickAnswer]:
         """Answers (TickAnswer) for the queued ticks that are decidable, oldest first."""
         answers = []
         while len(self._pending) > MAX_PENDING_TICKS:
@@ -402,10 +412,11 @@ class Resampler:
         return answers
 
     @property
-    def pending_ticks(self):
+    def pending_ticks(self) -> int:
+        """Ticks queued by add_tick and not answered yet."""
         return len(self._pending)
 
-    def diagnostics(self):
+    def diagnostics(self) -> dict:
         """Counters plus the last tick reason and the last rejection, for status reports."""
         return {**self.counters.as_dict(), "last_reason": self.last_reason,
                 "last_rejection": self.last_rejection}
