@@ -49,6 +49,7 @@ class Trace:
         self._points = deque(maxlen=int(max_points))
 
     def add(self, position):
+        """Keep position (3,) [m]; False when it is not finite or too close to the last kept one."""
         position = np.asarray(position, float)
         if not np.all(np.isfinite(position)):
             return False
@@ -58,6 +59,7 @@ class Trace:
         return True
 
     def clear(self):
+        """Forget every kept position."""
         self._points.clear()
 
     def points(self):
@@ -144,16 +146,19 @@ class VisualizerState:
         self._lengths = None
 
     def on_backbone(self, now, points):
+        """The plant's backbone points (n, 3) [m] received at `now` [s]; fewer than two or non-finite are ignored."""
         points = np.asarray(points, float).reshape(-1, 3)
         if len(points) >= 2 and np.all(np.isfinite(points)):
             self._body = (float(now), points)
 
     def on_motor_state(self, lengths):
+        """The newest motor lengths (9,) [m], for the PCC backbone; non-finite ones are ignored."""
         lengths = np.asarray(lengths, float)
         if lengths.shape == (9,) and np.all(np.isfinite(lengths)):
             self._lengths = lengths
 
     def on_tip(self, position):
+        """A measured tip position (3,) [m]: it joins the tip trace."""
         self.tip_trace.add(position)
 
     def on_reference(self, positions):

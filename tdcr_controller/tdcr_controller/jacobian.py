@@ -99,6 +99,7 @@ class JacobianController:
 
     @property
     def name(self):
+        """Controller name for diagnostics and tags, e.g. "jacobian_hybrid"."""
         return f"jacobian_{self.mode}"
 
     def reset(self):

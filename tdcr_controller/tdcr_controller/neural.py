@@ -50,6 +50,7 @@ class _Constraint(torch.nn.Module):
         self.u_max, self.mode = u_max, mode
 
     def forward(self, a):
+        """Constrained commands u (..., 9) [m/s] of raw commands a (..., 9)."""
         return apply_constraint(a, self.u_max, self.mode)
 
 
@@ -76,6 +77,7 @@ class ControlStep(torch.nn.Module):
         self.zero = torch.zeros(1, N_MOTORS)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """One tick: u_t (1, 9) [m/s] float64 and the verdict (0: all finite, the state advanced)."""
         o = x[:, :self.obs_dim]
         a, g = self.policy(self.h, self.u_prev, o, x[:, self.obs_dim:].reshape(1, self.n_f, self.pose_dim), self.g)
         u = self.constraint(a.double())
@@ -89,15 +91,18 @@ class ControlStep(torch.nn.Module):
 
     @torch.jit.export
     def warm(self, x: torch.Tensor) -> int:
+        """Take in o_t of x with a zero command (warm-up); returns the verdict."""
         return self._advance(x[:, :self.obs_dim])
 
     @torch.jit.export
     def hold(self, x: torch.Tensor) -> int:
+        """Take in the measured (l, v) of x with the predicted tip pose and a zero command; returns the verdict."""
         pose = self.predicted[:, self.p0:self.p1]
         return self._advance(torch.cat([x[:, :self.p0], pose, x[:, self.p1:self.obs_dim]], 1))
 
     @torch.jit.export
     def reset(self):
+        """Zero every state: h, g, the previous command and the prediction."""
         self.h = torch.zeros_like(self.h)
         self.g = torch.zeros_like(self.g)
         self.u_prev = torch.zeros_like(self.u_prev)

@@ -42,6 +42,7 @@ def section_pull(motor, rate):
 
 
 def hold(plant, duration):
+    """Step the plant with zero velocity for `duration` [s]."""
     for _ in range(int(round(duration / DT))):
         plant.step(np.zeros(N_MOTORS))
 
@@ -237,6 +238,7 @@ def compare(config, overrides):
 
 
 def main(argv=None):
+    """Write the plant evidence plots to --out, or with --compare print the calibration table against a variant."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", type=Path, default=Path("plant_evidence"), help="folder for the PNG plots")
     parser.add_argument("--config", type=Path, default=None, help="plant YAML (default: the package's)")

@@ -49,6 +49,7 @@ class Layout:
 
     @property
     def n_links(self):
+        """Number of links of the whole backbone."""
         return len(self.link_lengths)
 
     def last_link(self, tendon):

@@ -17,6 +17,8 @@ in); v the motor velocity; both carry encoder noise. p, phi are the TRUE tip pos
 (mocap noise, latency and dropouts are added by tdcr_sim.sim_mocap).
 """
 
+from __future__ import annotations
+
 import copy
 from pathlib import Path
 
@@ -59,7 +61,7 @@ def _merge(base, override):
     return merged
 
 
-def read_overrides(path):
+def read_overrides(path: str | Path) -> dict:
     """A YAML file of plant parameter groups that change some values, for PlantConfig.replace."""
     path = Path(path)
     with open(path, encoding="utf-8") as stream:
@@ -101,7 +103,7 @@ class PlantConfig:
         self.params = copy.deepcopy(params)
 
     @classmethod
-    def load(cls, path=None):
+    def load(cls, path: str | Path | None = None) -> PlantConfig:
         """Read a YAML file; without a path, the package's config/plant.yaml. The robot's nominal
         geometry (tdcr_core.pcc.geometry_section) fills in what its geometry group leaves out."""
         path = Path(path) if path is not None else config_path("tdcr_sim", "plant.yaml")
@@ -112,7 +114,7 @@ class PlantConfig:
         nominal = {key: pcc.geometry_section()[key] for key in pcc.GEOMETRY_KEYS}
         return cls({**params, "geometry": {**nominal, **params.get("geometry", {})}})
 
-    def replace(self, overrides):
+    def replace(self, overrides: dict) -> PlantConfig:
         """A copy with some parameters changed, e.g. replace({"friction": {"base": 0.0}})."""
         return PlantConfig(_merge(self.params, overrides))
 
@@ -120,7 +122,8 @@ class PlantConfig:
         return self.params[group]
 
     @property
-    def substeps(self):
+    def substeps(self) -> int:
+        """Physics steps per control period DT."""
         return int(round(DT / float(self.params["simulation"]["timestep"])))
 
 
@@ -219,8 +222,8 @@ class TDCRPlant:
         self._resolution = float(enc["length_resolution"])
 
     # -- session --------------------------------------------------------------------
-    def reset(self):
-        """Start a session: robot at rest under zero command, motor lengths re-zeroed."""
+    def reset(self) -> np.ndarray:
+        """Start a session: robot at rest under zero command, motor lengths re-zeroed; returns o_0 (24,)."""
         if self._settled is None:
             self._restore(None)
             settle_steps = int(round(float(self.config["simulation"]["settle_time"]) / DT))
@@ -237,8 +240,8 @@ class TDCRPlant:
         self._tip_quat[:] = self._tip_xquat
         return self._observe()
 
-    def step(self, u):
-        """Apply motor velocity command u (9,) [m/s] for one control period; return o_{t+1}."""
+    def step(self, u: np.ndarray) -> np.ndarray:
+        """Apply motor velocity command u (9,) [m/s] (constrained again) for one period; return o_{t+1} (24,)."""
         u = np.asarray(u, dtype=float)
         if u.shape != (N_MOTORS,):
             raise ValueError(f"command must have shape ({N_MOTORS},), got {u.shape}")
@@ -250,29 +253,30 @@ class TDCRPlant:
         return self._observe()
 
     @property
-    def time(self):
+    def time(self) -> float:
         """Simulated time since reset [s]."""
         return self._steps_taken * DT
 
-    def tip_pose(self):
+    def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Current true tip pose in tdcr_base: position (3,) [m], quaternion (4,) xyzw."""
         return self._tip_pos[-1].copy(), self._tip_quat[-1, [1, 2, 3, 0]]
 
-    def tip_samples(self):
-        """True tip poses at every physics substep of the last step (times since reset)."""
+    def tip_samples(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """True tip poses at every physics substep of the last step in tdcr_base: times (n,) [s] since reset,
+        positions (n, 3) [m], quaternions (n, 4) xyzw."""
         return self._times.copy(), self._tip_pos.copy(), self._tip_quat[:, [1, 2, 3, 0]]
 
-    def tendon_tensions(self):
-        """Current tension of each cable's series spring [N] (0 when slack)."""
+    def tendon_tensions(self) -> np.ndarray:
+        """Current tension (9,) of each cable's series spring [N] (0 when slack)."""
         stretch = self.data.ten_length[self._cable] - self.model.tendon_lengthspring[self._cable, 1]
         return self._k_tendon * np.maximum(stretch, 0.0)
 
-    def motor_lengths(self):
-        """Noise-free motor lengths since zeroing [m]."""
+    def motor_lengths(self) -> np.ndarray:
+        """Noise-free motor lengths (9,) since zeroing [m]."""
         return self.data.qpos[self._motor_qpos] - self._zero
 
-    def motor_velocities(self):
-        """Noise-free motor velocities [m/s]."""
+    def motor_velocities(self) -> np.ndarray:
+        """Noise-free motor velocities (9,) [m/s]."""
         return self.data.qvel[self._motor_dof].copy()
 
     # -- internals ------------------------------------------------------------------

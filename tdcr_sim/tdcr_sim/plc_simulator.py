@@ -152,6 +152,8 @@ class PlcSimulatorProcess:
         self.proc = None
 
     def start(self, timeout=30.0):
+        """Start the simulator and wait until it serves (at most `timeout` [s]); returns self.
+        RuntimeError with its output when it exits or does not come up in time."""
         self._log = open(self.log_path, "w+")
         self.proc = subprocess.Popen([sys.executable, "-m", "tdcr_sim.plc_simulator", *self._args],
                                      stdout=self._log, stderr=subprocess.STDOUT, text=True, env=self._env)
@@ -164,9 +166,11 @@ class PlcSimulatorProcess:
         return self
 
     def output(self):
+        """Everything the simulator printed so far ("" before start)."""
         return Path(self.log_path).read_text() if self.proc is not None else ""
 
     def stop(self, timeout=5.0):
+        """SIGINT, then kill after `timeout` [s]; safe to call more than once."""
         if self.proc is not None and self.proc.poll() is None:
             self.proc.send_signal(signal.SIGINT)
             try:
@@ -202,6 +206,7 @@ def _check_host(host):
 
 
 def main(argv=None):
+    """Serve the simulated motor PLC (the plant behind the register map) over Modbus/TCP until SIGINT or SIGTERM."""
     parser = argparse.ArgumentParser(prog="plc_simulator", description=__doc__.split("\n\n")[0])
     parser.add_argument("--host", default=DEFAULT_HOST, help="address to listen on (default %(default)s)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT, help="TCP port (default %(default)s)")

@@ -28,7 +28,8 @@ class MocapSample(NamedTuple):
     quaternion: np.ndarray
 
 
-def arrival_schedule(frames, plant_time, tick_start, tick_ns, last_stamp_ns=0):
+def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: float, tick_ns: int,
+                     last_stamp_ns: int = 0) -> list[tuple[float, int, MocapSample]]:
     """[(release, stamp_ns, frame)] for frames that arrive after a tick, in arrival order.
 
     The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
@@ -72,7 +73,7 @@ class SimulatedMocap:
         self._seed = seed
         self.reset()
 
-    def reset(self):
+    def reset(self) -> None:
         """Back to the state after construction (same random stream as a fresh object)."""
         self._rng = np.random.default_rng(self._seed)
         self._start_session()
@@ -85,12 +86,12 @@ class SimulatedMocap:
         self._previous = None  # last true sample of the previous batch, for interpolation
         self._pending = []  # frames measured but not yet arrived
 
-    def base_to_world(self, positions, quaternions):
-        """Express tdcr_base poses (n,3), (n,4) xyzw in the mocap world frame."""
+    def base_to_world(self, positions: np.ndarray, quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Express tdcr_base poses (n, 3) [m], (n, 4) xyzw in the mocap world frame (same shapes)."""
         world = self.world_rotation * Rotation.from_quat(quaternions)
         return self.world_rotation.apply(positions) + self.world_translation, world.as_quat()
 
-    def update(self, times, positions, quaternions):
+    def update(self, times: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> list[MocapSample]:
         """Feed the true tip poses of one plant step; return the frames that arrived by its end.
 
         times (n,) [s] increasing, positions (n,3) [m], quaternions (n,4) xyzw, all in tdcr_base

@@ -27,6 +27,7 @@ REST_VELOCITY = 5e-4  # [m/s] above the encoder noise (0.05 mm/s std)
 
 
 def stamp_ns(header):
+    """A message header's stamp as integer nanoseconds."""
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
@@ -43,10 +44,12 @@ def launch_graph(launch_node, name, overrides=None, skip=()):
 
 
 def graph_spec(name, key):
+    """The NodeSpec of node `key` in graph `name` (StopIteration when it has none)."""
     return next(spec for spec in load_graph(name) if spec.key == key)
 
 
 def logs_of(nodes):
+    """The last 3000 characters of each node's output, under its module name, for assertion messages."""
     return "\n".join(f"--- {n.module}\n{n.output()[-3000:]}" for n in nodes)
 
 
@@ -98,9 +101,11 @@ class Observer:
                                       lambda m: self.tip_poses.append((time.monotonic(), stamp_ns(m.header))), qos)
 
     def spin(self, seconds):
+        """Spin the observer node for `seconds` [s], collecting messages."""
         spin_until(self.context, self.node, lambda: False, seconds)
 
     def wait_for(self, condition, timeout, what, logs):
+        """Spin until `condition()` holds; after `timeout` [s] fail naming `what`, with the logs of `logs`."""
         ok = spin_until(self.context, self.node, condition, timeout)
         assert ok, f"timed out waiting for {what}\n" + logs_of(logs)
 
@@ -117,12 +122,15 @@ class Observer:
         return future.result()
 
     def driver_status(self):
+        """The newest DriverStatus received, None before any."""
         return self.driver_statuses[-1][1] if self.driver_statuses else None
 
     def commands_since(self, t):
+        """(receive time [s], stamp [ns], u (9,) [m/s]) of the commands received at or after monotonic time `t`."""
         return [(r, s, u) for r, s, u in self.commands if r >= t]
 
     def statuses_since(self, t):
+        """The ControllerStatus messages received at or after monotonic time `t` [s]."""
         return [m for r, m in self.statuses if r >= t]
 
     def moving(self, since=None):
@@ -131,8 +139,10 @@ class Observer:
         return bool(latest) and np.abs(latest[-1]).max() > REST_VELOCITY
 
     def at_rest(self, since=None):
+        """True when the latest motor_state (received after `since`) shows every motor slower than REST_VELOCITY."""
         latest = [v for r, _, v in self.states if since is None or r >= since]
         return bool(latest) and np.abs(latest[-1]).max() < REST_VELOCITY
 
     def destroy(self):
+        """Destroy the observer node."""
         self.node.destroy_node()

@@ -46,6 +46,7 @@ def _free_domain_id():
 
 @pytest.fixture
 def ros_domain_id():
+    """A ROS domain id in 1..100 that no DDS participant on this host uses, for one test."""
     return _free_domain_id()
 
 
@@ -87,10 +88,12 @@ class NodeProcess:
         )
 
     def output(self):
+        """Everything the node printed so far (stdout and stderr)."""
         self._log.flush()
         return Path(self.log_path).read_text(errors="replace")
 
     def alive(self):
+        """True while the process runs."""
         return self.proc.poll() is None
 
     def stop(self, sig=signal.SIGINT, timeout=5.0):

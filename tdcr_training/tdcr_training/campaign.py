@@ -285,6 +285,7 @@ class _ProgressSink:
             self.flush()
 
     def flush(self):
+        """Report the ticks counted since the last report to the main process."""
         if self.pending and _progress is not None:
             _progress.put(self.pending)
         self.pending = 0
