@@ -385,7 +385,7 @@ class TickTiming:
         rank = np.searchsorted(np.cumsum(histogram), q / 100.0 * histogram.sum())
         return float(min(rank * self.BIN, self.SPAN))
 
-    def summary(self, period: float | None = None) -> dict[str, float] | None:
+    def summary(self) -> dict[str, float] | None:
         """Percentiles [s] of lateness and of the period error |t_k - t_{k-1} - period|, and
         the maxima, over every tick recorded; None before two ticks."""
         if self.ticks < 2:

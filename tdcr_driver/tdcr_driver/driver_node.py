@@ -459,7 +459,7 @@ class DriverNode(LifecycleNode):
         self._backbone_pub.publish(msg)
 
     def _log_timing(self):
-        stats = self._timing.summary(self._period)
+        stats = self._timing.summary()
         if stats:
             self.get_logger().info(
                 f"tick timing over {stats['ticks']} ticks: start late by p50 {stats['lateness_p50'] * 1e3:.2f} ms, "

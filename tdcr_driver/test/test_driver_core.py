@@ -336,7 +336,7 @@ def test_tick_timing_covers_the_whole_run():
     starts[5] += 3.0  # one stall early in the run, then 9994 good ticks
     for k, start in enumerate(starts):
         timing.record(start, k * period, period)
-    stats = timing.summary(period)
+    stats = timing.summary()
     assert stats["ticks"] == 10_000
     assert stats["lateness_max"] == pytest.approx(3.001)  # still seen after thousands of ticks
     assert stats["period_error_max"] == pytest.approx(3.0)
