@@ -39,12 +39,12 @@ class Episode:
 
     def run(self, steps):
         from tdcr_core.constraint import apply_constraint
-        from tdcr_core.observation import U_MAX
+        from tdcr_core.observation import LENGTHS, U_MAX
 
         start = time.perf_counter()
         for _ in range(steps):
             self.command = 0.97 * self.command + 0.03 * self.rng.normal(0, U_MAX, 9)
-            self.o = self.plant.step(apply_constraint(self.command - 2.0 * self.o[:9]))
+            self.o = self.plant.step(apply_constraint(self.command - 2.0 * self.o[LENGTHS]))
         self.step_wall += time.perf_counter() - start
 
     def physics(self):

@@ -5,7 +5,7 @@ import pytest
 
 from tdcr_core import bags
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import U_MAX
+from tdcr_core.observation import LENGTHS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
 from tdcr_core.recorder import Recorder
 from tdcr_training import dataset
 from tdcr_training.episode import content_hash
@@ -17,9 +17,9 @@ def tick_data(steps, seed):
     rng = np.random.default_rng(seed)
     obs = rng.normal(0.0, 0.01, (steps, 24))
     obs[:, 20] += 0.76
-    obs[:, 21:24] = rng.normal(0.0, 0.2, (steps, 3))
+    obs[:, TIP_ROTVEC] = rng.normal(0.0, 0.2, (steps, 3))
     cmd = apply_constraint(rng.normal(0.0, 0.005, (steps, 9)))
-    windows = obs[:, None, 18:24] + rng.normal(0.0, 1e-3, (steps, 50, 6))
+    windows = obs[:, None, TIP_POSE] + rng.normal(0.0, 1e-3, (steps, 50, 6))
     return obs, cmd, windows
 
 
@@ -34,8 +34,9 @@ def write_episode(path, steps=60, seed=0, tags=None, drop=(), shuffle=False, ext
         edit(obs, cmd, stamps)
     messages = []
     for t, stamp in enumerate(stamps.tolist()):
-        parts = {"motor_state": lambda r, s, t=t: r.motor_state(s, obs[t, :9], obs[t, 9:18]),
-                 "tip_pose": lambda r, s, t=t: r.tip_pose(s, obs[t, 18:21], bags.rotvec_to_quat(obs[t, 21:24])),
+        parts = {"motor_state": lambda r, s, t=t: r.motor_state(s, obs[t, LENGTHS], obs[t, VELOCITIES]),
+                 "tip_pose": lambda r, s, t=t: r.tip_pose(s, obs[t, TIP_POSITION],
+                                                          bags.rotvec_to_quat(obs[t, TIP_ROTVEC])),
                  "reference": lambda r, s, t=t: r.reference(s, windows[t]),
                  "motor_command": lambda r, s, t=t: r.motor_command(s, cmd[t])}
         messages += [(key, stamp, write) for key, write in parts.items() if (key, t) not in drop]
@@ -63,7 +64,7 @@ def test_rows_are_aligned_by_stamp_whatever_the_arrival_order(tmp_path):
     episodes, report = dataset.align(bags.read_bag(tmp_path / "ep"))
     assert len(episodes) == 1 and report.rows == 50 and not report.problems()
     e = episodes[0]
-    assert np.array_equal(e.obs[:, :18], obs[:, :18]) and np.array_equal(e.obs[:, 18:21], obs[:, 18:21])
+    assert np.array_equal(e.obs[:, :18], obs[:, :18]) and np.array_equal(e.obs[:, TIP_POSITION], obs[:, TIP_POSITION])
     assert np.allclose(e.obs[:, 21:], obs[:, 21:], atol=1e-12)
     assert np.array_equal(e.cmd, cmd)
     assert np.array_equal(e.ref[:, :3], windows[:, 0, :3])  # r_t = window[0]: the target for o_{t+1}
@@ -96,9 +97,9 @@ def test_short_mocap_gaps_are_bridged_and_counted(tmp_path):
     assert [len(e) for e in episodes] == [30, 18]  # the 12-tick gap is too long: cut
     assert [e.tags["filled_tip_poses"] for e in episodes] == [3, 0]
     fraction = (np.arange(10, 13) - 9) / 4
-    expected = obs[9, 18:21] + fraction[:, None] * (obs[13, 18:21] - obs[9, 18:21])
-    assert np.allclose(episodes[0].obs[10:13, 18:21], expected)
-    assert np.allclose(episodes[0].obs[:10, 18:21], obs[:10, 18:21])
+    expected = obs[9, TIP_POSITION] + fraction[:, None] * (obs[13, TIP_POSITION] - obs[9, TIP_POSITION])
+    assert np.allclose(episodes[0].obs[10:13, TIP_POSITION], expected)
+    assert np.allclose(episodes[0].obs[:10, TIP_POSITION], obs[:10, TIP_POSITION])
     assert any("3 ticks without tip_pose bridged" in problem for problem in report.problems())
 
 
@@ -198,7 +199,7 @@ def test_cache_is_reused_and_rebuilt_when_a_bag_changes(campaign_dir, tmp_path):
     assert rebuilt.build["bags_read"] == 2 and rebuilt.build["bags_from_cache"] == len(CAMPAIGN) - 2
     assert any("messages/s" in line for line in lines)
     by_bag = {e.tags["bag"]: e for e in rebuilt.episodes}
-    assert len(by_bag["d0_circle"]) == 44 and np.array_equal(by_bag["d0_circle"].obs[:, :9], new_obs[:, :9])
+    assert len(by_bag["d0_circle"]) == 44 and np.array_equal(by_bag["d0_circle"].obs[:, LENGTHS], new_obs[:, LENGTHS])
     assert by_bag["d1_star"].tags["day"] == 2 and by_bag["d1_star"].tags["tags_source"].endswith(bags.TAGS_FILE)
 
     # a cache directory loads on its own, and still notices changed bags
@@ -219,7 +220,7 @@ def test_build_dataset_command_prints_rate_and_splits(campaign_dir, capsys):
 IMPLAUSIBLE = {  # check -> edit making a bag fail it
     "u_max": lambda obs, cmd, stamps: cmd.__imul__(4 * U_MAX / np.abs(cmd).max()),
     "zero_sum": lambda obs, cmd, stamps: cmd.__setitem__((slice(10, 20), 0), cmd[10:20, 0] + 0.2 * U_MAX),
-    "tip_units": lambda obs, cmd, stamps: obs.__setitem__((slice(None), slice(18, 21)), obs[:, 18:21] * 1e3),
+    "tip_units": lambda obs, cmd, stamps: obs.__setitem__((slice(None), TIP_POSITION), obs[:, TIP_POSITION] * 1e3),
     "stamps": lambda obs, cmd, stamps: stamps.__isub__(np.arange(len(stamps)) * bags.TICK_NS // 2),
     "finite": lambda obs, cmd, stamps: obs.__setitem__((slice(5, 36), 18), np.nan),
 }
@@ -251,7 +252,7 @@ def test_nan_tip_poses_are_skipped_or_cut_and_counted(tmp_path, capsys):
     pieces = [e for e in cut.episodes if e.tags["bag"] == "nan"]
     assert [len(e) for e in pieces] == [5, 54]  # ticks 5-35 cut out
     assert all(np.isfinite(e.obs).all() for e in cut.episodes)
-    assert np.array_equal(pieces[1].obs[:, 18:21], obs[36:, 18:21])
+    assert np.array_equal(pieces[1].obs[:, TIP_POSITION], obs[36:, TIP_POSITION])
     report = next(r for r in cut.reports if r.bag == "nan")
     assert report.cut == 31 and report.implausible == {"finite": 31} and not report.skipped
     assert cut.build["bad_episodes"] == {"policy": "cut", "bags_skipped": 0, "bags_cut": 1, "ticks_cut": 31,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tdcr_core.observation import N_F, SECTIONS, U_MAX
+from tdcr_core.observation import N_F, SECTIONS, TIP_POSE, TIP_POSITION, U_MAX
 from tdcr_training import checkpoints
 from tdcr_training.export import export_dynamics
 from tdcr_training.loss_tradeoff import loss_tradeoff
@@ -54,7 +54,7 @@ def start_batch(episodes, model, batch=4, n_rollout=10, t0=20):
     h = model.warm_up(obs[None, t0 - 5 : t0].repeat(batch, 1, 1), cmd[None, t0 - 5 : t0].repeat(batch, 1, 1))
     o0 = obs[t0].repeat(batch, 1)
     u_prev = cmd[t0 - 1].repeat(batch, 1)
-    target = obs[t0, 18:24] + torch.tensor([0.02, -0.01, 0.0, 0.05, 0.0, 0.0])
+    target = obs[t0, TIP_POSE] + torch.tensor([0.02, -0.01, 0.0, 0.05, 0.0, 0.0])
     refs = target.expand(batch, n_rollout, N_F, 6).clone()
     return h, o0, u_prev, refs
 
@@ -187,7 +187,7 @@ def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
     config = LossConfig()
     targets = torch.zeros(1, n, 6)
     offset = torch.zeros(1, n, 24)
-    offset[..., 18:21] = 0.0003
+    offset[..., TIP_POSITION] = 0.0003
     steady, _ = policy_loss(offset, torch.zeros(1, n, 9), torch.zeros(1, 9), targets, config)
     pulse = torch.zeros(1, n, 9)
     pulse[0, 0] = 0.025 * U_MAX
