@@ -51,8 +51,9 @@ def main():
 
     from tdcr_core.constraint import apply_constraint
     from tdcr_core.observation import DT, U_MAX
+    from tdcr_core.qos import create_command_publisher
     from tdcr_core.resources import config_path
-    from tdcr_core.topics import DRIVER_STATUS, MOCAP_POSE, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
+    from tdcr_core.topics import DRIVER_STATUS, MOCAP_POSE, MOTOR_STATE, NAMESPACE
     from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
     from tdcr_sim.plc_simulator import PlcSimulatorProcess
 
@@ -82,7 +83,8 @@ def main():
     executor.add_node(node)
     states, poses, statuses, sent = [], [], [], []
     answering = [True]
-    command_pub = node.create_publisher(MotorCommand, MOTOR_COMMAND, 10)
+    # The driver takes commands only with the command QoS and a sender claim (tdcr_core.qos).
+    command_pub, sender = create_command_publisher(node, MotorCommand)
 
     def on_state(msg):
         now = time.monotonic()
@@ -90,7 +92,7 @@ def main():
         if answering[0]:
             t = len(states) * DT
             command = MotorCommand()
-            command.header.stamp = msg.header.stamp
+            command.header.stamp, command.header.frame_id = msg.header.stamp, sender
             raw = 0.6 * U_MAX * np.sin(2 * np.pi * 0.2 * t + np.arange(9) * 2.1)
             command.velocity = apply_constraint(raw)
             command_pub.publish(command)
