@@ -46,8 +46,14 @@ def _free_domain_id():
 
 @pytest.fixture
 def ros_domain_id():
-    """A ROS domain id in 1..100 that no DDS participant on this host uses, for one test."""
-    return _free_domain_id()
+    """A ROS domain id in 1..100 that no DDS participant on this host uses, for one test.
+
+    Given back at teardown (after the test's nodes and context are gone, as fixtures tear down in
+    reverse order), so a long session (`--count 3`) does not run out of the 100 domains; a
+    participant still lingering on it is seen by the port probe before the domain is reused."""
+    domain = _free_domain_id()
+    yield domain
+    _used_domains.discard(domain)
 
 
 @pytest.fixture
