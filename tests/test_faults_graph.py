@@ -10,6 +10,7 @@ reaction times only get a loose bound (REACTION_LIMIT) that a broken mechanism w
 """
 
 import heapq
+import math
 import signal
 import time
 from dataclasses import replace
@@ -93,22 +94,35 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
     observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")[0],
                       5.0, "the watchdog", logs)
     observer.spin(0.2)  # the tripping tick's motor_state may still wait in this node's queue
-    tripped, status = first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")
-    last_command = max(r for r, _, _ in observer.commands if r < tripped)
-    # The status goes out right after the tick that tripped; the last command's receive time in the
-    # driver is the status stamp less its command_age.
-    received = stamp_ns(status.header) - status.command_age * 1e9
-    trip_tick = max(t for t in observer.ticks if t <= stamp_ns(status.header))
-    print(f"\ncontroller killed: last motor_command -> driver zero velocity (watchdog) "
-          f"{(trip_tick - received) * 1e-6:.0f} ms at the tripping tick, status {status.command_age * 1e3:.0f} ms "
-          f"in the driver, {(tripped - last_command) * 1e3:.0f} ms as seen here")
-    assert status.stopped
-    assert trip_tick - received > COMMAND_TIMEOUT * 1e9  # never before the timeout ...
-    # 10 ms: a tick's stamp (ROS clock) and the watchdog's monotonic time are read one after the
-    # other, and on a loaded machine the thread can be descheduled between the two reads.
-    skipped = [t for t in observer.ticks if received + (COMMAND_TIMEOUT + 0.01) * 1e9 < t < trip_tick]
-    assert not skipped, "a tick after the timeout still applied the last command"  # ... and at the first tick after
-    assert status.command_age < REACTION_LIMIT
+    tripped, _ = first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")
+    # The tripping status is the first in the driver's own order that still knows the last command:
+    # once the killed publisher's lease lapses the driver forgets it (command_age inf).
+    trips = sorted(((stamp_ns(m.header), m) for r, m in observer.driver_statuses
+                    if r > killed and m.stop_reason == "watchdog" and math.isfinite(m.command_age)),
+                   key=lambda item: item[0])
+    if not trips:
+        # Only when the driver's tick thread did not run for a whole lease after the kill, which it
+        # logs; the simulated robot did not move meanwhile (the tick steps it), and it is stopped now.
+        assert "tick thread stalled" in nodes["driver_sim"].output(), logs_of(logs)
+        assert observer.driver_status().stopped
+        print("\ncontroller killed: the driver's tick thread stalled past the liveliness lease; stopped after it")
+    else:
+        status = trips[0][1]
+        last_command = max(r for r, _, _ in observer.commands if r < tripped)
+        # The status goes out right after the tick that tripped; the last command's receive time in
+        # the driver is the status stamp less its command_age.
+        received = stamp_ns(status.header) - status.command_age * 1e9
+        trip_tick = max(t for t in observer.ticks if t <= stamp_ns(status.header))
+        print(f"\ncontroller killed: last motor_command -> driver zero velocity (watchdog) "
+              f"{(trip_tick - received) * 1e-6:.0f} ms at the tripping tick, status {status.command_age * 1e3:.0f} ms "
+              f"in the driver, {(tripped - last_command) * 1e3:.0f} ms as seen here")
+        assert status.stopped
+        assert trip_tick - received > COMMAND_TIMEOUT * 1e9  # never before the timeout ...
+        # 10 ms: a tick's stamp (ROS clock) and the watchdog's monotonic time are read one after the
+        # other, and on a loaded machine the thread can be descheduled between the two reads.
+        skipped = [t for t in observer.ticks if received + (COMMAND_TIMEOUT + 0.01) * 1e9 < t < trip_tick]
+        assert not skipped, "a tick after the timeout still applied the last command"  # ... and at the first one
+        assert status.command_age < REACTION_LIMIT
     observer.wait_for(lambda: observer.at_rest(tripped), 5.0, "motors at rest", logs)
     rest = time.monotonic()
 

@@ -80,7 +80,11 @@ class Observer:
 
         self.context = context
         self.node = rclpy.create_node(name, namespace=NAMESPACE, context=context)
-        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=50)
+        # Best effort, as a listener should be; deep enough (10 s at 50 Hz) that a test process that
+        # was not scheduled for a while still gets every message once it spins again.
+        qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=500)
+        # Reliable for the driver's statuses: a test judges the driver by the one status of a transition.
+        status_qos = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=500)
         self.ticks, self.states, self.commands, self.statuses, self.driver_statuses, self.tip_poses = \
             [], [], [], [], [], []
         self._clients = {}
@@ -96,7 +100,7 @@ class Observer:
         self.node.create_subscription(ControllerStatus, CONTROLLER_STATUS,
                                       lambda m: self.statuses.append((time.monotonic(), m)), qos)
         self.node.create_subscription(DriverStatus, DRIVER_STATUS,
-                                      lambda m: self.driver_statuses.append((time.monotonic(), m)), qos)
+                                      lambda m: self.driver_statuses.append((time.monotonic(), m)), status_qos)
         self.node.create_subscription(PoseStamped, TIP_POSE,
                                       lambda m: self.tip_poses.append((time.monotonic(), stamp_ns(m.header))), qos)
 
