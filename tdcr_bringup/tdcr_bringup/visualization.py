@@ -10,6 +10,7 @@ a real robot has none, so its shape is the PCC estimate from the motor lengths
 """
 
 from collections import deque
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -42,11 +43,16 @@ def pcc_backbone(lengths, geometry=None, points_per_section=POINTS_PER_SECTION):
 
 
 class Trace:
-    """The newest `max_points` positions, a new one kept only `min_spacing` [m] from the last kept."""
+    """The newest `max_points` positions, a new one kept only `min_spacing` [m] from the last kept.
+
+    `kept` counts every position kept since the trace was made (clear() does not reset it), so a
+    reader that saw the trace at count c finds the positions added since in newest(kept - c)."""
 
     def __init__(self, max_points=1500, min_spacing=0.0):
         self.min_spacing = float(min_spacing)
-        self._points = deque(maxlen=int(max_points))
+        self.max_points = int(max_points)
+        self.kept = 0
+        self._points = deque(maxlen=self.max_points)
 
     def add(self, position):
         """Keep position (3,) [m]; False when it is not finite or too close to the last kept one."""
@@ -56,6 +62,7 @@ class Trace:
         if self._points and np.linalg.norm(position - self._points[-1]) < self.min_spacing:
             return False
         self._points.append(position)
+        self.kept += 1
         return True
 
     def clear(self):
@@ -65,6 +72,11 @@ class Trace:
     def points(self):
         """(n, 3) oldest first."""
         return np.array(self._points).reshape(-1, 3)
+
+    def newest(self, count):
+        """(min(count, n), 3): the newest `count` positions, oldest first."""
+        newest = list(islice(reversed(self._points), max(int(count), 0)))
+        return np.array(newest[::-1]).reshape(-1, 3)
 
     def __len__(self):
         return len(self._points)

@@ -9,11 +9,16 @@
 
 All at `rate` (5 Hz). The logic lives in tdcr_bringup.visualization; configs for rviz2
 (config/tdcr.rviz) and Foxglove (config/foxglove_layout.json) ship in the package share.
+The Path messages keep their PoseStamped objects between publishes (a trace builds only the
+poses of its new points, the window moves its poses), so a publish does not rebuild hundreds
+of messages that did not change.
 """
 
 import sys
 import time
+from collections import deque
 
+import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
@@ -38,6 +43,59 @@ def _point(xyz):
     return Point(x=float(xyz[0]), y=float(xyz[1]), z=float(xyz[2]))
 
 
+class PathMessage:
+    """A nav_msgs/Path in tdcr_base whose PoseStamped objects live on between publishes.
+
+    Every pose shares the path's header (one stamp assignment per publish) and has the identity
+    orientation; `show` moves the existing poses to new points instead of building new ones."""
+
+    def __init__(self):
+        self.message = Path()
+        self.message.header.frame_id = BASE_FRAME
+
+    def _pose(self, xyz):
+        pose = PoseStamped()
+        pose.header = self.message.header
+        position = pose.pose.position
+        position.x, position.y, position.z = xyz
+        pose.pose.orientation.w = 1.0
+        return pose
+
+    def show(self, points, stamp):
+        """The path through points (n, 3) [m], stamped `stamp`."""
+        points = np.asarray(points, float).reshape(-1, 3).tolist()
+        poses = self.message.poses
+        del poses[len(points):]
+        for pose, xyz in zip(poses, points):
+            position = pose.pose.position
+            position.x, position.y, position.z = xyz
+        poses.extend(self._pose(xyz) for xyz in points[len(poses):])
+        self.message.header.stamp = stamp
+        return self.message
+
+
+class TracePath(PathMessage):
+    """The Path of a visualization.Trace: each publish builds only the poses of the points the
+    trace kept since the previous one (a ring of poses as long as the trace)."""
+
+    def __init__(self, trace):
+        super().__init__()
+        self._trace = trace
+        self._ring = deque(maxlen=trace.max_points)
+        self._seen = 0  # trace.kept at the previous publish
+
+    def update(self, stamp):
+        """The trace's path now, stamped `stamp`."""
+        self._ring.extend(self._pose(xyz) for xyz in self._trace.newest(self._trace.kept - self._seen).tolist())
+        self._seen = self._trace.kept
+        if len(self._ring) != len(self._trace):  # the trace was cleared: its old points are gone
+            self._ring.clear()
+            self._ring.extend(self._pose(xyz) for xyz in self._trace.points().tolist())
+        self.message.poses = list(self._ring)
+        self.message.header.stamp = stamp
+        return self.message
+
+
 class Visualizer(Node):
     """Markers and paths of the robot for rviz2 and Foxglove (module docstring)."""
 
@@ -46,6 +104,9 @@ class Visualizer(Node):
         values = load(self, VISUALIZER)
         rate = values["rate"]
         self.state = VisualizerState(values["trace_points"], values["backbone_timeout"])
+        self._path_messages = {"tip_path": TracePath(self.state.tip_trace),
+                               "reference_path": TracePath(self.state.reference_trace),
+                               "reference_window": PathMessage()}
         self._markers = self.create_publisher(MarkerArray, VISUALIZATION_BACKBONE, 10)
         self._paths = {name: self.create_publisher(Path, topic, 10) for name, topic in VISUALIZATION_PATHS.items()}
         self.create_subscription(PoseArray, BACKBONE, self._on_backbone, INPUT_QOS)
@@ -66,17 +127,6 @@ class Visualizer(Node):
         except ValueError as error:
             self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
 
-    def _path(self, points, stamp):
-        path = Path()
-        path.header.stamp, path.header.frame_id = stamp, BASE_FRAME
-        for xyz in points:
-            pose = PoseStamped()
-            pose.header = path.header
-            pose.pose.position = _point(xyz)
-            pose.pose.orientation.w = 1.0
-            path.poses.append(pose)
-        return path
-
     def _publish(self):
         stamp = self.get_clock().now().to_msg()
         points, source = self.state.backbone(time.monotonic())
@@ -93,9 +143,10 @@ class Visualizer(Node):
                 marker.pose.orientation.w = 1.0
                 marker.color.r, marker.color.g, marker.color.b, marker.color.a = r, g, b, 1.0
             self._markers.publish(MarkerArray(markers=[line, tip]))
-        self._paths["tip_path"].publish(self._path(self.state.tip_trace.points(), stamp))
-        self._paths["reference_path"].publish(self._path(self.state.reference_trace.points(), stamp))
-        self._paths["reference_window"].publish(self._path(self.state.window, stamp))
+        paths = self._path_messages
+        self._paths["tip_path"].publish(paths["tip_path"].update(stamp))
+        self._paths["reference_path"].publish(paths["reference_path"].update(stamp))
+        self._paths["reference_window"].publish(paths["reference_window"].show(self.state.window, stamp))
 
 
 def main(args=None):

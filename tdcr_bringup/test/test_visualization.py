@@ -61,3 +61,44 @@ def test_shipped_rviz_and_foxglove_configs_show_the_visualizer_topics():
     layout = config_path("tdcr_bringup", "foxglove_layout.json").read_text()
     json.loads(layout)
     assert set(re.findall(rf'"({NAMESPACE}/visualization/\w+)"', layout)) == published
+
+
+def _fresh_path(points, stamp):
+    """The Path the visualizer publishes for points (n, 3), built from scratch."""
+    from geometry_msgs.msg import Point, PoseStamped
+    from nav_msgs.msg import Path
+
+    from tdcr_core.observation import BASE_FRAME
+
+    path = Path()
+    path.header.stamp, path.header.frame_id = stamp, BASE_FRAME
+    for x, y, z in np.asarray(points, float).reshape(-1, 3).tolist():
+        pose = PoseStamped(header=path.header)
+        pose.pose.position = Point(x=x, y=y, z=z)
+        pose.pose.orientation.w = 1.0
+        path.poses.append(pose)
+    return path
+
+
+def test_path_messages_equal_fresh_ones_while_their_poses_are_kept():
+    from builtin_interfaces.msg import Time
+
+    from tdcr_bringup.visualizer_node import PathMessage, TracePath
+
+    rng = np.random.default_rng(0)
+    trace = Trace(max_points=7)
+    path = TracePath(trace)
+    window = PathMessage()
+    for publish in range(12):
+        for _ in range(rng.integers(0, 5)):
+            trace.add(rng.normal(size=3))
+        if publish == 8:
+            trace.clear()
+            trace.add(rng.normal(size=3))
+        stamp = Time(sec=publish, nanosec=7)
+        assert path.update(stamp) == _fresh_path(trace.points(), stamp)
+        points = rng.normal(size=(int(rng.integers(0, 6)), 3))
+        assert window.show(points, stamp) == _fresh_path(points, stamp)
+    kept = {id(pose) for pose in path.update(Time(sec=20)).poses}
+    trace.add([9.0, 9.0, 9.0])
+    assert len(kept & {id(pose) for pose in path.update(Time(sec=21)).poses}) == len(kept) - (len(kept) == 7)
