@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from geometry_msgs.msg import Pose, PoseStamped
 
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
@@ -124,19 +124,29 @@ def reference_to_array(msg: ReferenceWindow) -> np.ndarray:
 
 
 def make_reference(window: np.ndarray, stamp: Time | None = None, dt: float = DT,
-                   frame_id: str = BASE_FRAME) -> ReferenceWindow:
-    """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt."""
+                   frame_id: str = BASE_FRAME, into: ReferenceWindow | None = None) -> ReferenceWindow:
+    """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt.
+
+    `into`: a message to fill instead of a new one (stamp None leaves its stamp); its Pose objects
+    are kept and set in place, so a node that publishes a window every tick builds none.
+    """
     window = np.asarray(window, float)
     if window.ndim != 2 or window.shape[1] != POSE_DIM:
         raise ValueError(f"reference window must have shape (N, {POSE_DIM}), got {window.shape}")
-    msg = ReferenceWindow()
+    msg = into if into is not None else ReferenceWindow()
     if stamp is not None:
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.dt = float(dt)
     quats = rotvec_to_quat(window[:, 3:]).reshape(-1, 4)  # one conversion for the whole window
-    msg.poses = [Pose(position=Point(x=x, y=y, z=z), orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))
-                 for (x, y, z), (qx, qy, qz, qw) in zip(window[:, :3].tolist(), quats.tolist())]
+    rows = np.hstack([window[:, :3], quats]).tolist()
+    poses = msg.poses
+    del poses[len(rows):]
+    poses.extend(Pose() for _ in range(len(rows) - len(poses)))
+    for pose, (x, y, z, qx, qy, qz, qw) in zip(poses, rows):
+        position, orientation = pose.position, pose.orientation
+        position.x, position.y, position.z = x, y, z
+        orientation.x, orientation.y, orientation.z, orientation.w = qx, qy, qz, qw
     return msg
 
 

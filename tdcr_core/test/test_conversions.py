@@ -40,3 +40,17 @@ def test_a_reference_window_names_its_bad_pose():
     msg.poses[3].orientation.w = np.nan
     with pytest.raises(ValueError, match=r"poses\[3\]: pose.orientation"):
         reference_to_array(msg)
+
+
+def test_a_reference_window_filled_in_place_equals_a_new_one_and_keeps_its_poses():
+    from builtin_interfaces.msg import Time
+
+    rng = np.random.default_rng(3)
+    msg = make_reference(np.zeros((4, 6)))
+    for n in (4, 7, 2):
+        window = np.hstack([rng.normal(size=(n, 3)), rng.normal(scale=0.5, size=(n, 3))])
+        poses = [id(pose) for pose in msg.poses]
+        filled = make_reference(window, Time(sec=n), 0.01, into=msg)
+        assert filled is msg and filled == make_reference(window, Time(sec=n), 0.01)
+        assert [id(pose) for pose in filled.poses][:min(n, len(poses))] == poses[:n]
+        np.testing.assert_allclose(reference_to_array(filled), window, atol=1e-12)
