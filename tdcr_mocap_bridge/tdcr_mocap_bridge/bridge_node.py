@@ -7,7 +7,9 @@ All resampling logic lives in tdcr_mocap_bridge.resampler.
 """
 
 import importlib
+import math
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -27,7 +29,7 @@ from tdcr_msgs.msg import MotorState
 
 STALE_ERROR_TICKS = 50  # one second of ticks without a pose turns the diagnostic from WARN to ERROR
 RESOLVE_PERIOD = 0.01  # [s] how often pending ticks are checked against decision_timeout
-LOG_THROTTLE = 2.0  # [s]
+LOG_THROTTLE = 2.0  # [s] between two warnings of one kind
 # Samples and ticks stamped further ahead of this node's clock are refused: the resampler takes
 # stamps in increasing order only, so one far-future stamp would block every later one.
 MAX_STAMP_AHEAD = 1.0  # [s]
@@ -52,6 +54,7 @@ class MocapBridge(Node):
         self._adapter = get_adapter(values["input_adapter"], self._rigid_body_name)
         self._health = None
         self._future_stamps = 0
+        self._next_warning = {}  # kind -> monotonic time [s] before which that kind stays quiet
 
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
@@ -67,16 +70,24 @@ class MocapBridge(Node):
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _warn(self, kind, text):
+        # Throttled here, per kind, so the logger (whose own throttle looks up the caller's frame
+        # on every call) is called only for a warning that prints.
+        now = time.monotonic()
+        if now < self._next_warning.get(kind, -math.inf):
+            return
+        self._next_warning[kind] = now + LOG_THROTTLE
+        self.get_logger().warning(text)
+
     def _on_mocap(self, message):
         samples = self._adapter.samples(message, self._rigid_body_name)
         if not samples:
-            self.get_logger().warning(f"rigid body {self._rigid_body_name!r} missing from a mocap message",
-                                      throttle_duration_sec=LOG_THROTTLE)
+            self._warn("missing body", f"rigid body {self._rigid_body_name!r} missing from a mocap message")
         for stamp, position, quat in samples:
             if self._ahead_of_clock(stamp, "mocap sample"):
                 continue
             if not self._resampler.add_sample(stamp, position, quat):
-                self.get_logger().warning(self._resampler.last_rejection, throttle_duration_sec=LOG_THROTTLE)
+                self._warn("rejected sample", self._resampler.last_rejection)
         self._resolve()
 
     def _on_tick(self, message):
@@ -86,15 +97,14 @@ class MocapBridge(Node):
         try:
             self._resampler.add_tick(tick, message.header.stamp)
         except ValueError as error:  # a tick not newer than the previous one (clock jump, replay)
-            self.get_logger().warning(f"motor_state tick ignored: {error}", throttle_duration_sec=LOG_THROTTLE)
+            self._warn("old tick", f"motor_state tick ignored: {error}")
         self._resolve()
 
     def _ahead_of_clock(self, stamp, what):
         ahead = stamp - self._now()
         if ahead > MAX_STAMP_AHEAD:
             self._future_stamps += 1
-            self.get_logger().warning(f"{what} ignored: stamped {ahead:.3f} s ahead of this node's clock",
-                                      throttle_duration_sec=LOG_THROTTLE)
+            self._warn("future stamp", f"{what} ignored: stamped {ahead:.3f} s ahead of this node's clock")
             return True
         return False
 
@@ -103,7 +113,7 @@ class MocapBridge(Node):
             return
         for answer in self._resampler.resolve(self._now()):
             if answer.pose is None:
-                self.get_logger().warning(answer.reason, throttle_duration_sec=LOG_THROTTLE)
+                self._warn("stale tick", answer.reason)
             else:
                 self._publish_tip(answer.payload, answer.pose)
             self._update_health()
