@@ -19,8 +19,10 @@ the model's context stays consistent across short mocap dropouts instead of miss
 A tick is one TorchScript call: `ControlStep` composes the two exported modules of a model
 directory with the constraint when the directory is loaded (the files stay as exported), frozen
 so that the weights are constants of one graph, and holds h, g, u_{t-1} and the prediction as
-its own tensors; the tick's observation and window go in through one preallocated float32
-buffer and u comes out as one float64 tensor.
+its own tensors; the tick's observation and window go in through two preallocated float32
+buffers and u comes out as one float64 tensor. Any NaN or infinity, in the input or in the
+networks, reaches h, so one finiteness check of h decides the tick; the other checks run only
+when it fails, to name the culprit.
 
 No rclpy here: the node and the in-process runner use this class the same way.
 """
@@ -34,8 +36,10 @@ from tdcr_core.artifacts import load_controller_model
 from tdcr_core.constraint import DEFAULT_MODE, MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE
 
-# ControlStep's finiteness verdicts, in the order they are checked.
-_NON_FINITE = ("", "policy output", "policy state", "dynamics hidden state")
+# ControlStep's verdicts: 0 all finite (the state advanced), then what was found non-finite, in the
+# order it is checked. An input verdict is a refused input (ValueError), the others are network faults.
+_INPUT = 1
+_NON_FINITE = ("", "input", "policy output", "policy state", "dynamics hidden state")
 
 
 class NonFiniteOutputError(RuntimeError):
@@ -57,18 +61,17 @@ class _Constraint(torch.nn.Module):
 class ControlStep(torch.nn.Module):
     """The policy, the constraint and the dynamics update of one tick, with the loop's state.
 
-    forward(x (1, 24 + n_f * 6) float32: o_t then r_t flattened) -> (u_t (1, 9) float64, verdict);
-    warm(x): h takes in o_t with a zero command (the warm-up); hold(x): h takes in the tick with
-    x[:, :18] = (l, v) measured, the predicted pose and a zero command; reset(): all state zero.
+    forward(o (1, 24), r (1, n_f, 6) float32) -> (u_t (1, 9) float64, verdict); warm(o, r): h takes
+    in o_t with a zero command (the warm-up); hold(o): h takes in the tick with o[:, :18] = (l, v)
+    measured, the predicted pose and a zero command; reset(): all state zero.
     A verdict other than 0 names the non-finite value (_NON_FINITE); the state then stays as it was.
     """
 
-    __constants__ = ["n_f", "obs_dim", "pose_dim", "p0", "p1"]
+    __constants__ = ["p0", "p1"]
 
-    def __init__(self, dynamics, policy, constraint, n_f: int):
+    def __init__(self, dynamics, policy, constraint):
         super().__init__()
         self.dynamics, self.policy, self.constraint = dynamics, policy, constraint
-        self.n_f, self.obs_dim, self.pose_dim = n_f, OBS_DIM, POSE_DIM
         self.p0, self.p1 = TIP_POSE.start, TIP_POSE.stop  # the tip pose within o
         self.h = dynamics.initial_state(1)
         self.g = policy.initial_state(1)
@@ -76,29 +79,32 @@ class ControlStep(torch.nn.Module):
         self.predicted = torch.zeros(1, OBS_DIM)  # o_hat of the last tick taken in: its pose predicts this tick's
         self.zero = torch.zeros(1, N_MOTORS)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, int]:
+    def forward(self, o: torch.Tensor, r: torch.Tensor) -> tuple[torch.Tensor, int]:
         """One tick: u_t (1, 9) [m/s] float64 and the verdict (0: all finite, the state advanced)."""
-        o = x[:, :self.obs_dim]
-        a, g = self.policy(self.h, self.u_prev, o, x[:, self.obs_dim:].reshape(1, self.n_f, self.pose_dim), self.g)
+        a, g = self.policy(self.h, self.u_prev, o, r, self.g)
         u = self.constraint(a.double())
         u_sent = u.float()
         o_hat, h = self.dynamics(o, u_sent, self.h)
-        # A non-finite a or g reaches h through u (and g through a): one check on the good path.
-        if not bool(torch.isfinite(h).all()):
-            return u, 1 if not bool(torch.isfinite(a).all()) else 2 if not bool(torch.isfinite(g).all()) else 3
-        self.h, self.g, self.u_prev, self.predicted = h, g, u_sent, o_hat
-        return u, 0
+        # A non-finite o or r reaches a, a non-finite a or g reaches h through u: one check on the good path.
+        if bool(torch.isfinite(h).all()):
+            self.h, self.g, self.u_prev, self.predicted = h, g, u_sent, o_hat
+            return u, 0
+        if not (bool(torch.isfinite(o).all()) and bool(torch.isfinite(r).all())):
+            return u, 1
+        return u, 2 if not bool(torch.isfinite(a).all()) else 3 if not bool(torch.isfinite(g).all()) else 4
 
     @torch.jit.export
-    def warm(self, x: torch.Tensor) -> int:
-        """Take in o_t of x with a zero command (warm-up); returns the verdict."""
-        return self._advance(x[:, :self.obs_dim])
+    def warm(self, o: torch.Tensor, r: torch.Tensor) -> int:
+        """Take in o_t with a zero command (warm-up); returns the verdict (r is only checked)."""
+        if not bool(torch.isfinite(r).all()):
+            return 1
+        return self._advance(o)
 
     @torch.jit.export
-    def hold(self, x: torch.Tensor) -> int:
-        """Take in the measured (l, v) of x with the predicted tip pose and a zero command; returns the verdict."""
+    def hold(self, o: torch.Tensor) -> int:
+        """Take in the measured (l, v) of o with the predicted tip pose and a zero command; returns the verdict."""
         pose = self.predicted[:, self.p0:self.p1]
-        return self._advance(torch.cat([x[:, :self.p0], pose, x[:, self.p1:self.obs_dim]], 1))
+        return self._advance(torch.cat([o[:, :self.p0], pose, o[:, self.p1:]], 1))
 
     @torch.jit.export
     def reset(self):
@@ -110,13 +116,13 @@ class ControlStep(torch.nn.Module):
 
     def _advance(self, o: torch.Tensor) -> int:
         o_hat, h = self.dynamics(o, self.zero, self.h)
-        if not bool(torch.isfinite(h).all()):
-            return 3
-        self.h, self.u_prev, self.predicted = h, self.zero, o_hat
-        return 0
+        if bool(torch.isfinite(h).all()):
+            self.h, self.u_prev, self.predicted = h, self.zero, o_hat
+            return 0
+        return 1 if not bool(torch.isfinite(o).all()) else 4
 
 
-def script_control_step(dynamics, policy, u_max, constraint_mode, n_f, freeze=True):
+def script_control_step(dynamics, policy, u_max, constraint_mode, freeze=True):
     """TorchScript of ControlStep over two loaded (scripted) modules, for inference mode.
 
     freeze (the default) folds the weights and every attribute the step never changes into the
@@ -133,7 +139,7 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, n_f, freeze=Tr
         warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape check is constant for (1, 9)
         constraint = torch.jit.trace(_Constraint(u_max, constraint_mode), torch.zeros(1, N_MOTORS, dtype=torch.float64),
                                      check_trace=False)  # the check imports torch.distributed: seconds
-        step = torch.jit.script(ControlStep(dynamics, policy, constraint, n_f).eval())
+        step = torch.jit.script(ControlStep(dynamics, policy, constraint).eval())
         return torch.jit.freeze(step, preserved_attrs=["warm", "hold", "reset"]) if freeze else step
 
 
@@ -141,6 +147,7 @@ class NeuralController:
     """NeuralController(model_dir): reset(), step(o, ref_window) -> u (9,) [m/s], hold(l, v).
 
     `metadata` is the model directory's tdcr_core.artifacts.ModelMetadata, checked at load.
+    One thread steps a controller at a time.
     """
 
     name = "neural"
@@ -152,9 +159,12 @@ class NeuralController:
         self.n_f = self.metadata.n_f
         self.n_warmup = self.metadata.policy.n_warmup
         self.constraint_mode = constraint_mode
-        self._step = script_control_step(dynamics, policy, self.u_max, constraint_mode, self.n_f)
-        self._x = np.zeros((1, OBS_DIM + self.n_f * POSE_DIM), np.float32)  # the one input, shared with torch
-        self._x_t = torch.from_numpy(self._x)
+        self._step = script_control_step(dynamics, policy, self.u_max, constraint_mode)
+        # The tick's inputs, each a numpy array and a torch tensor over the same memory.
+        self._o = np.zeros((1, OBS_DIM), np.float32)
+        self._r = np.zeros((1, self.n_f, POSE_DIM), np.float32)
+        self._o_t, self._r_t = torch.from_numpy(self._o), torch.from_numpy(self._r)
+        self._inference_mode = torch.inference_mode()  # entered once per tick: one object, not one per call
         self.reset()
 
     def reset(self):
@@ -180,16 +190,13 @@ class NeuralController:
         ref = np.asarray(ref_window, float)
         if ref.ndim != 2 or ref.shape[1] != POSE_DIM or ref.shape[0] < self.n_f:
             raise ValueError(f"reference window must have shape (>= {self.n_f}, {POSE_DIM}), got {ref.shape}")
-        self._x[0, :OBS_DIM] = o
-        self._x[0, OBS_DIM:] = ref[: self.n_f].reshape(-1)
-        if not np.isfinite(self._x).all():
-            what = "observation" if not np.isfinite(o).all() else "reference window"
-            raise ValueError(f"{what} contains NaN or infinite values")
-        with torch.inference_mode():
-            if not self.ready:  # warm-up: the robot holds still while h takes in its state
-                self._advanced(self._step.warm(self._x_t))
+        self._o[0] = o
+        self._r[0] = ref[: self.n_f]
+        with self._inference_mode:
+            if self.ticks_observed < self.n_warmup:  # warm-up: the robot holds still while h takes in its state
+                self._advanced(self._step.warm(self._o_t, self._r_t))
                 return np.zeros(N_MOTORS)
-            u, verdict = self._step(self._x_t)
+            u, verdict = self._step.forward(self._o_t, self._r_t)
         self._advanced(verdict)
         return u.numpy()[0]
 
@@ -205,11 +212,14 @@ class NeuralController:
                 raise ValueError(f"{what} must have shape ({N_MOTORS},), got {value.shape}")
             if not np.isfinite(value).all():
                 raise ValueError(f"{what} contains NaN or infinite values")
-            self._x[0, part] = value
-        with torch.inference_mode():
-            self._advanced(self._step.hold(self._x_t))
+            self._o[0, part] = value
+        with self._inference_mode:
+            self._advanced(self._step.hold(self._o_t))
 
     def _advanced(self, verdict):
+        if verdict == _INPUT:
+            what = "observation" if not np.isfinite(self._o).all() else "reference window"
+            raise ValueError(f"{what} contains NaN or infinite values")
         if verdict:
             raise NonFiniteOutputError(f"{_NON_FINITE[verdict]} is not finite; commanding zero velocity")
         self._predicted = True

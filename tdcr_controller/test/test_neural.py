@@ -269,8 +269,7 @@ def test_frozen_step_gives_the_scripted_step_output(directory, model_dir):
     if directory == "shipped" and not (path / "metadata.json").exists():
         pytest.skip("no shipped model in this checkout")
     frozen, scripted = NeuralController(path), NeuralController(path)
-    scripted._step = script_control_step(*load_controller_model(path)[:2], scripted.u_max, "rescale",
-                                         scripted.n_f, freeze=False)
+    scripted._step = script_control_step(*load_controller_model(path)[:2], scripted.u_max, "rescale", freeze=False)
     assert hasattr(scripted._step, "dynamics") and not hasattr(frozen._step, "dynamics")  # folded in
     moved = 0.0
     for k in range(500):
@@ -294,6 +293,6 @@ def test_one_scripted_call_per_tick_holds_the_state(model_dir):
     step = controller._step
     assert np.any(step.u_prev.numpy()) and np.any(step.h.numpy())
     tensors = [name for name, value in vars(controller).items() if isinstance(value, torch.Tensor)]
-    assert tensors == ["_x_t"], tensors  # the one input buffer
+    assert tensors == ["_o_t", "_r_t"], tensors  # the input buffers
     controller.reset()
     assert not np.any(step.u_prev.numpy()) and not np.any(step.h.numpy()) and not np.any(step.g.numpy())
