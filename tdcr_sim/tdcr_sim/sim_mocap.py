@@ -19,6 +19,10 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+# A stream delivers frames in order: a frame arrives at least this long after its predecessor,
+# which stamps read as float seconds since the epoch (the bridge; resolution 0.24 us) still tell apart.
+IN_ORDER_SPACING = 1e-6  # [s]
+
 
 class MocapSample(NamedTuple):
     """One mocap frame: arrival stamp [s], position (3,) [m] and quaternion (4,) xyzw, world frame."""
@@ -34,16 +38,19 @@ def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: f
 
     The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
     [s]) with stamp `tick_ns`; a frame arriving at plant time a is released at tick_start +
-    (a - plant_time) and stamped tick_ns + (a - plant_time). Stamps stay increasing after
-    `last_stamp_ns` (the previous frame's stamp), even when the ticks jitter.
+    (a - plant_time) and stamped anchor + (a - plant_time). The anchor, the stamp of plant_time,
+    is the tick's stamp, but never earlier than `last_stamp_ns` (the previous frame's stamp):
+    that frame arrived before plant_time. After a tick that ran late, the next one, on time,
+    is stamped less than DT later while the plant advanced DT, so its own stamp would place
+    its first frames before the late tick's last ones. The frames of a batch keep their
+    spacing, and the first follows the previous frame by at least IN_ORDER_SPACING.
     """
-    schedule = []
-    for frame in frames:
-        offset = frame.stamp - plant_time
-        stamp_ns = max(tick_ns + round(offset * 1e9), last_stamp_ns + 1)
-        last_stamp_ns = stamp_ns
-        schedule.append((tick_start + offset, stamp_ns, frame))
-    return schedule
+    if not frames:
+        return []
+    offsets_ns = [round((frame.stamp - plant_time) * 1e9) for frame in frames]
+    anchor_ns = max(tick_ns, last_stamp_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
+    return [(tick_start + (frame.stamp - plant_time), anchor_ns + offset_ns, frame)
+            for frame, offset_ns in zip(frames, offsets_ns)]
 
 
 class SimulatedMocap:
@@ -149,6 +156,6 @@ class SimulatedMocap:
         delays = self.latency + self.latency_jitter * self._rng.standard_normal(n)
         for exposure, delay, p, q in zip(exposures, np.maximum(delays, 0.0), world_p, world_q):
             # A stream delivers frames in order, so a frame never arrives before its predecessor.
-            arrival = max(exposure + delay, self._last_arrival + 1e-6)
+            arrival = max(exposure + delay, self._last_arrival + IN_ORDER_SPACING)
             self._last_arrival = arrival
             self._pending.append(MocapSample(float(arrival), p, q))

@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
-from tdcr_sim.sim_mocap import MocapSample, SimulatedMocap, arrival_schedule
+from tdcr_sim.sim_mocap import IN_ORDER_SPACING, MocapSample, SimulatedMocap, arrival_schedule
 
 
 def moving_tip(duration, substeps=10):
@@ -109,6 +109,33 @@ def test_arrival_schedule_releases_each_frame_at_its_arrival_with_increasing_sta
     assert [round((release - 500.0) * 1e4) for release, _, _ in schedule] == [40, 123]
     assert [stamp - tick_ns for _, stamp, _ in schedule] == [4_000_000, 12_300_000]
     assert [frame for _, _, frame in schedule] == frames
-    # After a tick that ran late, stamps still increase past the previous frame's.
-    later = arrival_schedule(frames[:1], 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
-    assert later[0][1] == tick_ns + 5_000_001
+    # The previous frame (stamped 5 ms after this tick) arrived before this tick's plant time:
+    # plant_time is stamped no earlier than it, and the frames keep their 8.3 ms spacing.
+    later = arrival_schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
+    assert [stamp - tick_ns for _, stamp, _ in later] == [9_000_000, 17_300_000]
+    assert [release for release, _, _ in later] == [release for release, _, _ in schedule]
+    at_tick = arrival_schedule([MocapSample(10.0, np.zeros(3), frames[0].quaternion)], 10.0, 500.0, tick_ns,
+                               last_stamp_ns=tick_ns)
+    assert at_tick[0][1] == tick_ns + round(IN_ORDER_SPACING * 1e9)
+
+
+def test_frames_stay_apart_as_the_bridge_reads_their_stamps_when_ticks_jitter(config):
+    """A late tick followed by one on time maps plant time to stamps less than DT apart: no two
+    frames may come out closer than a stream delivers them, in ns and as float seconds."""
+    mocap = SimulatedMocap(config, seed=4)
+    rng = np.random.default_rng(4)
+    epoch_ns, last_ns, stamps, spacing = 1_797_000_000 * 10**9, 0, [], []
+    for k, batch in enumerate(moving_tip(20.0)):
+        frames = mocap.update(*batch)
+        tick_ns = epoch_ns + k * 20_000_000 + int(rng.choice([0, 0, 0, 9_000_000]) + rng.integers(0, 50_000))
+        schedule = arrival_schedule(frames, k * DT, 0.0, tick_ns, last_ns)
+        if schedule:
+            last_ns = schedule[-1][1]
+            batch_ns = [stamp for _, stamp, _ in schedule]
+            stamps += batch_ns
+            spacing.append(np.diff(batch_ns) - np.round(np.diff([f.stamp for f in frames]) * 1e9))
+    stamps = np.array(stamps)
+    assert len(stamps) > 2000 and np.diff(stamps).min() >= round(IN_ORDER_SPACING * 1e9)
+    seconds = stamps // 10**9 + (stamps % 10**9) * 1e-9  # as the bridge converts a stamp
+    assert np.all(np.diff(seconds) > 0)
+    assert np.abs(np.concatenate(spacing)).max() <= 1, "a batch keeps its frames' spacing"
