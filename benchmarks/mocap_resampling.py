@@ -2,7 +2,8 @@
 
 Prints tip pose errors in mm / deg against the true pose at each tick, for noise-free and noisy
 streams, with and without dropouts, next to taking the newest sample at each tick (what dropping
-samples down to 50 Hz gives), and the time per sample and per tick.
+samples down to 50 Hz gives), the time per sample and per tick, and the time the simulated mocap
+(tdcr_sim.sim_mocap) takes per plant step to turn the step's true tip poses into frames.
 
     python -m benchmarks.mocap_resampling      (from the repository root)
 """
@@ -14,6 +15,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
+from tdcr_sim.plant import PlantConfig
+from tdcr_sim.sim_mocap import SimulatedMocap
 from tdcr_testing.mocap_streams import CIRCLE_PERIOD, CIRCLE_RADIUS, errors, mocap_stream, replay, tip_pose
 
 DURATION = 20.0
@@ -36,6 +39,20 @@ def newest_sample_errors(stamps, positions, quats):
         p_err.append(np.linalg.norm(pose.p - tp))
         r_err.append((tr.inv() * Rotation.from_rotvec(pose.rotvec)).magnitude())
     return np.array(p_err), np.array(r_err)
+
+
+def sim_mocap_step_cost(steps=1000, substeps=8):
+    """Time [s] of SimulatedMocap.update per 20 ms plant step (`substeps` true tip poses, as
+    TDCRPlant.tip_samples() gives them) on the analytic trajectory, and the frames it made."""
+    batches = []
+    for k in range(steps):
+        times = (k + np.arange(1, substeps + 1) / substeps) * 0.02
+        positions, rotations = tip_pose(times)
+        batches.append((times, positions, rotations.as_quat()))
+    mocap = SimulatedMocap(PlantConfig.load(), seed=0)
+    start = time.perf_counter()
+    frames = sum(len(mocap.update(*batch)) for batch in batches)
+    return (time.perf_counter() - start) / steps, frames
 
 
 def row(name, position_error, rotation_error, answered):
@@ -90,6 +107,8 @@ def main():
     per_tick = (time.perf_counter() - start) / np.count_nonzero(TICKS > DURATION - 0.9)
     print(f"cost: add_sample {per_sample * 1e6:.0f} us, pose_at {per_tick * 1e6:.0f} us "
           f"({(2.4 * per_sample + per_tick) * 50 * 100:.2f} % of one core at 120 Hz in / 50 Hz out)")
+    per_step, frames = sim_mocap_step_cost()
+    print(f"cost: simulated mocap {per_step * 1e6:.0f} us per 20 ms plant step ({frames} frames in 1000 steps)")
 
 
 if __name__ == "__main__":
