@@ -152,7 +152,8 @@ def train(config: dict, splits: dict, out_dir: str | os.PathLike, resume: bool =
     config = training_config.check(config, training_config.DYNAMICS)
     with Processes(device) as processes:
         task = DynamicsTask(config, splits, processes)
-        return fit(task, config, out_dir, processes, checkpoints.DYNAMICS_CHECKPOINT, resume, progress, log)
+        return fit(task, config, out_dir, processes, checkpoints.DYNAMICS_CHECKPOINT, resume, progress, log,
+                   normalize_config=lambda saved: training_config.check(saved, training_config.DYNAMICS))
 
 
 # ----------------------------------------------------------------------------- command line

@@ -11,10 +11,11 @@ directory as policy.pt, bound to that dynamics model by sha256.
 One training sample (see policy.py for the policy and the loss):
 - a start t0 in a training episode; the dynamics hidden state is warmed up from h = 0 on the
   true (o, u) of the N_i steps before t0 (no gradient);
-- the reference for t0+1 ... t0+N_r+N_f-1, from one of three sources (train.reference_mix):
+- the reference for t0+1 ... t0+N_r+N_f-1, from one of four sources (train.reference_mix):
   the reference recorded in the dataset, the poses the robot actually reached (feasible by
   construction), or a random data-collection path of tdcr_core.trajectories (never the
-  test shapes R, O, B, T, line) placed at the current pose; then randomly shifted (policy.shift_reference);
+  test shapes R, O, B, T, line) placed at the current pose, each then randomly shifted
+  (policy.shift_reference); or one pose the robot reached within the span, held as a set point;
 - N_r closed-loop steps: the policy acts on the model's predicted observations, every action
   is constrained before it enters the dynamics, and the loss is back-propagated through the
   whole chain.
@@ -103,6 +104,11 @@ class WindowSource:
             sequence = episode.ref[t0 : t0 + self.span]
         elif source == "measured":
             sequence = episode.obs[t0 + 1 : t0 + 1 + self.span, TIP_POSE]
+        elif source == "held":
+            # A pose the robot reached within the span, held: a feasible set point that the
+            # policy must reach and then hold still at, unshifted (the steady state is the point).
+            reached = episode.obs[t0 + 1 + int(rng.integers(self.span)), TIP_POSE]
+            return np.repeat(reached[None], self.span, axis=0)
         else:
             path = self.library[int(rng.integers(len(self.library)))]
             start = rng.uniform(0.0, max(path.duration - self.span * DT, 0.0))
@@ -270,7 +276,8 @@ def train(config: dict, splits: dict, model_dir: str | os.PathLike, out_dir: str
     config = training_config.check(config, training_config.POLICY)
     with Processes(device, data_parallel=False) as processes:
         task = PolicyTask(config, splits, model_dir, processes.device)
-        return fit(task, config, out_dir, processes, checkpoints.POLICY_CHECKPOINT, resume, progress, log)
+        return fit(task, config, out_dir, processes, checkpoints.POLICY_CHECKPOINT, resume, progress, log,
+                   normalize_config=lambda saved: training_config.check(saved, training_config.POLICY))
 
 
 def export_best(run_dir: str | os.PathLike, model_dir: str | os.PathLike,

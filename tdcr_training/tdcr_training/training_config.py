@@ -34,7 +34,8 @@ from tdcr_training.policy import HIDDEN_INPUTS, LossConfig, PolicyConfig, ShiftC
 
 DYNAMICS_PRESETS = {"paper": "dynamics_paper.yaml", "cpu": "dynamics_cpu.yaml"}
 POLICY_PRESETS = {"paper": "policy_paper.yaml", "cpu": "policy_cpu.yaml"}
-REFERENCE_SOURCES = ("recorded", "measured", "library")
+REFERENCE_SOURCES = ("recorded", "measured", "library", "held")
+LR_DECAYS = ("none", "cosine")  # tdcr_training.training_loop.epoch_lr
 
 
 class ConfigError(ValueError):
@@ -55,7 +56,7 @@ class Limits:
     le: float | None = None
     lt: float | None = None
     choices: tuple | None = None
-    keys: tuple | None = None  # a mapping with exactly these keys, each value within the bounds
+    keys: tuple | None = None  # a mapping of these keys (one left out takes its default), each value within the bounds
     positive_sum: bool = False  # a mapping whose values must not all be zero
 
     def text(self) -> str:
@@ -118,6 +119,8 @@ class DynamicsTrainOptions:
     windows_per_epoch: int | None = option(None, "windows per epoch (null: every start once)", ge=1)
     window_stride: int = option(1, "steps between window starts", ge=1)
     max_bad_batches: int = option(20, "abort after this many consecutive non-finite batches", ge=1)
+    lr_decay: str = option("none", "learning rate over the epochs: none, or cosine from lr to lr / 10",
+                           choices=LR_DECAYS)
     loss_weights: dict = option(LOSS_WEIGHTS, "per-group MSE weights in SI", keys=tuple(LOSS_WEIGHTS), ge=0.0,
                                 positive_sum=True)
 
@@ -147,9 +150,11 @@ class PolicyTrainOptions:
     seed: int = option(0, "seed of weights, samples and reference draws", ge=0)
     max_bad_batches: int = option(20, "abort after this many consecutive non-finite batches", ge=1)
     constraint_mode: str = option("rescale", "constraint applied to every action in training", choices=MODES)
-    reference_mix: dict = option({"recorded": 0.4, "measured": 0.4, "library": 0.2},
+    reference_mix: dict = option({"recorded": 0.4, "measured": 0.4, "library": 0.2, "held": 0.0},
                                  "where each window's reference comes from (weights, normalised)",
                                  keys=REFERENCE_SOURCES, ge=0.0, positive_sum=True)
+    lr_decay: str = option("none", "learning rate over the epochs: none, or cosine from lr to lr / 10",
+                           choices=LR_DECAYS)
 
 
 POLICY_LIMITS = {
@@ -246,8 +251,9 @@ def check_value(spec: Spec, value: object) -> object:
             return None
         bad()
     if kind is dict:
-        if not isinstance(value, dict) or set(value) != set(limits.keys):
+        if not isinstance(value, dict) or not set(value) <= set(limits.keys):
             bad()
+        value = {**spec.default, **value}
         entry = Limits(limits.description, limits.ge, limits.gt, limits.le, limits.lt)
         entries = {}
         for name in limits.keys:

@@ -159,9 +159,13 @@ class Task(Protocol):
 
 # ----------------------------------------------------------------------------- the loop
 def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Processes, checkpoint_format: str,
-        resume: bool = False, progress: bool = True, log: Callable[[str], None] = print) -> dict:
+        resume: bool = False, progress: bool = True, log: Callable[[str], None] = print,
+        normalize_config: Callable[[dict], dict] | None = None) -> dict:
     """Train `task` per config["train"] into `out_dir`; returns the run's summary
-    {out_dir, epochs, best, history, skipped_batches} (history and best only on rank 0)."""
+    {out_dir, epochs, best, history, skipped_batches} (history and best only on rank 0).
+
+    `normalize_config` fills a resumed checkpoint's config with the schema's defaults before it is
+    compared with `config`, so a key the checkpoint predates counts as its default."""
     train = config["train"]
     out_dir = Path(out_dir)
     model = task.model
@@ -169,7 +173,8 @@ def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Process
     state = {"epoch": 0, "history": [], "best": None, "skipped_batches": 0, "train_data": task.train_data}
     last_path = out_dir / "last.pt"
     if resume:
-        state = _resume(task, optimizer, state, config, last_path, processes, checkpoint_format, log)
+        state = _resume(task, optimizer, state, config, last_path, processes, checkpoint_format, log,
+                        normalize_config)
     elif last_path.exists():  # checked on every rank, so all of them stop
         raise FileExistsError(f"{out_dir} already holds a run; use --resume or another --out")
     elif processes.main:
@@ -184,6 +189,8 @@ def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Process
     curves = TrainingCurves(out_dir) if processes.main else None
     for epoch in range(state["epoch"] + 1, train["epochs"] + 1):
         started = time.perf_counter()
+        for group in optimizer.param_groups:
+            group["lr"] = epoch_lr(train, epoch)
         plan = task.epoch_batches()
         bar = tqdm(plan.batches, total=plan.count, desc=f"epoch {epoch}/{train['epochs']}",
                    disable=not (progress and processes.main), leave=False, dynamic_ncols=True)
@@ -240,12 +247,24 @@ def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Process
             "skipped_batches": state["skipped_batches"]}
 
 
-def _resume(task, optimizer, state, config, last_path, processes, checkpoint_format, log):
+def epoch_lr(train: dict, epoch: int) -> float:
+    """Learning rate of `epoch` (1-based): train["lr"] throughout, or with lr_decay "cosine" a half
+    cosine from lr at the first epoch to lr / 10 at the last (a function of the epoch alone, so a
+    resumed run continues on the same curve)."""
+    lr = float(train["lr"])
+    if train["lr_decay"] == "none" or train["epochs"] <= 1:
+        return lr
+    progress = (epoch - 1) / (train["epochs"] - 1)
+    return lr / 10 + 0.9 * lr * 0.5 * (1 + math.cos(math.pi * progress))
+
+
+def _resume(task, optimizer, state, config, last_path, processes, checkpoint_format, log, normalize_config=None):
     """The loop state of last.pt, with model, optimizer, the task's entries and the RNG states restored."""
     if not last_path.exists():
         raise FileNotFoundError(f"--resume: no checkpoint {last_path}")
     checkpoint = load_checkpoint(last_path, checkpoint_format)  # on the CPU: RNG states must stay CPU tensors
-    check_resumable(config, checkpoint["config"])
+    saved = checkpoint["config"]
+    check_resumable(config, normalize_config(saved) if normalize_config is not None else saved)
     task.restore(checkpoint)
     task.model.load_state_dict(checkpoint["model"])
     optimizer.load_state_dict(checkpoint["optimizer"])  # moves its state to the parameters' device

@@ -258,7 +258,7 @@ def test_shifted_windows_slide_consistently():
 def test_window_source_samples_feasible_starts(linear_splits):
     config = load_config("cpu", TINY)
     library = []  # no library paths: only the dataset's own references
-    mix = {"recorded": 1.0, "measured": 1.0, "library": 0.0}
+    mix = {"recorded": 1.0, "measured": 1.0, "library": 0.0, "held": 0.0}
     source = WindowSource(linear_splits["train"], 5, 12, mix, ShiftConfig(**config["shift"]), library)
     batch = source.batch(np.random.default_rng(0), 6)
     assert batch["warm_obs"].shape == (6, 5, 24) and batch["warm_cmd"].shape == (6, 5, 9)
@@ -266,6 +266,17 @@ def test_window_source_samples_feasible_starts(linear_splits):
     assert batch["o0"].shape == (6, 24) and batch["u_prev0"].shape == (6, 9)
     with pytest.raises(ValueError, match="no episode has"):
         WindowSource(linear_splits["train"], 5, 400, mix, ShiftConfig(), library)
+
+
+def test_a_held_reference_is_one_reached_pose_of_the_span_held_unshifted(linear_splits):
+    episodes = linear_splits["train"]
+    mix = {"recorded": 0.0, "measured": 0.0, "library": 0.0, "held": 1.0}
+    source = WindowSource(episodes, 5, 12, mix, ShiftConfig(), [])
+    batch = source.assemble([(0, 5), (1, 7)], np.random.default_rng(0))
+    for refs, (k, t0) in zip(batch["refs"].numpy(), [(0, 5), (1, 7)]):
+        assert np.all(refs == refs[0, 0])  # every pose of every window: one set point
+        reached = source.episodes[k].obs[t0 + 1 : t0 + 1 + source.span, TIP_POSE].astype(np.float32)
+        assert np.any(np.all(reached == refs[0, 0], axis=1))  # a pose the robot reached in the span
 
 
 def test_training_reduces_the_closed_loop_loss_and_resumes_exactly(linear_splits, tmp_path):

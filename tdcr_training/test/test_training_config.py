@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from tdcr_training import train_dynamics, train_policy, training_config
+from tdcr_training import train_dynamics, train_policy, training_config, training_loop
 from tdcr_training.training_config import ConfigError
 
 BAD_DYNAMICS = [  # (override, field named in the error)
@@ -69,8 +69,32 @@ def test_missing_keys_take_the_schema_defaults_and_values_are_normalised(tmp_pat
     assert config["train"]["epochs"] == 3 and config["train"]["lr"] == 1e-3
     assert config["model"] == {"variant": "MultiResGRU", "hidden": 1024, "layers": 3, "dropout": 0.3}
     assert config["train"]["loss_weights"]["phi"] == 12.0
-    policy = train_policy.load_config("cpu")
-    assert policy["train"]["reference_mix"] == {"recorded": 0.4, "measured": 0.4, "library": 0.2}
+    # a mapping's entries: one left out takes its default, an unknown one is refused
+    policy = train_policy.load_config("cpu", ["train.reference_mix={recorded: 1.0}"])
+    assert policy["train"]["reference_mix"] == {"recorded": 1.0, "measured": 0.4, "library": 0.2, "held": 0.0}
+    with pytest.raises(ConfigError, match="train.reference_mix must be a mapping"):
+        train_policy.load_config("cpu", ["train.reference_mix={recorded: 1.0, replayed: 1.0}"])
+
+
+def test_the_learning_rate_is_constant_or_a_cosine_from_lr_to_a_tenth():
+    constant = {"lr": 1e-3, "epochs": 5, "lr_decay": "none"}
+    assert [training_loop.epoch_lr(constant, e) for e in range(1, 6)] == [1e-3] * 5
+    cosine = {**constant, "lr_decay": "cosine"}
+    rates = [training_loop.epoch_lr(cosine, e) for e in range(1, 6)]
+    assert rates[0] == pytest.approx(1e-3) and rates[2] == pytest.approx(5.5e-4) and rates[-1] == pytest.approx(1e-4)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+
+
+def test_a_checkpoint_that_predates_a_key_resumes_with_its_default():
+    config = train_policy.load_config("cpu")
+    older = {section: dict(values) for section, values in config.items()}
+    del older["train"]["lr_decay"]
+    older["train"]["reference_mix"] = {k: v for k, v in config["train"]["reference_mix"].items() if k != "held"}
+    normalize = lambda saved: training_config.check(saved, training_config.POLICY)  # noqa: E731
+    training_loop.check_resumable(config, normalize(older))
+    changed = train_policy.load_config("cpu", ["train.lr_decay=cosine"])
+    with pytest.raises(ValueError, match=r"differs from the checkpoint in \['train.lr_decay'\]"):
+        training_loop.check_resumable(changed, normalize(older))
 
 
 @pytest.mark.parametrize("command, argv", [
