@@ -65,6 +65,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from tdcr_core.resources import config_path, node_parameters
+from tdcr_mocap_bridge import quaternions
 
 QUAT_NORM_TOLERANCE = 1e-3  # a mocap quaternion whose norm is further from 1 is corrupt
 MAX_PENDING_TICKS = 50  # queued ticks beyond this are answered stale, oldest first
@@ -232,20 +233,18 @@ class _Track:
 
     stamps: list = field(default_factory=list)
     positions: list = field(default_factory=list)
-    rotations: list = field(default_factory=list)  # scipy Rotation
-    quats: list = field(default_factory=list)  # the same, (4,) xyzw, for cheap angle checks
+    quats: list = field(default_factory=list)  # unit quaternions (x, y, z, w), tuples
 
-    def append(self, stamp: float, p: np.ndarray, rotation: Rotation) -> None:
-        """Add the newest sample: stamp [s], p (3,) [m], its rotation."""
+    def append(self, stamp: float, p: np.ndarray, quat: tuple) -> None:
+        """Add the newest sample: stamp [s], p (3,) [m], its rotation as a unit quaternion."""
         self.stamps.append(stamp)
         self.positions.append(p)
-        self.rotations.append(rotation)
-        self.quats.append(rotation.as_quat())
+        self.quats.append(quat)
 
     def drop_before(self, stamp: float) -> None:
         """Forget the samples older than `stamp` [s]."""
         keep = bisect.bisect_left(self.stamps, stamp)
-        del self.stamps[:keep], self.positions[:keep], self.rotations[:keep], self.quats[:keep]
+        del self.stamps[:keep], self.positions[:keep], self.quats[:keep]
 
 
 class Resampler:
@@ -256,9 +255,11 @@ class Resampler:
         self.counters = Counters()
         self.last_reason = "no tick asked yet"
         self.last_rejection = ""
-        self._mocap_to_base = Rotation.from_quat(self.config.mocap_to_base_rotation)
-        self._mocap_to_base_matrix = self._mocap_to_base.as_matrix()
-        self._body_to_tip = Rotation.from_quat(self.config.body_to_tip_rotation)
+        # The static transforms' rotations as scipy stores them; quaternions.py composes them per sample.
+        mocap_to_base = Rotation.from_quat(self.config.mocap_to_base_rotation)
+        self._mocap_to_base = tuple(mocap_to_base.as_quat().tolist())
+        self._mocap_to_base_matrix = mocap_to_base.as_matrix()
+        self._body_to_tip = tuple(Rotation.from_quat(self.config.body_to_tip_rotation).as_quat().tolist())
         self._track = _Track()
         self._candidate = _Track()  # consecutive rejected samples that agree with each other
         self._last_stamp = -math.inf  # newest sample stamp seen (accepted or not)
@@ -276,18 +277,18 @@ class Resampler:
         stamp = float(stamp)
         if not (math.isfinite(stamp) and np.all(np.isfinite(p)) and np.all(np.isfinite(quat))):
             return self._reject("rejected_nan", f"non-finite sample at {stamp:.6f} s")
-        if abs(np.linalg.norm(quat) - 1.0) > QUAT_NORM_TOLERANCE:
-            return self._reject("rejected_invalid",
-                                f"quaternion norm {np.linalg.norm(quat):.4f} at {stamp:.6f} s")
+        norm = float(np.linalg.norm(quat))
+        if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+            return self._reject("rejected_invalid", f"quaternion norm {norm:.4f} at {stamp:.6f} s")
         if stamp <= self._last_stamp:
             return self._reject("out_of_order",
                                 f"sample at {stamp:.6f} s not newer than {self._last_stamp:.6f} s")
         self._last_stamp = stamp
         stamp -= self.config.mocap_latency
-        body_in_base = self._mocap_to_base * Rotation.from_quat(quat)
-        rotation = body_in_base * self._body_to_tip
+        body_in_base = quaternions.multiply(self._mocap_to_base, (quat / norm).tolist())
+        rotation = quaternions.multiply(body_in_base, self._body_to_tip)
         position = (self._mocap_to_base_matrix @ p + self.config.mocap_to_base_translation
-                    + body_in_base.apply(self.config.body_to_tip_translation))
+                    + quaternions.rotate(body_in_base, self.config.body_to_tip_translation))
 
         if self._track.stamps and self._is_jump(self._track, stamp, position, rotation):
             if self._candidate.stamps and not self._is_jump(self._candidate, stamp, position, rotation):
@@ -316,7 +317,7 @@ class Resampler:
 
     def _step(self, track, stamp, position, rotation):
         """Time [s], distance [m] and rotation angle [rad] from the newest sample of `track`."""
-        dot = abs(float(np.dot(track.quats[-1], rotation.as_quat())))
+        dot = abs(sum(a * b for a, b in zip(track.quats[-1], rotation)))
         return (stamp - track.stamps[-1], float(np.linalg.norm(position - track.positions[-1])),
                 2.0 * math.acos(min(dot, 1.0)))
 
@@ -380,10 +381,12 @@ class Resampler:
         track = self._track
         weight = 0.0 if span == 0.0 else (tick - track.stamps[before]) / span
         position = (1.0 - weight) * track.positions[before] + weight * track.positions[after]
-        start = track.rotations[before]
-        step = (start.inv() * track.rotations[after]).as_rotvec()  # shortest arc, angle <= pi
-        rotation = start * Rotation.from_rotvec(weight * step)
-        return TickPose(stamp=tick, p=position, rotvec=rotation.as_rotvec(), quat=rotation.as_quat(), span=span)
+        start = track.quats[before]
+        x, y, z, w = start
+        step = quaternions.to_rotvec(quaternions.multiply((-x, -y, -z, w), track.quats[after]))  # shortest arc
+        rotation = quaternions.multiply(start, quaternions.from_rotvec([weight * v for v in step]))
+        return TickPose(stamp=tick, p=position, rotvec=np.array(quaternions.to_rotvec(rotation)),
+                        quat=np.array(rotation), span=span)
 
     def add_tick(self, tick: float, payload: object = None) -> None:
         """Queue a tick for `resolve`; ticks must be queued in increasing order."""

@@ -278,3 +278,27 @@ def test_rigid_bodies_adapter_needs_and_selects_a_body_name():
     [(stamp, p, quat)] = get_adapter("rigid_bodies", "tip").samples(message, "tip")
     assert stamp == 3.0 and p[0] == 0.5 and quat[3] == 1.0
     assert get_adapter("rigid_bodies", "gone").samples(message, "gone") == []
+
+
+def test_tick_poses_are_the_scipy_slerp_of_the_mapped_samples():
+    """The per-sample and per-tick rotation arithmetic equals scipy's Rotation within 1e-12."""
+    stamps, positions, quats = _stream(position_noise=0.2e-3, rotation_noise=0.003, seed=4)
+    quats[::3] *= -1  # the same rotations with the other sign
+    resampler = Resampler(TILTED)
+    mocap_to_base, body_to_tip = (Rotation.from_quat(q) for q in (TILTED.mocap_to_base_rotation,
+                                                                   TILTED.body_to_tip_rotation))
+    mapped = []
+    for stamp, p, q in zip(stamps, positions, quats):
+        assert resampler.add_sample(stamp, p, q)
+        body = mocap_to_base * Rotation.from_quat(q)
+        mapped.append((mocap_to_base.apply(p) + TILTED.mocap_to_base_translation
+                       + body.apply(TILTED.body_to_tip_translation), body * body_to_tip))
+    for i in range(len(stamps) - 60, len(stamps) - 1):
+        tick = 0.3 * stamps[i] + 0.7 * stamps[i + 1]
+        pose = resampler.pose_at(tick)
+        weight = (tick - stamps[i]) / (stamps[i + 1] - stamps[i])
+        (p0, r0), (p1, r1) = mapped[i], mapped[i + 1]
+        rotation = r0 * Rotation.from_rotvec(weight * (r0.inv() * r1).as_rotvec())
+        np.testing.assert_allclose(pose.p, (1 - weight) * p0 + weight * p1, atol=1e-12)
+        np.testing.assert_allclose(pose.quat, rotation.as_quat(), atol=1e-12)
+        np.testing.assert_allclose(pose.rotvec, rotation.as_rotvec(), atol=1e-12)

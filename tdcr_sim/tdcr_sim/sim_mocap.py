@@ -17,7 +17,7 @@ by one as they arrive, not in a burst at the next tick.
 from typing import NamedTuple
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 # A stream delivers frames in order: a frame arrives at least this long after its predecessor,
 # which stamps read as float seconds since the epoch (the bridge; resolution 0.24 us) still tell apart.
@@ -30,6 +30,20 @@ class MocapSample(NamedTuple):
     stamp: float
     position: np.ndarray
     quaternion: np.ndarray
+
+
+def _slerp(times, quaternions, at):
+    """Rotations at times `at` (n,) [s] within `times` (m,), geodesic between the two bracketing
+    quaternions (m, 4) xyzw: scipy's Slerp(times, rotations)(at), for the n brackets needed only
+    (a Slerp object over every substep costs more than the few frames it is asked for)."""
+    if len(times) == 1:
+        return Rotation.from_quat(np.repeat(quaternions, len(at), axis=0))
+    before = np.searchsorted(times, at) - 1
+    before[at == times[0]] = 0  # Slerp's choice of bracket at a knot, with the same arithmetic
+    alpha = (at - times[before]) / (times[before + 1] - times[before])
+    start = Rotation.from_quat(quaternions[before])
+    step = (start.inv() * Rotation.from_quat(quaternions[before + 1])).as_rotvec()
+    return start * Rotation.from_rotvec(step * alpha[:, None])
 
 
 def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: float, tick_ns: int,
@@ -77,6 +91,7 @@ class SimulatedMocap:
             raise ValueError("mocap gap_duration must be [min, max] with 0 <= min <= max")
         self.world_translation = np.asarray(params["world_from_base_translation"], float)
         self.world_rotation = Rotation.from_quat(np.asarray(params["world_from_base_quaternion"], float))
+        self._world_matrix = self.world_rotation.as_matrix()
         self._seed = seed
         self.reset()
 
@@ -95,8 +110,10 @@ class SimulatedMocap:
 
     def base_to_world(self, positions: np.ndarray, quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Express tdcr_base poses (n, 3) [m], (n, 4) xyzw in the mocap world frame (same shapes)."""
-        world = self.world_rotation * Rotation.from_quat(quaternions)
-        return self.world_rotation.apply(positions) + self.world_translation, world.as_quat()
+        return self._base_to_world(positions, Rotation.from_quat(quaternions))
+
+    def _base_to_world(self, positions, rotations):
+        return positions @ self._world_matrix.T + self.world_translation, (self.world_rotation * rotations).as_quat()
 
     def update(self, times: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> list[MocapSample]:
         """Feed the true tip poses of one plant step; return the frames that arrived by its end.
@@ -145,14 +162,11 @@ class SimulatedMocap:
         if len(exposures) == 0:
             return
         true_p = np.column_stack([np.interp(exposures, times, positions[:, k]) for k in range(3)])
-        if len(times) > 1:
-            true_r = Slerp(times, Rotation.from_quat(quaternions))(exposures)
-        else:
-            true_r = Rotation.from_quat(np.repeat(quaternions, len(exposures), axis=0))
+        true_r = _slerp(times, quaternions, exposures)
         n = len(exposures)
         noisy_p = true_p + self._rng.normal(0.0, self.position_noise, (n, 3))
         noisy_r = Rotation.from_rotvec(self._rng.normal(0.0, self.rotation_noise, (n, 3))) * true_r
-        world_p, world_q = self.base_to_world(noisy_p, noisy_r.as_quat())
+        world_p, world_q = self._base_to_world(noisy_p, noisy_r)
         delays = self.latency + self.latency_jitter * self._rng.standard_normal(n)
         for exposure, delay, p, q in zip(exposures, np.maximum(delays, 0.0), world_p, world_q):
             # A stream delivers frames in order, so a frame never arrives before its predecessor.

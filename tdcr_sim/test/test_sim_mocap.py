@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
-from tdcr_sim.sim_mocap import IN_ORDER_SPACING, MocapSample, SimulatedMocap, arrival_schedule
+from tdcr_sim.sim_mocap import IN_ORDER_SPACING, MocapSample, SimulatedMocap, _slerp, arrival_schedule
 
 
 def moving_tip(duration, substeps=10):
@@ -139,3 +139,13 @@ def test_frames_stay_apart_as_the_bridge_reads_their_stamps_when_ticks_jitter(co
     seconds = stamps // 10**9 + (stamps % 10**9) * 1e-9  # as the bridge converts a stamp
     assert np.all(np.diff(seconds) > 0)
     assert np.abs(np.concatenate(spacing)).max() <= 1, "a batch keeps its frames' spacing"
+
+
+def test_rotations_between_substeps_are_scipys_slerp():
+    times = np.linspace(1.0, 1.02, 9)
+    quats = Rotation.from_rotvec(np.random.default_rng(5).normal(0.0, 1.0, (9, 3))).as_quat()
+    quats[::2] *= -1
+    at = np.concatenate([times, np.random.default_rng(6).uniform(times[0], times[-1], 20)])
+    expected = Slerp(times, Rotation.from_quat(quats))(at).as_quat()
+    np.testing.assert_allclose(_slerp(times, quats, at).as_quat(), expected, atol=1e-12)
+    np.testing.assert_allclose(_slerp(times[:1], quats[:1], times[:1]).as_quat(), quats[:1], atol=1e-12)

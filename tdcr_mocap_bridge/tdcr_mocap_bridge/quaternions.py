@@ -1,0 +1,57 @@
+"""Unit quaternions (x, y, z, w) one at a time, in plain Python floats, for the resampler's
+per-sample and per-tick work, where scipy's Rotation costs tens of microseconds per call.
+
+The same conventions and results as scipy.spatial.transform.Rotation (within 1e-12):
+
+    multiply(a, b)       a * b (apply b first), no renormalisation
+    rotate(q, v)         q.apply(v)
+    to_rotvec(q)         q.as_rotvec(): angle in [0, pi]
+    from_rotvec(v)       Rotation.from_rotvec(v).as_quat(): w >= 0
+"""
+
+import math
+
+SMALL_ANGLE = 1e-3  # [rad] below it the series expansions replace angle / sin(angle / 2), as scipy does
+
+
+def multiply(a, b):
+    """The Hamilton product a * b (the rotation b, then a) as a tuple (x, y, z, w)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + bw * ax + ay * bz - az * by,
+            aw * by + bw * ay + az * bx - ax * bz,
+            aw * bz + bw * az + ax * by - ay * bx,
+            aw * bw - ax * bx - ay * by - az * bz)
+
+
+def rotate(q, v):
+    """The vector v (3,) rotated by the unit quaternion q, as a tuple."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    # t = 2 (u x v); v' = v + w t + u x t
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty, vy + w * ty + z * tx - x * tz, vz + w * tz + x * ty - y * tx)
+
+
+def to_rotvec(q):
+    """The rotation vector (3,) [rad] of the unit quaternion q, angle in [0, pi], as a tuple."""
+    x, y, z, w = q
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
+    if angle <= SMALL_ANGLE:
+        scale = 2.0 + angle**2 / 12.0 + 7.0 * angle**4 / 2880.0
+    else:
+        scale = angle / math.sin(angle / 2.0)
+    return scale * x, scale * y, scale * z
+
+
+def from_rotvec(v):
+    """The unit quaternion (x, y, z, w), w >= 0, of the rotation vector v (3,) [rad], as a tuple."""
+    vx, vy, vz = v
+    angle = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if angle <= SMALL_ANGLE:
+        scale = 0.5 - angle**2 / 48.0 + angle**4 / 3840.0
+    else:
+        scale = math.sin(angle / 2.0) / angle
+    return scale * vx, scale * vy, scale * vz, math.cos(angle / 2.0)
