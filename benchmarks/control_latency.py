@@ -110,71 +110,104 @@ def levers(presets, steps, compare=500):
     """The one TorchScript call under each lever, interleaved tick by tick so that every variant
     sees the same load: thread CPU time median / p99, and the largest |u - u_scripted| [m/s] over
     the first `compare` ticks of one input sequence (each variant runs its own closed loop)."""
-    from tdcr_controller.neural import script_control_step
     from tdcr_core.artifacts import load_controller_model
-    from tdcr_core.observation import OBS_DIM
+    from tdcr_core.observation import OBS_DIM, POSE_DIM
     from tdcr_core.trajectories import make_trajectory
 
     torch.set_num_threads(1)
     print(f"levers: the raw call, {steps} ticks each, interleaved (thread CPU time, ms)")
-    print(f"{'preset':>6} {'variant':<36} {'cpu median':>11} {'cpu p99':>8} {'max |du|':>9}")
+    print(f"{'preset':>6} {'variant':<40} {'cpu median':>11} {'cpu p99':>8} {'max |du|':>9}")
     for preset in presets:
         with tempfile.TemporaryDirectory() as directory:
             build_model_dir(preset, directory)
-
-            def build(freeze, optimize=False):  # (step, n_f, n_warmup)
-                dynamics, policy, meta = load_controller_model(directory)
-                step = script_control_step(dynamics, policy, meta.u_max, DEFAULT_MODE, meta.n_f,
-                                           freeze=freeze and not optimize)
-                if optimize:  # it freezes the module itself
-                    step = torch.jit.optimize_for_inference(step, other_methods=["warm", "hold", "reset"])
-                return step, meta.n_f, meta.policy.n_warmup
-
-            def legacy_executor(built):
-                # A method's executor is chosen at its first call: run each once under the switch.
-                step = built[0]
-                previous = torch._C._jit_set_profiling_executor(False)
-                try:
-                    with torch.inference_mode():
-                        step.warm(torch.zeros(1, OBS_DIM + built[1] * 6))
-                        step(torch.zeros(1, OBS_DIM + built[1] * 6))
-                        step.reset()
-                finally:
-                    torch._C._jit_set_profiling_executor(previous)
-                return built
-
-            variants = {"scripted, no_grad": (build(False), torch.no_grad),
-                        "scripted, inference_mode": (build(False), torch.inference_mode),
-                        "frozen, inference_mode (shipped)": (build(True), torch.inference_mode),
-                        "frozen, legacy executor": (legacy_executor(build(True)), torch.inference_mode),
-                        "frozen + optimize_for_inference": (build(False, True), torch.inference_mode)}
-        (_, n_f, n_warmup), _ = next(iter(variants.values()))
+            meta = load_controller_model(directory)[2]
+            n_f, n_warmup = meta.n_f, meta.policy.n_warmup
+            zeros = (torch.zeros(1, OBS_DIM), torch.zeros(1, n_f, POSE_DIM))
+            variants = {
+                "scripted, no_grad": (_lever_step(directory, "scripted"), torch.no_grad),
+                "scripted, inference_mode": (_lever_step(directory, "scripted"), torch.inference_mode),
+                "frozen, inference_mode": (_lever_step(directory, "frozen"), torch.inference_mode),
+                "frozen + optimize_for_inference": (_lever_step(directory, "optimize_for_inference"),
+                                                    torch.inference_mode),
+                "frozen + trimmed (shipped)": (_lever_step(directory, "trimmed"), torch.inference_mode),
+                "trimmed + transposed linear weights": (_lever_step(directory, "transposed"), torch.inference_mode),
+                "trimmed, executor optimisation off": (
+                    _first_calls_under(torch.jit.optimized_execution(False), _lever_step(directory, "trimmed"), zeros),
+                    torch.inference_mode),
+                "trimmed, legacy executor": (
+                    _first_calls_under(_LegacyExecutor(), _lever_step(directory, "trimmed"), zeros),
+                    torch.inference_mode)}
         trajectory = make_trajectory("O")
         rng = np.random.default_rng(0)
         o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
-        inputs = [torch.from_numpy(np.concatenate([o + rng.normal(0, 1e-4, OBS_DIM),
-                                                   trajectory.window(8.0 + k * 0.02)[:n_f].reshape(-1)])
-                                   .astype(np.float32)[None]) for k in range(min(steps, compare))]
+        inputs = [(torch.tensor(o + rng.normal(0, 1e-4, OBS_DIM), dtype=torch.float32)[None],
+                   torch.tensor(trajectory.window(8.0 + k * 0.02)[:n_f], dtype=torch.float32)[None])
+                  for k in range(min(steps, compare))]
         cpu = {name: np.empty(steps) for name in variants}
         outputs = {name: [] for name in variants}
-        for (step, _, _), mode in variants.values():
+        for step, mode in variants.values():
             with mode():
                 for _ in range(n_warmup):
-                    step.warm(inputs[0])
+                    step.warm(*inputs[0])
         for k in range(steps):
-            x = inputs[k % len(inputs)]
-            for name, ((step, _, _), mode) in variants.items():
+            o_k, r_k = inputs[k % len(inputs)]
+            for name, (step, mode) in variants.items():
                 with mode():
                     start = time.thread_time_ns()
-                    u, _ = step(x)
+                    u, _ = step(o_k, r_k)
                     cpu[name][k] = (time.thread_time_ns() - start) * 1e-6
                 if k < compare:
                     outputs[name].append(u.numpy().copy())
         reference = np.array(outputs["scripted, no_grad"])
         for name in variants:
             du = np.abs(np.array(outputs[name]) - reference).max()
-            print(f"{preset:>6} {name:<36} {np.median(cpu[name]):>9.3f}ms {np.percentile(cpu[name], 99):>6.3f}ms "
+            print(f"{preset:>6} {name:<40} {np.median(cpu[name]):>9.3f}ms {np.percentile(cpu[name], 99):>6.3f}ms "
                   f"{du:>9.1e}")
+
+
+_METHODS = ["warm", "hold", "reset"]
+
+
+def _lever_step(directory, how):
+    """The control step of a model directory: scripted, frozen, frozen by optimize_for_inference,
+    trimmed (what NeuralController runs), or trimmed with its linear layers on transposed weights."""
+    from tdcr_controller.neural import script_control_step
+    from tdcr_core.artifacts import load_controller_model
+
+    dynamics, policy, meta = load_controller_model(directory)
+    if how in ("trimmed", "transposed"):
+        step = script_control_step(dynamics, policy, meta.u_max, DEFAULT_MODE)
+        if how == "transposed":  # the rewrite optimize_for_inference makes for linear layers
+            for method in (step.forward, step.warm, step.hold):
+                torch._C._jit_pass_transpose_frozen_linear(method.graph)
+        return step
+    step = script_control_step(dynamics, policy, meta.u_max, DEFAULT_MODE, freeze=False)
+    if how == "frozen":
+        return torch.jit.freeze(step, preserved_attrs=_METHODS)
+    if how == "optimize_for_inference":  # it freezes the module itself
+        return torch.jit.optimize_for_inference(step, other_methods=_METHODS)
+    return step
+
+
+def _first_calls_under(switch, step, inputs):
+    """A method's executor is chosen at its first calls: make them under the switch, then reset."""
+    with switch, torch.inference_mode():
+        for _ in range(3):
+            step.warm(*inputs)
+            step(*inputs)
+            step.hold(inputs[0])
+        step.reset()
+    return step
+
+
+class _LegacyExecutor:
+    """TorchScript's legacy graph executor instead of the profiling one, while entered."""
+
+    def __enter__(self):
+        self.previous = torch._C._jit_set_profiling_executor(False)
+
+    def __exit__(self, *exc):
+        torch._C._jit_set_profiling_executor(self.previous)
 
 
 def on_graph(model_dir, seconds, startup_timeout=60.0):

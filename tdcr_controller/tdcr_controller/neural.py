@@ -123,13 +123,15 @@ class ControlStep(torch.nn.Module):
 
 
 def script_control_step(dynamics, policy, u_max, constraint_mode, freeze=True):
-    """TorchScript of ControlStep over two loaded (scripted) modules, for inference mode.
+    """TorchScript of ControlStep over two loaded (scripted) modules, for inference mode and float32 inputs.
 
     freeze (the default) folds the weights and every attribute the step never changes into the
-    graph (torch.jit.freeze): fewer attribute reads and no module calls per tick, and bit-identical
-    results. optimize_for_inference is left out: its weight transposes change the order of the
-    sums, and the closed loop drifts from the unfrozen output (1.7e-4 m/s within 500 ticks of the
-    cpu preset, `benchmarks/control_latency.py --levers`) for a few percent.
+    graph (torch.jit.freeze) and then trims the graphs of the three tick methods (`_trim`): at
+    batch 1 a tick's time is the dispatch of its ~130 small ops, so each op left out counts. Both
+    keep every value bit for bit. Rewrites that change the order of the sums (optimize_for_inference,
+    linear layers on transposed weights) are left out: a few percent faster, but a closed loop of
+    random weights drifts from the plain composition by 1e-4 m/s within 500 ticks
+    (`benchmarks/control_latency.py --levers`).
     """
     if constraint_mode not in MODES:
         raise ValueError(f"unknown constraint mode {constraint_mode!r}; expected one of {MODES}")
@@ -140,7 +142,54 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, freeze=True):
         constraint = torch.jit.trace(_Constraint(u_max, constraint_mode), torch.zeros(1, N_MOTORS, dtype=torch.float64),
                                      check_trace=False)  # the check imports torch.distributed: seconds
         step = torch.jit.script(ControlStep(dynamics, policy, constraint).eval())
-        return torch.jit.freeze(step, preserved_attrs=["warm", "hold", "reset"]) if freeze else step
+        if not freeze:
+            return step
+        step = torch.jit.freeze(step, preserved_attrs=["warm", "hold", "reset"])
+    for method in (step.forward, step.warm, step.hold):  # before the first call builds their executors
+        _trim(method.graph, step)
+    return step
+
+
+# Ops that return a view of their first input, in its dtype.
+_VIEWS = ("aten::slice", "aten::select", "aten::reshape", "aten::view", "aten::unsqueeze", "aten::flatten",
+          "aten::narrow", "aten::squeeze")
+_FLOAT32 = 6  # torch.float32 as TorchScript graphs hold a dtype (c10::ScalarType::Float)
+
+
+def _trim(graph, step):
+    """Rewrite a graph of the frozen ControlStep `step` into fewer ops with the same values: no
+    full slices (x[:, ...] slices dimension 0 whole), no float32 -> float32 casts (the exported
+    dynamics casts its inputs; the step's inputs and state are float32 already), and then one op
+    for what two ops computed alike (the policy and the dynamics standardise o_t the same way).
+    """
+    float32 = {value for value in graph.inputs() if value.type().kind() == "TensorType"}
+    for node in list(graph.nodes()):
+        kind, inputs = node.kind(), list(node.inputs())
+        if kind == "prim::GetAttr" and getattr(step, node.s("name")).dtype == torch.float32:
+            float32.add(node.output())  # the state: h, g, u_prev, the prediction, the zero command
+        elif kind == "aten::slice" and [_constant(v) for v in inputs[2:]] == [None, None, 1]:
+            node.output().replaceAllUsesWith(inputs[0])
+            float32.discard(node.output())
+            node.destroy()
+        elif kind == "aten::to" and len(inputs) == 5 and [_constant(v) for v in inputs[1:]] == [_FLOAT32, False, False,
+                                                                                             None]:
+            if inputs[0] in float32:
+                node.output().replaceAllUsesWith(inputs[0])
+                node.destroy()
+            else:
+                float32.add(node.output())
+        elif kind in _VIEWS and inputs[0] in float32:
+            float32.add(node.output())
+    torch._C._jit_pass_cse(graph)
+    torch._C._jit_pass_dce(graph)
+
+
+def _constant(value):
+    """The value of a graph constant, or a marker that it is not one."""
+    return value.toIValue() if value.node().kind() == "prim::Constant" else _NOT_CONSTANT
+
+
+_NOT_CONSTANT = object()
 
 
 class NeuralController:

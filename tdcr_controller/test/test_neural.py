@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
-from tdcr_controller.neural import NeuralController, NonFiniteOutputError, script_control_step
+from tdcr_controller.neural import NeuralController, NonFiniteOutputError
 from tdcr_core.artifacts import load_controller_model, sha256_file
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import LENGTHS, N_F, SECTIONS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
@@ -262,25 +262,61 @@ def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_di
 
 
 @pytest.mark.parametrize("directory", ["tiny", "shipped"])
-def test_frozen_step_gives_the_scripted_step_output(directory, model_dir):
-    """The frozen step (weights folded into the graph) answers a 500-tick closed loop, warm-up
-    and held ticks included, as the plain scripted ControlStep does, within 1e-6 m/s."""
+def test_the_fast_step_gives_the_plain_composition_of_the_two_modules(directory, model_dir):
+    """The frozen, trimmed step answers a 300-tick closed loop, warm-ups, held ticks and a reset
+    included, as the two loaded modules composed in plain torch do, within 1e-6 m/s."""
     path = model_dir if directory == "tiny" else shipped_model_dir()
     if directory == "shipped" and not (path / "metadata.json").exists():
         pytest.skip("no shipped model in this checkout")
-    frozen, scripted = NeuralController(path), NeuralController(path)
-    scripted._step = script_control_step(*load_controller_model(path)[:2], scripted.u_max, "rescale", freeze=False)
-    assert hasattr(scripted._step, "dynamics") and not hasattr(frozen._step, "dynamics")  # folded in
-    moved = 0.0
-    for k in range(500):
-        if k % 97 == 96:
-            for controller in (frozen, scripted):
-                controller.hold(observation(k)[LENGTHS], observation(k)[VELOCITIES])
-            continue
-        u_frozen, u_scripted = frozen.step(observation(k), window(k)), scripted.step(observation(k), window(k))
-        np.testing.assert_allclose(u_frozen, u_scripted, rtol=0, atol=1e-6)
-        moved = max(moved, np.abs(u_frozen).max())
+    controller = NeuralController(path)
+    assert not hasattr(controller._step, "dynamics")  # the weights are folded into the graph
+    dynamics, policy, metadata = load_controller_model(path)
+    as_tensor = lambda x: torch.tensor(x, dtype=torch.float32)[None]  # noqa: E731
+    moved, o_hat = 0.0, None
+    with torch.no_grad():
+        for k in range(300):
+            if k in (0, 180):  # the start and a reset
+                if k:
+                    controller.reset()
+                h, g, u_prev, ticks = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9), 0
+            o = observation(k)
+            if k % 97 == 96:  # a held tick: measured motor state, the predicted tip pose, zero command
+                controller.hold(o[LENGTHS], o[VELOCITIES])
+                held = torch.cat([as_tensor(o[:18]), o_hat[:, TIP_POSE]], dim=1)
+                u_prev = torch.zeros(1, 9)
+                o_hat, h = dynamics(held, u_prev, h)
+                ticks += 1
+                continue
+            u = controller.step(o, window(k))
+            if ticks < metadata.policy.n_warmup:
+                expected = torch.zeros(1, 9, dtype=torch.float64)
+            else:
+                a, g = policy(h, u_prev, as_tensor(o), as_tensor(window(k)[:N_F]), g)
+                expected = apply_constraint(a.double())
+            u_prev = expected.float()
+            o_hat, h = dynamics(as_tensor(o), u_prev, h)
+            ticks += 1
+            np.testing.assert_allclose(u, expected.numpy()[0], rtol=0, atol=1e-6)
+            moved = max(moved, np.abs(u).max())
     assert moved > 1e-4  # the policy acted
+
+
+@pytest.mark.parametrize("part", ["observation", "reference window"])
+def test_a_non_finite_input_on_the_policy_path_is_refused_and_changes_nothing(model_dir, part):
+    """Found by the one finiteness check of h: the input is named, the state stays as it was;
+    a float64 value beyond float32's range counts as infinite."""
+    refused, clean = NeuralController(model_dir), NeuralController(model_dir)
+    for k in range(N_WARMUP + 2):
+        np.testing.assert_array_equal(refused.step(observation(k), window(k)), clean.step(observation(k), window(k)))
+    for bad_value in (np.nan, 1e39):
+        o, r = observation(50), window(50).copy()
+        if part == "observation":
+            o[20] = bad_value
+        else:
+            r[49, 0] = bad_value
+        with pytest.raises(ValueError, match=f"{part} contains NaN or infinite values"):
+            refused.step(o, r)
+    np.testing.assert_array_equal(refused.step(observation(50), window(50)), clean.step(observation(50), window(50)))
 
 
 def test_one_scripted_call_per_tick_holds_the_state(model_dir):
