@@ -39,6 +39,10 @@ def apply_constraint(a, u_max: float = U_MAX, mode: str = DEFAULT_MODE):
         raise ValueError(f"command must have {N_MOTORS} elements in its last axis, got shape {a.shape}")
     if not np.all(np.isfinite(a)):
         raise ValueError("command contains NaN or infinite values")
+    if a.shape == (N_MOTORS,) and mode == "rescale":  # one command per control tick
+        values = a.tolist()
+        if max(map(abs, values)) <= _OVERFLOW_SAFE:
+            return _rescale_one(values, u_max)
     peak = np.max(np.abs(a), axis=-1, keepdims=True)
     if np.any(peak > _OVERFLOW_SAFE):
         u = _constrain_huge(a, u_max, mode, peak)
@@ -54,6 +58,27 @@ def _exact_zero_sum(u, u_max):
     sections = u.reshape(*u.shape[:-1], 3, 3)
     u = (sections - sections.mean(-1, keepdims=True)).reshape(u.shape)
     return u * (u_max / np.maximum(np.max(np.abs(u), axis=-1, keepdims=True), u_max))
+
+
+def _centre(values):
+    """Each section's values minus their mean, summed and divided as numpy's mean does."""
+    out = []
+    for i in range(0, N_MOTORS, 3):
+        a, b, c = values[i:i + 3]
+        mean = (a + b + c) / 3.0
+        out += (a - mean, b - mean, c - mean)
+    return out
+
+
+def _rescale_one(values, u_max):
+    """The "rescale" mode of one finite command (9 floats, none huge): the array path's operations
+    in the same order, so the same bits, in plain floats (numpy's per-call cost is most of a
+    (9,) vector's)."""
+    centred = _centre(values)
+    scale = u_max / max(max(map(abs, centred)), u_max)
+    u = _centre([v * scale for v in centred])
+    scale = u_max / max(max(map(abs, u)), u_max)
+    return np.array([v * scale for v in u])
 
 
 # Above this magnitude the section mean of a finite command can overflow to inf (and then NaN).

@@ -74,6 +74,13 @@ def test_the_whole_float_range_gives_finite_bounded_commands(a, mode):
         assert np.all(np.abs(_section_sums(u)) <= 1e-12 * U_MAX)
 
 
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, N_MOTORS, elements=st.one_of(finite, any_finite)), limits)
+def test_one_command_gives_the_bits_of_a_batch(a, u_max):
+    # A single (9,) command takes a plain-float path; it must equal the array path to the bit.
+    np.testing.assert_array_equal(apply_constraint(a, u_max), apply_constraint(a[None], u_max)[0])
+
+
 def test_huge_commands_keep_the_direction_of_their_scaled_copy():
     a = np.array([3.0, -1.0, -2.0, 1.0, 1.0, -2.0, 0.5, 0.0, 0.0])
     for factor in (1e200, 1e307):
