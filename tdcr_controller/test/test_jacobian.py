@@ -87,6 +87,23 @@ def test_reference_velocity_and_pose_error():
         reference_velocity(window[:1])
 
 
+def test_rotations_match_scipy():
+    # The three rotation terms in plain floats against scipy Rotation, the law's definition:
+    # angles from 1e-6 (the series) to near pi, where the rotation vector may flip.
+    rng = np.random.default_rng(3)
+    axes = rng.normal(size=(60, 3, 3))
+    angles = np.concatenate([np.full(20, 1e-6), rng.uniform(1e-4, 2e-3, 20), rng.uniform(2.0, np.pi, 20)])
+    for rotvecs in axes / np.linalg.norm(axes, axis=-1, keepdims=True) * angles[:, None, None]:
+        first, second, measured = Rotation.from_rotvec(rotvecs)
+        window = np.concatenate([rng.normal(size=(2, 3)), rotvecs[:2]], -1)
+        now = reference_now(window)
+        np.testing.assert_allclose(now[3:], (first * second.inv() * first).as_rotvec(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(reference_velocity(window, 0.5)[3:], 2.0 * (second * first.inv()).as_rotvec(),
+                                   rtol=0, atol=1e-12)
+        expected = (Rotation.from_rotvec(now[3:]) * measured.inv()).as_rotvec()
+        np.testing.assert_allclose(pose_error(now, np.zeros(3), rotvecs[2])[3:], expected, rtol=0, atol=1e-12)
+
+
 def test_modes_select_their_terms():
     lengths = pcc.lengths_from_configuration(np.array([0.1, 0.0, 0.0, 0.1, 0.0, 0.05]))
     o = _observe(lengths)
