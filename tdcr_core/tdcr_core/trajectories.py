@@ -51,6 +51,7 @@ MIN_APPROACH_TIME = 2.0  # [s]
 TABLE_DT = 0.01  # [s] spacing of the stored samples (interpolated in between)
 _PATH_STEP = 5e-4  # [m] spacing of the points that discretise a path
 CSV_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz")
+WINDOW_CHUNK = 250  # windows sampled together on the tick grid (a sample() call costs ~100 us)
 MAX_DURATION = 3600.0  # [s] longest path: a CSV time beyond it is a unit or export error (a stamp, ms)
 
 
@@ -80,6 +81,7 @@ class Trajectory:
         # Same hemisphere as the predecessor, so each slerp takes the short way.
         signs = np.cumprod(np.concatenate([[1.0], np.sign(np.sum(quats[1:] * quats[:-1], axis=1) + 1e-300)]))
         self._quats = quats * signs[:, None]
+        self._windows = (None, 0, ())  # (n_f, dt), first tick, windows of the ticks from it
 
     @property
     def duration(self) -> float:
@@ -109,7 +111,20 @@ class Trajectory:
 
     def window(self, t: float, n_f: int = N_F, dt: float = DT) -> np.ndarray:
         """The next n_f poses after time t: at t + dt, ..., t + n_f * dt, shape (n_f, 6)."""
-        return self.sample(float(t) + dt * np.arange(1, n_f + 1))
+        t = float(t)
+        tick = round(t / dt)
+        if tick * dt != t:  # off the tick grid (a graph's stamps): sampled on its own
+            return self.sample(t + dt * np.arange(1, n_f + 1))
+        # On the grid of an in-process episode, the windows of the next WINDOW_CHUNK ticks come
+        # from one sample() call at the very times (and so with the bits) each window would
+        # sample; successive windows share most of their times, each is sampled once.
+        key, first, windows = self._windows
+        if key != (n_f, dt) or not first <= tick < first + len(windows):
+            ticks = tick + np.arange(WINDOW_CHUNK)
+            times, where = np.unique((ticks * dt)[:, None] + dt * np.arange(1, n_f + 1), return_inverse=True)
+            first, windows = tick, self.sample(times)[where]
+            self._windows = ((n_f, dt), first, windows)
+        return windows[tick - first].copy()
 
     def to_csv(self, path: str | Path, dt: float = DT) -> None:
         """Write the trajectory sampled every dt in the format load_csv reads."""

@@ -110,6 +110,20 @@ def test_window_is_the_next_poses_and_holds_the_end():
     assert trajectory.window(0.0, n_f=3, dt=0.1).shape == (3, 6)
 
 
+def test_windows_on_the_tick_grid_have_the_bits_of_their_own_sample():
+    # Windows of an in-process episode come in chunks; each must equal sample() at its times.
+    trajectory = make_trajectory("random", speed=2.5, seed=3, duration=8.0)
+    ticks = list(range(int(trajectory.duration / DT) + 60)) + [7, 3, 600]  # past the end, then backwards
+    for k in ticks:
+        expected = trajectory.sample(k * DT + DT * np.arange(1, N_F + 1))
+        np.testing.assert_array_equal(trajectory.window(k * DT), expected)
+    window = trajectory.window(20 * DT, n_f=3)
+    window[:] = 0.0  # a copy: the next window is not changed by its caller
+    np.testing.assert_array_equal(trajectory.window(20 * DT, n_f=3), trajectory.sample(20 * DT + DT * np.arange(1, 4)))
+    off_grid = 1.2345
+    np.testing.assert_array_equal(trajectory.window(off_grid), trajectory.sample(off_grid + DT * np.arange(1, N_F + 1)))
+
+
 def test_sample_shapes():
     trajectory = make_trajectory("T")
     assert trajectory.sample(1.0).shape == (6,)
