@@ -4,7 +4,8 @@
     python benchmarks/control_latency.py --graph --model tdcr_bringup/models/cpu --seconds 30
 
 In-process: one NeuralController step (its one TorchScript call: policy forward, constraint,
-dynamics update; with the input checks and the one copy in and out the node does) on ONE
+dynamics update; with the shape checks, the copy into the two input buffers and the view of u
+that the node does) on ONE
 thread, median and p99 over --steps steps after the warm-up, for models of the cpu and paper
 preset sizes (random weights: the arithmetic is the same as for trained ones). Wall time, and
 the thread's CPU time beside it: on a loaded machine the wall figures include the time the
