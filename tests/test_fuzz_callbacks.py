@@ -11,6 +11,7 @@ is finite with |u_i| <= u_max and zero sum per section, and the node still works
 afterwards.
 """
 
+import copy
 import time
 
 import numpy as np
@@ -114,7 +115,7 @@ class Recording:
         return getattr(self._target, name)
 
     def publish(self, msg):
-        self.items.append(msg)
+        self.items.append(copy.deepcopy(msg))  # a node may reuse its message object
         return self._target.publish(msg)
 
     def write_velocity(self, velocity):

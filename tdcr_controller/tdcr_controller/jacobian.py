@@ -27,11 +27,9 @@ All four are one law on the task velocity v (6,) = (linear [m/s], angular [rad/s
   per metre of tendon), needed at the straight pose where the tip cannot move vertically.
 """
 
-import math
-
 import numpy as np
 
-from tdcr_core import pcc
+from tdcr_core import pcc, quaternions
 from tdcr_core.constraint import DEFAULT_MODE, apply_constraint
 from tdcr_core.observation import DT, LENGTHS, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSITION, TIP_ROTVEC, U_MAX
 
@@ -47,8 +45,9 @@ DEFAULT_DAMPING = 1.0  # [-]
 def pose_error(target, position, rotvec):
     """(6,) error from the measured pose to the target pose (6,): (dp [m], rotation vector [rad], base frame)."""
     target = np.asarray(target, float)
-    rotation = _multiply(_quaternion(target[3:]), _inverse(_quaternion(rotvec)))
-    return np.array([*(target[:3] - np.asarray(position, float)), *_rotvec(rotation)])
+    rotation = quaternions.multiply(quaternions.from_rotvec(target[3:]),
+                                    quaternions.inverse(quaternions.from_rotvec(rotvec)))
+    return np.array([*(target[:3] - np.asarray(position, float)), *quaternions.to_rotvec(rotation)])
 
 
 def reference_velocity(window, dt=DT):
@@ -56,8 +55,9 @@ def reference_velocity(window, dt=DT):
     window = np.asarray(window, float)
     if window.shape[0] < 2:
         raise ValueError("a feedforward term needs a reference window of at least two poses")
-    rotation = _multiply(_quaternion(window[1, 3:]), _inverse(_quaternion(window[0, 3:])))
-    return np.array([*(window[1, :3] - window[0, :3]), *_rotvec(rotation)]) / dt
+    rotation = quaternions.multiply(quaternions.from_rotvec(window[1, 3:]),
+                                    quaternions.inverse(quaternions.from_rotvec(window[0, 3:])))
+    return np.array([*(window[1, :3] - window[0, :3]), *quaternions.to_rotvec(rotation)]) / dt
 
 
 def reference_now(window):
@@ -65,41 +65,9 @@ def reference_now(window):
     window = np.asarray(window, float)
     if window.shape[0] < 2:
         return window[0]
-    first, second = _quaternion(window[0, 3:]), _quaternion(window[1, 3:])
-    rotation = _multiply(_multiply(first, _inverse(second)), first)
-    return np.array([*(2.0 * window[0, :3] - window[1, :3]), *_rotvec(rotation)])
-
-
-# One rotation at a time in plain floats (x, y, z, w), with scipy Rotation's conventions and
-# results within 1e-15: a Rotation object costs tens of microseconds per call, three per tick.
-_SMALL_ANGLE = 1e-3  # [rad] below it the series replace sin(angle / 2) / angle, as in scipy
-
-
-def _quaternion(rotvec):
-    x, y, z = (float(v) for v in rotvec)
-    angle = math.sqrt(x * x + y * y + z * z)
-    scale = 0.5 - angle**2 / 48.0 + angle**4 / 3840.0 if angle <= _SMALL_ANGLE else math.sin(angle / 2.0) / angle
-    return scale * x, scale * y, scale * z, math.cos(angle / 2.0)
-
-
-def _inverse(q):
-    return -q[0], -q[1], -q[2], q[3]
-
-
-def _multiply(a, b):
-    """The Hamilton product a * b: the rotation b, then a."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + bw * ax + ay * bz - az * by, aw * by + bw * ay + az * bx - ax * bz,
-            aw * bz + bw * az + ax * by - ay * bx, aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _rotvec(q):
-    """The rotation vector (angle in [0, pi]) of the unit quaternion q."""
-    x, y, z, w = q if q[3] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
-    angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
-    scale = 2.0 + angle**2 / 12.0 + 7.0 * angle**4 / 2880.0 if angle <= _SMALL_ANGLE else angle / math.sin(angle / 2.0)
-    return scale * x, scale * y, scale * z
+    first, second = quaternions.from_rotvec(window[0, 3:]), quaternions.from_rotvec(window[1, 3:])
+    rotation = quaternions.multiply(quaternions.multiply(first, quaternions.inverse(second)), first)
+    return np.array([*(2.0 * window[0, :3] - window[1, :3]), *quaternions.to_rotvec(rotation)])
 
 
 class JacobianController:

@@ -64,8 +64,8 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
+from tdcr_core import quaternions
 from tdcr_core.resources import config_path, node_parameters
-from tdcr_mocap_bridge import quaternions
 
 QUAT_NORM_TOLERANCE = 1e-3  # a mocap quaternion whose norm is further from 1 is corrupt
 MAX_PENDING_TICKS = 50  # queued ticks beyond this are answered stale, oldest first
@@ -382,8 +382,8 @@ class Resampler:
         weight = 0.0 if span == 0.0 else (tick - track.stamps[before]) / span
         position = (1.0 - weight) * track.positions[before] + weight * track.positions[after]
         start = track.quats[before]
-        x, y, z, w = start
-        step = quaternions.to_rotvec(quaternions.multiply((-x, -y, -z, w), track.quats[after]))  # shortest arc
+        # the shortest arc from the frame before to the frame after
+        step = quaternions.to_rotvec(quaternions.multiply(quaternions.inverse(start), track.quats[after]))
         rotation = quaternions.multiply(start, quaternions.from_rotvec([weight * v for v in step]))
         return TickPose(stamp=tick, p=position, rotvec=np.array(quaternions.to_rotvec(rotation)),
                         quat=np.array(rotation), span=span)

@@ -1,9 +1,10 @@
-"""Unit quaternions (x, y, z, w) one at a time, in plain Python floats, for the resampler's
-per-sample and per-tick work, where scipy's Rotation costs tens of microseconds per call.
+"""Unit quaternions (x, y, z, w) one at a time, in plain Python floats, for per-tick work (the
+Jacobian controller, the mocap resampler) where a scipy Rotation costs tens of microseconds per call.
 
 The same conventions and results as scipy.spatial.transform.Rotation (within 1e-12):
 
     multiply(a, b)       a * b (apply b first), no renormalisation
+    inverse(q)           q.inv()
     rotate(q, v)         q.apply(v)
     to_rotvec(q)         q.as_rotvec(): angle in [0, pi]
     from_rotvec(v)       Rotation.from_rotvec(v).as_quat(): w >= 0
@@ -22,6 +23,11 @@ def multiply(a, b):
             aw * by + bw * ay + az * bx - ax * bz,
             aw * bz + bw * az + ax * by - ay * bx,
             aw * bw - ax * bx - ay * by - az * bz)
+
+
+def inverse(q):
+    """The inverse (x, y, z, w) of the unit quaternion q, as a tuple."""
+    return -q[0], -q[1], -q[2], q[3]
 
 
 def rotate(q, v):

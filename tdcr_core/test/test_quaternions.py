@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tdcr_mocap_bridge import quaternions
+from tdcr_core import quaternions
 
 ROTATIONS = Rotation.random(200, random_state=1).as_quat() * np.where(np.arange(200) % 2, 1.0, -1.0)[:, None]
 # Angles around the series threshold, tiny ones and pi.
