@@ -1,7 +1,7 @@
 """Control-step latency of the neural controller (prints figures; never run in CI).
 
-    python benchmarks/control_latency.py                    # cpu and paper sizes, in-process
-    python benchmarks/control_latency.py --graph --model tdcr_bringup/models/cpu --seconds 30
+    python -m benchmarks.control_latency                    # cpu and paper sizes, in-process
+    python -m benchmarks.control_latency --graph --model tdcr_bringup/models/cpu --seconds 30
 
 In-process: one NeuralController step (its one TorchScript call: policy forward, constraint,
 dynamics update; with the shape checks, the copy into the two input buffers and the view of u
