@@ -3,9 +3,8 @@
     python -m tdcr_training.reproduce --preset cpu --out runs/cpu [--publish]
 
 Steps (each one is the project's own command, so any of them can be rerun by hand):
-  1. campaign           bags of the hybrid baseline with excitation noise over six simulated days:
-                        the paper-scale plan (about 5.2 h of robot time; --campaign-episodes N records
-                        its first N episodes only)
+  1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
+                        (cpu preset: the first --campaign-episodes episodes of the paper-scale plan)
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
   3. train_dynamics     MultiResGRU on train, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
@@ -40,7 +39,7 @@ from tdcr_training.windows import WindowSampler
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
-CAMPAIGN_EPISODES = {"cpu": None, "paper": None}  # both record the whole paper-scale plan
+CAMPAIGN_EPISODES = {"cpu": 35, "paper": None}  # the cpu preset records part of the paper-scale plan
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
 ROOT = Path(__file__).resolve().parents[2]
