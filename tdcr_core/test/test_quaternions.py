@@ -1,4 +1,4 @@
-"""The resampler's quaternion helpers give scipy's Rotation results (within 1e-12), signs included."""
+"""The plain-float quaternions (tdcr_core.quaternions) give scipy Rotation's results (within 1e-12), signs included."""
 
 import numpy as np
 import pytest
