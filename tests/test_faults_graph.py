@@ -46,6 +46,8 @@ OVERRIDES = {"driver_sim": {"autostart": True, "seed": 1}, "reference": {"trajec
 CONTROLLER = f"{NAMESPACE}/jacobian_controller"
 # The visualizer only listens, and on a 2-core machine it takes CPU time the loop under test needs.
 NO_VIEWER = ("visualizer",)
+OLD_DECOY_TICKS = 50  # how many ticks before the current one an old decoy is stamped
+INJECTOR_SLACK = 0.02  # [s] a tip pose sent at most this long after its planned time counts as sent on time
 RAW_MOCAP = "mocap/raw"  # where the lost-mocap test sends the simulated mocap, to relay it or cut it
 # 10x u_max, zero sum per section: constrained by the driver to u_max on motors 0, 3 and 6.
 ROGUE_U = 10 * U_MAX * np.array([1.0, -0.5, -0.5, -1.0, 0.5, 0.5, 1.0, -0.5, -0.5])
@@ -354,8 +356,9 @@ class TipPoseInjector:
         self.delay, self.swap, self.decoys = 0.0, False, None
         self.queue = []  # (due, order, message)
         self.sent = {}  # stamp ns -> monotonic send time of its true pose
+        self.due = {}  # stamp ns -> when its true pose was to be sent (the tick's arrival here + delay)
         self.phase_of = {}  # stamp ns -> phase name at its tick
-        self.phase = "on time"
+        self.phase = "start"  # until the test sets the first phase
         self.held = None
         self.held_ticks = []
         self.ticks = []
@@ -374,6 +377,7 @@ class TipPoseInjector:
         p, phi = pcc.forward_kinematics(np.array(msg.position))
         pose = make_pose_stamped(p, phi, msg.header.stamp)
         now = time.monotonic()
+        self.due[stamp] = now + self.delay
         if self.swap and self.held is None:
             self.held = pose  # this tick's pose goes out after the next tick's
             self.held_ticks.append(stamp)
@@ -383,8 +387,10 @@ class TipPoseInjector:
             self.held = None
         else:
             self._push(now + self.delay, pose)
-        if self.decoys == "old" and len(self.ticks) > 3:
-            self._push(now, self._decoy(self.ticks[-4]))
+        if self.decoys == "old" and len(self.ticks) > OLD_DECOY_TICKS:
+            # A tick one second old: answered long ago (its pose or pose_timeout), even by a
+            # controller that a loaded machine kept from running for a while.
+            self._push(now, self._decoy(self.ticks[-1 - OLD_DECOY_TICKS]))
         elif self.decoys == "future":
             self._push(now, self._decoy(stamp + 1000 * 10**9 + len(self.ticks)))
 
@@ -441,15 +447,21 @@ def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_contex
     ticks = [t for t in injector.ticks if t in answered]
     assert len(ticks) > 0.8 * len(injector.ticks)
 
-    def moving_share(phase, parity=None):
-        chosen = [t for i, t in enumerate(injector.ticks) if injector.phase_of[t] == phase and t in answered
-                  and (parity is None or i % 2 == parity)][5:]  # the first ticks may predate the switch
-        return np.mean([np.any(answered[t][1]) for t in chosen]), len(chosen)
+    def moving_share(phase, punctual=False):
+        chosen = [t for t in injector.ticks if injector.phase_of[t] == phase and t in answered][5:]  # the
+        if punctual:  # first ticks may predate the switch; this process, not the controller, was late
+            chosen = [t for t in chosen if injector.sent.get(t, np.inf) - injector.due[t] <= INJECTOR_SLACK]
+        return np.mean([np.any(answered[t][1]) for t in chosen]) if chosen else np.nan, len(chosen)
 
     shares = {name: moving_share(name) for name, _ in phases}
     print("\nshare of ticks answered with motion: " + ", ".join(f"{k} {v:.2f} ({n})" for k, (v, n) in shares.items()))
+    # A pose this process sent on time (within INJECTOR_SLACK of its plan, 30 ms late included) is
+    # used; on a loaded machine the test process itself is late at times, and those ticks say nothing
+    # about the controller.
     for name in ("on time", "late 30 ms", "on time again", "old decoys", "after decoys"):
-        assert shares[name][0] > 0.6, f"{name}: {shares[name]}"
+        share, count = moving_share(name, punctual=True)
+        reasons = sorted({m.reason for _, m in observer.statuses if m.reason})
+        assert count > 20 and share > 0.6, f"{name}: {share:.2f} of {count} ticks sent on time; reasons {reasons}"
     # Poses later than pose_timeout: every such tick is answered with zero, never from the late pose.
     assert shares["too late"][1] > 30 and shares["too late"][0] == 0.0
     # Every command with motion came after the pose of its own tick was sent.
