@@ -21,6 +21,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow, pytest.mark.timeout(240)]
 TRAJECTORY, SPEED = "line", 1.0
 RECORD = 6.0  # [s] recorded after the controller is enabled
 IDLE_TICKS = 25  # messages of every topic seen before the controller is enabled
+SETTLED = 10  # ticks in a row answered by every node: the graph has started
 LOADED_TIMEOUT = 0.2  # [s] decision_timeout of the bridge here; the default is 0.035
 GAINS = {"mode": "hybrid", "k_p": 2.0, "k_ff": 1.0}
 TAGS = {"trajectory": TRAJECTORY, "speed": SPEED, "controller": "jacobian_hybrid", "day": 0}
@@ -133,10 +134,13 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
         counts = _per_tick_counts(recording)
         for key, count in counts.items():
             assert count.max() == 1, f"{recording.path.name}: {np.sum(count > 1)} ticks with several {key} messages"
-        # From the first tick that every node answered (the recorder may start before the other
-        # nodes publish) to the end, less a few ticks still in flight when the recording stopped.
+        # From the first of SETTLED ticks in a row that every node answered (the recorder may start
+        # before the other nodes publish, and their first answers may still come unevenly) to the
+        # end, less a few ticks still in flight when the recording stopped.
         answered = (counts["reference"] == 1) & (counts["motor_command"] == 1) & (counts["tip_pose"] == 1)
-        interior = slice(int(np.argmax(answered)), -5)
+        settled = np.convolve(answered, np.ones(SETTLED), "valid") == SETTLED
+        assert settled.any(), f"{recording.path.name}: never {SETTLED} ticks in a row answered by every node"
+        interior = slice(int(np.argmax(settled)), -5)
         assert np.mean(counts["reference"][interior] == 1) > 0.98
         assert np.mean(counts["motor_command"][interior] == 1) > 0.98
         assert np.mean(counts["tip_pose"][interior] == 1) > 0.75
