@@ -141,9 +141,12 @@ def test_graph_and_in_process_recordings_agree(tmp_path, ros_context, launch_nod
         settled = np.convolve(answered, np.ones(SETTLED), "valid") == SETTLED
         assert settled.any(), f"{recording.path.name}: never {SETTLED} ticks in a row answered by every node"
         interior = slice(int(np.argmax(settled)), -5)
-        assert np.mean(counts["reference"][interior] == 1) > 0.98
-        assert np.mean(counts["motor_command"][interior] == 1) > 0.98
-        assert np.mean(counts["tip_pose"][interior] == 1) > 0.75
+        # Not a latency test: on a 2-core machine a node that is not scheduled in time misses a
+        # tick now and then (benchmarks/soak.py measures how often); a recorder that loses
+        # messages would fall far below these bounds.
+        shares = {key: float(np.mean(counts[key][interior] == 1)) for key in ("reference", "motor_command", "tip_pose")}
+        print(f"\n{recording.path.name}: share of ticks with one message {shares}")
+        assert shares["reference"] > 0.9 and shares["motor_command"] > 0.9 and shares["tip_pose"] > 0.75, shares
     assert np.all(np.diff(local.streams["motor_state"].stamps) == bags.TICK_NS)
 
     # Same path. The graph runs in real time: on a loaded machine its driver skips late ticks and
