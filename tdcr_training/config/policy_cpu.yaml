@@ -16,6 +16,7 @@ shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine)
   sine_max_hz: 0.25
   jump_rate: 0.002
   jump_size: 0.005
+  rotation_axes: bending   # no offset about the tip's own axis: tendons cannot twist the tip
 train:
   n_warmup: null
   n_rollout: 100          # N_r: 250 in the paper; shorter rollouts leave room for more updates on 2 cores
@@ -29,9 +30,10 @@ train:
   max_bad_batches: 20
   constraint_mode: rescale
   reference_mix:
-    recorded: 0.4
-    measured: 0.4
+    recorded: 0.35
+    measured: 0.35
     library: 0.2
+    held: 0.1              # set points: where the steady state lies
 data:
   path: null
   train_split: train

@@ -25,7 +25,7 @@ import torch
 DISK_FULL = (errno.ENOSPC, errno.EDQUOT)
 # The `format` entry of each command's checkpoints (tdcr_training.training_loop writes them).
 DYNAMICS_CHECKPOINT = "tdcr-dynamics-checkpoint/1"
-POLICY_CHECKPOINT = "tdcr-policy-checkpoint/2"
+POLICY_CHECKPOINT = "tdcr-policy-checkpoint/3"
 
 
 class CheckpointError(ValueError):

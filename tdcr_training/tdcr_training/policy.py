@@ -33,12 +33,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 from torch import nn
 
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 HIDDEN_INPUTS = ("last", "all")
+ROTATION_AXES = ("all", "bending")
 
 
 @dataclass
@@ -134,7 +136,8 @@ class Policy(nn.Module):
 
 
 def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_prev: torch.Tensor,
-            ref_windows: torch.Tensor, constraint_mode: str = "rescale") -> tuple[torch.Tensor, torch.Tensor]:
+            ref_windows: torch.Tensor, constraint_mode: str = "rescale", gain: torch.Tensor | None = None,
+            delay: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
 
     dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
@@ -144,15 +147,23 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     Every action is constrained before it enters the dynamics, inside the graph. u_i is paired
     with o_i as in the dataset rows and in the neural controller; on the robot it acts from the
     next tick on (tdcr_core.timing), which the dynamics model learnt from the data.
+    A robot that is not the model (ActuationConfig): `gain` (B, 1) scales every command as the
+    dynamics model receives it (constrained again), and the model receives the command sent
+    `delay` ticks earlier (u_prev before t0); the policy still sees, and is charged for, its own.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
     constrained commands u (B, N_r, 9).
     """
     g = policy.initial_state(o.shape[0])
     predictions, commands = [], []
+    in_flight = [u_prev] * delay
     for i in range(ref_windows.shape[1]):
         a, g = policy(h, u_prev, o, ref_windows[:, i], g)
         u = apply_constraint(a, u_max=policy.u_max, mode=constraint_mode)
-        o, h = dynamics_step(o, u, h)
+        in_flight.append(u)
+        applied = in_flight.pop(0)
+        if gain is not None:
+            applied = apply_constraint(gain * applied, u_max=policy.u_max, mode=constraint_mode)
+        o, h = dynamics_step(o, applied, h)
         predictions.append(o)
         commands.append(u)
         u_prev = u
@@ -205,10 +216,48 @@ class ShiftConfig:
     sine_max_hz: float = 0.25
     jump_rate: float = 0.002  # per step
     jump_size: float = 0.010  # m (rotation: jump_size * rotation_bias / position_bias)
+    rotation_axes: str = "all"  # "bending": no rotation offset about the tip's own axis
+
+    def __post_init__(self):
+        if self.rotation_axes not in ROTATION_AXES:
+            raise ValueError(f"rotation_axes must be one of {ROTATION_AXES}, got {self.rotation_axes!r}")
 
 
-def reference_offsets(n_steps: int, rng: np.random.Generator, shift: ShiftConfig, dt: float = DT) -> np.ndarray:
-    """Additive pose offsets (n_steps, 6) [m, rad] of one sample: bias + slow sine + jumps."""
+@dataclass
+class ActuationConfig:
+    """A robot that responds unlike the dynamics model, drawn per training sample (config section
+    `actuation`): the model receives every command scaled by a gain uniform in [gain_min, gain_max]
+    and sent 0 .. max_delay ticks earlier (uniform, per batch). A softer robot (a tip payload
+    near buckling) moves more per tendon motion and rings at a lower frequency; a policy that
+    tracks every draw keeps gain and delay margins the nominal model alone does not ask for.
+    """
+
+    gain_min: float = 1.0
+    gain_max: float = 1.0
+    max_delay: int = 0  # [ticks]
+
+    def __post_init__(self):
+        if not 0 < self.gain_min <= self.gain_max:
+            raise ValueError(f"actuation needs 0 < gain_min <= gain_max, got {self.gain_min}, {self.gain_max}")
+        if self.max_delay < 0:
+            raise ValueError(f"actuation.max_delay must be >= 0, got {self.max_delay}")
+
+    def draw(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor | None, int]:
+        """Per-sample gains (batch, 1), or None when fixed at one, and the batch's delay [ticks]."""
+        delay = int(torch.randint(self.max_delay + 1, (), generator=generator)) if self.max_delay else 0
+        if self.gain_min == self.gain_max == 1.0:
+            return None, delay
+        gain = self.gain_min + (self.gain_max - self.gain_min) * torch.rand(batch, 1, generator=generator)
+        return gain, delay
+
+
+def reference_offsets(n_steps: int, rng: np.random.Generator, shift: ShiftConfig, dt: float = DT,
+                      tip_axis: np.ndarray | None = None) -> np.ndarray:
+    """Additive pose offsets (n_steps, 6) [m, rad] of one sample: bias + slow sine + jumps.
+
+    With tip_axis (3,) (unit, base frame) the rotation offsets lose their component about it:
+    tendons bend the sections but cannot twist the tip, so a twist offset is a target no
+    command reaches, and chasing it costs position."""
     rot_per_m = shift.rotation_bias / shift.position_bias if shift.position_bias > 0 else 0.0
     t = np.arange(n_steps) * dt
     offset = np.empty((n_steps, POSE_DIM))
@@ -225,6 +274,8 @@ def reference_offsets(n_steps: int, rng: np.random.Generator, shift: ShiftConfig
         steps[jumps, 0:3] = rng.uniform(-shift.jump_size, shift.jump_size, (int(jumps.sum()), 3))
         steps[jumps, 3:6] = rot_per_m * rng.uniform(-shift.jump_size, shift.jump_size, (int(jumps.sum()), 3))
         offset += np.cumsum(steps, axis=0)
+    if tip_axis is not None:
+        offset[:, 3:6] -= np.outer(offset[:, 3:6] @ tip_axis, tip_axis)
     return offset
 
 
@@ -233,11 +284,14 @@ def shift_reference(sequence: np.ndarray, current_pose: np.ndarray, rng: np.rand
     """Randomly shift one sample's reference sequence (n, 6); element k is the target for t0 + k + 1.
 
     The whole sequence first moves towards the tip pose at t0 (current_pose, (6,)) by a random
-    fraction of the initial error, then gets the time-varying offsets of reference_offsets.
+    fraction of the initial error, then gets the time-varying offsets of reference_offsets
+    (with rotation_axes "bending", none about the tip's axis at t0).
     """
     sequence = np.asarray(sequence, float)
-    towards = rng.uniform(0.0, 1.0) * (np.asarray(current_pose, float) - sequence[0])
-    return sequence + towards + reference_offsets(len(sequence), rng, shift)
+    current_pose = np.asarray(current_pose, float)
+    towards = rng.uniform(0.0, 1.0) * (current_pose - sequence[0])
+    tip_axis = Rotation.from_rotvec(current_pose[3:6]).apply([0.0, 0.0, 1.0]) if shift.rotation_axes == "bending" else None
+    return sequence + towards + reference_offsets(len(sequence), rng, shift, tip_axis=tip_axis)
 
 
 def sliding_windows(sequence: np.ndarray, n_windows: int, n_f: int = N_F) -> np.ndarray:

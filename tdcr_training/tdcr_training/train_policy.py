@@ -43,6 +43,7 @@ from tdcr_training import checkpoints, dataset, training_config
 from tdcr_training.episode import Episode, summarize
 from tdcr_training.export import export_policy
 from tdcr_training.policy import (
+    ActuationConfig,
     LossConfig,
     Policy,
     PolicyConfig,
@@ -163,11 +164,15 @@ def warm_up(dynamics: torch.jit.ScriptModule, warm_obs: torch.Tensor, warm_cmd: 
 
 
 def closed_loop_loss(policy: torch.nn.Module, dynamics: torch.jit.ScriptModule, batch: dict, loss_config: LossConfig,
-                     constraint_mode: str, device: torch.device) -> tuple[torch.Tensor, dict]:
-    """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss)."""
+                     constraint_mode: str, device: torch.device, gain: torch.Tensor | None = None,
+                     delay: int = 0) -> tuple[torch.Tensor, dict]:
+    """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss);
+    gain and delay: the actuation the model receives (policy.rollout)."""
     batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
-    o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode)
+    gain = gain.to(device) if gain is not None else None
+    o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode,
+                       gain, delay)
     return policy_loss(o_hat, u, batch["u_prev0"], batch["refs"][:, :, 0], loss_config)
 
 
@@ -207,6 +212,8 @@ class PolicyTask:
                                           train["batch_size"])
         torch.manual_seed(train["seed"])
         self.sample_rng = np.random.default_rng(train["seed"])
+        self.actuation = ActuationConfig(**config["actuation"])
+        self.actuation_rng = torch.Generator().manual_seed(train["seed"])
         self.model = build_policy(config, self.metadata).to(device)
 
     def describe(self) -> str:
@@ -225,13 +232,16 @@ class PolicyTask:
         return EpochPlan((self.train_set.batch(self.sample_rng, size) for _ in range(count)), count, count * size)
 
     def loss(self, net: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, dict]:
-        """The closed-loop loss of a batch, with its mean tracking error for the progress bar."""
+        """The closed-loop loss of a batch (actuation drawn per sample), with its mean tracking error for the
+        progress bar."""
+        gain, delay = self.actuation.draw(batch["o0"].shape[0], self.actuation_rng)
         loss, parts = closed_loop_loss(net, self.dynamics, batch, self.loss_config, self.train["constraint_mode"],
-                                       self.device)
+                                       self.device, gain, delay)
         return loss, {"pos_mm": f"{parts['pos_mm']:.1f}"}
 
     def validate(self) -> dict:
-        """Closed-loop loss and mean position / rotation error and command change over the validation windows."""
+        """Closed-loop loss and mean position / rotation error and command change over the validation windows,
+        through the nominal model."""
         self.model.eval()
         totals = {"val_loss": 0.0, "val_pos_mm": 0.0, "val_rot_deg": 0.0, "val_du_mm_s": 0.0}
         count = 0
@@ -253,8 +263,9 @@ class PolicyTask:
                 f"  du {record['val_du_mm_s']:.3f} mm/s")
 
     def checkpoint_entries(self) -> dict:
-        """The sample generator and the dynamics model trained through (its sha256)."""
-        return {"sample_rng": self.sample_rng.bit_generator.state, "dynamics_sha256": self.metadata.dynamics.sha256}
+        """The sample and actuation generators and the dynamics model trained through (its sha256)."""
+        return {"sample_rng": self.sample_rng.bit_generator.state, "actuation_rng": self.actuation_rng.get_state(),
+                "dynamics_sha256": self.metadata.dynamics.sha256}
 
     def restore(self, checkpoint: dict) -> None:
         """The sample generator of a resumed run; refused if it was trained through another dynamics model."""
@@ -263,6 +274,7 @@ class PolicyTask:
                              f"(sha256 {checkpoint['dynamics_sha256'][:12]}, {self.model_dir} has "
                              f"{self.metadata.dynamics.sha256[:12]})")
         self.sample_rng.bit_generator.state = checkpoint["sample_rng"]
+        self.actuation_rng.set_state(checkpoint["actuation_rng"])
 
 
 def _split_batches(batch, size):

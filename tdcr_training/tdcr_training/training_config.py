@@ -30,7 +30,7 @@ from tdcr_core.constraint import MODES
 from tdcr_core.resources import config_path
 from tdcr_training.dataset import SPLITS
 from tdcr_training.models import LOSS_WEIGHTS, VARIANTS
-from tdcr_training.policy import HIDDEN_INPUTS, LossConfig, PolicyConfig, ShiftConfig
+from tdcr_training.policy import HIDDEN_INPUTS, ROTATION_AXES, ActuationConfig, LossConfig, PolicyConfig, ShiftConfig
 
 DYNAMICS_PRESETS = {"paper": "dynamics_paper.yaml", "cpu": "dynamics_cpu.yaml"}
 POLICY_PRESETS = {"paper": "policy_paper.yaml", "cpu": "policy_cpu.yaml"}
@@ -175,12 +175,20 @@ SHIFT_LIMITS = {
     "sine_max_hz": Limits("Hz, at most", ge=0.0),
     "jump_rate": Limits("random-walk jumps per step", ge=0.0, le=1.0),
     "jump_size": Limits("m, at most", ge=0.0),
+    "rotation_axes": Limits("rotation offsets on all axes, or bending only (none about the tip's axis)",
+                            choices=ROTATION_AXES),
+}
+ACTUATION_LIMITS = {
+    "gain_min": Limits("smallest gain on the commands the dynamics model receives", gt=0.0),
+    "gain_max": Limits("largest gain (>= gain_min)", gt=0.0),
+    "max_delay": Limits("ticks, the commands the model receives are 0 .. this old", ge=0),
 }
 
 # section -> (dataclass, limits of fields that carry none in their metadata)
 DYNAMICS = {"model": (DynamicsModelOptions, {}), "train": (DynamicsTrainOptions, {}), "data": (DataOptions, {})}
 POLICY = {"policy": (PolicyConfig, POLICY_LIMITS), "loss": (LossConfig, LOSS_LIMITS),
-          "shift": (ShiftConfig, SHIFT_LIMITS), "train": (PolicyTrainOptions, {}), "data": (DataOptions, {})}
+          "shift": (ShiftConfig, SHIFT_LIMITS), "actuation": (ActuationConfig, ACTUATION_LIMITS),
+          "train": (PolicyTrainOptions, {}), "data": (DataOptions, {})}
 
 
 @dataclass(frozen=True)

@@ -4,12 +4,16 @@ import numpy as np
 import pytest
 import torch
 
+from scipy.spatial.transform import Rotation
+
+from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import N_F, SECTIONS, TIP_POSE, TIP_POSITION, U_MAX
 from tdcr_training import checkpoints
 from tdcr_training.export import export_dynamics
 from tdcr_training.loss_tradeoff import loss_tradeoff
 from tdcr_training.models import DynamicsModel, Normalizer
 from tdcr_training.policy import (
+    ActuationConfig,
     LossConfig,
     Policy,
     PolicyConfig,
@@ -130,6 +134,41 @@ def test_every_action_entering_the_dynamics_is_constrained(linear_splits):
     torch.testing.assert_close(torch.stack(entered, 1), u)
 
 
+def test_the_model_receives_the_commands_delayed_and_scaled_the_policy_its_own(linear_splits):
+    model = frozen_dynamics(linear_splits["train"])
+    policy = make_policy(model)
+    with torch.no_grad():  # large deltas, so that scaled commands meet the limit
+        policy.head[-1].bias.fill_(2.0)
+    entered = []
+
+    def recording_dynamics(o, u, h):
+        entered.append(u)
+        return model.step(o, u, h)
+
+    h, o0, u_prev, refs = start_batch(linear_splits["train"], model, batch=4, n_rollout=12)
+    gain = torch.tensor([[0.5], [1.0], [1.5], [3.0]])
+    with torch.no_grad():
+        _, u = rollout(policy, recording_dynamics, h, o0, u_prev, refs, gain=gain, delay=2)
+    entered = torch.stack(entered, 1)
+    for i in range(2):  # the commands in flight at t0: the one sent before it
+        torch.testing.assert_close(entered[:, i], apply_constraint(gain * u_prev, u_max=U_MAX))
+    torch.testing.assert_close(entered[:, 2:], apply_constraint(gain[:, None] * u[:, :-2], u_max=U_MAX))
+    assert_constrained(entered)
+    assert float(entered[3].abs().max()) == pytest.approx(U_MAX, rel=1e-5), "a gain of 3 meets the limit"
+
+
+def test_actuation_draws_stay_in_their_ranges_and_are_off_by_default():
+    generator = torch.Generator().manual_seed(0)
+    assert ActuationConfig().draw(8, generator) == (None, 0)
+    actuation = ActuationConfig(gain_min=0.8, gain_max=2.0, max_delay=2)
+    draws = [actuation.draw(64, generator) for _ in range(60)]
+    gains = torch.cat([gain for gain, _ in draws])
+    assert gains.shape == (60 * 64, 1) and 0.8 <= float(gains.min()) < 0.85 and 1.95 < float(gains.max()) <= 2.0
+    assert {delay for _, delay in draws} == {0, 1, 2}
+    with pytest.raises(ValueError, match="gain_min <= gain_max"):
+        ActuationConfig(gain_min=2.0, gain_max=1.0)
+
+
 def test_gradients_reach_the_policy_through_the_frozen_dynamics(linear_splits):
     model = frozen_dynamics(linear_splits["train"])
     policy = make_policy(model)
@@ -243,6 +282,23 @@ def test_reference_offsets_respect_their_bounds_and_jump_rarely():
             assert np.abs(offset[:, 0:3]).max() <= shift.position_bias + shift.sine_amplitude + 1e-12
             assert np.abs(offset[:, 3:6]).max() <= shift.rotation_bias + 1e-12
     assert 0 < jumps / total < 5 * shift.jump_rate
+
+
+def test_bending_only_rotation_offsets_never_turn_the_tip_about_its_own_axis():
+    rng = np.random.default_rng(3)
+    current = np.array([0.04, -0.02, 0.7, 0.1, 0.25, 0.05])
+    tip_axis = Rotation.from_rotvec(current[3:]).apply([0.0, 0.0, 1.0])
+    sequence = np.tile(current, (300, 1))
+    bending, every_axis = ShiftConfig(rotation_axes="bending"), ShiftConfig()
+    for _ in range(50):
+        offsets = shift_reference(sequence, current, rng, bending) - sequence
+        assert np.abs(offsets[:, 3:] @ tip_axis).max() < 1e-12
+        assert np.abs(offsets[:, 3:]).max() > 0.01  # the bending axes still get their offsets
+    twists = [np.abs((shift_reference(sequence, current, rng, every_axis) - sequence)[:, 3:] @ tip_axis).max()
+              for _ in range(20)]
+    assert max(twists) > 0.02
+    with pytest.raises(ValueError, match="rotation_axes"):
+        ShiftConfig(rotation_axes="twist")
 
 
 def test_shifted_windows_slide_consistently():
