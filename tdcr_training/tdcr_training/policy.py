@@ -290,7 +290,9 @@ def shift_reference(sequence: np.ndarray, current_pose: np.ndarray, rng: np.rand
     sequence = np.asarray(sequence, float)
     current_pose = np.asarray(current_pose, float)
     towards = rng.uniform(0.0, 1.0) * (current_pose - sequence[0])
-    tip_axis = Rotation.from_rotvec(current_pose[3:6]).apply([0.0, 0.0, 1.0]) if shift.rotation_axes == "bending" else None
+    tip_axis = None
+    if shift.rotation_axes == "bending":
+        tip_axis = Rotation.from_rotvec(current_pose[3:6]).apply([0.0, 0.0, 1.0])
     return sequence + towards + reference_offsets(len(sequence), rng, shift, tip_axis=tip_axis)
 
 

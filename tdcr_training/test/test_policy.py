@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 import torch
-
 from scipy.spatial.transform import Rotation
 
 from tdcr_core.constraint import apply_constraint
