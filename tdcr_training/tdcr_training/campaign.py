@@ -72,6 +72,12 @@ FIRST_SESSION = datetime(2026, 3, 2, 9, 0, tzinfo=UTC)  # epoch of day 0's stamp
 PAUSE = 30.0  # [s] between episodes of a session (stamps only)
 HOLD = 1.0  # [s] recorded after the trajectory ends
 PARTIAL_DIR = ".partial"  # bags being written
+# The operator's stop: an episode ends when the measured tip is STOP_ERROR [m] from its target
+# or moves faster than STOP_SPEED [m/s]. Randomised gains at 2.5x and with control noise at
+# times lose the robot, which then swings about at up to 0.5 m/s; the episodes that keep it
+# stay below 0.1 m of error, and the test shapes run at 23-58 mm/s.
+STOP_ERROR = 0.10
+STOP_SPEED = 0.25
 
 
 @dataclass(frozen=True)
@@ -253,12 +259,15 @@ def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
         with Recorder(partial, storage=storage, tags=spec.tags()) as recorder:
             sink = _ProgressSink(TickSink(recorder, spec.start_ns))
             result = run_episode(controller, trajectory, duration=spec.duration, payload=spec.payload,
-                                 day=spec.day, seed=spec.seed, sink=sink, excitation=excitation)
+                                 day=spec.day, seed=spec.seed, sink=sink, excitation=excitation,
+                                 stop_error=STOP_ERROR, stop_speed=STOP_SPEED)
             sink.flush()
             counts = recorder.counts
         partial.rename(final)
         row.update(status="ok", steps=len(result), messages=counts,
                    stale_ticks=int((~result.pose_valid).sum()))
+        if result.info["stopped"]:
+            row["stopped"] = result.info["stopped"]
     except PlantDivergedError as error:
         shutil.rmtree(partial, ignore_errors=True)
         row.update(status="diverged", error=str(error), steps=0)
@@ -379,6 +388,7 @@ def run_campaign(out_dir: str | Path, scale: str | Scale = "small", seed: int = 
         "totals": {"episodes": len(specs), "ok": sum(r["status"].startswith("ok") for r in ordered),
                    "diverged": [r["name"] for r in ordered if r["status"] == "diverged"],
                    "failed": [r["name"] for r in ordered if r["status"] == "failed"],
+                   "stopped": [r["name"] for r in ordered if r.get("stopped")],
                    "steps": recorded, "robot_time_h": round(recorded * DT / 3600, 3),
                    "wall_s": round(wall, 1), "workers": workers},
     }
@@ -424,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{totals['ok']}/{totals['episodes']} episodes, {totals['steps']} steps "
           f"({totals['robot_time_h']:.3f} h of robot time) in {totals['wall_s']:.0f} s with {totals['workers']} "
           f"worker(s) -> {args.out}")
+    if totals["stopped"]:
+        print(f"{len(totals['stopped'])} episode(s) ended early by the operator's stop (tip more than "
+              f"{STOP_ERROR * 1e3:.0f} mm from its target or faster than {STOP_SPEED * 1e3:.0f} mm/s; see "
+              f"{args.out / 'manifest.json'})")
     if totals["diverged"]:
         # A runaway baseline is an outcome of random gains, not an error; its bag is left out.
         print(f"diverged (physics failed, no bag): {', '.join(totals['diverged'])}", file=sys.stderr)

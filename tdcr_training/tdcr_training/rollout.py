@@ -161,11 +161,30 @@ def _resampler_config(plant, resampler_config):
     return ResamplerConfig.from_parameters(parameters)
 
 
+def _operator_stop(j, tip, target, last_tip, stop_error, stop_speed):
+    """Why tick j (measured tip position `tip`) ends a data collection, or None."""
+    if stop_error is not None and target is not None:
+        off = float(np.linalg.norm(tip - target))
+        if off > stop_error:
+            return f"tick {j} ({j * DT:.2f} s): tip {1e3 * off:.0f} mm from its target"
+    if stop_speed is not None and last_tip is not None:
+        speed = float(np.linalg.norm(tip - last_tip[1])) / ((j - last_tip[0]) * DT)
+        if speed > stop_speed:
+            return f"tick {j} ({j * DT:.2f} s): tip moving at {1e3 * speed:.0f} mm/s"
+    return None
+
+
 def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.0, day=0, seed=0,
                 plant_config=None, resampler_config=None, n_f=N_F, sink=None, excitation=None,
-                store_windows=False):
+                store_windows=False, stop_error=None, stop_speed=None):
     """Run `controller` (reset() / step(o, window) -> u) on `trajectory` for `duration` seconds
     (default: the trajectory's duration plus one second) and return a RolloutResult.
+
+    stop_error [m], stop_speed [m/s]: the operator's stop of a data collection. The episode ends
+    with the first tick whose measured tip is farther than stop_error from the target of the
+    tick before, or moved faster than stop_speed since the last measured tick (a controller
+    that has lost the robot, or a robot swinging about); the result holds the ticks up to that
+    one and info["stopped"] says why.
 
     plant: a TDCRPlant to use (it is reset); otherwise one is built from payload, day, seed and
     plant_config. The mocap noise stream is seeded from `seed` as the simulated driver does.
@@ -192,6 +211,8 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     applied = np.zeros(N_MOTORS)
     applied_at = np.zeros((n_ticks, N_MOTORS))
     answered = late = 0
+    stopped = None
+    last_tip = None  # (tick, measured position) of the newest measured tick
 
     o = plant.reset()
     # Extra steps let the last ticks be answered (at the latest, stale after decision_timeout).
@@ -236,6 +257,15 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             answered += 1
             if sink is not None:
                 sink(TickRecord(j, j * DT, l_j, v_j, tip, window, u.copy(), true_j, samples_j))
+            if tip is not None:
+                stopped = _operator_stop(j, tip[:3], ref[j - 1, :3] if j > 0 else None, last_tip, stop_error,
+                                         stop_speed)
+                last_tip = (j, tip[:3])
+                if stopped is not None:
+                    break
+        if stopped is not None:
+            n_ticks = answered
+            break
         # Tick k: the driver applies the newest command that is due.
         while due and due[0][0] <= k:
             applied = due.popleft()[1]
@@ -245,12 +275,16 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             break
     if answered < n_ticks:
         raise RuntimeError(f"the resampler left ticks {answered}..{n_ticks - 1} unanswered")
+    if stopped is not None:
+        obs, cmd, ref, true_pose, valid, applied_at = (a[:n_ticks] for a in (obs, cmd, ref, true_pose, valid,
+                                                                              applied_at))
+        windows = windows[:n_ticks] if store_windows else None
 
     info = {
         "trajectory": trajectory.name, "payload": plant.payload, "day": plant.day, "seed": plant.seed,
         "controller": getattr(controller, "name", type(controller).__name__),
         "resampler": resampler.counters.as_dict(), "late_answers": int(late),
-        "wall_time": time.perf_counter() - wall_start,
+        "wall_time": time.perf_counter() - wall_start, "stopped": stopped,
     }
     return RolloutResult(np.arange(n_ticks) * DT, obs, cmd, ref, true_pose, valid, windows,
                          trajectory.tracking_start, info, applied_at)

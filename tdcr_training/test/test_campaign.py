@@ -45,6 +45,16 @@ def test_tiny_campaign_builds_into_the_expected_splits(tmp_path):
     assert all(e["status"] == "ok (earlier run)" for e in again["episodes"])
 
 
+def test_an_episode_the_operator_stops_keeps_its_ticks_up_to_the_stop(tmp_path, monkeypatch):
+    spec = campaign.plan(TINY, seed=3)[0]
+    monkeypatch.setattr(campaign, "STOP_ERROR", 1e-4)  # every tracking error is beyond it
+    row = campaign.run_one(spec, tmp_path)
+    assert row["status"] == "ok" and "mm from its target" in row["stopped"]
+    assert 1 < row["steps"] < spec.steps
+    rec = bags.read_bag(tmp_path / spec.bag)
+    assert len(rec.streams["motor_state"]) == len(rec.streams["motor_command"]) == row["steps"]
+
+
 def test_plan_is_reproducible_and_covers_the_paper_design():
     small = campaign.plan(campaign.SCALES["small"], seed=0)
     assert small == campaign.plan(campaign.SCALES["small"], seed=0)
