@@ -72,12 +72,12 @@ FIRST_SESSION = datetime(2026, 3, 2, 9, 0, tzinfo=UTC)  # epoch of day 0's stamp
 PAUSE = 30.0  # [s] between episodes of a session (stamps only)
 HOLD = 1.0  # [s] recorded after the trajectory ends
 PARTIAL_DIR = ".partial"  # bags being written
-# The operator's stop: an episode ends when the measured tip is STOP_ERROR [m] from its target
-# or moves faster than STOP_SPEED [m/s]. Randomised gains at 2.5x and with control noise at
-# times lose the robot, which then swings about at up to 0.5 m/s; the episodes that keep it
-# stay below 0.1 m of error, and the test shapes run at 23-58 mm/s.
+# [m] The operator's stop: an episode ends when the measured tip is this far from its target.
+# Randomised gains, mostly at 2.5x or with control noise, at times lose the robot, which then
+# swings 0.2-0.6 m off its path; the episodes that keep it stay within 0.1 m. (Fast tip motion
+# alone is no reason: control noise near the straight pose, where the levers are longest,
+# moves the tip at up to 0.3 m/s.)
 STOP_ERROR = 0.10
-STOP_SPEED = 0.25
 
 
 @dataclass(frozen=True)
@@ -260,7 +260,7 @@ def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
             sink = _ProgressSink(TickSink(recorder, spec.start_ns))
             result = run_episode(controller, trajectory, duration=spec.duration, payload=spec.payload,
                                  day=spec.day, seed=spec.seed, sink=sink, excitation=excitation,
-                                 stop_error=STOP_ERROR, stop_speed=STOP_SPEED)
+                                 stop_error=STOP_ERROR)
             sink.flush()
             counts = recorder.counts
         partial.rename(final)
@@ -436,8 +436,7 @@ def main(argv: list[str] | None = None) -> int:
           f"worker(s) -> {args.out}")
     if totals["stopped"]:
         print(f"{len(totals['stopped'])} episode(s) ended early by the operator's stop (tip more than "
-              f"{STOP_ERROR * 1e3:.0f} mm from its target or faster than {STOP_SPEED * 1e3:.0f} mm/s; see "
-              f"{args.out / 'manifest.json'})")
+              f"{STOP_ERROR * 1e3:.0f} mm from its target; see {args.out / 'manifest.json'})")
     if totals["diverged"]:
         # A runaway baseline is an outcome of random gains, not an error; its bag is left out.
         print(f"diverged (physics failed, no bag): {', '.join(totals['diverged'])}", file=sys.stderr)

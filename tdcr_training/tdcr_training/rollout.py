@@ -161,30 +161,16 @@ def _resampler_config(plant, resampler_config):
     return ResamplerConfig.from_parameters(parameters)
 
 
-def _operator_stop(j, tip, target, last_tip, stop_error, stop_speed):
-    """Why tick j (measured tip position `tip`) ends a data collection, or None."""
-    if stop_error is not None and target is not None:
-        off = float(np.linalg.norm(tip - target))
-        if off > stop_error:
-            return f"tick {j} ({j * DT:.2f} s): tip {1e3 * off:.0f} mm from its target"
-    if stop_speed is not None and last_tip is not None:
-        speed = float(np.linalg.norm(tip - last_tip[1])) / ((j - last_tip[0]) * DT)
-        if speed > stop_speed:
-            return f"tick {j} ({j * DT:.2f} s): tip moving at {1e3 * speed:.0f} mm/s"
-    return None
-
-
 def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.0, day=0, seed=0,
                 plant_config=None, resampler_config=None, n_f=N_F, sink=None, excitation=None,
-                store_windows=False, stop_error=None, stop_speed=None):
+                store_windows=False, stop_error=None):
     """Run `controller` (reset() / step(o, window) -> u) on `trajectory` for `duration` seconds
     (default: the trajectory's duration plus one second) and return a RolloutResult.
 
-    stop_error [m], stop_speed [m/s]: the operator's stop of a data collection. The episode ends
-    with the first tick whose measured tip is farther than stop_error from the target of the
-    tick before, or moved faster than stop_speed since the last measured tick (a controller
-    that has lost the robot, or a robot swinging about); the result holds the ticks up to that
-    one and info["stopped"] says why.
+    stop_error [m]: the operator's stop of a data collection. The episode ends with the first
+    tick whose measured tip is farther than this from the target of the tick before (a
+    controller that has lost the robot); the result holds the ticks up to that one and
+    info["stopped"] says why.
 
     plant: a TDCRPlant to use (it is reset); otherwise one is built from payload, day, seed and
     plant_config. The mocap noise stream is seeded from `seed` as the simulated driver does.
@@ -212,7 +198,6 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     applied_at = np.zeros((n_ticks, N_MOTORS))
     answered = late = 0
     stopped = None
-    last_tip = None  # (tick, measured position) of the newest measured tick
 
     o = plant.reset()
     # Extra steps let the last ticks be answered (at the latest, stale after decision_timeout).
@@ -257,11 +242,10 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             answered += 1
             if sink is not None:
                 sink(TickRecord(j, j * DT, l_j, v_j, tip, window, u.copy(), true_j, samples_j))
-            if tip is not None:
-                stopped = _operator_stop(j, tip[:3], ref[j - 1, :3] if j > 0 else None, last_tip, stop_error,
-                                         stop_speed)
-                last_tip = (j, tip[:3])
-                if stopped is not None:
+            if stop_error is not None and tip is not None and j > 0:
+                off = float(np.linalg.norm(tip[:3] - ref[j - 1, :3]))
+                if off > stop_error:
+                    stopped = f"tick {j} ({j * DT:.2f} s): tip {1e3 * off:.0f} mm from its target"
                     break
         if stopped is not None:
             n_ticks = answered

@@ -152,18 +152,16 @@ def test_tracking_errors_compare_the_next_tick_with_the_target():
         result.tracking_errors(start=10.0)
 
 
-@pytest.mark.parametrize("stop, why", [({"stop_error": 0.03}, "mm from its target"),
-                                       ({"stop_speed": 0.1}, "mm/s")])
-def test_the_operators_stop_ends_an_episode_that_lost_the_robot(stop, why):
+def test_the_operators_stop_ends_an_episode_that_lost_the_robot():
     bend = np.array([1.0, -0.5, -0.5, 0, 0, 0, 0, 0, 0]) * U_MAX  # bends away from the held target
     records = []
-    result = run_episode(Scripted(lambda k: bend), _hold_trajectory(), duration=6.0, sink=records.append, **stop)
-    assert why in result.info["stopped"]
+    result = run_episode(Scripted(lambda k: bend), _hold_trajectory(), duration=6.0, sink=records.append,
+                         stop_error=0.03)
+    assert "mm from its target" in result.info["stopped"]
     assert 10 < len(result) == len(records) < 301  # the ticks up to the one that stopped it, recorded
     last = len(result) - 1
     assert f"tick {last} " in result.info["stopped"] and result.pose_valid[last]
     error = np.linalg.norm(result.obs[1:, 18:21] - result.ref[:-1, :3], axis=1)
-    if "stop_error" in stop:
-        assert error[-1] > 0.03 and np.nanmax(error[:-1]) <= 0.03
+    assert error[-1] > 0.03 and np.nanmax(error[:-1]) <= 0.03
     full = run_episode(Scripted(lambda k: bend), _hold_trajectory(), duration=6.0)
     assert len(full) == 301 and full.info["stopped"] is None
