@@ -35,7 +35,7 @@ from tdcr_testing.graph_helpers import (
     logs_of,
     stamp_ns,
 )
-from tdcr_testing.tiny_model import copy_of_tiny_model, tiny_model_dir
+from tdcr_testing.tiny_model import WATCH_OFF, copy_of_tiny_model, tiny_model_dir
 
 pytestmark = [pytest.mark.ros]
 
@@ -538,7 +538,7 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     assert "policy.pt: sha256" in refused.output() and "does not match" in refused.output()
 
     started = time.monotonic()
-    neural = launch_spec(launch_node, neural_spec, {"model_dir": str(model_dir)})
+    neural = launch_spec(launch_node, neural_spec, {"model_dir": str(model_dir), **WATCH_OFF})
     logs = [*nodes.values(), neural]
     both = [CONTROLLER, f"{NAMESPACE}/neural_controller"]
 

@@ -26,7 +26,7 @@ from tdcr_core.observation import DT, N_F
 from tdcr_core.resources import config_path
 from tdcr_core.trajectories import straight_pose
 from tdcr_testing.graph_helpers import command_violations
-from tdcr_testing.tiny_model import tiny_model_dir
+from tdcr_testing.tiny_model import WATCH_OFF, tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
 
@@ -388,7 +388,7 @@ def test_neural_controller_refuses_an_unusable_tip_orientation(in_process, tmp_p
     from tdcr_controller import neural_node
     from tdcr_controller.controller_node import ControllerNode
 
-    in_process({"neural_controller": {"model_dir": str(tiny_model_dir(tmp_path_factory))}})
+    in_process({"neural_controller": {"model_dir": str(tiny_model_dir(tmp_path_factory)), **WATCH_OFF}})
     unusable_tip_orientation_holds(lambda: ControllerNode("neural_controller", "neural", neural_node.make_core),
                                    orientation)
 
@@ -405,7 +405,7 @@ def test_neural_controller_callbacks(in_process, tmp_path_factory):
     from tdcr_controller import neural_node
     from tdcr_controller.controller_node import ControllerNode
 
-    in_process({"neural_controller": {"model_dir": str(tiny_model_dir(tmp_path_factory))}})
+    in_process({"neural_controller": {"model_dir": str(tiny_model_dir(tmp_path_factory)), **WATCH_OFF}})
     fuzz_controller(lambda: ControllerNode("neural_controller", "neural", neural_node.make_core), max_examples=40)
 
 

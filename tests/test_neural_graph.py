@@ -12,7 +12,7 @@ import pytest
 from tdcr_core.resources import config_path
 from tdcr_core.topics import NAMESPACE
 from tdcr_testing.graph_helpers import Observer
-from tdcr_testing.tiny_model import tiny_model_dir
+from tdcr_testing.tiny_model import WATCH_OFF, tiny_model_dir
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(180)]
 
@@ -29,7 +29,7 @@ def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_co
                     params_file=config_path("tdcr_controller", "reference.yaml"), params={"trajectory": "O"}),
         launch_node("tdcr_controller.neural_node", namespace=NAMESPACE, name="neural_controller",
                     params_file=config_path("tdcr_controller", "neural_controller.yaml"),
-                    params={"model_dir": str(model_dir)}),
+                    params={"model_dir": str(model_dir), **WATCH_OFF}),
     ]
     driver, bridge, _, controller = nodes
     observer = Observer(ros_context, "neural_graph_observer")

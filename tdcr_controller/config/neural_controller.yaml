@@ -7,6 +7,10 @@
     model_dir: ""
     constraint_mode: rescale   # rescale (keeps both invariants exactly) or clip (the paper's literal clip)
     threads: 1                 # torch CPU threads for the per-tick forward passes
+    # The model watch: the tip mismatch_limit [m] from the dynamics model's one-step prediction
+    # on mismatch_ticks ticks in a row faults the loop (a payload, a robot unlike the data's).
+    mismatch_limit: 0.003
+    mismatch_ticks: 3
 
     # Safety (tdcr_controller.controller_loop): any of these gives zero velocity and a reason
     # on controller_status.

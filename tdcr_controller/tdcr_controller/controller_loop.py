@@ -37,6 +37,10 @@ STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/
 WORKSPACE_SHAPES = ("cylinder", "box")
 KEEP = 4  # reference windows and early poses kept, in ticks
 DT_TOLERANCE = 1e-12  # [s] a window's dt differs from DT by float rounding at most, or it is refused
+# The neural core's model watch (tdcr_controller.neural): the tip MISMATCH_LIMIT [m] from the
+# dynamics model's one-step prediction on MISMATCH_TICKS ticks in a row is a controller error.
+MISMATCH_LIMIT = 0.003
+MISMATCH_TICKS = 3
 
 
 @dataclass(frozen=True)

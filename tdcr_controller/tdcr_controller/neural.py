@@ -24,6 +24,15 @@ buffers and u comes out as one float64 tensor. Any NaN or infinity, in the input
 networks, reaches h, so one finiteness check of h decides the tick; the other checks run only
 when it fails, to name the culprit.
 
+The model also watches the robot: every tick after the warm-up compares the measured tip
+position with the position the dynamics model predicted for it. A robot that moves unlike the
+one the data came from (a payload near buckling, a broken tendon, a loose marker) shows as a
+prediction error far above the model's own: on the simulated robot the one-step error stays
+below 2 mm with and without 50 g at the tip, and with 100 g it passes 3 mm seconds before the
+policy, acting on a model that no longer holds, would run the robot away. mismatch_ticks ticks
+in a row beyond mismatch_limit raise ModelMismatchError: the loop faults and sends zero
+velocity until the operator enables it again.
+
 No rclpy here: the node and the in-process runner use this class the same way.
 """
 
@@ -32,9 +41,10 @@ import warnings
 import numpy as np
 import torch
 
+from tdcr_controller.controller_loop import MISMATCH_LIMIT, MISMATCH_TICKS
 from tdcr_core.artifacts import load_controller_model
 from tdcr_core.constraint import DEFAULT_MODE, MODES, apply_constraint
-from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE
+from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION
 
 # ControlStep's verdicts: 0 all finite (the state advanced), then what was found non-finite, in the
 # order it is checked. An input verdict is a refused input (ValueError), the others are network faults.
@@ -44,6 +54,10 @@ _NON_FINITE = ("", "input", "policy output", "policy state", "dynamics hidden st
 
 class NonFiniteOutputError(RuntimeError):
     """The policy or the dynamics model produced NaN or infinity; send zero velocity."""
+
+
+class ModelMismatchError(RuntimeError):
+    """The robot does not move as the dynamics model predicts (module docstring); send zero velocity."""
 
 
 class _Constraint(torch.nn.Module):
@@ -201,7 +215,12 @@ class NeuralController:
 
     name = "neural"
 
-    def __init__(self, model_dir, constraint_mode=DEFAULT_MODE, expect=None):
+    def __init__(self, model_dir, constraint_mode=DEFAULT_MODE, expect=None, mismatch_limit=MISMATCH_LIMIT,
+                 mismatch_ticks=MISMATCH_TICKS):
+        if not mismatch_limit > 0 or mismatch_ticks < 1:
+            raise ValueError(f"mismatch_limit must be > 0 and mismatch_ticks >= 1, got {mismatch_limit}, "
+                             f"{mismatch_ticks}")
+        self.mismatch_limit, self.mismatch_ticks = float(mismatch_limit), int(mismatch_ticks)
         dynamics, policy, self.metadata = load_controller_model(model_dir, expect)
         self.model_dir = str(model_dir)
         self.u_max = self.metadata.u_max
@@ -221,6 +240,7 @@ class NeuralController:
         self._step.reset()
         self._predicted = False  # whether the model has predicted the coming tick
         self.ticks_observed = 0
+        self.mismatched = 0  # ticks in a row whose tip was beyond mismatch_limit from the prediction
 
     @property
     def ready(self):
@@ -245,6 +265,7 @@ class NeuralController:
             if self.ticks_observed < self.n_warmup:  # warm-up: the robot holds still while h takes in its state
                 self._advanced(self._step.warm(self._o_t, self._r_t))
                 return np.zeros(N_MOTORS)
+            self._watch(o)
             u, verdict = self._step.forward(self._o_t, self._r_t)
         self._advanced(verdict)
         return u.numpy()[0]
@@ -264,6 +285,16 @@ class NeuralController:
             self._o[0, part] = value
         with self._inference_mode:
             self._advanced(self._step.hold(self._o_t))
+
+    def _watch(self, o):
+        """Count the ticks in a row whose tip is beyond mismatch_limit from the model's prediction."""
+        off = float(np.linalg.norm(self._step.predicted.numpy()[0, TIP_POSITION] - o[TIP_POSITION]))
+        self.mismatched = self.mismatched + 1 if off > self.mismatch_limit else 0
+        if self.mismatched >= self.mismatch_ticks:
+            raise ModelMismatchError(
+                f"the robot does not move as the model predicts: tip {1e3 * off:.1f} mm from the prediction, "
+                f"{self.mismatched} ticks in a row beyond {1e3 * self.mismatch_limit:.1f} mm (a load, or a robot "
+                "unlike the one its data came from); commanding zero velocity")
 
     def _advanced(self, verdict):
         if verdict == _INPUT:

@@ -27,7 +27,8 @@ def make_core(node):
     if not model_dir:
         raise ValueError("parameter 'model_dir' is not set: give the exported model directory")
     torch.set_num_threads(values["threads"])
-    core = NeuralController(model_dir, constraint_mode=values["constraint_mode"])
+    core = NeuralController(model_dir, constraint_mode=values["constraint_mode"],
+                            mismatch_limit=values["mismatch_limit"], mismatch_ticks=values["mismatch_ticks"])
     meta = core.metadata
     node.get_logger().info(
         f"model {model_dir}: dynamics {meta.dynamics.kind} hidden {meta.dynamics.hidden_shape}, "

@@ -8,7 +8,7 @@ poses DT apart (tdcr_core.observation), the values the controllers and the expor
 """
 
 from tdcr_controller import jacobian
-from tdcr_controller.controller_loop import WORKSPACE_SHAPES, LoopConfig, Workspace
+from tdcr_controller.controller_loop import MISMATCH_LIMIT, MISMATCH_TICKS, WORKSPACE_SHAPES, LoopConfig, Workspace
 from tdcr_core import trajectories
 from tdcr_core.constraint import DEFAULT_MODE, MODES
 from tdcr_core.observation import DT
@@ -73,4 +73,8 @@ NEURAL = {
     "model_dir": Param("", "exported model directory (dynamics.pt, policy.pt, metadata.json); required"),
     "constraint_mode": _CONSTRAINT_MODE,
     "threads": Param(1, "torch CPU threads for the per-tick forward passes", low=1, high=64),
+    "mismatch_limit": Param(MISMATCH_LIMIT, "[m] the tip this far from the model's one-step prediction ...",
+                            low=0.0, low_open=True, high=1.0),
+    "mismatch_ticks": Param(MISMATCH_TICKS, "... on this many ticks in a row faults the loop (the robot is "
+                            "not the model's)", low=1, high=1000),
 }

@@ -7,13 +7,13 @@ import pytest
 import torch
 
 from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
-from tdcr_controller.neural import NeuralController, NonFiniteOutputError
+from tdcr_controller.neural import ModelMismatchError, NeuralController, NonFiniteOutputError
 from tdcr_core.artifacts import load_controller_model, sha256_file
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import LENGTHS, N_F, SECTIONS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import make_trajectory
-from tdcr_testing.tiny_model import N_WARMUP, copy_of_tiny_model, tiny_model_dir
+from tdcr_testing.tiny_model import N_WARMUP, WATCH_OFF, copy_of_tiny_model, tiny_model_dir
 
 
 @pytest.fixture(autouse=True)
@@ -39,7 +39,7 @@ def window(k=0):
 
 
 def test_warm_up_then_policy_then_constraint_then_dynamics(model_dir):
-    controller = NeuralController(model_dir)
+    controller = NeuralController(model_dir, **WATCH_OFF)
     dynamics, policy, metadata = load_controller_model(model_dir)
     assert controller.n_warmup == N_WARMUP == metadata.policy.n_warmup
     h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
@@ -66,7 +66,7 @@ def test_warm_up_then_policy_then_constraint_then_dynamics(model_dir):
 
 
 def test_malformed_input_is_refused(model_dir):
-    controller = NeuralController(model_dir)
+    controller = NeuralController(model_dir, **WATCH_OFF)
     with pytest.raises(ValueError, match="observation must have shape"):
         controller.step(np.zeros(23), window())
     with pytest.raises(ValueError, match="observation contains NaN"):
@@ -96,7 +96,7 @@ def test_metadata_mismatch_is_refused_naming_the_field(tmp_path_factory, tmp_pat
     directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
     _edit_metadata(directory, edit)
     with pytest.raises(ValueError, match=f"field '{field}'"):
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
 
 
 @pytest.mark.parametrize("field, edit", [
@@ -113,7 +113,7 @@ def test_missing_or_mistyped_metadata_fields_are_refused_in_one_line(tmp_path_fa
     directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
     _edit_metadata(directory, edit)
     with pytest.raises(ValueError, match=f"metadata.json: field '{field}' is") as refused:
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
     assert "\n" not in str(refused.value)
 
 
@@ -124,7 +124,7 @@ def test_a_file_that_is_not_a_torchscript_archive_is_refused(tmp_path_factory, t
     _edit_metadata(directory, lambda m: m["policy"].update(sha256=sha256_file(directory / "policy.pt")))
     with pytest.raises(ValueError, match=r"policy.pt: not a TorchScript archive \(no TorchScript code in the zip: "
                                          r"a torch.save file\?\)"):
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
 
 
 def test_changed_or_missing_files_are_refused(tmp_path_factory, tmp_path):
@@ -132,13 +132,13 @@ def test_changed_or_missing_files_are_refused(tmp_path_factory, tmp_path):
     with open(directory / "policy.pt", "ab") as f:
         f.write(b"\0")
     with pytest.raises(ValueError, match="policy.pt: sha256 .* does not match"):
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
     (directory / "policy.pt").unlink()
     with pytest.raises(FileNotFoundError, match="policy.pt not found"):
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
     _edit_metadata(directory, lambda m: m.pop("policy"))
     with pytest.raises(ValueError, match="no 'policy' section"):
-        NeuralController(directory)
+        NeuralController(directory, **WATCH_OFF)
     with pytest.raises(FileNotFoundError, match="not a model directory"):
         NeuralController(tmp_path)
 
@@ -162,13 +162,13 @@ def _poison_policy(directory):
 def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, tmp_path):
     directory = copy_of_tiny_model(tmp_path_factory, tmp_path / "model")
     _poison_policy(directory)
-    controller = NeuralController(directory)
+    controller = NeuralController(directory, **WATCH_OFF)
     for k in range(N_WARMUP):
         controller.step(observation(k), window(k))
     with pytest.raises(NonFiniteOutputError, match="policy output is not finite"):
         controller.step(observation(), window())
 
-    loop = ControllerLoop(NeuralController(directory))
+    loop = ControllerLoop(NeuralController(directory, **WATCH_OFF))
     loop.enable()
     outputs = []
     for k in range(N_WARMUP + 2):
@@ -183,7 +183,7 @@ def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, 
 
 
 def test_hold_takes_in_a_tick_with_the_predicted_pose_and_zero_command(model_dir):
-    controller = NeuralController(model_dir)
+    controller = NeuralController(model_dir, **WATCH_OFF)
     dynamics, policy, _ = load_controller_model(model_dir)
     controller.hold(np.zeros(9), np.zeros(9))  # nothing predicted yet: a fresh start
     assert controller.ticks_observed == 0
@@ -210,7 +210,7 @@ def test_hold_takes_in_a_tick_with_the_predicted_pose_and_zero_command(model_dir
 
 
 def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
-    loop = ControllerLoop(NeuralController(model_dir))
+    loop = ControllerLoop(NeuralController(model_dir, **WATCH_OFF))
     loop.enable()
 
     def tick(k, pose=True):
@@ -236,7 +236,7 @@ def test_a_stale_tick_does_not_restart_the_warm_up_on_the_graph_loop(model_dir):
 def test_clip_mode_and_refused_input_leave_the_state_as_an_unbroken_run(model_dir):
     """A refused tick (NaN in the window) changes nothing: the run continues exactly as one
     without it; the clip mode constrains the policy output as tdcr_core.constraint does."""
-    clean, interrupted = NeuralController(model_dir, "clip"), NeuralController(model_dir, "clip")
+    clean, interrupted = (NeuralController(model_dir, "clip", **WATCH_OFF) for _ in range(2))
     dynamics, policy, _ = load_controller_model(model_dir)
     h, g, u_prev = dynamics.initial_state(1), policy.initial_state(1), torch.zeros(1, 9)
     as_tensor = lambda x: torch.tensor(x, dtype=torch.float32)[None]  # noqa: E731
@@ -268,7 +268,7 @@ def test_the_fast_step_gives_the_plain_composition_of_the_two_modules(directory,
     path = model_dir if directory == "tiny" else shipped_model_dir()
     if directory == "shipped" and not (path / "metadata.json").exists():
         pytest.skip("no shipped model in this checkout")
-    controller = NeuralController(path)
+    controller = NeuralController(path, **WATCH_OFF)
     assert not hasattr(controller._step, "dynamics")  # the weights are folded into the graph
     dynamics, policy, metadata = load_controller_model(path)
     as_tensor = lambda x: torch.tensor(x, dtype=torch.float32)[None]  # noqa: E731
@@ -305,7 +305,7 @@ def test_the_fast_step_gives_the_plain_composition_of_the_two_modules(directory,
 def test_a_non_finite_input_on_the_policy_path_is_refused_and_changes_nothing(model_dir, part):
     """Found by the one finiteness check of h: the input is named, the state stays as it was;
     a float64 value beyond float32's range counts as infinite."""
-    refused, clean = NeuralController(model_dir), NeuralController(model_dir)
+    refused, clean = NeuralController(model_dir, **WATCH_OFF), NeuralController(model_dir, **WATCH_OFF)
     for k in range(N_WARMUP + 2):
         np.testing.assert_array_equal(refused.step(observation(k), window(k)), clean.step(observation(k), window(k)))
     for bad_value in (np.nan, 1e39):
@@ -322,7 +322,7 @@ def test_a_non_finite_input_on_the_policy_path_is_refused_and_changes_nothing(mo
 def test_one_scripted_call_per_tick_holds_the_state(model_dir):
     """The tick's work is one TorchScript module (policy, constraint and dynamics update) that
     holds h, g and u_prev itself: the Python side keeps no tensors of the loop state."""
-    controller = NeuralController(model_dir)
+    controller = NeuralController(model_dir, **WATCH_OFF)
     assert isinstance(controller._step, torch.jit.ScriptModule)
     for k in range(N_WARMUP + 2):
         controller.step(observation(k), window(k))
@@ -332,3 +332,41 @@ def test_one_scripted_call_per_tick_holds_the_state(model_dir):
     assert tensors == ["_o_t", "_r_t"], tensors  # the input buffers
     controller.reset()
     assert not np.any(step.u_prev.numpy()) and not np.any(step.h.numpy()) and not np.any(step.g.numpy())
+
+
+def test_a_robot_unlike_the_model_faults_the_loop_after_mismatch_ticks(model_dir):
+    """The model watch: the tip far from the one-step prediction on mismatch_ticks ticks in a row."""
+    limit = 0.003
+    controller = NeuralController(model_dir, mismatch_limit=limit, mismatch_ticks=3)
+    for k in range(N_WARMUP):  # the warm-up is not watched: h is still taking in the robot
+        controller.step(observation(k), window(k))
+
+    def predicted_plus(offset):
+        o = observation(N_WARMUP)
+        o[TIP_POSITION] = controller._step.predicted.numpy()[0, TIP_POSITION] + offset
+        return o
+
+    for _ in range(4):  # far off twice, then where the model said: the count starts again
+        controller.step(predicted_plus([0.01, 0.0, 0.0]), window())
+        controller.step(predicted_plus([0.0, -0.01, 0.0]), window())
+        controller.step(predicted_plus([0.5 * limit, 0.0, 0.0]), window())
+    controller.step(predicted_plus([0.0, 0.0, 0.01]), window())
+    controller.step(predicted_plus([0.01, 0.0, 0.0]), window())
+    with pytest.raises(ModelMismatchError, match=r"3 ticks in a row beyond 3.0 mm"):
+        controller.step(predicted_plus([0.0, 0.01, 0.0]), window())
+
+    loop = ControllerLoop(NeuralController(model_dir, mismatch_limit=limit, mismatch_ticks=3))
+    loop.enable()
+    outputs = []
+    for k in range(N_WARMUP + 4):
+        stamp, now = 100.0 + 0.02 * k, 0.02 * k
+        loop.on_reference(stamp, window(k))
+        o = observation(k)
+        if k >= N_WARMUP:  # jumping 2 cm a tick: never where the model, going on from the last tick, predicts
+            o[TIP_POSITION] += [0.01 * (-1) ** k, 0.0, 0.0]
+        loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], now)
+        outputs += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], now + 0.005)
+    assert outputs[-1].state == STATE_FAULT and "does not move as the model predicts" in outputs[-1].reason
+    assert np.array_equal(outputs[-1].command, np.zeros(9))
+    with pytest.raises(ValueError, match="mismatch_limit"):
+        NeuralController(model_dir, mismatch_limit=0.0)

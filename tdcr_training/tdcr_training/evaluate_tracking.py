@@ -61,12 +61,13 @@ class EpisodeSpec:
     seed: int
 
 
-def make_controller(name: str, model_dir: str | Path | None):
-    """The controller core `name`: "neural" (the model in model_dir) or a JacobianController mode."""
+def make_controller(name: str, model_dir: str | Path | None, mismatch_limit: float | None = None):
+    """The controller core `name`: "neural" (the model in model_dir; mismatch_limit [m] of its
+    model watch, None: the controller's default) or a JacobianController mode."""
     if name == "neural":
         from tdcr_controller.neural import NeuralController
 
-        return NeuralController(model_dir)
+        return NeuralController(model_dir, **({} if mismatch_limit is None else {"mismatch_limit": mismatch_limit}))
     from tdcr_controller.jacobian import JacobianController
 
     return JacobianController(name)
@@ -86,7 +87,7 @@ def make_reference(spec: EpisodeSpec) -> Trajectory:
     return make_trajectory(spec.trajectory, speed=spec.speed)
 
 
-def run_one(spec: EpisodeSpec, model_dir: str | None, plant_config=None) -> dict:
+def run_one(spec: EpisodeSpec, model_dir: str | None, plant_config=None, mismatch_limit=None) -> dict:
     """One episode -> a JSON-ready row (errors in mm / deg, xy paths in m)."""
     import torch
 
@@ -97,7 +98,7 @@ def run_one(spec: EpisodeSpec, model_dir: str | None, plant_config=None) -> dict
     row = asdict(spec)
     started = time.perf_counter()
     try:
-        result = run_episode(make_controller(spec.controller, model_dir), make_reference(spec),
+        result = run_episode(make_controller(spec.controller, model_dir, mismatch_limit), make_reference(spec),
                              payload=spec.payload, day=spec.day, seed=spec.seed, plant_config=plant_config)
     except PlantDivergedError as error:
         row.update(status="diverged", reason=str(error), wall_time=time.perf_counter() - started)
@@ -105,7 +106,8 @@ def run_one(spec: EpisodeSpec, model_dir: str | None, plant_config=None) -> dict
     summary = tracking_summary(result)
     rows = result.time[:-1] >= result.tracking_start
     row.update(
-        status="ok",
+        status="stopped" if result.info["fault"] else "ok",
+        fault=result.info["fault"],
         position_mean_mm=1e3 * summary["position_mean"],
         position_max_mm=1e3 * summary["position_max"],
         rotation_mean_deg=float(np.degrees(summary["rotation_mean"])),
@@ -124,11 +126,12 @@ def _run_star(args):
 
 
 def run_all(specs: list[EpisodeSpec], model_dir: str | Path | None, workers: int = 1, progress: bool = True,
-            plant_config=None) -> list[dict]:
-    """Run the episodes (in `workers` processes); plant_config: a PlantConfig for every episode, or None."""
+            plant_config=None, mismatch_limit=None) -> list[dict]:
+    """Run the episodes (in `workers` processes); plant_config: a PlantConfig for every episode, or None;
+    mismatch_limit: the neural controller's model watch (make_controller)."""
     from tqdm import tqdm
 
-    jobs = [(spec, str(model_dir) if model_dir else None, plant_config) for spec in specs]
+    jobs = [(spec, str(model_dir) if model_dir else None, plant_config, mismatch_limit) for spec in specs]
     bar = tqdm(total=len(jobs), desc="episodes", disable=not progress, dynamic_ncols=True)
     rows = []
     if workers > 1:
@@ -165,13 +168,15 @@ def plan(controllers: list[str], shapes: list[str], speeds: list[float], payload
 
 # ----------------------------------------------------------------------------- report
 def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
-    """'p / r' mean over rows, or 'diverged (n)' when any diverged; with several seeds
-    'p ± s / r ± s': the mean and standard deviation over the seeds of each seed's mean."""
+    """'p / r' mean over rows, or 'diverged (n/N)' / 'stopped (n/N)' when any diverged or was
+    stopped by its controller's fault; with several seeds 'p ± s / r ± s': the mean and
+    standard deviation over the seeds of each seed's mean."""
     bad = [r for r in rows if r["status"] != "ok"]
     if not rows:
         return "-"
     if bad:
-        return f"diverged ({len(bad)}/{len(rows)})"
+        counts = {status: sum(r["status"] == status for r in bad) for status in ("diverged", "stopped")}
+        return ", ".join(f"{status} ({n}/{len(rows)})" for status, n in counts.items() if n)
     seeds = sorted({r.get("seed", 0) for r in rows})
     if len(seeds) == 1:
         return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
@@ -318,6 +323,15 @@ def write_report(rows: list[dict], out: str | Path, controllers: list[str], shap
                 name = f"xy_payload_{shape}.png"
                 plot_xy(rows, controllers, payloads, shape, out / name)
                 plots.append(name)
+    stopped = [r for r in rows if r["status"] == "stopped"]
+    if stopped:
+        lines += ["## Episodes a controller stopped", "",
+                  "The controller faulted and sent zero velocity from then on, as the node does; the tables "
+                  "count these episodes as stopped, not by their errors.", "",
+                  "| Controller | Shape | Speed | Payload | Seed | why |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['controller']} | {r['trajectory']} | {r['speed']:.1f}x | {r['payload'] * 1e3:.0f} g | "
+                  f"{r.get('seed', 0)} | {r['fault']} |" for r in stopped]
+        lines.append("")
     lines += [f"![{name}]({name})" for name in plots]
     wall = sum(r["wall_time"] for r in rows)
     lines += ["", f"{len(rows)} episodes, {wall:.0f} s of compute."]
@@ -346,6 +360,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="run every episode with each of these seeds (mocap and plant noise); tables show "
                              "mean ± std over the seeds (default: --seed)")
     parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
+    parser.add_argument("--mismatch-limit", type=float, default=None,
+                        help="[m] the neural controller's model watch (default: the controller's, "
+                             "tdcr_controller.neural); a large value switches it off")
     parser.add_argument("--replot", action="store_true",
                         help="rewrite report.md and the plots from --out/results.json without running episodes")
     parser.add_argument("--no-progress", action="store_true")
@@ -375,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         if model_dir is None:
             parser.error("the neural controller needs --model DIR (an exported model directory)")
         try:
-            make_controller("neural", model_dir)  # refuse a bad model before any episode runs
+            make_controller("neural", model_dir, args.mismatch_limit)  # refuse a bad model or limit before any episode
         except (ValueError, FileNotFoundError) as error:
             print(f"evaluate_tracking: {error}", file=sys.stderr)
             return 1
@@ -393,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
                                                       args.day, seed)]
     if not specs:
         parser.error("nothing to run")
-    rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress, plant_config=plant_config)
+    rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress, plant_config=plant_config,
+                   mismatch_limit=args.mismatch_limit)
     report = write_report(rows, args.out, args.controllers, args.shapes, args.speeds, args.payloads, model_dir,
                           args.csv, args.day, " ".join(map(str, seeds)), plant)
     print(report.read_text().split("![")[0])

@@ -174,6 +174,9 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
 
     plant: a TDCRPlant to use (it is reset); otherwise one is built from payload, day, seed and
     plant_config. The mocap noise stream is seeded from `seed` as the simulated driver does.
+    A controller that raises ValueError or RuntimeError in step (the neural controller's model
+    watch, say) faults the episode as it faults the node's ControllerLoop: zero velocity from
+    that tick to the end, and info["fault"] says when and why.
     Raises tdcr_sim.plant.PlantDivergedError if the physics fails (e.g. a runaway controller).
     """
     wall_start = time.perf_counter()
@@ -197,7 +200,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     applied = np.zeros(N_MOTORS)
     applied_at = np.zeros((n_ticks, N_MOTORS))
     answered = late = 0
-    stopped = None
+    stopped = fault = None
 
     o = plant.reset()
     # Extra steps let the last ticks be answered (at the latest, stale after decision_timeout).
@@ -221,13 +224,18 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
             if answer.pose is None:
                 u = np.zeros(N_MOTORS)
                 tip = None
-                if hasattr(controller, "hold"):  # as the node's ControllerLoop does on a stale tick
+                if hasattr(controller, "hold") and fault is None:  # as the node's ControllerLoop does on a stale tick
                     controller.hold(l_j, v_j)
             else:
                 tip = np.concatenate([answer.pose.p, answer.pose.rotvec])
                 o_j = make_observation(l_j, v_j, tip[:3], tip[3:])
-                u = controller.step(o_j, window)
-                if excitation is not None:
+                u = np.zeros(N_MOTORS)
+                if fault is None:
+                    try:
+                        u = controller.step(o_j, window)
+                    except (ValueError, RuntimeError) as error:
+                        fault = f"tick {j} ({j * DT:.2f} s): {error}"
+                if excitation is not None and fault is None:
                     u = apply_constraint(excitation.command(j * DT, u))
                 obs[j] = o_j
                 valid[j] = True
@@ -268,7 +276,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
         "trajectory": trajectory.name, "payload": plant.payload, "day": plant.day, "seed": plant.seed,
         "controller": getattr(controller, "name", type(controller).__name__),
         "resampler": resampler.counters.as_dict(), "late_answers": int(late),
-        "wall_time": time.perf_counter() - wall_start, "stopped": stopped,
+        "wall_time": time.perf_counter() - wall_start, "stopped": stopped, "fault": fault,
     }
     return RolloutResult(np.arange(n_ticks) * DT, obs, cmd, ref, true_pose, valid, windows,
                          trajectory.tracking_start, info, applied_at)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tdcr_core.trajectories import make_trajectory
-from tdcr_testing.tiny_model import tiny_model_dir
+from tdcr_testing.tiny_model import WATCH_OFF, tiny_model_dir
 from tdcr_training import evaluate_tracking
 from tdcr_training.evaluate_tracking import main, payload_table, plan, speed_table
 
@@ -54,7 +54,8 @@ def test_csv_trajectory_with_a_payload_writes_a_report(tmp_path, tmp_path_factor
             f.write(",".join(f"{v:.9g}" for v in [t, *pose]) + "\n")
     out = tmp_path / "report"
     assert main(["--model", str(model_dir), "--out", str(out), "--controllers", "neural", "hybrid",
-                 "--csv", str(csv), "--payloads", "0.05", "--no-progress"]) == 0
+                 "--csv", str(csv), "--payloads", "0.05", "--no-progress",
+                 "--mismatch-limit", str(WATCH_OFF["mismatch_limit"])]) == 0
     rows = json.loads((out / "results.json").read_text())
     assert {(r["controller"], r["payload"]) for r in rows} == {("neural", 0.05), ("hybrid", 0.05)}
     for row in rows:
