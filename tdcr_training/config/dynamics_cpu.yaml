@@ -1,5 +1,5 @@
-# Dynamics model training sized for 2 CPU cores (about half an hour at one torch thread): same
-# structure as the paper preset, narrower, with a larger learning rate; 16 x 64 updates of 256
+# Dynamics model training sized for 2 CPU cores (15 minutes at two torch threads): same
+# structure as the paper preset, narrower, with a larger learning rate; 40 x 64 updates of 256
 # windows.
 model:
   variant: MultiResGRU
@@ -13,7 +13,7 @@ train:
   lr: 1.0e-3
   weight_decay: 0.0
   grad_clip: 2.0
-  epochs: 16
+  epochs: 40
   seed: 0
   windows_per_epoch: 16384
   window_stride: 1

@@ -1,4 +1,4 @@
-# Neural control policy training sized for 2 CPU cores (about 25 minutes at one torch thread), SI units.
+# Neural control policy training sized for 2 CPU cores (6 minutes at one torch thread), SI units.
 # Same structure as the paper preset: narrower, shorter horizon, larger learning rate.
 policy:
   hidden: 128
@@ -17,9 +17,13 @@ shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine)
   jump_rate: 0.002
   jump_size: 0.005
   rotation_axes: bending   # no offset about the tip's own axis: tendons cannot twist the tip
+actuation:                 # the dynamics model receives the commands scaled and delayed (policy.ActuationConfig)
+  gain_min: 0.8
+  gain_max: 1.6
+  max_delay: 1             # ticks
 train:
   n_warmup: null
-  n_rollout: 100          # N_r: 250 in the paper; shorter rollouts leave room for more updates on 2 cores
+  n_rollout: 100          # N_r: 250 in the paper; at equal updates 100 tracks the plant better (docs/neural_policy.md)
   batch_size: 32
   lr: 1.0e-3
   weight_decay: 0.0

@@ -4,7 +4,7 @@
 
 Steps (each one is the project's own command, so any of them can be rerun by hand):
   1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
-                        (cpu preset: the first --campaign-episodes episodes of the paper-scale plan)
+                        (the paper-scale plan; --campaign-episodes records only its first episodes)
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
   3. train_dynamics     MultiResGRU on train, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
@@ -39,7 +39,6 @@ from tdcr_training.windows import WindowSampler
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
-CAMPAIGN_EPISODES = {"cpu": 35, "paper": None}  # the cpu preset records part of the paper-scale plan
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
 ROOT = Path(__file__).resolve().parents[2]
@@ -56,7 +55,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--skip-ablations", action="store_true", help="train only MultiResGRU and the subsets")
     parser.add_argument("--skip-table-i", action="store_true", help="do not train the subsets small / 2days / clean")
     parser.add_argument("--campaign-episodes", type=int, default=None,
-                        help="episodes of the campaign plan to record (default: the preset's)")
+                        help="record only the first N episodes of the campaign plan (default: all)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per training process")
     parser.add_argument("--summary-only", action="store_true",
                         help="run no step: write reports/README.md of the run in --out (and --publish it)")
@@ -201,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
             publish(model_dir, reports, opts.preset)
         return
 
-    episodes = opts.campaign_episodes or CAMPAIGN_EPISODES[opts.preset]
+    episodes = opts.campaign_episodes
     _run("campaign", ["tdcr_training.campaign", "--out", bags_dir, "--scale", CAMPAIGN_SCALE[opts.preset],
                       "--workers", opts.workers, "--no-progress"]
          + (["--max-episodes", episodes] if episodes else []), done_marker=bags_dir / "manifest.json")

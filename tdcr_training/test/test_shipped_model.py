@@ -26,8 +26,8 @@ def held_target():
     return Trajectory(times, poses, name="held", tracking_start=hold_start + HOLD_SETTLE), poses[-1]
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped cpu model holds this target about 4 mm off; a model that "
-                   "passes has not been trained yet (strict: a passing model makes this marker fail)")
+@pytest.mark.xfail(strict=True, reason="the shipped cpu model holds this target about 0.7 mm / 0.24 deg off; "
+                   "strict: a model that passes makes this marker fail")
 def test_the_shipped_policy_holds_an_off_axis_target():
     trajectory, target = held_target()
     assert np.linalg.norm(target[:2]) > 0.03  # off the axis
@@ -37,8 +37,6 @@ def test_the_shipped_policy_holds_an_off_axis_target():
     assert np.degrees(e_r.mean()) <= 0.2, f"steady-state rotation error {np.degrees(e_r.mean()):.2f} deg"
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped cpu model was trained on a campaign that still recorded "
-                   "O, R and line (strict: a model trained on the current campaign makes this marker fail)")
 def test_the_shipped_model_never_learnt_from_the_test_shapes():
     metadata = ModelMetadata.read(SHIPPED)
     for part in ("dynamics", "policy"):
