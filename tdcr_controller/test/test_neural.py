@@ -38,6 +38,22 @@ def window(k=0):
     return make_trajectory("O", speed=1.0).window(8.4 + k * 0.02)
 
 
+def run_loop(core, ticks, tip_offset=lambda k: 0.0):
+    """The Outputs of an enabled ControllerLoop over `core` for ticks of observation(k), each tip
+    pose 5 ms after its motor_state, moved by tip_offset(k) [m]."""
+    loop = ControllerLoop(core)
+    loop.enable()
+    outputs = []
+    for k in range(ticks):
+        stamp, now = 100.0 + 0.02 * k, 0.02 * k
+        loop.on_reference(stamp, window(k))
+        o = observation(k)
+        o[TIP_POSITION] += tip_offset(k)
+        loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], now)
+        outputs += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], now + 0.005)
+    return outputs
+
+
 def test_warm_up_then_policy_then_constraint_then_dynamics(model_dir):
     controller = NeuralController(model_dir, **WATCH_OFF)
     dynamics, policy, metadata = load_controller_model(model_dir)
@@ -168,15 +184,7 @@ def test_non_finite_output_raises_and_the_loop_faults_to_zero(tmp_path_factory, 
     with pytest.raises(NonFiniteOutputError, match="policy output is not finite"):
         controller.step(observation(), window())
 
-    loop = ControllerLoop(NeuralController(directory, **WATCH_OFF))
-    loop.enable()
-    outputs = []
-    for k in range(N_WARMUP + 2):
-        stamp, now = 100.0 + 0.02 * k, 0.02 * k
-        loop.on_reference(stamp, window(k))
-        o = observation(k)
-        loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], now)
-        outputs += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], now + 0.005)
+    outputs = run_loop(NeuralController(directory, **WATCH_OFF), N_WARMUP + 2)
     assert len(outputs) == N_WARMUP + 2
     assert all(np.array_equal(out.command, np.zeros(9)) for out in outputs)
     assert outputs[-1].state == STATE_FAULT and "policy output is not finite" in outputs[-1].reason
@@ -355,17 +363,9 @@ def test_a_robot_unlike_the_model_faults_the_loop_after_mismatch_ticks(model_dir
     with pytest.raises(ModelMismatchError, match=r"3 ticks in a row beyond 3.0 mm"):
         controller.step(predicted_plus([0.0, 0.01, 0.0]), window())
 
-    loop = ControllerLoop(NeuralController(model_dir, mismatch_limit=limit, mismatch_ticks=3))
-    loop.enable()
-    outputs = []
-    for k in range(N_WARMUP + 4):
-        stamp, now = 100.0 + 0.02 * k, 0.02 * k
-        loop.on_reference(stamp, window(k))
-        o = observation(k)
-        if k >= N_WARMUP:  # jumping 2 cm a tick: never where the model, going on from the last tick, predicts
-            o[TIP_POSITION] += [0.01 * (-1) ** k, 0.0, 0.0]
-        loop.on_motor_state(stamp, o[LENGTHS], o[VELOCITIES], now)
-        outputs += loop.on_tip_pose(stamp, o[TIP_POSITION], o[TIP_ROTVEC], now + 0.005)
+    # After the warm-up the tip jumps 2 cm a tick: never where the model, going on from the last tick, predicts.
+    jumping = lambda k: [0.01 * (-1) ** k, 0.0, 0.0] if k >= N_WARMUP else 0.0  # noqa: E731
+    outputs = run_loop(NeuralController(model_dir, mismatch_limit=limit, mismatch_ticks=3), N_WARMUP + 4, jumping)
     assert outputs[-1].state == STATE_FAULT and "does not move as the model predicts" in outputs[-1].reason
     assert np.array_equal(outputs[-1].command, np.zeros(9))
     with pytest.raises(ValueError, match="mismatch_limit"):
