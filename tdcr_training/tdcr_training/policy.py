@@ -137,7 +137,7 @@ class Policy(nn.Module):
 
 def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_prev: torch.Tensor,
             ref_windows: torch.Tensor, constraint_mode: str = "rescale", gain: torch.Tensor | None = None,
-            delay: int = 0, push: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            delay: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
 
     dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
@@ -150,9 +150,6 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     A robot that is not the model (ActuationConfig): `gain` (B, 1) scales every command as the
     dynamics model receives it (constrained again), and the model receives the command sent
     `delay` ticks earlier (u_prev before t0); the policy still sees, and is charged for, its own.
-    `push` (B, N_r, 3) [m]: a tip displacement the model does not know of (DisturbanceConfig),
-    added to every predicted tip position from step i on as push[:, i]; the model then goes on
-    from the displaced observation, as it does on the robot from a measured one.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
     constrained commands u (B, N_r, 9).
     """
@@ -167,41 +164,10 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
         if gain is not None:
             applied = apply_constraint(gain * applied, u_max=policy.u_max, mode=constraint_mode)
         o, h = dynamics_step(o, applied, h)
-        if push is not None:
-            o = torch.cat([o[:, :TIP_POSITION.start], o[:, TIP_POSITION] + push[:, i] - (push[:, i - 1] if i else 0.0),
-                           o[:, TIP_POSITION.stop:]], dim=1)
         predictions.append(o)
         commands.append(u)
         u_prev = u
     return torch.stack(predictions, 1), torch.stack(commands, 1)
-
-
-@dataclass
-class DisturbanceConfig:
-    """A load the dynamics model never saw, drawn per training sample (config section
-    `disturbance`): from a random step in the first half of the rollout on, the tip is pushed
-    away from where the model puts it, ramping over rise_time to a constant offset uniform in
-    +-position per axis. A tip payload does that: the same tendon lengths put the tip elsewhere.
-    The policy sees only the displaced tip; to track, it must correct what it cannot explain.
-    """
-
-    position: float = 0.0  # [m] per axis, uniform +-
-    rise_time: float = 1.0  # [s]
-
-    def __post_init__(self):
-        if self.position < 0 or self.rise_time <= 0:
-            raise ValueError(f"disturbance needs position >= 0 and rise_time > 0, got {self.position}, "
-                             f"{self.rise_time}")
-
-    def draw(self, batch: int, n_steps: int, generator: torch.Generator, dt: float = DT) -> torch.Tensor | None:
-        """Tip displacements (batch, n_steps, 3) [m], or None when off."""
-        if self.position == 0:
-            return None
-        offset = self.position * (2 * torch.rand(batch, 1, 3, generator=generator) - 1)
-        onset = torch.randint(max(n_steps // 2, 1), (batch, 1, 1), generator=generator)
-        steps = torch.arange(n_steps).reshape(1, n_steps, 1)
-        ramp = ((steps - onset + 1) * dt / self.rise_time).clamp(0.0, 1.0)
-        return offset * ramp
 
 
 def discount_weights(n_steps: int, discount: float) -> torch.Tensor:

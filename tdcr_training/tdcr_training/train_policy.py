@@ -44,7 +44,6 @@ from tdcr_training.episode import Episode, summarize
 from tdcr_training.export import export_policy
 from tdcr_training.policy import (
     ActuationConfig,
-    DisturbanceConfig,
     LossConfig,
     Policy,
     PolicyConfig,
@@ -166,15 +165,14 @@ def warm_up(dynamics: torch.jit.ScriptModule, warm_obs: torch.Tensor, warm_cmd: 
 
 def closed_loop_loss(policy: torch.nn.Module, dynamics: torch.jit.ScriptModule, batch: dict, loss_config: LossConfig,
                      constraint_mode: str, device: torch.device, gain: torch.Tensor | None = None,
-                     delay: int = 0, push: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+                     delay: int = 0) -> tuple[torch.Tensor, dict]:
     """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss);
-    gain, delay and push: a robot unlike the model (policy.rollout)."""
+    gain and delay: the actuation the model receives (policy.rollout)."""
     batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
     gain = gain.to(device) if gain is not None else None
-    push = push.to(device) if push is not None else None
     o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode,
-                       gain, delay, push)
+                       gain, delay)
     return policy_loss(o_hat, u, batch["u_prev0"], batch["refs"][:, :, 0], loss_config)
 
 
@@ -215,7 +213,6 @@ class PolicyTask:
         torch.manual_seed(train["seed"])
         self.sample_rng = np.random.default_rng(train["seed"])
         self.actuation = ActuationConfig(**config["actuation"])
-        self.disturbance = DisturbanceConfig(**config["disturbance"])
         self.actuation_rng = torch.Generator().manual_seed(train["seed"])
         self.model = build_policy(config, self.metadata).to(device)
 
@@ -235,13 +232,11 @@ class PolicyTask:
         return EpochPlan((self.train_set.batch(self.sample_rng, size) for _ in range(count)), count, count * size)
 
     def loss(self, net: torch.nn.Module, batch: dict) -> tuple[torch.Tensor, dict]:
-        """The closed-loop loss of a batch (actuation and disturbance drawn per sample), with its mean tracking
-        error for the progress bar."""
-        size = batch["o0"].shape[0]
-        gain, delay = self.actuation.draw(size, self.actuation_rng)
-        push = self.disturbance.draw(size, self.train["n_rollout"], self.actuation_rng)
+        """The closed-loop loss of a batch (actuation drawn per sample), with its mean tracking error for the
+        progress bar."""
+        gain, delay = self.actuation.draw(batch["o0"].shape[0], self.actuation_rng)
         loss, parts = closed_loop_loss(net, self.dynamics, batch, self.loss_config, self.train["constraint_mode"],
-                                       self.device, gain, delay, push)
+                                       self.device, gain, delay)
         return loss, {"pos_mm": f"{parts['pos_mm']:.1f}"}
 
     def validate(self) -> dict:

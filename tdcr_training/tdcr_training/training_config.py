@@ -34,7 +34,6 @@ from tdcr_training.policy import (
     HIDDEN_INPUTS,
     ROTATION_AXES,
     ActuationConfig,
-    DisturbanceConfig,
     LossConfig,
     PolicyConfig,
     ShiftConfig,
@@ -191,16 +190,12 @@ ACTUATION_LIMITS = {
     "gain_max": Limits("largest gain (>= gain_min)", gt=0.0),
     "max_delay": Limits("ticks, the commands the model receives are 0 .. this old", ge=0),
 }
-DISTURBANCE_LIMITS = {
-    "position": Limits("m per axis, uniform +-: the tip offset the model does not know of", ge=0.0),
-    "rise_time": Limits("s, the offset's ramp from its onset", gt=0.0),
-}
+
 
 # section -> (dataclass, limits of fields that carry none in their metadata)
 DYNAMICS = {"model": (DynamicsModelOptions, {}), "train": (DynamicsTrainOptions, {}), "data": (DataOptions, {})}
 POLICY = {"policy": (PolicyConfig, POLICY_LIMITS), "loss": (LossConfig, LOSS_LIMITS),
           "shift": (ShiftConfig, SHIFT_LIMITS), "actuation": (ActuationConfig, ACTUATION_LIMITS),
-          "disturbance": (DisturbanceConfig, DISTURBANCE_LIMITS),
           "train": (PolicyTrainOptions, {}), "data": (DataOptions, {})}
 
 

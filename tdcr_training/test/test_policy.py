@@ -13,7 +13,6 @@ from tdcr_training.loss_tradeoff import loss_tradeoff
 from tdcr_training.models import DynamicsModel, Normalizer
 from tdcr_training.policy import (
     ActuationConfig,
-    DisturbanceConfig,
     LossConfig,
     Policy,
     PolicyConfig,
@@ -167,41 +166,6 @@ def test_actuation_draws_stay_in_their_ranges_and_are_off_by_default():
     assert {delay for _, delay in draws} == {0, 1, 2}
     with pytest.raises(ValueError, match="gain_min <= gain_max"):
         ActuationConfig(gain_min=2.0, gain_max=1.0)
-
-
-def test_a_push_displaces_the_tip_the_model_goes_on_from(linear_splits):
-    model = frozen_dynamics(linear_splits["train"])
-    policy = make_policy(model)
-    given, returned = [], []
-
-    def recording_dynamics(o, u, h):
-        given.append(o)
-        o_next, h_next = model.step(o, u, h)
-        returned.append(o_next)
-        return o_next, h_next
-
-    h, o0, u_prev, refs = start_batch(linear_splits["train"], model, batch=4, n_rollout=12)
-    push = DisturbanceConfig(position=0.01, rise_time=0.1).draw(4, 12, torch.Generator().manual_seed(1))
-    with torch.no_grad():
-        o_hat, _ = rollout(policy, recording_dynamics, h, o0, u_prev, refs, push=push)
-    for i in range(12):
-        moved = push[:, i] - (push[:, i - 1] if i else 0.0)
-        torch.testing.assert_close(o_hat[:, i, TIP_POSITION] - returned[i][:, TIP_POSITION], moved)
-        torch.testing.assert_close(o_hat[:, i, :18], returned[i][:, :18])  # the motors are where the model says
-        if i + 1 < 12:
-            torch.testing.assert_close(given[i + 1], o_hat[:, i])  # and the model goes on from the pushed tip
-
-
-def test_pushes_ramp_from_an_onset_in_the_first_half_to_a_bounded_offset():
-    assert DisturbanceConfig().draw(4, 100, torch.Generator()) is None
-    push = DisturbanceConfig(position=0.01, rise_time=0.2).draw(256, 100, torch.Generator().manual_seed(0))
-    assert push.shape == (256, 100, 3)
-    assert float(push.abs().max()) <= 0.01 and float(push[:, -1].abs().max()) > 0.009
-    started = (push.abs().sum(-1) > 0).float().argmax(1)
-    assert int(started.max()) < 50 and int(started.min()) == 0
-    torch.testing.assert_close(push[:, -1], push[:, 60])  # constant once ramped (onset < 50, rise 10 steps)
-    with pytest.raises(ValueError, match="rise_time"):
-        DisturbanceConfig(position=0.01, rise_time=0.0)
 
 
 def test_gradients_reach_the_policy_through_the_frozen_dynamics(linear_splits):

@@ -89,7 +89,6 @@ def test_a_checkpoint_that_predates_a_key_resumes_with_its_default():
     config = train_policy.load_config("cpu")
     older = {section: dict(values) for section, values in config.items()}
     del older["train"]["lr_decay"]
-    del older["disturbance"]  # a whole section
     normalize = lambda saved: training_config.check(saved, training_config.POLICY)  # noqa: E731
     training_loop.check_resumable(config, normalize(older))
     changed = train_policy.load_config("cpu", ["train.lr_decay=cosine"])
