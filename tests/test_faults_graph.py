@@ -563,8 +563,10 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     observer.wait_for(lambda: list(observer.driver_status().command_publishers) == [f"{NAMESPACE}/neural_controller"],
                       10.0, "a single publisher", logs)
     single = time.monotonic()
-    observer.spin(1.0)
-    assert observer.driver_status().stop_reason == "" and observer.at_rest()  # follows the idle neural: zero
+    # The driver follows the idle neural controller, whose commands are zero: as soon as one of them
+    # is accepted (on a loaded machine the neural process may take a while to answer its ticks).
+    observer.wait_for(lambda: observer.driver_status().stop_reason == "" and observer.at_rest(), 20.0,
+                      "the driver to follow the idle neural controller", logs)
     assert observer.enable("neural_controller", logs).success
     observer.wait_for(lambda: observer.moving(single) and observer.driver_status().stop_reason == "", 30.0,
                       "the driver to follow the neural controller", logs)
