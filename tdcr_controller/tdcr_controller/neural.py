@@ -27,9 +27,10 @@ when it fails, to name the culprit.
 The model also watches the robot: every tick after the warm-up compares the measured tip
 position with the position the dynamics model predicted for it. A robot that moves unlike the
 one the data came from (a payload near buckling, a broken tendon, a loose marker) shows as a
-prediction error far above the model's own: on the simulated robot the one-step error stays
-below 2 mm with and without 50 g at the tip, and with 100 g it passes 3 mm seconds before the
-policy, acting on a model that no longer holds, would run the robot away. mismatch_ticks ticks
+prediction error far above the model's own: on the simulated robot the shipped model's one-step
+error stays below the limit at every test shape and speed, and with a payload the policy cannot
+carry it passes the limit seconds before the policy, acting on a model that no longer holds,
+would run the robot away. mismatch_ticks ticks
 in a row beyond mismatch_limit raise ModelMismatchError: the loop faults and sends zero
 velocity until the operator enables it again.
 

@@ -74,9 +74,9 @@ HOLD = 1.0  # [s] recorded after the trajectory ends
 PARTIAL_DIR = ".partial"  # bags being written
 # [m] The operator's stop: an episode ends when the measured tip is this far from its target.
 # Randomised gains, mostly at 2.5x or with control noise, at times lose the robot, which then
-# swings 0.2-0.6 m off its path; the episodes that keep it stay within 0.1 m. (Fast tip motion
-# alone is no reason: control noise near the straight pose, where the levers are longest,
-# moves the tip at up to 0.3 m/s.)
+# swings far off its path; the episodes that keep it stay within this. (Fast tip motion alone
+# is no reason: control noise near the straight pose, where the levers are longest, moves the
+# tip faster than any test shape runs.)
 STOP_ERROR = 0.10
 
 
