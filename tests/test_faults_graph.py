@@ -92,7 +92,7 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
 
     running_now(observer, logs)
     nodes["jacobian_controller"].kill()
-    killed = time.monotonic()
+    killed, killed_ns = time.monotonic(), time.time_ns()
     observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.stop_reason == "watchdog")[0],
                       5.0, "the watchdog", logs)
     observer.spin(0.2)  # the tripping tick's motor_state may still wait in this node's queue
@@ -132,9 +132,10 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
     # waits for that, so what follows does not depend on when DDS forgets the process (~20 s).
     observer.wait_for(lambda: first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)[0],
                       COMMAND_LIVELINESS_LEASE + 5.0, "the killed publisher's lease to lapse", logs)
-    lapsed, status = first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)
-    print(f"killed publisher not live after {(lapsed - killed) * 1e3:.0f} ms (lease {COMMAND_LIVELINESS_LEASE} s)")
-    assert status.followed_publisher == "" and lapsed - killed < COMMAND_LIVELINESS_LEASE + REACTION_LIMIT
+    _, status = first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)
+    lapsed = (stamp_ns(status.header) - killed_ns) * 1e-9  # when the driver said so, not when this process took it
+    print(f"killed publisher not live after {lapsed * 1e3:.0f} ms (lease {COMMAND_LIVELINESS_LEASE} s)")
+    assert status.followed_publisher == "" and lapsed < COMMAND_LIVELINESS_LEASE + REACTION_LIMIT
 
     # The restarted controller publishes zero velocity until it is enabled; the driver follows it
     # although the dead endpoint is still listed under the same name.
