@@ -22,6 +22,7 @@ chunks with an N_i-step warm-up each. "no motion" (o_{t+1} = o_t) is listed as a
 import argparse
 import datetime
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -54,13 +55,38 @@ def load_runs(paths: list, device: str = "cpu") -> list[dict]:
             "name": f"{model.variant} ({config['data']['train_split']})",
             "variant": model.variant,
             "train_split": config["data"]["train_split"],
+            "seed": config["train"]["seed"],
+            "epochs": config["train"]["epochs"],
+            "hidden": config["model"]["hidden"],
             "epoch": checkpoint["epoch"],
+            "minutes": sum(record["seconds"] for record in checkpoint["history"]) / 60,
             "n_rollout": config["train"]["n_rollout"],
             "parameters": model.describe()["parameters"],
             "checkpoint": str(file),
             "model": model,
         })
     return runs
+
+
+def group_runs(runs: list[dict]) -> dict[str, list[dict]]:
+    """Runs by name (variant and training split), in order: the seeds of one configuration.
+    Seeds of a group must differ and share a training budget, or their spread would mean nothing."""
+    groups = {}
+    for run in runs:
+        groups.setdefault(run["name"], []).append(run)
+    for name, members in groups.items():
+        seeds, files = [r["seed"] for r in members], ", ".join(r["checkpoint"] for r in members)
+        if len(set(seeds)) < len(seeds):
+            raise ValueError(f"{name}: two runs with the same seed ({files})")
+        if len({r["epochs"] for r in members}) > 1:
+            raise ValueError(f"{name}: runs trained for different epochs ({files})")
+    return groups
+
+
+def _spread(values) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value) along the first axis."""
+    values = np.asarray(values, dtype=float)
+    return values.mean(0), (values.std(0, ddof=1) if len(values) > 1 else np.zeros(values.shape[1:]))
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -164,23 +190,30 @@ def evaluate(runs: list[dict], splits: dict, out_dir: str | Path, horizon: int |
                "models": [{k: v for k, v in r.items() if k != "model"} for r in runs]}
 
     # Table I
-    table_runs = sorted((r for r in runs if r["variant"] == table_variant),
-                        key=lambda r: TABLE_SPLITS.index(r["train_split"]) if r["train_split"] in TABLE_SPLITS else 99)
+    groups = group_runs(runs)
+    split_order = {split: k for k, split in enumerate(TABLE_SPLITS)}
+    table_groups = sorted(((name, members) for name, members in groups.items()
+                           if members[0]["variant"] == table_variant),
+                          key=lambda item: split_order.get(item[1][0]["train_split"], len(split_order)))
     columns = ["own"] + [s for s in EVAL_SPLITS if splits.get(s)]
     table = []
-    for run in table_runs:
-        row = {"train_split": run["train_split"]}
+    for name, members in table_groups:
+        row = {"train_split": members[0]["train_split"], "seeds": len(members)}
         for column in columns:
-            split = run["train_split"] if column == "own" else column
+            split = row["train_split"] if column == "own" else column
             if not splits.get(split):
                 row[column] = None
                 continue
-            position, rotation = first_step_errors(run["model"], splits[split])
-            row[column] = {"mm": 1e3 * float(position.mean()), "deg": float(np.degrees(rotation.mean())),
+            per_seed = []
+            for run in members:
+                position, rotation = first_step_errors(run["model"], splits[split])
+                per_seed.append((1e3 * float(position.mean()), float(np.degrees(rotation.mean()))))
+            (mm, deg), (mm_std, deg_std) = _spread(per_seed)
+            row[column] = {"mm": float(mm), "deg": float(deg), "mm_std": float(mm_std), "deg_std": float(deg_std),
                            "steps": int(position.size)}
-            log(f"table: {run['name']} on {split}: {row[column]['mm']:.3f} mm {row[column]['deg']:.3f} deg")
+            log(f"table: {name} on {split}: {mm:.3f} mm {deg:.3f} deg ({len(members)} seeds)")
         table.append(row)
-    n_warmup = table_runs[0]["model"].n_warmup if table_runs else runs[0]["model"].n_warmup
+    n_warmup = runs[0]["model"].n_warmup
     still = {}
     for column in columns[1:]:
         position, rotation = no_motion_errors(splits[column], n_warmup)
@@ -188,44 +221,106 @@ def evaluate(runs: list[dict], splits: dict, out_dir: str | Path, horizon: int |
     results["table"] = {"variant": table_variant, "columns": columns, "rows": table, "no_motion": still}
 
     # error vs auto-regressive step
-    curve_runs = [r for r in runs if r["train_split"] == curve_split]
+    curve_groups = {name: members for name, members in groups.items() if members[0]["train_split"] == curve_split}
     horizon = horizon or max(r["n_rollout"] for r in runs)
     curves = {}
-    if splits.get("test") and curve_runs:
+    if splits.get("test") and curve_groups:
         stride = stride or horizon
-        for run in curve_runs:
-            position, rotation, count = rollout_errors(run["model"], splits["test"], horizon, stride, max_windows)
-            curves[run["name"]] = {"mm": (1e3 * position).tolist(), "deg": np.degrees(rotation).tolist(),
-                                   "windows": count}
-            log(f"steps: {run['name']}: step 1 {1e3 * position[0]:.3f} mm, step {horizon} {1e3 * position[-1]:.2f} mm "
-                f"({count} windows)")
+        for name, members in curve_groups.items():
+            per_seed = []
+            for run in members:
+                position, rotation, count = rollout_errors(run["model"], splits["test"], horizon, stride, max_windows)
+                per_seed.append((1e3 * position, np.degrees(rotation)))
+            (mm, deg), (mm_std, deg_std) = _spread(per_seed)
+            curves[name] = {"mm": mm.tolist(), "deg": deg.tolist(), "mm_std": mm_std.tolist(),
+                            "deg_std": deg_std.tolist(), "windows": count, "seeds": len(members)}
+            log(f"steps: {name}: step 1 {mm[0]:.3f} mm, step {horizon} {mm[-1]:.2f} mm "
+                f"({count} windows, {len(members)} seeds)")
         _plot_steps(curves, out_dir / "step_errors.png")
     results["steps"] = {"split": "test", "horizon": horizon, "stride": stride, "curves": curves}
 
     # long trajectory
     long = {}
-    if splits.get(long_split) and curve_runs:
+    if splits.get(long_split) and curve_groups:
         episode = max(splits[long_split], key=len)
         (t1, t2, end), scale = long_phases(episode.duration)
         steps = [int(round(t / DT)) for t in (t1, t2, end)]
         traces = {}
-        for run in curve_runs:
-            predicted = long_test(run["model"], episode, steps[0], steps[1])
-            position, rotation = pose_errors(predicted, episode.obs)
-            phases = [(run["model"].n_warmup, steps[0]), (steps[0], steps[1]), (steps[1], steps[2])]
-            long[run["name"]] = {
-                "mm": [1e3 * float(position[a:b].mean()) if b > a else None for a, b in phases],
-                "deg": [float(np.degrees(rotation[a:b].mean())) if b > a else None for a, b in phases],
-            }
-            traces[run["name"]] = (predicted[: steps[2]], position[: steps[2]])
-            log(f"long: {run['name']}: " + ", ".join(f"{v:.2f} mm" for v in long[run["name"]]["mm"] if v is not None))
+        for name, members in curve_groups.items():
+            per_seed = []
+            for run in members:
+                predicted = long_test(run["model"], episode, steps[0], steps[1])
+                position, rotation = pose_errors(predicted, episode.obs)
+                phases = [(run["model"].n_warmup, steps[0]), (steps[0], steps[1]), (steps[1], steps[2])]
+                per_seed.append([(1e3 * float(position[a:b].mean()), float(np.degrees(rotation[a:b].mean())))
+                                 if b > a else (np.nan, np.nan) for a, b in phases])
+                if name not in traces:  # the plot shows the first seed of each configuration
+                    traces[name] = (predicted[: steps[2]], position[: steps[2]])
+            mean, std = _spread(per_seed)
+            long[name] = {key: [None if np.isnan(v) else float(v) for v in values[:, k]]
+                          for key, values, k in (("mm", mean, 0), ("deg", mean, 1), ("mm_std", std, 0),
+                                                 ("deg_std", std, 1))}
+            log(f"long: {name}: " + ", ".join(f"{v:.2f} mm" for v in long[name]["mm"] if v is not None))
         _plot_long(episode.obs[: steps[2]], traces, (t1, t2), out_dir / "long_test.png")
         results["long"] = {"split": long_split, "episode": episode.tags.get("name", "longest"),
                            "duration_s": episode.duration, "phases_s": [t1, t2, end], "scale": scale,
                            "models": long}
+    results["claims"] = paper_claims(results)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     (out_dir / "report.md").write_text(_markdown(results))
     return results
+
+
+# The paper's statements about its ablation and Table I, each as "A has a lower error than B":
+# (statement, A, B, metric); a metric is ("step", k) for auto-regressive step k (-1: the last),
+# ("free", None) for the long free run, ("table", column) for a Table I column.
+PAPER_CLAIMS = (
+    ("residual prediction: without it the first step is far worse", "MultiResGRU", "MultiGRU", ("step", 1)),
+    ("residual prediction: without it the first step is far worse", "MultiResGRU", "GRU", ("step", 1)),
+    ("teacher forcing (ResGRU_TF) accumulates error fastest", "ResGRU", "ResGRU_TF", ("step", -1)),
+    ("gradients through the fed-back prediction improve multi-step precision", "MultiResGRU", "ResGRU",
+     ("step", -1)),
+    ("the GRU cell is the best backbone", "MultiResGRU", "MultiResLSTM", ("step", -1)),
+    ("the GRU cell is the best backbone", "MultiResGRU", "MultiResRNN", ("step", -1)),
+    ("the hidden state matters in the long free run", "MultiResGRU", "ResMLP", ("free", None)),
+    ("observation paths matter in the long free run", "MultiResGRU", "ResGRU", ("free", None)),
+    ("teacher forcing diverges in the long free run", "MultiResGRU", "ResGRU_TF", ("free", None)),
+    *((f"D_train generalises better than D_{subset}", "MultiResGRU (train)", f"MultiResGRU ({subset})",
+       ("table", column)) for subset in ("small", "2days", "clean") for column in EVAL_SPLITS),
+)
+
+
+def paper_claims(results: dict) -> list[dict]:
+    """Each PAPER_CLAIMS statement the runs can test: both means with their seed spread [mm] and
+    the verdict: "holds" (A lower by more than the combined spread), "reversed" or "not separated"."""
+    def value(name, metric):
+        kind, where = metric
+        if kind == "step" and name in results["steps"]["curves"]:
+            curve, k = results["steps"]["curves"][name], (where - 1 if where > 0 else where)
+            return curve["mm"][k], curve["mm_std"][k]
+        if kind == "free" and name in results.get("long", {}).get("models", {}):
+            model = results["long"]["models"][name]
+            return (model["mm"][1], model["mm_std"][1]) if model["mm"][1] is not None else None
+        if kind == "table":
+            row = next((r for r in results["table"]["rows"] if f"{results['table']['variant']} ({r['train_split']})"
+                        == name), None)
+            return (row[where]["mm"], row[where]["mm_std"]) if row and row.get(where) else None
+        return None
+
+    claims = []
+    for statement, lower, higher, metric in PAPER_CLAIMS:
+        names = [n if "(" in n else f"{n} (train)" for n in (lower, higher)]
+        values = [value(n, metric) for n in names]
+        if None in values:
+            continue
+        (a, a_std), (b, b_std) = values
+        margin = math.hypot(a_std, b_std)
+        verdict = "holds" if b - a > margin else "reversed" if a - b > margin else "not separated"
+        where = {"step": lambda k: f"step {k if k > 0 else results['steps']['horizon']}",
+                 "free": lambda _: "free run", "table": lambda c: f"first step on D_{c}"}[metric[0]](metric[1])
+        claims.append({"statement": statement, "lower": names[0], "higher": names[1], "metric": where,
+                       "values": [a, a_std, b, b_std], "verdict": verdict})
+    return claims
 
 
 def _split_info(episodes):
@@ -233,8 +328,17 @@ def _split_info(episodes):
     return {"episodes": len(episodes), "steps": steps, "duration_s": round(steps * DT, 1)}
 
 
-def _cell(value):
-    return "-" if value is None else f"{value['mm']:.2f} / {value['deg']:.2f}°"
+def _cell(value, seeds=1):
+    if value is None:
+        return "-"
+    if seeds > 1:
+        return f"{value['mm']:.2f} ± {value['mm_std']:.2f} / {value['deg']:.2f} ± {value['deg_std']:.2f}°"
+    return f"{value['mm']:.2f} / {value['deg']:.2f}°"
+
+
+def _pair(mm, deg, mm_std, deg_std, seeds):
+    spread = seeds > 1
+    return (f"{mm:.2f}{f' ± {mm_std:.2f}' if spread else ''} / {deg:.2f}{f' ± {deg_std:.2f}' if spread else ''}°")
 
 
 def _markdown(results):
@@ -246,24 +350,27 @@ def _markdown(results):
     table = results["table"]
     names = {"own": "training set", "test": "D_test", "traj": "D_traj", "date": "D_date"}
     lines += ["", f"## Average first-step prediction errors ({table['variant']}, mm / deg)", "",
-              "| trained on | " + " | ".join(names[c] for c in table["columns"]) + " |",
-              "|---" * (len(table["columns"]) + 1) + "|"]
+              "| trained on | seeds | " + " | ".join(names[c] for c in table["columns"]) + " |",
+              "|---|---" + "|---" * len(table["columns"]) + "|"]
     for row in table["rows"]:
-        lines.append(f"| D_{row['train_split']} | " + " | ".join(_cell(row[c]) for c in table["columns"]) + " |")
-    lines.append("| no motion (o_{t+1} = o_t) | - | "
+        lines.append(f"| D_{row['train_split']} | {row['seeds']} | "
+                     + " | ".join(_cell(row[c], row["seeds"]) for c in table["columns"]) + " |")
+    lines.append("| no motion (o_{t+1} = o_t) | - | - | "
                  + " | ".join(_cell(table["no_motion"].get(c)) for c in table["columns"][1:]) + " |")
     lines += ["", "Continuous one-step prediction over every episode of the split (true o_t in, hidden state "
-              "carried, the first N_i steps of each episode only warm up).", ""]
+              "carried, the first N_i steps of each episode only warm up); with several seeds, mean ± standard "
+              "deviation over them.", ""]
     steps = results["steps"]
     if steps["curves"]:
         h = steps["horizon"]
         marks = sorted({1, min(10, h), max(1, h // 2), h})
         lines += [f"## Error vs auto-regressive step (D_test, horizon {h})", "", "![](step_errors.png)", "",
-                  "| model | windows | " + " | ".join(f"step {k}" for k in marks) + " |",
-                  "|---|---" + "|---" * len(marks) + "|"]
+                  "| model | seeds | windows | " + " | ".join(f"step {k}" for k in marks) + " |",
+                  "|---|---|---" + "|---" * len(marks) + "|"]
         for name, curve in steps["curves"].items():
-            lines.append(f"| {name} | {curve['windows']} | "
-                         + " | ".join(f"{curve['mm'][k - 1]:.2f} / {curve['deg'][k - 1]:.2f}°" for k in marks) + " |")
+            lines.append(f"| {name} | {curve['seeds']} | {curve['windows']} | " + " | ".join(
+                _pair(curve["mm"][k - 1], curve["deg"][k - 1], curve["mm_std"][k - 1], curve["deg_std"][k - 1],
+                      curve["seeds"]) for k in marks) + " |")
         lines += ["", f"Windows every {steps['stride']} steps: N_i true warm-up steps from h = 0, then free "
                   "auto-regression with the logged commands; step 1 is the first-step prediction.", ""]
     if "long" in results:
@@ -278,13 +385,28 @@ def _markdown(results):
                          f"are scaled by {long['scale']:.3f} (the free run keeps at least {MIN_FREE_S:.0f} s where "
                          "the episode allows).")
         lines += ["", "| model | one-step | auto-regressive | one-step after |", "|---|---|---|---|"]
+        seeds = {name: curve["seeds"] for name, curve in steps["curves"].items()}
         for name, v in long["models"].items():
             lines.append(f"| {name} | " + " | ".join(
-                "-" if mm is None else f"{mm:.2f} mm / {deg:.2f}°" for mm, deg in zip(v["mm"], v["deg"])) + " |")
+                "-" if mm is None else _pair(mm, deg, mm_std, deg_std, seeds.get(name, 1)).replace(" / ", " mm / ", 1)
+                for mm, deg, mm_std, deg_std in zip(v["mm"], v["deg"], v["mm_std"], v["deg_std"])) + " |")
         lines.append("")
-    lines += ["## Models", "", "| model | epoch of the checkpoint | parameters | checkpoint |", "|---|---|---|---|"]
+    if results["claims"]:
+        lines += ["## The paper's claims on this data", "",
+                  "Each claim as \"A has a lower tip position error than B\"; it holds where A's mean is lower by more "
+                  "than the two spreads combined (the root of the sum of their squared standard deviations over "
+                  "seeds), is reversed where B's is, and is not separated otherwise.", "",
+                  "| claim | A | B | where | A (mm) | B (mm) | verdict |", "|---|---|---|---|---|---|---|"]
+        for c in results["claims"]:
+            a, a_std, b, b_std = c["values"]
+            lines.append(f"| {c['statement']} | {c['lower']} | {c['higher']} | {c['metric']} | {a:.2f} ± {a_std:.2f} "
+                         f"| {b:.2f} ± {b_std:.2f} | {c['verdict']} |")
+        lines.append("")
+    lines += ["## Models", "", "| model | seed | width | parameters | epochs | epoch of the checkpoint | "
+              "training wall time | checkpoint |", "|---|---|---|---|---|---|---|---|"]
     for m in results["models"]:
-        lines.append(f"| {m['name']} | {m['epoch']} | {m['parameters']:,} | `{m['checkpoint']}` |")
+        lines.append(f"| {m['name']} | {m['seed']} | {m['hidden']} | {m['parameters']:,} | {m['epochs']} | "
+                     f"{m['epoch']} | {m['minutes']:.1f} min | `{m['checkpoint']}` |")
     return "\n".join(lines) + "\n"
 
 
@@ -302,8 +424,11 @@ def _plot_steps(curves, path):
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for name, curve in curves.items():
         steps = np.arange(1, len(curve["mm"]) + 1)
-        axes[0].plot(steps, curve["mm"], label=name, lw=2.2 if name.startswith("MultiResGRU") else 1.2)
-        axes[1].plot(steps, curve["deg"], label=name, lw=2.2 if name.startswith("MultiResGRU") else 1.2)
+        for ax, key in zip(axes, ("mm", "deg")):
+            mean, std = np.array(curve[key]), np.array(curve[f"{key}_std"])
+            line, = ax.plot(steps, mean, label=name, lw=2.2 if name.startswith("MultiResGRU") else 1.2)
+            if curve["seeds"] > 1:  # the spread over seeds
+                ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
     for ax, unit in zip(axes, ("position error [mm]", "rotation error [deg]")):
         ax.set_xlabel("auto-regressive step")
         ax.set_ylabel(unit)

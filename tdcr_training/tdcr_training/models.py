@@ -380,6 +380,25 @@ def build_model(model_config: dict, n_warmup: int, normalizer: Normalizer | None
     )
 
 
+def parameter_polynomial(variant: str, layers: int, n_warmup: int) -> np.ndarray:
+    """Coefficients (a, b, c): a variant has a w^2 + b w + c trainable parameters at width w.
+    Every layer's count is a quadratic in the width, so three narrow models give it exactly."""
+    widths = (2, 3, 4)
+    counts = [DynamicsModel(variant, w, layers, 0.0, n_warmup).describe()["parameters"] for w in widths]
+    return np.rint(np.polyfit(widths, counts, 2)).astype(np.int64)
+
+
+def matched_hidden(variant: str, hidden: int, layers: int, n_warmup: int, reference: str = "MultiResGRU") -> int:
+    """The width at which `variant` has about as many parameters as `reference` at `hidden`.
+
+    An ablation compares cells, not sizes: at one width an LSTM has 4/3 and a tanh RNN 1/3 of
+    the GRU's recurrent parameters."""
+    target = np.polyval(parameter_polynomial(reference, layers, n_warmup), hidden)
+    widths = np.arange(1, 8 * hidden + 1)
+    counts = np.polyval(parameter_polynomial(variant, layers, n_warmup), widths)
+    return int(widths[np.argmin(np.abs(counts - target))])
+
+
 def model_from_checkpoint(checkpoint: dict, device: str | torch.device = "cpu") -> DynamicsModel:
     """The trained model of a train_dynamics checkpoint (tdcr_training.checkpoints.load_checkpoint), in eval mode."""
     model = build_model(checkpoint["config"]["model"], checkpoint["config"]["train"]["n_warmup"])

@@ -10,11 +10,15 @@ Steps (each one is the project's own command, so any of them can be rerun by han
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
   5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds,
                         neural, feedback and hybrid
-  6. train_dynamics     MultiResGRU on small / 2days / clean (Table I, equal updates) and every
-                        ablation variant on train (error-vs-step curves); --skip-table-i and
-                        --skip-ablations leave them out
-  7. evaluate_dynamics  Table I, the error-vs-step curves, the long-trajectory test
-  8. summary            <out>/reports/README.md: data size, updates and wall time of every
+  6. evaluate_dynamics  the shipped model: first-step errors, error vs step, long free run
+  7. train_dynamics     the study: MultiResGRU on train / small / 2days / clean (Table I) and
+                        every ablation variant on train, each with 3 seeds (--study-seeds), all
+                        with the same updates (STUDY_EPOCHS), the other cells at the width that
+                        gives them the GRU's parameter count; --skip-table-i and
+                        --skip-ablations leave parts out
+  8. evaluate_dynamics  the study's report: Table I and the error-vs-step curves as mean ± std
+                        over seeds, the long free run, and which of the paper's claims hold
+  9. summary            <out>/reports/README.md: data size, updates and wall time of every
                         training, the wall time of every step and of the whole run
 A step whose result already exists is skipped, so an interrupted run continues where it
 stopped (training steps resume from their last checkpoint). --publish copies the model to
@@ -34,11 +38,17 @@ from tdcr_core.artifacts import ARTIFACT_FILES, METADATA
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
 from tdcr_training import checkpoints, dataset, training_config
+from tdcr_training.models import matched_hidden
 from tdcr_training.windows import WindowSampler
 
 VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
+# Epochs of every study run (None: the preset's). The cpu study is 33 runs on 2 cores: at 5 epochs
+# (320 updates of 256 windows each) it takes about an hour; the paper preset trains each run as
+# long as the shipped model, as the paper did.
+STUDY_EPOCHS = {"cpu": 5, "paper": None}
+STUDY_SEEDS = 3
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
 ROOT = Path(__file__).resolve().parents[2]
@@ -52,8 +62,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/<preset>)")
     parser.add_argument("--device", default="cpu", help="device for training (cpu, cuda, auto)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes for campaign and evaluation")
-    parser.add_argument("--skip-ablations", action="store_true", help="train only MultiResGRU and the subsets")
-    parser.add_argument("--skip-table-i", action="store_true", help="do not train the subsets small / 2days / clean")
+    parser.add_argument("--skip-ablations", action="store_true", help="the study trains no ablation variant")
+    parser.add_argument("--skip-table-i", action="store_true", help="the study trains no subset small / 2days / clean")
+    parser.add_argument("--study-seeds", type=int, default=STUDY_SEEDS, help="seeds of every study run")
+    parser.add_argument("--study-epochs", type=int, default=None,
+                        help="epochs of every study run (default: STUDY_EPOCHS of the preset)")
     parser.add_argument("--campaign-episodes", type=int, default=None,
                         help="record only the first N episodes of the campaign plan (default: all)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per training process")
@@ -62,8 +75,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--publish", action="store_true",
                         help="copy the model to tdcr_bringup/models/<preset> and the reports to docs/results/<preset>")
     parser.add_argument("--dynamics-epochs", type=int, default=None, help="override the preset's epochs")
-    parser.add_argument("--ablation-epochs", type=int, default=None,
-                        help="epochs of the ablation variants (default: as --dynamics-epochs)")
     parser.add_argument("--policy-epochs", type=int, default=None, help="override the preset's epochs")
     return parser.parse_args(argv)
 
@@ -89,39 +100,74 @@ def subset_epochs(preset: str, epochs: int | None, train_steps: int, subset_step
 
 
 def _run(title, args, done_marker=None):
-    if done_marker is not None and Path(done_marker).exists():
-        print(f"[reproduce] {title}: done already ({done_marker})")
-        return
-    print(f"[reproduce] {title}: {' '.join(str(a) for a in args)}", flush=True)
-    start = time.monotonic()
-    result = subprocess.run([sys.executable, "-m", *map(str, args)])
-    if result.returncode != 0:
-        raise SystemExit(f"[reproduce] {title} failed with exit code {result.returncode}")
-    TIMES.append((title, time.monotonic() - start))
-    print(f"[reproduce] {title}: finished in {TIMES[-1][1]:.0f} s", flush=True)
+    _run_all([(title, args, done_marker)], workers=1)
 
 
-def _train(out, preset, device, data, name, split, epochs, variant=None, export=None, threads=1):
+def _run_all(jobs, workers):
+    """Run (title, args, done_marker) jobs, `workers` at a time, skipping those whose marker exists."""
+    waiting = []
+    for title, args, done_marker in jobs:
+        if done_marker is not None and Path(done_marker).exists():
+            print(f"[reproduce] {title}: done already ({done_marker})")
+        else:
+            waiting.append((title, args))
+    running = []
+    while waiting or running:
+        while waiting and len(running) < workers:
+            title, args = waiting.pop(0)
+            print(f"[reproduce] {title}: {' '.join(str(a) for a in args)}", flush=True)
+            running.append((title, subprocess.Popen([sys.executable, "-m", *map(str, args)]), time.monotonic()))
+        time.sleep(0.5)
+        for job in [job for job in running if job[1].poll() is not None]:
+            running.remove(job)
+            title, process, start = job
+            if process.returncode != 0:
+                for _, other, _ in running:
+                    other.terminate()
+                raise SystemExit(f"[reproduce] {title} failed with exit code {process.returncode}")
+            TIMES.append((title, time.monotonic() - start))
+            print(f"[reproduce] {title}: finished in {TIMES[-1][1]:.0f} s", flush=True)
+
+
+def _train_job(out, preset, device, data, name, split, epochs, variant=None, export=None, threads=1,
+               seed=None, hidden=None):
     run = out / "dynamics" / name
     args = ["tdcr_training.train_dynamics", "--config", preset, "--out", run, "--device", device,
             "--threads", threads, "--no-progress", f"data.path={data}", f"data.train_split={split}"]
-    if variant:
-        args.append(f"model.variant={variant}")
-    if epochs:
-        args.append(f"train.epochs={epochs}")
+    for key, value in (("model.variant", variant), ("train.epochs", epochs), ("train.seed", seed),
+                       ("model.hidden", hidden)):
+        if value is not None:
+            args.append(f"{key}={value}")
     if export:
         args += ["--export", export]
     if (run / "last.pt").exists():
         args.append("--resume")
     # Resuming a finished run only re-reads its last checkpoint, so each run is called again.
-    _run(f"train_dynamics {name}", args, done_marker=(export / ARTIFACT_FILES["dynamics"]) if export else None)
-    return run
+    return run, (f"train_dynamics {name}", args, (export / ARTIFACT_FILES["dynamics"]) if export else None)
+
+
+def study_plan(preset: str, seeds: int, table_i: bool = True, ablations: bool = True) -> list[dict]:
+    """The study's runs: {name, variant, split, seed, hidden}; hidden None keeps the preset's width,
+    other cells get the width that matches the GRU's parameter count."""
+    config = training_config.load_config(preset, (), training_config.DYNAMICS, training_config.DYNAMICS_PRESETS)
+    model, train = config["model"], config["train"]
+    configurations = [("MultiResGRU", "train")]
+    configurations += [("MultiResGRU", subset) for subset in SUBSETS] if table_i else []
+    configurations += [(variant, "train") for variant in VARIANTS[1:]] if ablations else []
+    plan = []
+    for variant, split in configurations:
+        width = matched_hidden(variant, model["hidden"], model["layers"], train["n_warmup"])
+        for seed in range(seeds):
+            plan.append({"name": f"study/{variant}_{split}_seed{seed}", "variant": variant, "split": split,
+                         "seed": seed, "hidden": None if width == model["hidden"] else width})
+    return plan
 
 
 def training_rows(out: Path, bags_dir: Path) -> list[tuple]:
     """One row per training run under out: data, epochs, updates, wall time (from its checkpoint)."""
     splits = dataset.load_splits(bags_dir, log=lambda *_: None)
     runs = [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("*/last.pt"))]
+    runs += [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("study/*/last.pt"))]
     runs += [(path, checkpoints.POLICY_CHECKPOINT) for path in [out / "policy" / "last.pt"] if path.exists()]
     rows = []
     for path, checkpoint_format in runs:
@@ -168,7 +214,8 @@ def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s:
                   "and not counted)."]
     lines.append("")
     for name, title in (("tracking", "Table II analog and the payload study"),
-                        ("dynamics", "Table I, error vs step, long free run")):
+                        ("dynamics", "the shipped dynamics model: first step, error vs step, long free run"),
+                        ("study", "Table I and the ablations with seeds, and which of the paper's claims hold")):
         if (reports / name / "report.md").exists():
             lines.append(f"- [{name}/report.md]({name}/report.md): {title}.")
     reports.mkdir(parents=True, exist_ok=True)
@@ -207,8 +254,9 @@ def main(argv: list[str] | None = None) -> None:
     _run("build_dataset", ["tdcr_training.dataset", bags_dir, "--workers", opts.workers])
 
     epochs = opts.dynamics_epochs
-    main_run = _train(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs, export=model_dir,
-                      threads=opts.threads)
+    main_run, job = _train_job(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs,
+                               export=model_dir, threads=opts.threads)
+    _run(*job)
 
     policy_args = ["tdcr_training.train_policy", "--model", model_dir, "--config", opts.preset,
                    "--out", out / "policy", "--threads", opts.threads, "--no-progress", f"data.path={bags_dir}"]
@@ -221,20 +269,27 @@ def main(argv: list[str] | None = None) -> None:
                                "--workers", opts.workers, "--no-progress", *TRACKING_ARGS],
          done_marker=reports / "tracking" / "report.md")
 
-    runs = [main_run]
-    if not opts.skip_table_i:
-        # Table I compares subsets at equal updates (the paper: 100 epochs on train, 200 on the
-        # half-size subsets).
-        counts = split_steps(bags_dir)
-        runs += [_train(out, opts.preset, opts.device, bags_dir, f"MultiResGRU_{subset}", subset,
-                        subset_epochs(opts.preset, epochs, counts["train"], counts[subset]), threads=opts.threads)
-                 for subset in SUBSETS]
-    if not opts.skip_ablations:
-        for variant in VARIANTS[1:]:
-            runs.append(_train(out, opts.preset, opts.device, bags_dir, variant, "train",
-                               opts.ablation_epochs or epochs, variant=variant, threads=opts.threads))
-    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
-                               "--out", reports / "dynamics", "--threads", opts.threads])
+    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", main_run, "--data", bags_dir,
+                               "--out", reports / "dynamics", "--threads", opts.threads],
+         done_marker=reports / "dynamics" / "report.md")
+
+    # The study: every run with the same updates, so a subset's or a variant's row differs from
+    # MultiResGRU's on train by the data or the variant alone (the paper: 100 epochs on train,
+    # 200 on the half-size subsets).
+    plan = study_plan(opts.preset, opts.study_seeds, not opts.skip_table_i, not opts.skip_ablations)
+    if opts.skip_table_i and opts.skip_ablations:
+        plan = []
+    study_epochs, counts = opts.study_epochs or STUDY_EPOCHS[opts.preset] or epochs, split_steps(bags_dir)
+    jobs = [_train_job(out, opts.preset, opts.device, bags_dir, run["name"], run["split"],
+                       subset_epochs(opts.preset, study_epochs, counts["train"], counts[run["split"]]),
+                       variant=run["variant"], threads=opts.threads, seed=run["seed"], hidden=run["hidden"])
+            for run in plan]
+    _run_all([job for _, job in jobs], workers=opts.workers)
+    if jobs:
+        runs = [run for run, _ in jobs]
+        _run("evaluate_dynamics study", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
+                                         "--out", reports / "study", "--threads", opts.threads],
+             done_marker=reports / "study" / "report.md")
     summary = write_summary(out, bags_dir, reports, opts.preset, time.monotonic() - started)
     if opts.publish:
         publish(model_dir, reports, opts.preset)

@@ -98,3 +98,25 @@ def test_command_lines_train_resume_export_and_report(linear_splits, tmp_path, m
     assert (tmp_path / "report" / "report.md").exists()
     assert train_dynamics.main(["--out", str(tmp_path / "x"), "train.nope=1"]) == 1
     assert "override 'train.nope=1': unknown config key 'train.nope'" in capsys.readouterr().err
+
+
+def test_seeds_of_a_configuration_are_reported_as_mean_and_spread_and_the_claims_get_verdicts(linear_splits, tmp_path):
+    splits = dict(linear_splits, small=linear_splits["train"][:2])
+    runs = []
+    for name, overrides in (("s0", []), ("s1", ["train.seed=1"]), ("tf", ["model.variant=ResGRU_TF"]),
+                            ("small", ["data.train_split=small"])):
+        train(load_config("cpu", TINY + overrides), splits, tmp_path / name, progress=False, log=lambda *_: None)
+        runs.append(tmp_path / name)
+    results = evaluate(load_runs(runs), splits, tmp_path / "report", max_windows=50, log=lambda *_: None)
+    curve = results["steps"]["curves"]["MultiResGRU (train)"]
+    assert curve["seeds"] == 2 and all(std > 0 for std in curve["mm_std"])
+    assert results["steps"]["curves"]["ResGRU_TF (train)"]["mm_std"] == [0.0] * 5
+    row = results["table"]["rows"][0]
+    assert row["train_split"] == "train" and row["seeds"] == 2 and row["test"]["mm_std"] > 0
+    claims = {(c["higher"], c["metric"]): c for c in results["claims"]}
+    assert set(claims) == {("ResGRU_TF (train)", "free run"), ("MultiResGRU (small)", "first step on D_test")}
+    assert all(c["verdict"] in ("holds", "reversed", "not separated") for c in results["claims"])
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "| D_train | 2 |" in report and " ± " in report and "The paper's claims on this data" in report
+    with pytest.raises(ValueError, match="same seed"):
+        evaluate(load_runs([runs[0], runs[0]]), splits, tmp_path / "again", max_windows=50, log=lambda *_: None)

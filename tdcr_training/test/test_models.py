@@ -13,6 +13,8 @@ from tdcr_training.models import (
     DynamicsModel,
     Normalizer,
     build_model,
+    matched_hidden,
+    parameter_polynomial,
     pose_errors,
     prediction_loss,
 )
@@ -62,6 +64,19 @@ def test_shapes(variant):
 def test_paper_preset_size():
     m = build_model({"variant": "MultiResGRU", "hidden": 1024, "layers": 3, "dropout": 0.3}, 50)
     assert 16.5e6 < m.describe()["parameters"] < 17.5e6  # "about 17 M" in the reference code
+
+
+@pytest.mark.parametrize("variant", ["MultiResLSTM", "MultiResRNN", "ResMLP"])
+def test_ablation_cells_are_matched_to_the_gru_in_parameters(variant):
+    gru = DynamicsModel("MultiResGRU", 48, 2, 0.0, 10).describe()["parameters"]
+    width = matched_hidden(variant, 48, 2, 10)
+    matched = DynamicsModel(variant, width, 2, 0.0, 10).describe()["parameters"]
+    assert abs(matched - gru) / gru < 0.02
+    assert (width < 48) if variant == "MultiResLSTM" else (width > 48) if variant == "MultiResRNN" else True
+    # the count polynomial is exact at widths it was not fitted on
+    assert np.polyval(parameter_polynomial(variant, 2, 10), 37) == DynamicsModel(variant, 37, 2, 0.0, 10).describe()[
+        "parameters"]
+    assert matched_hidden("MultiResGRU", 48, 2, 10) == 48
 
 
 def test_residual_adds_delta_and_absolute_predicts_observation():

@@ -1,6 +1,8 @@
-"""reproduce: Table I's subsets get as many updates as train (the paper's 200-epoch rule)."""
+"""reproduce: Table I's subsets get as many updates as train (the paper's 200-epoch rule); the
+study plan: seeds, parameter-matched cells."""
 
-from tdcr_training.reproduce import subset_epochs
+from tdcr_training.models import DynamicsModel
+from tdcr_training.reproduce import SUBSETS, VARIANTS, study_plan, subset_epochs
 from tdcr_training.train_dynamics import load_config
 
 
@@ -17,3 +19,20 @@ def test_fixed_windows_per_epoch_keep_the_epochs():
     assert load_config("cpu")["train"]["windows_per_epoch"]
     assert subset_epochs("cpu", None, 700_000, 350_000) == load_config("cpu")["train"]["epochs"]
     assert subset_epochs("cpu", 7, 700_000, 100_000) == 7
+
+
+def test_the_study_trains_every_configuration_with_each_seed_at_the_gru_s_parameter_count():
+    config = load_config("cpu")
+    width, layers, n_warmup = config["model"]["hidden"], config["model"]["layers"], config["train"]["n_warmup"]
+    plan = study_plan("cpu", seeds=3)
+    assert len(plan) == 3 * (len(VARIANTS) + len(SUBSETS)) and len({run["name"] for run in plan}) == len(plan)
+    assert {(run["variant"], run["split"]) for run in plan if run["split"] != "train"} == {
+        ("MultiResGRU", subset) for subset in SUBSETS}
+    gru = DynamicsModel("MultiResGRU", width, layers, 0.0, n_warmup).describe()["parameters"]
+    for run in plan:
+        assert run["seed"] in (0, 1, 2)
+        counted = DynamicsModel(run["variant"], run["hidden"] or width, layers, 0.0, n_warmup).describe()["parameters"]
+        assert abs(counted - gru) / gru < 0.02, run
+    assert {run["variant"] for run in plan if run["hidden"]} == {"MultiResLSTM", "MultiResRNN", "ResMLP"}
+    assert [run["split"] for run in study_plan("cpu", seeds=1, ablations=False)] == ["train", *SUBSETS]
+    assert {run["variant"] for run in study_plan("cpu", seeds=1, table_i=False)} == set(VARIANTS)
