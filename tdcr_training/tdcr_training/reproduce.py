@@ -38,16 +38,15 @@ from tdcr_core.artifacts import ARTIFACT_FILES, METADATA
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
 from tdcr_training import checkpoints, dataset, training_config
-from tdcr_training.models import matched_hidden
+from tdcr_training.models import VARIANTS, matched_hidden
 from tdcr_training.windows import WindowSampler
 
-VARIANTS = ["MultiResGRU", "ResGRU", "ResGRU_TF", "MultiGRU", "GRU", "MultiResLSTM", "MultiResRNN", "ResMLP"]
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
-# Epochs of every study run (None: the preset's). The cpu study is 33 runs on 2 cores: at 5 epochs
-# (320 updates of 256 windows each) it takes about an hour; the paper preset trains each run as
-# long as the shipped model, as the paper did.
-STUDY_EPOCHS = {"cpu": 5, "paper": None}
+# Epochs of every study run (None: the preset's). The cpu study is 33 runs on 2 cores: at 3 epochs
+# (192 updates of 256 windows each, 4-5 min a run two at a time) it takes about 75 minutes; the
+# paper preset trains each run as long as the shipped model, as the paper did.
+STUDY_EPOCHS = {"cpu": 3, "paper": None}
 STUDY_SEEDS = 3
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
@@ -61,7 +60,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--preset", choices=sorted(CAMPAIGN_SCALE), default="cpu")
     parser.add_argument("--out", type=Path, default=None, help="run directory (default runs/<preset>)")
     parser.add_argument("--device", default="cpu", help="device for training (cpu, cuda, auto)")
-    parser.add_argument("--workers", type=int, default=2, help="parallel processes for campaign and evaluation")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="parallel processes for campaign, evaluation and the study's trainings")
     parser.add_argument("--skip-ablations", action="store_true", help="the study trains no ablation variant")
     parser.add_argument("--skip-table-i", action="store_true", help="the study trains no subset small / 2days / clean")
     parser.add_argument("--study-seeds", type=int, default=STUDY_SEEDS, help="seeds of every study run")
@@ -153,7 +153,7 @@ def study_plan(preset: str, seeds: int, table_i: bool = True, ablations: bool = 
     model, train = config["model"], config["train"]
     configurations = [("MultiResGRU", "train")]
     configurations += [("MultiResGRU", subset) for subset in SUBSETS] if table_i else []
-    configurations += [(variant, "train") for variant in VARIANTS[1:]] if ablations else []
+    configurations += [(variant, "train") for variant in VARIANTS if variant != "MultiResGRU"] if ablations else []
     plan = []
     for variant, split in configurations:
         width = matched_hidden(variant, model["hidden"], model["layers"], train["n_warmup"])
