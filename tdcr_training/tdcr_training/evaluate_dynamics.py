@@ -23,6 +23,7 @@ import argparse
 import datetime
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -62,7 +63,7 @@ def load_runs(paths: list, device: str = "cpu") -> list[dict]:
             "minutes": sum(record["seconds"] for record in checkpoint["history"]) / 60,
             "n_rollout": config["train"]["n_rollout"],
             "parameters": model.describe()["parameters"],
-            "checkpoint": str(file),
+            "checkpoint": os.path.relpath(file),  # a report names files as the repository sees them
             "model": model,
         })
     return runs
@@ -482,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         runs = load_runs(args.runs)
         evaluate(runs, dataset.load_splits(args.data), args.out, args.horizon, args.stride, args.max_windows,
-                 args.long_split, source=str(args.data))
+                 args.long_split, source=os.path.relpath(args.data))
     except (FileNotFoundError, ValueError) as error:
         print(f"evaluate_dynamics: {error}", file=sys.stderr)
         return 1
