@@ -84,7 +84,7 @@ def group_runs(runs: list[dict]) -> dict[str, list[dict]]:
     return groups
 
 
-def _spread(values) -> tuple[float, float]:
+def _spread(values) -> tuple[np.ndarray, np.ndarray]:
     """Mean and sample standard deviation (0 for one value) along the first axis."""
     values = np.asarray(values, dtype=float)
     return values.mean(0), (values.std(0, ddof=1) if len(values) > 1 else np.zeros(values.shape[1:]))
@@ -276,16 +276,17 @@ def evaluate(runs: list[dict], splits: dict, out_dir: str | Path, horizon: int |
 # (statement, A, B, metric); a metric is ("step", k) for auto-regressive step k (-1: the last),
 # ("free", None) for the long free run, ("table", column) for a Table I column.
 PAPER_CLAIMS = (
-    ("residual prediction: without it the first step is far worse", "MultiResGRU", "MultiGRU", ("step", 1)),
-    ("residual prediction: without it the first step is far worse", "MultiResGRU", "GRU", ("step", 1)),
-    ("teacher forcing (ResGRU_TF) accumulates error fastest", "ResGRU", "ResGRU_TF", ("step", -1)),
-    ("gradients through the fed-back prediction improve multi-step precision", "MultiResGRU", "ResGRU",
+    ("residual prediction: without it the first step is far worse", "MultiResGRU (train)", "MultiGRU (train)",
+     ("step", 1)),
+    ("residual prediction: without it the first step is far worse", "MultiResGRU (train)", "GRU (train)", ("step", 1)),
+    ("teacher forcing (ResGRU_TF) accumulates error fastest", "ResGRU (train)", "ResGRU_TF (train)", ("step", -1)),
+    ("gradients through the fed-back prediction improve multi-step precision", "MultiResGRU (train)", "ResGRU (train)",
      ("step", -1)),
-    ("the GRU cell is the best backbone", "MultiResGRU", "MultiResLSTM", ("step", -1)),
-    ("the GRU cell is the best backbone", "MultiResGRU", "MultiResRNN", ("step", -1)),
-    ("the hidden state matters in the long free run", "MultiResGRU", "ResMLP", ("free", None)),
-    ("observation paths matter in the long free run", "MultiResGRU", "ResGRU", ("free", None)),
-    ("teacher forcing diverges in the long free run", "MultiResGRU", "ResGRU_TF", ("free", None)),
+    ("the GRU cell is the best backbone", "MultiResGRU (train)", "MultiResLSTM (train)", ("step", -1)),
+    ("the GRU cell is the best backbone", "MultiResGRU (train)", "MultiResRNN (train)", ("step", -1)),
+    ("the hidden state matters in the long free run", "MultiResGRU (train)", "ResMLP (train)", ("free", None)),
+    ("observation paths matter in the long free run", "MultiResGRU (train)", "ResGRU (train)", ("free", None)),
+    ("teacher forcing diverges in the long free run", "MultiResGRU (train)", "ResGRU_TF (train)", ("free", None)),
     *((f"D_train generalises better than D_{subset}", "MultiResGRU (train)", f"MultiResGRU ({subset})",
        ("table", column)) for subset in ("small", "2days", "clean") for column in EVAL_SPLITS),
 )
@@ -310,8 +311,7 @@ def paper_claims(results: dict) -> list[dict]:
 
     claims = []
     for statement, lower, higher, metric in PAPER_CLAIMS:
-        names = [n if "(" in n else f"{n} (train)" for n in (lower, higher)]
-        values = [value(n, metric) for n in names]
+        values = [value(name, metric) for name in (lower, higher)]
         if None in values:
             continue
         (a, a_std), (b, b_std) = values
@@ -319,7 +319,7 @@ def paper_claims(results: dict) -> list[dict]:
         verdict = "holds" if b - a > margin else "reversed" if a - b > margin else "not separated"
         where = {"step": lambda k: f"step {k if k > 0 else results['steps']['horizon']}",
                  "free": lambda _: "free run", "table": lambda c: f"first step on D_{c}"}[metric[0]](metric[1])
-        claims.append({"statement": statement, "lower": names[0], "higher": names[1], "metric": where,
+        claims.append({"statement": statement, "lower": lower, "higher": higher, "metric": where,
                        "values": [a, a_std, b, b_std], "verdict": verdict})
     return claims
 
@@ -329,17 +329,16 @@ def _split_info(episodes):
     return {"episodes": len(episodes), "steps": steps, "duration_s": round(steps * DT, 1)}
 
 
+def _pair(mm, deg, mm_std=0.0, deg_std=0.0, seeds=1, unit=""):
+    """'mm / deg°', each with '± std' when several seeds make a spread."""
+    spread = (f" ± {mm_std:.2f}", f" ± {deg_std:.2f}") if seeds > 1 else ("", "")
+    return f"{mm:.2f}{spread[0]}{unit} / {deg:.2f}{spread[1]}°"
+
+
 def _cell(value, seeds=1):
     if value is None:
         return "-"
-    if seeds > 1:
-        return f"{value['mm']:.2f} ± {value['mm_std']:.2f} / {value['deg']:.2f} ± {value['deg_std']:.2f}°"
-    return f"{value['mm']:.2f} / {value['deg']:.2f}°"
-
-
-def _pair(mm, deg, mm_std, deg_std, seeds):
-    spread = seeds > 1
-    return (f"{mm:.2f}{f' ± {mm_std:.2f}' if spread else ''} / {deg:.2f}{f' ± {deg_std:.2f}' if spread else ''}°")
+    return _pair(value["mm"], value["deg"], value.get("mm_std", 0.0), value.get("deg_std", 0.0), seeds)
 
 
 def _markdown(results):
@@ -389,7 +388,7 @@ def _markdown(results):
         seeds = {name: curve["seeds"] for name, curve in steps["curves"].items()}
         for name, v in long["models"].items():
             lines.append(f"| {name} | " + " | ".join(
-                "-" if mm is None else _pair(mm, deg, mm_std, deg_std, seeds.get(name, 1)).replace(" / ", " mm / ", 1)
+                "-" if mm is None else _pair(mm, deg, mm_std, deg_std, seeds.get(name, 1), unit=" mm")
                 for mm, deg, mm_std, deg_std in zip(v["mm"], v["deg"], v["mm_std"], v["deg_std"])) + " |")
         lines.append("")
     if results["claims"]:
