@@ -70,7 +70,8 @@ def step_latency(model_dir, steps):
     from tdcr_controller.neural import NeuralController
     from tdcr_core.trajectories import make_trajectory
 
-    controller = NeuralController(model_dir)
+    # Random weights predict nothing like the input: the watch still runs every tick, it never trips.
+    controller = NeuralController(model_dir, mismatch_limit=float("inf"))
     trajectory = make_trajectory("O")
     rng = np.random.default_rng(0)
     o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
