@@ -1,5 +1,6 @@
 """Unit quaternions (x, y, z, w) one at a time, in plain Python floats, for per-tick work (the
-Jacobian controller, the mocap resampler) where a scipy Rotation costs tens of microseconds per call.
+Jacobian controller, the mocap resampler, the simulated mocap) where a scipy Rotation costs tens
+of microseconds per call.
 
 The same conventions and results as scipy.spatial.transform.Rotation (within 1e-12):
 
@@ -8,6 +9,8 @@ The same conventions and results as scipy.spatial.transform.Rotation (within 1e-
     rotate(q, v)         q.apply(v)
     to_rotvec(q)         q.as_rotvec(): angle in [0, pi]
     from_rotvec(v)       Rotation.from_rotvec(v).as_quat(): w >= 0
+    normalized(q)        Rotation.from_quat(q).as_quat()
+    slerp(a, b, weight)  Slerp([0, 1], [a, b])(weight).as_quat(): the shorter arc
 """
 
 import math
@@ -61,3 +64,16 @@ def from_rotvec(v):
     else:
         scale = math.sin(angle / 2.0) / angle
     return scale * vx, scale * vy, scale * vz, math.cos(angle / 2.0)
+
+
+def normalized(q):
+    """The quaternion q (4,) scaled to unit length, as a tuple."""
+    x, y, z, w = q
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    return x / norm, y / norm, z / norm, w / norm
+
+
+def slerp(a, b, weight):
+    """The unit quaternion `weight` in [0, 1] of the way from a to b along the shorter arc, as a tuple."""
+    step = to_rotvec(multiply(inverse(a), b))
+    return multiply(a, from_rotvec((weight * step[0], weight * step[1], weight * step[2])))

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_core import quaternions
 
@@ -29,3 +29,12 @@ def test_rotation_vectors_are_scipys(angle):
         np.testing.assert_allclose(quaternions.to_rotvec(-quat), Rotation.from_quat(-quat).as_rotvec(), atol=1e-12)
     for quat in ROTATIONS:
         np.testing.assert_allclose(quaternions.to_rotvec(quat), Rotation.from_quat(quat).as_rotvec(), atol=1e-12)
+
+
+def test_normalized_and_slerp_are_scipys():
+    weights = np.random.default_rng(3).uniform(0.0, 1.0, 200)
+    for a, b, weight in zip(ROTATIONS, ROTATIONS[::-1], weights):
+        np.testing.assert_allclose(quaternions.normalized(3.0 * a), Rotation.from_quat(3.0 * a).as_quat(), atol=1e-12)
+        for w in (0.0, weight, 1.0):
+            expected = Slerp([0.0, 1.0], Rotation.from_quat([a, b]))(w).as_quat()
+            np.testing.assert_allclose(quaternions.slerp(a, b, w), expected, atol=1e-12)

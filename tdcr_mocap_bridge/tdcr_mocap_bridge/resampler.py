@@ -381,10 +381,7 @@ class Resampler:
         track = self._track
         weight = 0.0 if span == 0.0 else (tick - track.stamps[before]) / span
         position = (1.0 - weight) * track.positions[before] + weight * track.positions[after]
-        start = track.quats[before]
-        # the shortest arc from the frame before to the frame after
-        step = quaternions.to_rotvec(quaternions.multiply(quaternions.inverse(start), track.quats[after]))
-        rotation = quaternions.multiply(start, quaternions.from_rotvec([weight * v for v in step]))
+        rotation = quaternions.slerp(track.quats[before], track.quats[after], weight)
         return TickPose(stamp=tick, p=position, rotvec=np.array(quaternions.to_rotvec(rotation)),
                         quat=np.array(rotation), span=span)
 

@@ -19,6 +19,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tdcr_core import quaternions as quaternion_ops
+
 # A stream delivers frames in order: a frame arrives at least this long after its predecessor,
 # which stamps read as float seconds since the epoch (the bridge; resolution 0.24 us) still tell apart.
 IN_ORDER_SPACING = 1e-6  # [s]
@@ -33,17 +35,16 @@ class MocapSample(NamedTuple):
 
 
 def _slerp(times, quaternions, at):
-    """Rotations at times `at` (n,) [s] within `times` (m,), geodesic between the two bracketing
-    quaternions (m, 4) xyzw: scipy's Slerp(times, rotations)(at), for the n brackets needed only
-    (a Slerp object over every substep costs more than the few frames it is asked for)."""
+    """Unit quaternions (n, 4) xyzw at times `at` (n,) [s] within `times` (m,): geodesic between the
+    two bracketing quaternions of (m, 4), as scipy's Slerp(times, rotations)(at)."""
     if len(times) == 1:
-        return Rotation.from_quat(np.repeat(quaternions, len(at), axis=0))
+        return np.repeat([quaternion_ops.normalized(quaternions[0])], len(at), axis=0)
     before = np.searchsorted(times, at) - 1
     before[at == times[0]] = 0  # Slerp's choice of bracket at a knot, with the same arithmetic
     alpha = (at - times[before]) / (times[before + 1] - times[before])
-    start = Rotation.from_quat(quaternions[before])
-    step = (start.inv() * Rotation.from_quat(quaternions[before + 1])).as_rotvec()
-    return start * Rotation.from_rotvec(step * alpha[:, None])
+    return np.array([quaternion_ops.slerp(quaternion_ops.normalized(quaternions[i]),
+                                          quaternion_ops.normalized(quaternions[i + 1]), weight)
+                     for i, weight in zip(before.tolist(), alpha.tolist())])
 
 
 def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: float, tick_ns: int,
@@ -92,6 +93,7 @@ class SimulatedMocap:
         self.world_translation = np.asarray(params["world_from_base_translation"], float)
         self.world_rotation = Rotation.from_quat(np.asarray(params["world_from_base_quaternion"], float))
         self._world_matrix = self.world_rotation.as_matrix()
+        self._world_quaternion = tuple(self.world_rotation.as_quat().tolist())
         self._seed = seed
         self.reset()
 
@@ -110,10 +112,8 @@ class SimulatedMocap:
 
     def base_to_world(self, positions: np.ndarray, quaternions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Express tdcr_base poses (n, 3) [m], (n, 4) xyzw in the mocap world frame (same shapes)."""
-        return self._base_to_world(positions, Rotation.from_quat(quaternions))
-
-    def _base_to_world(self, positions, rotations):
-        return positions @ self._world_matrix.T + self.world_translation, (self.world_rotation * rotations).as_quat()
+        return (positions @ self._world_matrix.T + self.world_translation,
+                (self.world_rotation * Rotation.from_quat(quaternions)).as_quat())
 
     def update(self, times: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> list[MocapSample]:
         """Feed the true tip poses of one plant step; return the frames that arrived by its end.
@@ -162,14 +162,18 @@ class SimulatedMocap:
         if len(exposures) == 0:
             return
         true_p = np.column_stack([np.interp(exposures, times, positions[:, k]) for k in range(3)])
-        true_r = _slerp(times, quaternions, exposures)
+        true_q = _slerp(times, quaternions, exposures)
         n = len(exposures)
         noisy_p = true_p + self._rng.normal(0.0, self.position_noise, (n, 3))
-        noisy_r = Rotation.from_rotvec(self._rng.normal(0.0, self.rotation_noise, (n, 3))) * true_r
-        world_p, world_q = self._base_to_world(noisy_p, noisy_r)
+        rotation_noise = self._rng.normal(0.0, self.rotation_noise, (n, 3))
+        world_p = noisy_p @ self._world_matrix.T + self.world_translation
+        # A frame or two per tick: plain-float quaternions cost a fraction of scipy Rotation's per-call overhead.
+        world_q = [quaternion_ops.multiply(self._world_quaternion,
+                                           quaternion_ops.multiply(quaternion_ops.from_rotvec(noise), q))
+                   for noise, q in zip(rotation_noise.tolist(), true_q.tolist())]
         delays = self.latency + self.latency_jitter * self._rng.standard_normal(n)
         for exposure, delay, p, q in zip(exposures, np.maximum(delays, 0.0), world_p, world_q):
             # A stream delivers frames in order, so a frame never arrives before its predecessor.
             arrival = max(exposure + delay, self._last_arrival + IN_ORDER_SPACING)
             self._last_arrival = arrival
-            self._pending.append(MocapSample(float(arrival), p, q))
+            self._pending.append(MocapSample(float(arrival), p, np.array(q)))

@@ -147,5 +147,5 @@ def test_rotations_between_substeps_are_scipys_slerp():
     quats[::2] *= -1
     at = np.concatenate([times, np.random.default_rng(6).uniform(times[0], times[-1], 20)])
     expected = Slerp(times, Rotation.from_quat(quats))(at).as_quat()
-    np.testing.assert_allclose(_slerp(times, quats, at).as_quat(), expected, atol=1e-12)
-    np.testing.assert_allclose(_slerp(times[:1], quats[:1], times[:1]).as_quat(), quats[:1], atol=1e-12)
+    np.testing.assert_allclose(_slerp(times, quats, at), expected, atol=1e-12)
+    np.testing.assert_allclose(_slerp(times[:1], quats[:1], times[:1]), quats[:1], atol=1e-12)
