@@ -309,16 +309,24 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
 
     def zero_with_reason(what):
         cut, cut_ns = time.monotonic(), time.time_ns()
-        observer.wait_for(lambda: first_zero_command_after(observer, cut), 5.0, f"zero velocity after {what}", logs)
-        zero = first_zero_command_after(observer, cut)
+
+        def first_zero():
+            # The first zero answering a tick after the cut (a frame relayed just before it still
+            # decides the tick it follows); a tick before the cut may have been held for a late
+            # pose, and the next one answered with motion.
+            return next(((r, s) for r, s, u in observer.commands
+                         if r > cut and s > cut_ns + TICK_NS and not np.any(u)), None)
+
+        observer.wait_for(first_zero, 5.0, f"zero velocity after {what}", logs)
+        zero, zero_ns = first_zero()
         observer.spin(0.5)
-        later = observer.commands_since(zero)
+        later = [u for _, s, u in observer.commands if s >= zero_ns]
         statuses = observer.statuses_since(zero)
         print(f"\n{what}: controller's first zero command after {(zero - cut) * 1e3:.0f} ms ({statuses[0].reason})")
         assert zero - cut < REACTION_LIMIT
         # No tick after the last mocap frame gets motion (its frames are stamped before they are sent).
         assert not [s for _, s, u in observer.commands if s > cut_ns + TICK_NS and np.any(u)]
-        assert len(later) >= 15 and not any(np.any(u) for _, _, u in later)
+        assert len(later) >= 15 and not any(np.any(u) for u in later)
         # HOLD all along; a loaded machine may also delay motor_state past input_timeout now and then.
         assert all(m.state == m.STATE_HOLD and not m.active for m in statuses)
         assert any("tip_pose stale" in m.reason for m in statuses)
