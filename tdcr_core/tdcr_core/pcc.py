@@ -36,6 +36,9 @@ N_CONFIG = 2 * N_SECTIONS
 
 # Below this bending angle [rad] the even functions of beta use their Taylor series.
 _SERIES_BELOW = 0.1
+_EYE = np.eye(3)
+# d w_k / d (bx, by): the section's rotation axis w = (-by, bx, 0) per unit bending.
+_D_OMEGA_LOCAL = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 0.0]])
 
 
 @dataclass(frozen=True)
@@ -145,19 +148,27 @@ def lengths_from_configuration(q: np.ndarray, geometry: PCCGeometry | None = Non
     return np.asarray(q, float) @ a.T
 
 
+# Taylor coefficients of f1, f2, f3, g1, g2 (rows) in powers x^0 .. x^3 of x = beta^2.
+_SERIES = np.array([[1 / 2, -1 / 24, 1 / 720, -1 / 40320],
+                    [1.0, -1 / 6, 1 / 120, -1 / 5040],
+                    [1 / 6, -1 / 120, 1 / 5040, -1 / 362880],
+                    [-1 / 12, 1 / 180, -1 / 6720, 1 / 453600],
+                    [-1 / 3, 1 / 30, -1 / 840, 1 / 45360]])
+
+
 def _even_functions(beta2):
-    """f1 = (1-cos b)/b^2, f2 = sin(b)/b, f3 = (b - sin b)/b^3, g1 = f1'/b, g2 = f2'/b at b^2."""
+    """(5, ...) f1 = (1-cos b)/b^2, f2 = sin(b)/b, f3 = (b - sin b)/b^3, g1 = f1'/b, g2 = f2'/b at b^2.
+    All five in one array each way (closed form, series), as one configuration's three sections
+    cost numpy's per-call time, not arithmetic."""
     x = np.asarray(beta2, float)
     small = x < _SERIES_BELOW**2
     b2 = np.where(small, 1.0, x)  # any value: the closed form is discarded there
     b = np.sqrt(b2)
-    s, c = np.sin(b), np.cos(b)
-    f1 = np.where(small, 0.5 - x / 24 + x**2 / 720 - x**3 / 40320, (1 - c) / b2)
-    f2 = np.where(small, 1 - x / 6 + x**2 / 120 - x**3 / 5040, s / b)
-    f3 = np.where(small, 1 / 6 - x / 120 + x**2 / 5040 - x**3 / 362880, (b - s) / (b2 * b))
-    g1 = np.where(small, -1 / 12 + x / 180 - x**2 / 6720 + x**3 / 453600, s / (b2 * b) - 2 * (1 - c) / (b2 * b2))
-    g2 = np.where(small, -1 / 3 + x / 30 - x**2 / 840 + x**3 / 45360, c / b2 - s / (b2 * b))
-    return f1, f2, f3, g1, g2
+    s, c, b3 = np.sin(b), np.cos(b), b2 * b
+    closed = np.stack([(1 - c) / b2, s / b, (b - s) / b3, s / b3 - 2 * (1 - c) / (b2 * b2), c / b2 - s / b3])
+    k = _SERIES.reshape((5, 4) + (1,) * x.ndim)
+    series = k[:, 0] + x * (k[:, 1] + x * (k[:, 2] + x * k[:, 3]))  # Horner
+    return np.where(small, series, closed)
 
 
 def _sections(q, geometry):
@@ -166,20 +177,20 @@ def _sections(q, geometry):
     b = np.asarray(q, float).reshape(np.shape(q)[:-1] + (N_SECTIONS, 2))
     bx, by = b[..., 0], b[..., 1]
     f1, f2, f3, g1, g2 = _even_functions(bx**2 + by**2)
-    zero = np.zeros_like(bx)
-    # [w]x for w = (-by, bx, 0)
-    wx = np.stack([np.stack([zero, zero, bx], -1),
-                   np.stack([zero, zero, by], -1),
-                   np.stack([-bx, -by, zero], -1)], -2)
+    wx = np.zeros(bx.shape + (3, 3))  # [w]x for w = (-by, bx, 0)
+    wx[..., 0, 2], wx[..., 1, 2], wx[..., 2, 0], wx[..., 2, 1] = bx, by, -bx, -by
     wx2 = wx @ wx
-    eye = np.eye(3)
-    rot = eye + f2[..., None, None] * wx + f1[..., None, None] * wx2
-    left_jac = eye + f1[..., None, None] * wx + f3[..., None, None] * wx2
+    rot = _EYE + f2[..., None, None] * wx + f1[..., None, None] * wx2
+    left_jac = _EYE + f1[..., None, None] * wx + f3[..., None, None] * wx2
     lengths = np.asarray(geometry.section_lengths, float)
-    offset = lengths[:, None] * np.stack([f1 * bx, f1 * by, f2], -1)
-    d_offset = lengths[:, None, None] * np.stack(
-        [np.stack([g1 * bx * bx + f1, g1 * bx * by, g2 * bx], -1),
-         np.stack([g1 * by * bx, g1 * by * by + f1, g2 * by], -1)], -1)
+    offset = np.empty(bx.shape + (3,))
+    offset[..., 0], offset[..., 1], offset[..., 2] = f1 * bx, f1 * by, f2
+    offset *= lengths[:, None]
+    g1_bx, g1_by = g1 * bx, g1 * by
+    d_offset = np.empty(bx.shape + (3, 2))  # column j: d / d (bx, by)[j]
+    d_offset[..., 0, 0], d_offset[..., 1, 0], d_offset[..., 2, 0] = g1_bx * bx + f1, g1_bx * by, g2 * bx
+    d_offset[..., 0, 1], d_offset[..., 1, 1], d_offset[..., 2, 1] = g1_by * bx, g1_by * by + f1, g2 * by
+    d_offset *= lengths[:, None, None]
     return rot, offset, left_jac, d_offset
 
 
@@ -205,16 +216,16 @@ def forward_kinematics(lengths: np.ndarray,
 def configuration_jacobian(q: np.ndarray, geometry: PCCGeometry | None = None) -> np.ndarray:
     """J_q (6, 6): (p_dot [m/s], omega [rad/s]) per dq [rad/s] for one configuration q (6,) [rad]."""
     rot_k, offset_k, left_jac, d_offset = _sections(np.asarray(q, float), _geometry(geometry))
-    d_omega_local = np.array([[0.0, -1.0], [1.0, 0.0], [0.0, 0.0]])  # d w_k / d (bx, by)
-    prefix = [np.eye(3)]  # orientation of each section's base
+    omega_local = left_jac @ _D_OMEGA_LOCAL  # (3, 3, 2) angular velocity in each section's base frame
+    prefix = [_EYE]  # orientation of each section's base
     ends = [np.zeros(3)]  # position of each section's end
     for k in range(N_SECTIONS):
         ends.append(ends[-1] + prefix[-1] @ offset_k[k])
         prefix.append(prefix[-1] @ rot_k[k])
-    jac = np.zeros((6, N_CONFIG))
+    jac = np.empty((6, N_CONFIG))
     for k in range(N_SECTIONS):
-        omega = prefix[k] @ left_jac[k] @ d_omega_local  # (3, 2) spatial angular velocity
-        x, y, z = ends[-1] - ends[k + 1]  # lever from the section's end to the tip
+        omega = prefix[k] @ omega_local[k]  # (3, 2) spatial angular velocity
+        x, y, z = (ends[-1] - ends[k + 1]).tolist()  # lever from the section's end to the tip
         lever_cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
         jac[0:3, 2 * k:2 * k + 2] = prefix[k] @ d_offset[k] - lever_cross @ omega  # + omega x lever
         jac[3:6, 2 * k:2 * k + 2] = omega

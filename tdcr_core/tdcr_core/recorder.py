@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr_core import bags
-from tdcr_core.observation import BASE_FRAME, DT, rotvec_to_quat
+from tdcr_core import bags, quaternions
+from tdcr_core.observation import BASE_FRAME, DT
 from tdcr_core.topics import NAMESPACE
 
 
@@ -77,7 +77,7 @@ class Recorder(bags.FinishOnExit):
         self.motor_state(stamp_ns, position, velocity)
         if tip_pose is not None:
             tip_pose = np.asarray(tip_pose, float)
-            self.tip_pose(stamp_ns, tip_pose[:3], rotvec_to_quat(tip_pose[3:]))
+            self.tip_pose(stamp_ns, tip_pose[:3], quaternions.from_rotvec(tip_pose[3:].tolist()))
         self.reference(stamp_ns, reference)
         if command is not None:
             self.motor_command(stamp_ns, command)
