@@ -62,8 +62,10 @@ def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_co
     cut = time.monotonic()
 
     def holding():
+        # Status and command of a tick come on two topics, in either order: wait for both.
         recent = [m for t, m in observer.statuses if t > cut + 0.2]
-        return len(recent) >= 10 and all(m.state == m.STATE_HOLD for m in recent[-10:])
+        late = [u for t, _, u in observer.commands if t > cut + 0.2]
+        return len(recent) >= 10 and len(late) >= 10 and all(m.state == m.STATE_HOLD for m in recent[-10:])
 
     observer.wait_for(holding, 10.0, "HOLD after the bridge stopped", nodes)
     recent_status = [m for t, m in observer.statuses if t > cut + 0.2][-1]
