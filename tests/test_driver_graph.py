@@ -165,6 +165,9 @@ def test_lifecycle_rates_and_motion(ros_context, launch_node):
     assert probe.last_status().command_publishers == [f"{NAMESPACE}/driver_probe"]
     assert probe.last_status().followed_publisher == f"{NAMESPACE}/driver_probe"
     assert probe.last_status().live_publishers == 1
+    # The driver talks to this default-configured process over UDP: a crashed peer's shared-memory
+    # port cannot stall its tick (tdcr_core/config/fastdds_localhost_udp.xml).
+    assert driver.dds_shared_memory() == []
 
     assert probe.transition("deactivate", driver.output)
     probe.wait_until_at_rest(driver.output)

@@ -12,9 +12,14 @@ It spins the node until a signal or an external shutdown, then runs the node's f
 (the controllers publish a last zero command, the driver stops the motors, the recorder closes
 its bag) while the context is still up, waits `linger` seconds so DDS delivers what that action
 published, destroys the node and shuts rclpy down. It returns the process's exit status.
+
+Before rclpy starts, `udp_only_transport` takes Fast DDS's shared-memory transport out of the
+node's participant (config/fastdds_localhost_udp.xml says why): a node killed with kill -9 must
+not stall the others.
 """
 
 import gc
+import os
 import signal
 import sys
 import threading
@@ -27,8 +32,29 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
+from tdcr_core.resources import config_path
+
 START_ERRORS = (ValueError, FileNotFoundError)  # a bad parameter or file: the node refuses to start
 SPIN_TIMEOUT = 0.05  # [s] how often the spin loop looks at the stop request
+
+
+def udp_only_transport(environ=os.environ) -> None:
+    """Configure `environ` (read when rclpy starts) so that rmw_fastrtps_cpp sends over UDP only.
+
+    Localhost discovery (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, scripts/env.sh's default)
+    becomes the same discovery from config/fastdds_localhost_udp.xml, as rmw_fastrtps always adds
+    shared memory to its own localhost setup; any wider range keeps its discovery with UDPv4 as the
+    only built-in transport. A Fast DDS profile file or static peers of the user's own, or another
+    RMW, are left as they are."""
+    if environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp":
+        return
+    if "FASTRTPS_DEFAULT_PROFILES_FILE" in environ:
+        return
+    if environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "LOCALHOST":
+        environ.setdefault("FASTDDS_BUILTIN_TRANSPORTS", "UDPv4")
+    elif not environ.get("ROS_STATIC_PEERS"):
+        environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SYSTEM_DEFAULT"
+        environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(config_path("tdcr_core", "fastdds_localhost_udp.xml"))
 
 
 def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = None, *,
@@ -49,6 +75,7 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
     spin or the final action may raise to end the node (one line, status 1; e.g. a recording
     that cannot go on).
     """
+    udp_only_transport()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}

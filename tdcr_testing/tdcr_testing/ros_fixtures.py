@@ -114,6 +114,11 @@ class NodeProcess:
         self._log.close()
         return self.proc.returncode
 
+    def dds_shared_memory(self):
+        """The Fast DDS shared-memory files the process has mapped (none when it sends over UDP only)."""
+        with open(f"/proc/{self.proc.pid}/maps") as maps:
+            return sorted({line.split()[-1] for line in maps if "/dev/shm/fastrtps" in line})
+
     def kill(self):
         """kill -9, as a crash would."""
         if self.alive():
