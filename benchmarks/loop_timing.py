@@ -12,8 +12,8 @@ motor_state stamp t_k) the observer notes when, after t_k, it received
 
 and from driver_status the driver's own figures: deadline misses (the command answering tick k
 was not there at tick k + 1) and the delay of the newest command at the driver (sampled with
-each status; its maximum since configure is exact). Receive times are this node's ROS clock,
-the clock the stamps are taken on (one host).
+each status that reports no new miss; its maximum since configure is exact). Receive times are
+this node's ROS clock, the clock the stamps are taken on (one host).
 """
 
 import math
@@ -67,8 +67,11 @@ class LoopTiming:
             return
         if self.misses_at_start is None:
             self.misses_at_start = msg.deadline_misses
-        self.driver_status = msg
-        if math.isfinite(msg.command_delay):
+        # The driver also publishes a status at every miss, so those statuses would over-sample the
+        # late commands: the delay is sampled only where no miss happened since the previous status.
+        previous, self.driver_status = self.driver_status, msg
+        no_new_miss = previous is not None and msg.deadline_misses == previous.deadline_misses
+        if no_new_miss and math.isfinite(msg.command_delay):
             self.driver_delays.append(msg.command_delay * 1e3)
 
     def start(self):
