@@ -4,7 +4,7 @@
      unicast to 127.0.0.1 only, no multicast, up to 32 participants on this host), without the
      shared-memory transport. A process killed while it holds a shared-memory port can block a
      writer in another process for up to the port health check (1 s) per port; rclpy keeps the
-     GIL while it publishes, so that stalled the driver's tick thread for seconds. UDP loopback
+     GIL while it publishes, so that stalled the driver's tick thread for a second. UDP loopback
      sockets belong to the kernel: a killed reader costs a writer nothing. -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>

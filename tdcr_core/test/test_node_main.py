@@ -1,19 +1,22 @@
 """The DDS transport every node process starts with (tdcr_core.node_main.udp_only_transport)."""
 
-from pathlib import Path
+import xml.etree.ElementTree as ElementTree
 
 from tdcr_core.node_main import udp_only_transport
+
+FASTDDS = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
 
 
 def test_localhost_discovery_moves_to_the_udp_profile():
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "RMW_IMPLEMENTATION": "rmw_fastrtps_cpp"}
     udp_only_transport(env)
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SYSTEM_DEFAULT"
-    profile = Path(env["FASTRTPS_DEFAULT_PROFILES_FILE"])
-    text = profile.read_text()
-    assert "<useBuiltinTransports>false</useBuiltinTransports>" in text and "<type>UDPv4</type>" in text
-    assert "SHM" not in text.replace("shared-memory", "")
-    assert "<address>127.0.0.1</address>" in text  # discovery only by unicast to this host
+    profile = ElementTree.parse(env["FASTRTPS_DEFAULT_PROFILES_FILE"]).getroot()
+    assert [t.text for t in profile.iter(f"{FASTDDS}type")] == ["UDPv4"]  # the one transport
+    assert [b.text for b in profile.iter(f"{FASTDDS}useBuiltinTransports")] == ["false"]  # no shared memory
+    peers = profile.find(f".//{FASTDDS}initialPeersList")
+    assert [a.text for a in peers.iter(f"{FASTDDS}address")] == ["127.0.0.1"]  # discovery on this host only
+    assert profile.find(f".//{FASTDDS}metatrafficUnicastLocatorList") is not None  # no multicast group
 
 
 def test_wider_discovery_keeps_its_range_with_udp_as_the_only_builtin_transport():
