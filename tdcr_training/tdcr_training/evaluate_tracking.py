@@ -179,7 +179,7 @@ def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
         return ", ".join(f"{status} ({n}/{len(rows)})" for status, n in counts.items() if n)
     seeds = sorted({r.get("seed", 0) for r in rows})
     if len(seeds) == 1:
-        return f"{np.mean([r[key_p] for r in rows]):.1f} / {np.mean([r[key_r] for r in rows]):.1f}°"
+        return f"{np.mean([r[key_p] for r in rows]):.2f} / {np.mean([r[key_r] for r in rows]):.2f}°"
     per_seed = np.array([[np.mean([r[key] for r in rows if r.get("seed", 0) == seed]) for key in (key_p, key_r)]
                          for seed in seeds])
     mean, std = per_seed.mean(0), per_seed.std(0, ddof=1)

@@ -35,9 +35,9 @@ def test_tables_average_over_shapes_and_mark_divergence():
          "status": "diverged"},
     ]
     table = speed_table(rows, ["hybrid"], [1.0])
-    assert "| 1.0x | 5.0 / 15.0° |" in table
+    assert "| 1.0x | 5.00 / 15.00° |" in table
     payloads = payload_table(rows, ["hybrid"], [0.0, 0.1])
-    assert "| 0 g | hybrid | 5.0 / 15.0° | 0.30 | 1.60 | 9.0 |" in payloads
+    assert "| 0 g | hybrid | 5.00 / 15.00° | 0.30 | 1.60 | 9.0 |" in payloads
     assert "| 100 g | hybrid | diverged (1/1) |" in payloads
 
 
@@ -123,4 +123,4 @@ def test_tables_show_mean_and_std_over_seeds():
             for seed, shape, p in ((0, "O", 1.0), (0, "R", 3.0), (1, "O", 3.0), (1, "R", 5.0))]
     # per-seed means over the shapes are 2 and 4 mm
     assert "| 1.0x | 3.00 ± 1.41 / 0.50 ± 0.00° |" in speed_table(rows, ["hybrid"], [1.0])
-    assert "| 1.0x | 2.0 / 0.5° |" in speed_table(rows[:2], ["hybrid"], [1.0])
+    assert "| 1.0x | 2.00 / 0.50° |" in speed_table(rows[:2], ["hybrid"], [1.0])
