@@ -7,7 +7,7 @@ policy:
 loss:                      # each term is (error / tolerance)^2: weight 1 / tolerance^2 (docs/neural_policy.md)
   discount: 0.98           # lambda
   position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
-  rotation_tolerance: 3.4906585e-3   # rad per axis: its rotation noise, 0.2 deg
+  rotation_tolerance: 2.6179939e-3   # rad per axis: 0.15 deg, 3/4 of its rotation noise (docs/neural_policy.md)
   command_change_tolerance: 5.0265482e-5  # m/s per motor and tick: u_max / 250, full range in 5 s
 shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine), which suit a robot with ~25 mm errors:
   position_bias: 0.005     # here the errors to correct are millimetres
@@ -26,6 +26,7 @@ train:
   n_rollout: 100          # N_r: 250 in the paper; at equal updates 100 tracks the plant better (docs/neural_policy.md)
   batch_size: 32
   lr: 1.0e-3
+  lr_decay: cosine         # from lr to lr / 10 over the epochs
   weight_decay: 0.0
   grad_clip: 2.0
   epochs: 36

@@ -23,10 +23,11 @@ weight w_i = lambda^i, normalised to sum to one so the scale does not depend on 
     L = sum_i w_i [ mean_c (e_p,c / tol_p)^2 + mean_c (e_phi,c / tol_phi)^2 + mean_m (du_m / tol_du)^2 ]
 Every term is dimensionless: an error in SI units divided by a stated tolerance in the same
 units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
-component sits at its tolerance. The presets take the position and rotation tolerances from
-the noise floor of the motion capture and the command-change tolerance as a share of u_max per
-tick; tdcr_training.loss_tradeoff says what a steady offset costs against the command change
-that corrects it.
+component sits at its tolerance. The presets take the position tolerance from the noise floor
+of the motion capture, the rotation tolerance as three quarters of its rotation noise (at the
+noise floor itself the policy trades tip rotation for position) and the command-change
+tolerance as a share of u_max per tick; tdcr_training.loss_tradeoff says what a steady offset
+costs against the command change that corrects it.
 """
 
 from dataclasses import dataclass
@@ -66,7 +67,9 @@ class LossConfig:
 
     discount: float = 0.98  # lambda
     position_tolerance: float = 2.0e-4  # [m] per axis: the simulated mocap's position noise (0.2 mm)
-    rotation_tolerance: float = float(np.radians(0.2))  # [rad] per axis: its rotation noise (0.2 deg)
+    # [rad] per axis: 3/4 of its rotation noise (0.15 deg); at the noise floor itself the policy
+    # trades tip rotation for position (docs/neural_policy.md)
+    rotation_tolerance: float = float(np.radians(0.15))
     command_change_tolerance: float = U_MAX / 250  # [m/s per tick] per motor: full range in 5 s
 
     def __post_init__(self):

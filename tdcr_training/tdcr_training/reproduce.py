@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from tdcr_core.artifacts import ARTIFACT_FILES, METADATA
+from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
 from tdcr_training import checkpoints, dataset, training_config
@@ -188,6 +188,16 @@ def training_rows(out: Path, bags_dir: Path) -> list[tuple]:
     return rows
 
 
+def dynamics_from_elsewhere(model_dir: Path) -> str:
+    """The sentence for a run whose dynamics model was not trained in it (a policy trained through
+    a model directory that came with its dynamics model): what its metadata says of it."""
+    dynamics = ModelMetadata.read(model_dir).dynamics
+    steps = int(dynamics.training_data["steps"])
+    return (f"The dynamics model ({dynamics.kind}, sha256 {dynamics.sha256[:12]}) was not trained in this run: it "
+            f"came with the model directory, trained on {steps:,} steps ({steps * DT / 3600:.2f} h) of an earlier "
+            f"recording (training data sha256 {dynamics.training_data['sha256'][:12]}, its metadata).")
+
+
 def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s: float | None) -> Path:
     """reports/README.md: data, trainings (updates, wall time) and, with wall_s [s], the step times of this run."""
     splits = dataset.load_splits(bags_dir, log=lambda *_: None)
@@ -204,9 +214,12 @@ def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s:
               "are never recorded into them).", "",
               "## Trainings", "", "| run | training steps | epochs | updates | batch | wall time |",
               "|---|---|---|---|---|---|"]
-    for name, steps, epochs, updates, batch, seconds in training_rows(out, bags_dir):
+    rows = training_rows(out, bags_dir)
+    for name, steps, epochs, updates, batch, seconds in rows:
         lines.append(f"| {name} | {steps:,} ({steps * DT / 3600:.2f} h) | {epochs} | {updates:,} | {batch} | "
                      f"{seconds / 60:.1f} min |")
+    if not any(name.startswith("dynamics") for name, *_ in rows) and (out / "model" / METADATA).exists():
+        lines += ["", dynamics_from_elsewhere(out / "model")]
     if wall_s is not None:
         lines += ["", "## Steps of this run", "", "| step | wall time |", "|---|---|"]
         lines += [f"| {title} | {seconds / 60:.1f} min |" for title, seconds in TIMES]

@@ -1,8 +1,8 @@
 """reproduce: Table I's subsets get as many updates as train (the paper's 200-epoch rule); the
-study plan: seeds, parameter-matched cells."""
+study plan: seeds, parameter-matched cells; the summary of a run that trained no dynamics model."""
 
 from tdcr_training.models import DynamicsModel
-from tdcr_training.reproduce import SUBSETS, VARIANTS, study_plan, subset_epochs
+from tdcr_training.reproduce import SUBSETS, VARIANTS, dynamics_from_elsewhere, study_plan, subset_epochs
 from tdcr_training.train_dynamics import load_config
 
 
@@ -36,3 +36,12 @@ def test_the_study_trains_every_configuration_with_each_seed_at_the_gru_s_parame
     assert {run["variant"] for run in plan if run["hidden"]} == {"MultiResLSTM", "MultiResRNN", "ResMLP"}
     assert [run["split"] for run in study_plan("cpu", seeds=1, ablations=False)] == ["train", *SUBSETS]
     assert {run["variant"] for run in study_plan("cpu", seeds=1, table_i=False)} == set(VARIANTS)
+
+
+def test_a_run_without_its_own_dynamics_training_names_the_model_it_came_with():
+    from tdcr_core.artifacts import ModelMetadata
+    from tdcr_core.resources import shipped_model_dir
+
+    dynamics = ModelMetadata.read(shipped_model_dir()).dynamics
+    sentence = dynamics_from_elsewhere(shipped_model_dir())
+    assert dynamics.sha256[:12] in sentence and f"{int(dynamics.training_data['steps']):,} steps" in sentence

@@ -26,8 +26,6 @@ def held_target():
     return Trajectory(times, poses, name="held", tracking_start=hold_start + HOLD_SETTLE), poses[-1]
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped cpu model holds this target about 0.7 mm / 0.24 deg off; "
-                   "strict: a model that passes makes this marker fail")
 def test_the_shipped_policy_holds_an_off_axis_target():
     trajectory, target = held_target()
     assert np.linalg.norm(target[:2]) > 0.03  # off the axis

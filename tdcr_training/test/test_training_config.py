@@ -86,7 +86,7 @@ def test_the_learning_rate_is_constant_or_a_cosine_from_lr_to_a_tenth():
 
 
 def test_a_checkpoint_that_predates_a_key_resumes_with_its_default():
-    config = train_policy.load_config("cpu")
+    config = train_policy.load_config("cpu", ["train.lr_decay=none"])  # the key's default
     older = {section: dict(values) for section, values in config.items()}
     del older["train"]["lr_decay"]
     normalize = lambda saved: training_config.check(saved, training_config.POLICY)  # noqa: E731
