@@ -2,7 +2,6 @@
 axis within the mocap's noise, and it never learnt from the test shapes it is evaluated on."""
 
 import numpy as np
-import pytest
 
 from tdcr_controller.neural import NeuralController
 from tdcr_core.artifacts import ModelMetadata
