@@ -194,8 +194,8 @@ def dynamics_from_elsewhere(model_dir: Path) -> str:
     dynamics = ModelMetadata.read(model_dir).dynamics
     steps = int(dynamics.training_data["steps"])
     return (f"The dynamics model ({dynamics.kind}, sha256 {dynamics.sha256[:12]}) was not trained in this run: it "
-            f"came with the model directory, trained on {steps:,} steps ({steps * DT / 3600:.2f} h) of an earlier "
-            f"recording (training data sha256 {dynamics.training_data['sha256'][:12]}, its metadata).")
+            f"came with the model directory, trained on {steps:,} steps ({steps * DT / 3600:.2f} h) with training "
+            f"data sha256 {dynamics.training_data['sha256'][:12]}, as its metadata records.")
 
 
 def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s: float | None) -> Path:
