@@ -63,9 +63,9 @@ simulation:
   # 2.5 ms step needs (Euler: damping * timestep / reflected_mass must stay <= 1).
   integrator: implicitfast
   # fixed (was spatial): tendon lengths linear in the joint angles, equal to the chords through
-  # the disk holes within 0.1 mm at up to 1 rad of bending per section; about a third of the
-  # cost of the spatial tendons' 315 sites (benchmarks/plant_realtime.py). spatial stays
-  # available (config/plant_spatial_2ms.yaml).
+  # the disk holes within 0.1 mm at up to 1 rad of bending per section. Under MuJoCo 4.2 the
+  # spatial tendons' 315 sites cost about as much (benchmarks/plant_realtime.py); fixed stays
+  # because the shipped models learnt from this plant. spatial: config/plant_spatial_2ms.yaml.
   tendon_model: fixed
   # PGS (was Newton): the 9 friction rows are solved in constraint space instead of
   # factorising the 57-dof Hessian: the same solution, cheaper.

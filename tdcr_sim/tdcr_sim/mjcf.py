@@ -28,7 +28,7 @@ body sits above the tip disk.
   up to 1 rad of bending per section); the spool segment is linear in the spool joint. Lengths
   are measured from the straight rest pose (0 there).
 - ``spatial``: MuJoCo spatial tendons through sites at the spool, the base hole and every disk
-  hole: the exact chords, at about three times the tendons' cost.
+  hole: the exact chords, at about the same cost under MuJoCo 4.2.
 """
 
 from dataclasses import dataclass
