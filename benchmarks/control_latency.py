@@ -6,7 +6,8 @@
 In-process: one NeuralController step (its one TorchScript call: policy forward, constraint,
 dynamics update; with the shape checks, the copy into the two input buffers and the view of u
 that the node does) on ONE
-thread, median and p99 over --steps steps after the warm-up, for models of the cpu and paper
+thread, with what start-up allocated frozen for the garbage collector as in a node (run_node),
+median and p99 over --steps steps after the warm-up, for models of the cpu and paper
 preset sizes (random weights: the arithmetic is the same as for trained ones). Wall time, and
 the thread's CPU time beside it: on a loaded machine the wall figures include the time the
 thread waited for a core, the CPU figures do not. Each is also given as a ratio to the time needed just to read
@@ -23,6 +24,7 @@ driver_status.
 """
 
 import argparse
+import gc
 import os
 import tempfile
 import time
@@ -77,6 +79,8 @@ def step_latency(model_dir, steps):
     o = np.concatenate([np.zeros(18), [0.05, 0.0, 0.76, 0.0, 0.1, 0.0]])
     for k in range(controller.n_warmup):
         controller.step(o, trajectory.window(k * 0.02))
+    gc.collect()
+    gc.freeze()  # as run_node does once a node is built: no collection walks torch and the model
     times, cpu = np.empty(steps), np.empty(steps)
     for k in range(steps):
         o_k = o + rng.normal(0, 1e-4, 24)
@@ -85,6 +89,7 @@ def step_latency(model_dir, steps):
         controller.step(o_k, window)
         cpu[k] = (time.thread_time_ns() - start_cpu) * 1e-6
         times[k] = (time.perf_counter_ns() - start) * 1e-6
+    gc.unfreeze()
     return times, cpu
 
 

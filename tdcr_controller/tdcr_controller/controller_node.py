@@ -160,7 +160,5 @@ def run_controller(name, kind, make_core, args=None):
     with the garbage collector's view of the set-up frozen; on the way out it sends zero velocity
     once. Returns the exit status: 1, with the reason on stderr, when the node cannot be set up
     (bad parameters, a missing or mismatching model)."""
-    # What start-up allocated (torch, the model, rclpy) lives as long as the process; a full
-    # collection over it took 70-260 ms on a loaded machine, a stall of several ticks.
     return run_node(name, lambda: ControllerNode(name, kind, make_core), args,
-                    freeze_gc=True, final_action=_send_last_zero, linger=ZERO_DELIVERY)
+                    final_action=_send_last_zero, linger=ZERO_DELIVERY)

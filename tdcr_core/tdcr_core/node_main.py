@@ -58,7 +58,6 @@ def udp_only_transport(environ=os.environ) -> None:
 
 
 def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = None, *,
-             freeze_gc: bool = False,
              final_action: Callable[[Node], None] | None = None, linger: float = 0.0,
              start_errors: tuple[type[Exception], ...] = START_ERRORS,
              stop_errors: tuple[type[Exception], ...] = ()) -> int:
@@ -66,9 +65,10 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
 
     Every node spins on rclpy's EventsExecutor: on the 50 Hz graph it takes about 30 % less CPU
     per tick than the SingleThreadedExecutor, whose wait set is rebuilt in Python at every spin
-    (benchmarks/graph_cpu.py). freeze_gc: move
-    everything allocated while the node was built into the garbage collector's permanent
-    generation, so a collection during the loop does not walk it (torch, a model, rclpy).
+    (benchmarks/graph_cpu.py). Everything allocated while the node was built goes into the
+    garbage collector's permanent generation, so that a collection during the loop does not walk
+    it: what start-up allocated (rclpy, numpy, a MuJoCo plant, torch and a model) lives as long as
+    the process, and a full collection over it stalls the node for one tick or several.
     final_action(node): runs once on the way out, also after an error, with the context still up
     unless it was shut down from outside. linger [s]: the wait after it. start_errors: what
     building the node may raise for bad input (one line, status 1). stop_errors: what the
@@ -86,8 +86,8 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         except start_errors as error:
             print(f"{name}: {error}", file=sys.stderr)
             return 1
-        if freeze_gc:
-            gc.freeze()
+        gc.collect()  # start-up's garbage goes now, not into the permanent generation
+        gc.freeze()
         spinner = EventsExecutor(context=node.context)
         spinner.add_node(node)
         try:

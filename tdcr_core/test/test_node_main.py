@@ -1,7 +1,14 @@
-"""The DDS transport every node process starts with (tdcr_core.node_main.udp_only_transport)."""
+"""How every node process starts: the DDS transport (tdcr_core.node_main.udp_only_transport) and
+the garbage collector's view of the start-up (run_node)."""
 
+import gc
+import os
+import signal
 import xml.etree.ElementTree as ElementTree
 
+import rclpy
+
+from tdcr_core import node_main
 from tdcr_core.node_main import udp_only_transport
 
 FASTDDS = "{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}"
@@ -36,3 +43,27 @@ def test_the_users_own_dds_setup_is_left_alone():
         before = dict(env)
         udp_only_transport(env)
         assert env == before
+
+
+def test_the_node_loop_runs_with_the_start_up_frozen_for_the_garbage_collector(monkeypatch):
+    # This process's DDS settings stay as they are for the other tests.
+    monkeypatch.setattr(node_main, "udp_only_transport", lambda: None)
+    frozen_in_loop = []
+
+    def make_node():
+        node = rclpy.create_node("gc_probe")
+        node.probe = [object() for _ in range(1000)]  # start-up state the node keeps
+
+        def tick():
+            frozen_in_loop.append(gc.get_freeze_count())
+            os.kill(os.getpid(), signal.SIGINT)  # stop as an operator does
+
+        node.create_timer(0.01, tick)
+        return node
+
+    frozen_before = gc.get_freeze_count()
+    try:
+        assert node_main.run_node("gc_probe", make_node) == 0
+    finally:
+        gc.unfreeze()
+    assert frozen_in_loop and frozen_in_loop[0] >= frozen_before + 1000
