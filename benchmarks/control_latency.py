@@ -197,13 +197,11 @@ def _lever_step(directory, how):
 
 
 def _first_calls_under(switch, step, inputs):
-    """A method's executor is chosen at its first calls: make them under the switch, then reset."""
-    with switch, torch.inference_mode():
-        for _ in range(3):
-            step.warm(*inputs)
-            step(*inputs)
-            step.hold(inputs[0])
-        step.reset()
+    """A method's executor is chosen at its first calls: make them under the switch."""
+    from tdcr_controller.neural import optimise_tick_methods
+
+    with switch:
+        optimise_tick_methods(step, *inputs)
     return step
 
 

@@ -165,6 +165,22 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, freeze=True):
     return step
 
 
+def optimise_tick_methods(step, o, r):
+    """Call each tick method of a scripted ControlStep on o and r until TorchScript has optimised
+    it, then reset the step.
+
+    The executor profiles a method on its first call and optimises it on the second, each a few
+    milliseconds: the first policy tick and the first held tick of a loop would otherwise miss
+    their deadline. The executor is chosen at these calls, under the settings then in force.
+    """
+    with torch.inference_mode():
+        for _ in range(3):
+            step.warm(o, r)
+            step.forward(o, r)
+            step.hold(o)
+        step.reset()
+
+
 # Ops that return a view of their first input, in its dtype.
 _VIEWS = ("aten::slice", "aten::select", "aten::reshape", "aten::view", "aten::unsqueeze", "aten::flatten",
           "aten::narrow", "aten::squeeze")
@@ -234,6 +250,7 @@ class NeuralController:
         self._r = np.zeros((1, self.n_f, POSE_DIM), np.float32)
         self._o_t, self._r_t = torch.from_numpy(self._o), torch.from_numpy(self._r)
         self._inference_mode = torch.inference_mode()  # entered once per tick: one object, not one per call
+        optimise_tick_methods(self._step, self._o_t, self._r_t)  # the first ticks then run at full speed
         self.reset()
 
     def reset(self):

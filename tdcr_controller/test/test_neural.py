@@ -327,6 +327,25 @@ def test_a_non_finite_input_on_the_policy_path_is_refused_and_changes_nothing(mo
     np.testing.assert_array_equal(refused.step(observation(50), window(50)), clean.step(observation(50), window(50)))
 
 
+def test_the_first_ticks_run_an_optimised_graph(model_dir):
+    """TorchScript profiles a method at its first call and optimises it at the second, milliseconds
+    each: the controller makes those calls when it is built, so its first warm-up tick, first
+    policy tick and first held tick already run optimised graphs (no profiling nodes), and leaves
+    no trace of them in the state (the other tests compare its ticks with the plain modules)."""
+    controller = NeuralController(model_dir, **WATCH_OFF)
+
+    def ran_profiling_graph():
+        return "prim::profile" in str(torch.jit.last_executed_optimized_graph())
+
+    controller.step(observation(0), window(0))
+    assert not ran_profiling_graph()
+    for k in range(1, N_WARMUP + 1):
+        controller.step(observation(k), window(k))
+    assert controller.ready and not ran_profiling_graph()
+    controller.hold(observation()[LENGTHS], observation()[VELOCITIES])
+    assert not ran_profiling_graph()
+
+
 def test_one_scripted_call_per_tick_holds_the_state(model_dir):
     """The tick's work is one TorchScript module (policy, constraint and dynamics update) that
     holds h, g and u_prev itself: the Python side keeps no tensors of the loop state."""
