@@ -16,7 +16,8 @@ copy measured here (bytes read + written per second) - a lower bound for a batch
 pass whose weights do not fit in the caches.
 
 --graph: the loop on a real ROS graph (simulated driver, mocap bridge, reference node, neural
-controller as separate processes over Fast DDS), hop by hop (benchmarks/loop_timing.py): from
+controller as separate processes over Fast DDS), from the enable on, once the graph is up (its
+enable service ready and READY_TICKS ticks in a row answered in time), hop by hop (benchmarks/loop_timing.py): from
 the tick (motor_state stamp) to motor_state, to the mocap frame that decides the tip pose, to
 tip_pose, to motor_command, seen in an observer process, p50 / p99 / max; and the driver's own
 deadline misses (the answer to tick k not there at tick k + 1) and command delay, from
@@ -215,6 +216,9 @@ class _LegacyExecutor:
         torch._C._jit_set_profiling_executor(self.previous)
 
 
+READY_TICKS = 25  # ticks in a row the controller answers in time before the graph counts as up
+
+
 def on_graph(model_dir, seconds, startup_timeout=60.0):
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
@@ -238,7 +242,10 @@ def on_graph(model_dir, seconds, startup_timeout=60.0):
     try:
         client = node.create_client(SetBool, f"neural_controller/{ENABLE_SERVICE}")
         deadline = time.monotonic() + startup_timeout
-        while not client.service_is_ready():
+        # Ready: the enable service is up and the controller answers every tick (with zero, not
+        # enabled yet), so discovery between the nodes is complete.
+        timing.start()
+        while not client.service_is_ready() or timing.answered_in_a_row() < READY_TICKS:
             if time.monotonic() > deadline or processes.dead():
                 raise RuntimeError(f"graph did not come up (logs in {log_dir})")
             executor.spin_once(timeout_sec=0.1)

@@ -78,7 +78,20 @@ class LoopTiming:
             self.driver_delays.append(msg.command_delay * 1e3)
 
     def start(self):
+        """Record from now on, with every table empty."""
+        self.state, self.pose, self.command, self.frames = {}, {}, {}, []
+        self.driver_delays, self.driver_status, self.misses_at_start = [], None, None
         self.recording = True
+
+    def answered_in_a_row(self):
+        """How many of the latest recorded ticks in a row were answered within one period (the
+        newest two aside, whose answers may be on their way)."""
+        count = 0
+        for t in sorted(self.state, reverse=True)[2:]:
+            if t not in self.command or self.command[t] - t > DT * 1e9:
+                break
+            count += 1
+        return count
 
     def stop(self):
         self.recording = False

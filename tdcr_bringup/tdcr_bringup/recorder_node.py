@@ -35,7 +35,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 
 from tdcr_bringup.node_schemas import RECORDER
 from tdcr_core import bags
-from tdcr_core.node_main import START_ERRORS, run_node
+from tdcr_core.node_main import START_ERRORS, run_node, take_waiting_messages
 from tdcr_core.parameters import load
 from tdcr_core.recorder import Recorder, free_space
 
@@ -156,9 +156,11 @@ class RecorderNode(Node):
                 continue
             offers = [p.qos_profile for p in matching]
             self.recorder.add_topic(key, offered_qos=[_bag_qos(q) for q in offers])
-            self._raw_subscriptions.append(self.create_subscription(
+            subscription = self.create_subscription(
                 _message_class(msgtype), name, lambda data, k=key: self._on_message(k, data),
-                request_qos(offers), raw=True))
+                request_qos(offers), raw=True)
+            take_waiting_messages(subscription)  # as run_node does for the subscriptions a node starts with
+            self._raw_subscriptions.append(subscription)
             del self._pending[key]
             self.get_logger().info(f"subscribed to {name} ({len(matching)} publisher(s))")
 

@@ -13,6 +13,11 @@ It spins the node until a signal or an external shutdown, then runs the node's f
 its bag) while the context is still up, waits `linger` seconds so DDS delivers what that action
 published, destroys the node and shuts rclpy down. It returns the process's exit status.
 
+Every subscription the node has when it starts spinning takes, after each message, the messages
+still waiting (`take_waiting_messages`): rclpy's EventsExecutor takes one message per arrival
+that the middleware reported, and the middleware reports fewer than arrive, so a subscription
+would otherwise keep a backlog and answer from old messages.
+
 Before rclpy starts, `udp_only_transport` takes Fast DDS's shared-memory transport out of the
 node's participant (config/fastdds_localhost_udp.xml says why): a node killed with kill -9 must
 not stall the others.
@@ -57,6 +62,31 @@ def udp_only_transport(environ=os.environ) -> None:
         environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(config_path("tdcr_core", "fastdds_localhost_udp.xml"))
 
 
+def take_waiting_messages(subscription) -> None:
+    """Have `subscription`'s callback (one that takes the message alone) also take, after its own
+    message, every message still waiting, in order.
+
+    rclpy's EventsExecutor takes as many messages as rmw_fastrtps reported arrivals. Messages that
+    came while the node was built, and now and then a frame at 120 Hz, are never reported: on the
+    50 Hz graph the controller started with five motor_states and five tip_poses no event would
+    take, and in 3 of 5 start-ups it answered every tick 60-70 ms late, or not at all, for the
+    first 1.5 s after its enable service came up; the mocap bridge fell one more frame behind
+    every second or two. The events left over then find nothing to take, which the executor skips.
+    """
+    callback, handle = subscription.callback, subscription.handle
+
+    def take_all(msg):
+        callback(msg)
+        while True:
+            with handle:
+                taken = handle.take_message(subscription.msg_type, subscription.raw)
+            if taken is None:
+                return
+            callback(taken[0])
+
+    subscription.callback = take_all
+
+
 def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = None, *,
              final_action: Callable[[Node], None] | None = None, linger: float = 0.0,
              start_errors: tuple[type[Exception], ...] = START_ERRORS,
@@ -86,6 +116,8 @@ def run_node(name: str, make_node: Callable[[], Node], args: list[str] | None = 
         except start_errors as error:
             print(f"{name}: {error}", file=sys.stderr)
             return 1
+        for subscription in node.subscriptions:
+            take_waiting_messages(subscription)
         gc.collect()  # start-up's garbage goes now, not into the permanent generation
         gc.freeze()
         spinner = EventsExecutor(context=node.context)
