@@ -15,7 +15,7 @@ published, destroys the node and shuts rclpy down. It returns the process's exit
 
 Every subscription the node has when it starts spinning takes, after each message, the messages
 still waiting (`take_waiting_messages`): rclpy's EventsExecutor takes one message per arrival
-that the middleware reported, and the middleware reports fewer than arrive, so a subscription
+that the middleware reported, and now and then it reports fewer than arrived, so a subscription
 would otherwise keep a backlog and answer from old messages.
 
 Before rclpy starts, `udp_only_transport` takes Fast DDS's shared-memory transport out of the
@@ -66,12 +66,13 @@ def take_waiting_messages(subscription) -> None:
     """Have `subscription`'s callback (one that takes the message alone) also take, after its own
     message, every message still waiting, in order.
 
-    rclpy's EventsExecutor takes as many messages as rmw_fastrtps reported arrivals. Messages that
-    came while the node was built, and now and then a frame at 120 Hz, are never reported: on the
-    50 Hz graph the controller started with five motor_states and five tip_poses no event would
-    take, and in 3 of 5 start-ups it answered every tick 60-70 ms late, or not at all, for the
-    first 1.5 s after its enable service came up; the mocap bridge fell one more frame behind
-    every second or two. The events left over then find nothing to take, which the executor skips.
+    rclpy's EventsExecutor takes as many messages as rmw_fastrtps reported arrivals, and now and
+    then an arrival is not reported. On the 50 Hz graph the controller found five motor_states and
+    five tip_poses waiting when it started to spin; in 4 of 9 start-ups without this it answered
+    every tick three ticks late (58-68 ms) for its first 1.4 s, in none of 8 with it. The mocap
+    bridge found a 120 Hz frame waiting every one to three seconds, which would otherwise have
+    waited for the next frame's event. The events left over find nothing to take, which the
+    executor skips.
     """
     callback, handle = subscription.callback, subscription.handle
 
