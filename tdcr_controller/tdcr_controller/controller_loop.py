@@ -96,6 +96,23 @@ class LoopConfig:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
 
+class TrackingError:
+    """A measured tip pose against the target it was sent to, computed when first asked for: the
+    node publishes the command before it builds the status that reports this (NaN when unknown)."""
+
+    def __init__(self, position=None, rotvec=None, target=None):
+        self._pose = None if target is None else (position, rotvec, target)
+        self._values = (float("nan"), float("nan")) if target is None else None
+
+    def values(self) -> tuple[float, float]:
+        """(position error [m], rotation error [rad])."""
+        if self._values is None:
+            position, rotvec, target = self._pose
+            self._values = (float(np.linalg.norm(position - target[:3])),
+                            float(rotation_error(rotvec, target[3:])[0]))
+        return self._values
+
+
 @dataclass
 class Output:
     """One command to publish and the status that goes with it."""
@@ -105,8 +122,17 @@ class Output:
     state: int
     active: bool
     reason: str
-    position_error: float  # [m], NaN when unknown
-    rotation_error: float  # [rad], NaN when unknown
+    tracking: TrackingError
+
+    @property
+    def position_error(self) -> float:
+        """[m], NaN when unknown."""
+        return self.tracking.values()[0]
+
+    @property
+    def rotation_error(self) -> float:
+        """[rad], NaN when unknown."""
+        return self.tracking.values()[1]
 
 
 class ControllerLoop:
@@ -125,7 +151,7 @@ class ControllerLoop:
         self._last_state_time = None
         self._last_tick = -np.inf  # newest motor_state stamp taken in
         self._target = None  # r[0] of the last answered tick: the target of the next measurement
-        self._errors = (float("nan"), float("nan"))
+        self._tracking = TrackingError()  # of the last tick answered from its pose
         self._needs_reset = True
 
     # ---------------------------------------------------------------- commands from the operator
@@ -238,8 +264,7 @@ class ControllerLoop:
             return self._hold(f"tip_pose refused: {pose}", stamp, tick)
         p, rotvec = pose
         if self._target is not None:
-            self._errors = (float(np.linalg.norm(p - self._target[:3])),
-                            float(rotation_error(rotvec, self._target[3:])[0]))
+            self._tracking = TrackingError(p, rotvec, self._target)
         window, refused = self._window_for(stamp)
         self._target = None if window is None else window[0]
         if not self.enabled or self.state == STATE_FAULT:
@@ -301,4 +326,4 @@ class ControllerLoop:
 
     def _output(self, command, stamp):
         active = self.enabled and self.state == STATE_RUNNING and bool(np.any(command != 0))
-        return Output(command, stamp, self.state, active, self.reason, *self._errors)
+        return Output(command, stamp, self.state, active, self.reason, self._tracking)

@@ -15,7 +15,7 @@ from tdcr_controller.controller_loop import (
     Workspace,
 )
 from tdcr_controller.jacobian import JacobianController
-from tdcr_core.observation import DT
+from tdcr_core.observation import DT, rotation_error
 from tdcr_core.trajectories import make_trajectory
 
 TRAJECTORY = make_trajectory("O", speed=1.0)
@@ -62,7 +62,9 @@ def test_zero_until_enabled_then_one_command_per_tick():
         assert out.state == STATE_RUNNING and out.active and out.reason == ""
         assert np.abs(out.command).max() > 0
         assert out.stamp == 1000.0 + 0.02 * (graph.k - 1)
-    assert np.isfinite(out.position_error) and np.isfinite(out.rotation_error)
+    target = TRAJECTORY.window(8.4 + 0.02 * (graph.k - 2))[0]  # r[0] of the tick before: where the tip was sent
+    assert out.position_error == pytest.approx(np.linalg.norm(TIP - target[:3]), abs=1e-12)
+    assert out.rotation_error == pytest.approx(float(rotation_error(ROT, target[3:])[0]), abs=1e-12)
     graph.loop.disable()
     (out,) = graph.tick()
     assert out.state == STATE_IDLE and not np.any(out.command)
