@@ -42,10 +42,7 @@ class LoopTiming:
 
         self.node = node
         self.recording = False
-        self.state, self.pose, self.command = {}, {}, {}  # tick stamp -> receive time [ns]
-        self.frames = []  # (stamp, receive time) of mocap frames
-        self.driver_delays, self.driver_status = [], None
-        self.misses_at_start = None
+        self._clear()
         qos = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST, depth=depth)
         reliable = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth)
         node.create_subscription(MotorState, MOTOR_STATE, lambda m: self._note(self.state, m), qos)
@@ -77,10 +74,14 @@ class LoopTiming:
         if no_new_miss and math.isfinite(msg.command_delay):
             self.driver_delays.append(msg.command_delay * 1e3)
 
+    def _clear(self):
+        self.state, self.pose, self.command = {}, {}, {}  # tick stamp -> receive time [ns]
+        self.frames = []  # (stamp, receive time) of mocap frames
+        self.driver_delays, self.driver_status, self.misses_at_start = [], None, None
+
     def start(self):
         """Record from now on, with every table empty."""
-        self.state, self.pose, self.command, self.frames = {}, {}, {}, []
-        self.driver_delays, self.driver_status, self.misses_at_start = [], None, None
+        self._clear()
         self.recording = True
 
     def answered_in_a_row(self):
