@@ -20,7 +20,7 @@ shift:                     # smaller than the paper's (+-20 mm bias, 25 mm sine)
 actuation:                 # the dynamics model receives the commands scaled and delayed (policy.ActuationConfig)
   gain_min: 0.8
   gain_max: 1.6
-  max_delay: 1             # ticks
+  max_delay: 1             # ticks; longer draws carry payloads but settle slower (docs/neural_policy.md)
 train:
   n_warmup: null
   n_rollout: 100          # N_r: 250 in the paper; at equal updates 100 tracks the plant better (docs/neural_policy.md)
