@@ -5,7 +5,7 @@
 The episode: the approach of "O" to its first pose (90 mm off the axis), then that pose
 held. Measured: the mean error of the true tip over the last HOLD_MEASURED seconds, HOLD_SETTLE
 seconds after the reference has reached the target. The goal (docs/neural_policy.md): at most
-POSITION_GOAL and ROTATION_GOAL, the mocap's noise floor; the shipped model's test asserts it.
+POSITION_GOAL and ROTATION_GOAL; the shipped model's test asserts it.
 """
 
 import argparse
@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from tdcr_core.artifacts import METADATA
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.trajectories import SETTLE_TIME, Trajectory, make_trajectory
 
@@ -54,9 +53,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=default, help=f"exported model directory (default {default})")
     parser.add_argument("--seed", type=int, default=1, help="plant and mocap noise seed (the test's: 1)")
     args = parser.parse_args(argv)
-    if not (args.model / METADATA).is_file():
-        print(f"held_target: {args.model}: not an exported model directory (no {METADATA})", file=sys.stderr)
-        return 1
     import torch
 
     torch.set_num_threads(1)
