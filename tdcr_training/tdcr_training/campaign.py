@@ -31,7 +31,7 @@ import queue
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -235,13 +235,37 @@ def _init_worker(progress):
     _progress = progress
 
 
-def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
-    """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
+def simulate(spec: EpisodeSpec, sink=None, noise_free: bool = False):
+    """Run one planned episode in process (its baseline and gains, excitation, day, seed and the
+    operator's stop) and return its tdcr_training.rollout.RolloutResult; `sink` gets its TickRecords,
+    `noise_free` as run_episode's. The same spec gives the same episode: what a bag of it recorded,
+    tick for tick."""
     from tdcr_controller.excitation import from_tags
     from tdcr_controller.jacobian import JacobianController
+    from tdcr_training.rollout import run_episode
+
+    return run_episode(JacobianController(**spec.controller),
+                       make_trajectory(spec.trajectory, spec.speed, spec.path_duration),
+                       duration=spec.duration, payload=spec.payload, day=spec.day, seed=spec.seed, sink=sink,
+                       excitation=from_tags(spec.noise, seed=spec.seed), stop_error=STOP_ERROR,
+                       noise_free=noise_free)
+
+
+def planned_specs(out_dir: str | Path) -> dict[str, EpisodeSpec]:
+    """bag name -> EpisodeSpec of the episodes a campaign's manifest.json planned (FileNotFoundError
+    without one: the bags were not recorded by this command)."""
+    manifest = Path(out_dir) / "manifest.json"
+    if not manifest.is_file():
+        raise FileNotFoundError(f"{manifest}: no campaign manifest (bags recorded by tdcr_training.campaign have one)")
+    names = [f.name for f in fields(EpisodeSpec)]
+    specs = [EpisodeSpec(**{name: row[name] for name in names}) for row in json.loads(manifest.read_text())["episodes"]]
+    return {spec.bag: spec for spec in specs}
+
+
+def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
+    """Record one episode into out_dir/<spec.bag>; returns a manifest row."""
     from tdcr_core.recorder import Recorder, TickSink
     from tdcr_sim.plant import PlantDivergedError
-    from tdcr_training.rollout import run_episode
 
     final = Path(out_dir) / spec.bag
     # Written under a hidden directory (which find_bags skips) and moved into place when complete.
@@ -253,14 +277,9 @@ def run_one(spec: EpisodeSpec, out_dir: Path, storage: str = "mcap") -> dict:
     row = {"name": spec.name, "bag": spec.bag, "planned_steps": spec.steps}
     sink = None
     try:
-        controller = JacobianController(**spec.controller)
-        trajectory = make_trajectory(spec.trajectory, spec.speed, spec.path_duration)
-        excitation = from_tags(spec.noise, seed=spec.seed)
         with Recorder(partial, storage=storage, tags=spec.tags()) as recorder:
             sink = _ProgressSink(TickSink(recorder, spec.start_ns))
-            result = run_episode(controller, trajectory, duration=spec.duration, payload=spec.payload,
-                                 day=spec.day, seed=spec.seed, sink=sink, excitation=excitation,
-                                 stop_error=STOP_ERROR)
+            result = simulate(spec, sink)
             sink.flush()
             counts = recorder.counts
         partial.rename(final)

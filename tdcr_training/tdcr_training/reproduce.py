@@ -10,7 +10,9 @@ Steps (each one is the project's own command, so any of them can be rerun by han
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
   5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds,
                         neural, feedback and hybrid
-  6. evaluate_dynamics  the shipped model: first-step errors, error vs step, long free run
+  6. evaluate_dynamics  the shipped model: first-step errors, error vs step, long free run;
+     noise_floor        the mocap's noise floor under those first-step errors (the held-out
+                        episodes rerun with a noise-free measurement beside the mocap's)
   7. train_dynamics     the study: MultiResGRU on train / small / 2days / clean (Table I) and
                         every ablation variant on train, each with 3 seeds (--study-seeds), all
                         with the same updates (STUDY_EPOCHS), the other cells at the width that
@@ -228,6 +230,7 @@ def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s:
     lines.append("")
     for name, title in (("tracking", "Table II analog and the payload study"),
                         ("dynamics", "the shipped dynamics model: first step, error vs step, long free run"),
+                        ("noise_floor", "the mocap's noise floor under the first-step errors"),
                         ("study", "Table I and the ablations with seeds, and which of the paper's claims hold")):
         if (reports / name / "report.md").exists():
             lines.append(f"- [{name}/report.md]({name}/report.md): {title}.")
@@ -285,6 +288,8 @@ def main(argv: list[str] | None = None) -> None:
     _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", main_run, "--data", bags_dir,
                                "--out", reports / "dynamics", "--threads", opts.threads],
          done_marker=reports / "dynamics" / "report.md")
+    _run("noise_floor", ["tdcr_training.noise_floor", "--data", bags_dir, "--out", reports / "noise_floor",
+                         "--workers", opts.workers, "--no-progress"], done_marker=reports / "noise_floor" / "report.md")
 
     # The study: every run with the same updates, so a subset's or a variant's row differs from
     # MultiResGRU's on train by the data or the variant alone (the paper: 100 epochs on train,

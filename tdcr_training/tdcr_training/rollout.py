@@ -81,6 +81,7 @@ class RolloutResult:
     tracking_start: float  # [s] where the trajectory's path begins
     info: dict  # trajectory, payload, day, seed, controller, resampler counters, late answers, wall time
     applied: np.ndarray | None = None  # (T, 9) velocity the motors ran over [t_k, t_{k+1}]
+    noise_free_pose: np.ndarray | None = None  # (T, 6) with noise_free: the tip pose without mocap noise
 
     def __len__(self):
         return len(self.time)
@@ -163,7 +164,7 @@ def _resampler_config(plant, resampler_config):
 
 def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.0, day=0, seed=0,
                 plant_config=None, resampler_config=None, n_f=N_F, sink=None, excitation=None,
-                store_windows=False, stop_error=None):
+                store_windows=False, stop_error=None, noise_free=False):
     """Run `controller` (reset() / step(o, window) -> u) on `trajectory` for `duration` seconds
     (default: the trajectory's duration plus one second) and return a RolloutResult.
 
@@ -177,12 +178,19 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     A controller that raises ValueError or RuntimeError in step (the neural controller's model
     watch, say) faults the episode as it faults the node's ControllerLoop: zero velocity from
     that tick to the end, and info["fault"] says when and why.
+    noise_free: also measure every tick as the bridge would with a mocap free of noise (the same
+    frames, dropouts and delays; only the noise draws are scaled to zero) into
+    RolloutResult.noise_free_pose (NaN where that measurement is stale); the episode is unchanged.
     Raises tdcr_sim.plant.PlantDivergedError if the physics fails (e.g. a runaway controller).
     """
     wall_start = time.perf_counter()
     plant = plant if plant is not None else make_plant(payload, day, seed, plant_config)
     mocap = SimulatedMocap(plant.config, seed=[plant.seed, 1])
     resampler = Resampler(_resampler_config(plant, resampler_config))
+    if noise_free:
+        quiet = plant.config.replace({"mocap": {"position_noise_std": 0.0, "rotation_noise_std_deg": 0.0}})
+        quiet_mocap = SimulatedMocap(quiet, seed=[plant.seed, 1])
+        quiet_resampler = Resampler(resampler.config)
     duration = trajectory.duration + 1.0 if duration is None else float(duration)
     n_ticks = int(round(duration / DT)) + 1
     if excitation is not None:
@@ -195,6 +203,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     true_pose = np.zeros((n_ticks, POSE_DIM))
     valid = np.zeros(n_ticks, bool)
     windows = np.zeros((n_ticks, n_f, POSE_DIM)) if store_windows else None
+    quiet_pose = np.full((n_ticks, POSE_DIM), np.nan) if noise_free else None
     ticks = {}  # index -> (l, v, window, true pose, mocap samples) until answered
     due = deque()  # (first tick it may be applied at, command), in answer order
     applied = np.zeros(N_MOTORS)
@@ -208,10 +217,19 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     for k in range(n_ticks + extra):
         if k > 0:
             o = plant.step(applied)  # the period [t_{k-1}, t_k] with the command of tick k - 1
-        samples = tuple(mocap.update(*plant.tip_samples())) if k > 0 else ()
+        tip_samples = plant.tip_samples() if k > 0 else None
+        samples = tuple(mocap.update(*tip_samples)) if k > 0 else ()
         for sample in samples:  # every frame that arrived by t_k
             resampler.add_sample(sample.stamp, sample.position, sample.quaternion)
         t_k = k * DT
+        if noise_free:
+            for sample in quiet_mocap.update(*tip_samples) if k > 0 else ():
+                quiet_resampler.add_sample(sample.stamp, sample.position, sample.quaternion)
+            if k < n_ticks:
+                quiet_resampler.add_tick(t_k, k)
+            for answer in quiet_resampler.resolve(now=t_k):
+                if answer.pose is not None:
+                    quiet_pose[answer.payload] = np.concatenate([answer.pose.p, answer.pose.rotvec])
         if k < n_ticks:
             window = trajectory.window(t_k, n_f=n_f, dt=DT)
             if excitation is not None:
@@ -270,6 +288,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     if stopped is not None:
         obs, cmd, ref, true_pose, valid, applied_at = (a[:n_ticks] for a in (obs, cmd, ref, true_pose, valid,
                                                                               applied_at))
+        quiet_pose = quiet_pose[:n_ticks] if noise_free else None
         windows = windows[:n_ticks] if store_windows else None
 
     info = {
@@ -279,4 +298,4 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
         "wall_time": time.perf_counter() - wall_start, "stopped": stopped, "fault": fault,
     }
     return RolloutResult(np.arange(n_ticks) * DT, obs, cmd, ref, true_pose, valid, windows,
-                         trajectory.tracking_start, info, applied_at)
+                         trajectory.tracking_start, info, applied_at, quiet_pose)

@@ -8,7 +8,7 @@ from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_MOTORS, SECTIONS, U_MAX
 from tdcr_core.timing import COMMAND_DELAY_TICKS, applied_from
 from tdcr_core.trajectories import Trajectory, make_trajectory
-from tdcr_training.rollout import RolloutResult, oscillation, run_episode
+from tdcr_training.rollout import RolloutResult, make_plant, oscillation, run_episode
 
 STRAIGHT = np.array([0.0, 0.0, 0.768, 0.0, 0.0, 0.0])
 
@@ -165,3 +165,25 @@ def test_the_operators_stop_ends_an_episode_that_lost_the_robot():
     assert error[-1] > 0.03 and np.nanmax(error[:-1]) <= 0.03
     full = run_episode(Scripted(lambda k: bend), _hold_trajectory(), duration=6.0)
     assert len(full) == 301 and full.info["stopped"] is None
+
+
+def test_the_noise_free_measurement_leaves_the_episode_unchanged_and_lacks_only_the_noise():
+    def sine(k):
+        return apply_constraint(np.sin(0.2 * k + np.arange(N_MOTORS)) * 0.5 * U_MAX)
+
+    plain = run_episode(Scripted(sine), _hold_trajectory(), duration=3.0, seed=4)
+    both = run_episode(Scripted(sine), _hold_trajectory(), duration=3.0, seed=4, noise_free=True)
+    np.testing.assert_array_equal(both.obs, plain.obs)
+    np.testing.assert_array_equal(both.true_pose, plain.true_pose)
+    assert plain.noise_free_pose is None
+    clean = np.isfinite(both.noise_free_pose).all(axis=1)
+    assert clean[both.pose_valid].all()
+    # What is left between the two measurements is the noise: 0.2 mm per axis, thinned by the
+    # bridge's interpolation between frames.
+    noise = both.obs[clean, 18:21] - both.noise_free_pose[clean, :3]
+    assert 0.1e-3 < noise.std() < 0.2e-3 and abs(noise.mean()) < 0.05e-3
+
+    quiet = make_plant(seed=4).config.replace({"mocap": {"position_noise_std": 0.0, "rotation_noise_std_deg": 0.0}})
+    silent = run_episode(Scripted(sine), _hold_trajectory(), duration=3.0, seed=4, plant_config=quiet,
+                         noise_free=True)
+    np.testing.assert_array_equal(silent.noise_free_pose[silent.pose_valid], silent.obs[silent.pose_valid, 18:24])
