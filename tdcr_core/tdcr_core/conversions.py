@@ -13,10 +13,13 @@ Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
 
+from tdcr_core import quaternions
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
 
@@ -60,18 +63,19 @@ def pose_to_arrays(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
 
     ValueError for a non-finite position or a quaternion that is not finite or has (near) zero
     norm: such a pose is refused here, where the message is converted, so no caller ever turns
-    it into a rotation.
+    it into a rotation. In plain floats (tdcr_core.quaternions): the controllers convert a tip
+    pose at every tick, on the path from the mocap frame to the command.
     """
-    p = np.array([pose.position.x, pose.position.y, pose.position.z], float)
-    q = np.array([pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w], float)
-    if not np.all(np.isfinite(p)):
-        raise ValueError(f"pose.position is not finite: {p.tolist()}")
+    position, orientation = pose.position, pose.orientation
+    p = (position.x, position.y, position.z)
+    q = (orientation.x, orientation.y, orientation.z, orientation.w)
+    if not all(map(math.isfinite, p)):
+        raise ValueError(f"pose.position is not finite: {list(p)}")
     # Scaled by the largest component first, so huge finite components cannot overflow the norm.
-    scale = np.max(np.abs(q)) if np.all(np.isfinite(q)) else np.nan
+    scale = max(map(abs, q)) if all(map(math.isfinite, q)) else math.nan
     if not scale > 1e-9:
-        raise ValueError(f"pose.orientation is not a usable quaternion: {q.tolist()}")
-    q = q / scale
-    return p, quat_to_rotvec(q / np.linalg.norm(q))
+        raise ValueError(f"pose.orientation is not a usable quaternion: {list(q)}")
+    return np.array(p), np.array(quaternions.to_rotvec(quaternions.normalized([v / scale for v in q])))
 
 
 def make_pose(position: np.ndarray, rotvec: np.ndarray) -> Pose:

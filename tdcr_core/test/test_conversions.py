@@ -54,3 +54,13 @@ def test_a_reference_window_filled_in_place_equals_a_new_one_and_keeps_its_poses
         assert filled is msg and filled == make_reference(window, Time(sec=n), 0.01)
         assert [id(pose) for pose in filled.poses][:min(n, len(poses))] == poses[:n]
         np.testing.assert_allclose(reference_to_array(filled), window, atol=1e-12)
+
+
+def test_a_pose_converts_as_scipys_rotation_does():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(5)
+    for q in rng.normal(size=(200, 4)) * 10.0 ** rng.uniform(-6, 6, size=(200, 1)):
+        p, phi = pose_to_arrays(_pose([0.01, -0.02, 0.7], q))
+        np.testing.assert_array_equal(p, [0.01, -0.02, 0.7])
+        np.testing.assert_allclose(phi, Rotation.from_quat(q / np.abs(q).max()).as_rotvec(), atol=1e-12)
