@@ -45,7 +45,8 @@ def rotate(q, v):
 def to_rotvec(q):
     """The rotation vector (3,) [rad] of the unit quaternion q, angle in [0, pi], as a tuple."""
     x, y, z, w = q
-    if w < 0.0:
+    # scipy's sign: w > 0, or for a half turn (w = 0) the first non-zero of x, y, z positive.
+    if (w, x, y, z) < (0.0, 0.0, 0.0, 0.0):
         x, y, z, w = -x, -y, -z, -w
     angle = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), w)
     if angle <= SMALL_ANGLE:

@@ -31,6 +31,13 @@ def test_rotation_vectors_are_scipys(angle):
         np.testing.assert_allclose(quaternions.to_rotvec(quat), Rotation.from_quat(quat).as_rotvec(), atol=1e-12)
 
 
+@pytest.mark.parametrize("quat", [(0.0, 0.0, -1.0, 0.0), (0.0, 0.0, 1.0, -0.0), (-1.0, 0.0, 0.0, 0.0),
+                                  (0.0, -0.6, 0.8, 0.0), (0.6, -0.8, 0.0, -0.0), (-0.0, -0.0, -1.0, 0.0)])
+def test_half_turns_take_scipys_sign(quat):
+    # w = 0 exactly: +pi and -pi about the axis are the same rotation; scipy picks one by the signs of x, y, z.
+    np.testing.assert_allclose(quaternions.to_rotvec(quat), Rotation.from_quat(quat).as_rotvec(), atol=1e-12)
+
+
 def test_normalized_and_slerp_are_scipys():
     weights = np.random.default_rng(3).uniform(0.0, 1.0, 200)
     for a, b, weight in zip(ROTATIONS, ROTATIONS[::-1], weights):

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -190,6 +190,9 @@ _translations = st.lists(st.floats(-2, 2), min_size=3, max_size=3)
 @settings(max_examples=60, deadline=None)
 @given(_translations, _quaternions, _translations, _quaternions, _translations, _quaternions,
        st.floats(0.0, 1.0))
+# A body at a half turn (w = 0): its rotation vector takes scipy's sign.
+@example([0.0] * 3, np.array([0.0, 0.0, 0.0, 1.0]), [0.0] * 3, np.array([0.0, 0.0, 0.0, 1.0]), [0.0] * 3,
+         np.array([0.0, 0.0, -1.0, 0.0]), 0.0)
 def test_static_transforms_are_applied_as_homogeneous_matrices(
         mocap_t, mocap_q, tip_t, tip_q, body_p, body_q, fraction):
     config = ResamplerConfig(mocap_to_base_translation=mocap_t, mocap_to_base_rotation=mocap_q,
