@@ -1,6 +1,6 @@
 """Unit quaternions (x, y, z, w) one at a time, in plain Python floats, for per-tick work (the
-Jacobian controller, the mocap resampler, the simulated mocap, the recorder's tip pose) where a
-scipy Rotation costs tens of microseconds per call.
+Jacobian controller, the mocap resampler, the simulated mocap, the recorder's tip pose, a tip
+pose message's conversion) where a scipy Rotation costs tens of microseconds per call.
 
 The same conventions and results as scipy.spatial.transform.Rotation (within 1e-12):
 
