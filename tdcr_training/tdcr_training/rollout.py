@@ -99,6 +99,8 @@ class RolloutResult:
                 rotation_error(reached[:, 3:], target[:, 3:]))
 
 
+# Plant overrides of a mocap without noise (its frames, dropouts and delays unchanged): noise_free.
+NOISE_FREE_MOCAP = {"mocap": {"position_noise_std": 0.0, "rotation_noise_std_deg": 0.0}}
 OSCILLATION_CUTOFF = 1.0  # [Hz] error content above this counts as oscillation
 TRANSIENT_TIME = 2.0  # [s] after the path starts, left out of the oscillation measure
 
@@ -188,8 +190,7 @@ def run_episode(controller, trajectory, *, duration=None, plant=None, payload=0.
     mocap = SimulatedMocap(plant.config, seed=[plant.seed, 1])
     resampler = Resampler(_resampler_config(plant, resampler_config))
     if noise_free:
-        quiet = plant.config.replace({"mocap": {"position_noise_std": 0.0, "rotation_noise_std_deg": 0.0}})
-        quiet_mocap = SimulatedMocap(quiet, seed=[plant.seed, 1])
+        quiet_mocap = SimulatedMocap(plant.config.replace(NOISE_FREE_MOCAP), seed=[plant.seed, 1])
         quiet_resampler = Resampler(resampler.config)
     duration = trajectory.duration + 1.0 if duration is None else float(duration)
     n_ticks = int(round(duration / DT)) + 1

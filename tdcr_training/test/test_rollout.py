@@ -5,10 +5,10 @@ import pytest
 
 from tdcr_controller.excitation import Excitation
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import DT, N_MOTORS, SECTIONS, U_MAX
+from tdcr_core.observation import DT, N_MOTORS, SECTIONS, TIP_POSE, TIP_POSITION, U_MAX
 from tdcr_core.timing import COMMAND_DELAY_TICKS, applied_from
 from tdcr_core.trajectories import Trajectory, make_trajectory
-from tdcr_training.rollout import RolloutResult, make_plant, oscillation, run_episode
+from tdcr_training.rollout import NOISE_FREE_MOCAP, RolloutResult, make_plant, oscillation, run_episode
 
 STRAIGHT = np.array([0.0, 0.0, 0.768, 0.0, 0.0, 0.0])
 
@@ -180,10 +180,10 @@ def test_the_noise_free_measurement_leaves_the_episode_unchanged_and_lacks_only_
     assert clean[both.pose_valid].all()
     # What is left between the two measurements is the noise: 0.2 mm per axis, thinned by the
     # bridge's interpolation between frames.
-    noise = both.obs[clean, 18:21] - both.noise_free_pose[clean, :3]
+    noise = both.obs[clean, TIP_POSITION] - both.noise_free_pose[clean, :3]
     assert 0.1e-3 < noise.std() < 0.2e-3 and abs(noise.mean()) < 0.05e-3
 
-    quiet = make_plant(seed=4).config.replace({"mocap": {"position_noise_std": 0.0, "rotation_noise_std_deg": 0.0}})
+    quiet = make_plant(seed=4).config.replace(NOISE_FREE_MOCAP)
     silent = run_episode(Scripted(sine), _hold_trajectory(), duration=3.0, seed=4, plant_config=quiet,
                          noise_free=True)
-    np.testing.assert_array_equal(silent.noise_free_pose[silent.pose_valid], silent.obs[silent.pose_valid, 18:24])
+    np.testing.assert_array_equal(silent.noise_free_pose[silent.pose_valid], silent.obs[silent.pose_valid, TIP_POSE])
