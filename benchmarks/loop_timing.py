@@ -10,9 +10,10 @@ motor_state stamp t_k) the observer notes when, after t_k, it received
     tip_pose      the bridge's answer for the tick
     motor_command the controller's answer for the tick
 
-A tick whose first frame after it is stamped more than 1.25 camera periods later lost that frame
-(a mocap dropout or tracking gap, or a frame this observer did not receive): the tick latency
-is also given without those ticks, and the late answers are counted among them. And from
+A tick whose two frames around it are stamped more than 1.75 camera periods apart had a frame
+lost at it (a mocap dropout or tracking gap, or a frame this observer did not receive;
+`lost_frame_at`): the tick latency is also given without those ticks, and the late answers are
+counted among them (benchmarks/mocap_timing_floor.py gives the floor the mocap alone sets). And from
 driver_status the driver's own figures: deadline misses (the command answering tick k
 was not there at tick k + 1) and the delay of the newest command at the driver (sampled with
 each status that reports no new miss; its maximum since configure is exact). Receive times are
@@ -107,17 +108,12 @@ class LoopTiming:
         hops = {"driver: tick -> motor_state": [], "mocap: tick -> deciding frame": [],
                 "bridge: deciding frame -> tip_pose": [], "controller: tip_pose -> motor_command": [],
                 "tick -> tip_pose": [], "tick -> motor_command": []}
-        # Frames are exposed one camera period apart: a tick whose first frame after it is stamped
-        # more than 1.25 periods later lost that frame (a dropout or a tracking gap), so its tip
-        # pose could not be decided sooner.
         period = np.median(np.diff(frame_stamps)) if len(frame_stamps) > 1 else math.inf
-        lost_frame = set()
+        lost_frame = set(ticks[lost_frame_at(frame_stamps, ticks, period)].tolist())
         for t in ticks:
             hops["driver: tick -> motor_state"].append(self.state[t] - t)
             i = np.searchsorted(frame_stamps, t)
             frame = frame_times[i] if i < len(frame_stamps) else None
-            if i == len(frame_stamps) or frame_stamps[i] - t > 1.25 * period:
-                lost_frame.add(t)
             if frame is not None:
                 hops["mocap: tick -> deciding frame"].append(frame - t)
             if t in self.pose:
@@ -128,7 +124,7 @@ class LoopTiming:
                     hops["controller: tip_pose -> motor_command"].append(self.command[t] - self.pose[t])
             if t in self.command:
                 hops["tick -> motor_command"].append(self.command[t] - t)
-        hops["tick -> motor_command, first frame not lost"] = [
+        hops["tick -> motor_command, no frame lost at the tick"] = [
             self.command[t] - t for t in ticks if t in self.command and t not in lost_frame]
         figures = {name: _stats(np.array(values) * 1e-6) for name, values in hops.items()}
         figures["driver: tick -> motor_command (sampled)"] = _stats(np.array(self.driver_delays))
@@ -137,8 +133,24 @@ class LoopTiming:
         late = [t for t in ticks if t not in self.command or self.command[t] - t > DT * 1e9]
         return {"ticks": len(ticks), "hops": figures, "deadline_misses": misses,
                 "driver_delay_max_ms": None if status is None else status.command_delay_max * 1e3,
-                "answers_after_next_tick_here": len(late), "ticks_lost_first_frame": len(lost_frame),
-                "late_answers_lost_first_frame": sum(t in lost_frame for t in late)}
+                "answers_after_next_tick_here": len(late), "ticks_lost_frame": len(lost_frame),
+                "late_answers_lost_frame": sum(t in lost_frame for t in late)}
+
+
+def lost_frame_at(frame_stamps, ticks, period):
+    """Per tick (bool array): whether the mocap lost a frame at it (a dropout or a tracking gap), so
+    that the first frame after the tick came a period later than the stream's pace. Frames are
+    stamped one camera period apart give or take the mocap's jitter; two frames around a tick more
+    than 1.75 periods apart have a lost one between them (with the simulated mocap's 1 ms jitter
+    two frames in a row are that far apart 5 times in 10^6, two with one lost between them 93 % of the
+    time). `frame_stamps` sorted, same unit as `ticks` and `period`; a tick with no frame before or
+    after it counts as lost."""
+    frame_stamps, ticks = np.asarray(frame_stamps), np.asarray(ticks)
+    after = np.searchsorted(frame_stamps, ticks)
+    inside = (after > 0) & (after < len(frame_stamps))
+    lost = ~inside
+    lost[inside] = frame_stamps[after[inside]] - frame_stamps[after[inside] - 1] > 1.75 * period
+    return lost
 
 
 def _stats(values):
@@ -162,6 +174,6 @@ def report(summary):
                  f"configure: {summary['driver_delay_max_ms']:.2f} ms" if misses is not None else
                  "  deadline misses at the driver: no driver_status received")
     lines.append("  ticks answered here later than the next tick (or never): "
-                 f"{summary['answers_after_next_tick_here']}, of them {summary['late_answers_lost_first_frame']} "
-                 f"lost their first mocap frame ({summary['ticks_lost_first_frame']} ticks lost it)")
+                 f"{summary['answers_after_next_tick_here']}, of them {summary['late_answers_lost_frame']} "
+                 f"came after a lost mocap frame ({summary['ticks_lost_frame']} ticks did)")
     return "\n".join(lines)

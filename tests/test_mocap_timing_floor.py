@@ -1,0 +1,32 @@
+"""The mocap timing floor (benchmarks/mocap_timing_floor.py): the replay's decisions follow the
+simulated mocap's statistics."""
+
+import numpy as np
+
+from benchmarks.mocap_timing_floor import figures, replay
+from tdcr_core.observation import DT
+from tdcr_sim.plant import PlantConfig
+
+PERIOD = 1.0 / 120.0  # [s] the simulated mocap's rate (plant.yaml)
+CLEAN = {"mocap": {"dropout_probability": 0.0, "gap_probability": 0.0}}
+
+
+def test_a_mocap_that_loses_no_frame_decides_every_tick_within_a_period_plus_jitter():
+    replayed = replay(0.5, seed=0, plant_config=PlantConfig.load().replace(CLEAN))
+    result = figures(*replayed)
+    assert result["ticks"] == len(replayed[1]) == 1500
+    assert not replayed[2][1:].any()  # tick 0 has no frame before it
+    assert np.all(np.isfinite(replayed[1])) and np.all(replayed[1] >= 0.0)
+    assert replayed[1].max() < PERIOD + 0.005  # one period plus five sigma of the latency jitter
+    assert all(share == 0.0 for share, _ in result["misses"].values())
+
+
+def test_tracking_gaps_leave_ticks_undecided_past_the_next_tick():
+    gappy = PlantConfig.load().replace({"mocap": {"dropout_probability": 0.0, "gap_probability": 0.01}})
+    replayed = replay(0.5, seed=0, plant_config=gappy)
+    result = figures(*replayed)
+    assert result["lost"] > 0.0
+    share, without_lost = result["misses"][0.0]
+    assert share > 0.0 and without_lost == 0.0  # only ticks that lost their first frame miss
+    assert np.nanmax(replayed[1]) > DT
+    assert result["misses"][0.005][0] >= share  # a larger budget never misses less
