@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from tdcr_bringup.graphs import load_graph
-from tdcr_controller.controller_loop import LoopConfig
+from tdcr_controller.controller_loop import STALE_FROM_BRIDGE, LoopConfig
 from tdcr_core import pcc
 from tdcr_core.conversions import make_pose_stamped
 from tdcr_core.observation import DT, U_MAX
@@ -307,7 +307,7 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
     observer.node.create_subscription(PoseStamped, RAW_MOCAP, forward, 50)
     enabled_and_moving(observer, logs)
 
-    def zero_with_reason(what):
+    def zero_with_reason(what, reason):
         cut, cut_ns = time.monotonic(), time.time_ns()
 
         def first_zero():
@@ -329,12 +329,12 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
         assert len(later) >= 15 and not any(np.any(u) for u in later)
         # HOLD all along; a loaded machine may also delay motor_state past input_timeout now and then.
         assert all(m.state == m.STATE_HOLD and not m.active for m in statuses)
-        assert any("tip_pose stale" in m.reason for m in statuses)
+        assert any(reason in m.reason for m in statuses), sorted({m.reason for m in statuses})
         observer.wait_for(lambda: observer.at_rest(zero), 5.0, f"motors at rest after {what}", logs)
 
     running_now(observer, logs)
     relay["on"] = False
-    zero_with_reason("mocap stream stopped")
+    zero_with_reason("mocap stream stopped", STALE_FROM_BRIDGE)  # the bridge says so: no wait for pose_timeout
     # A stale tip pose is a hold, not a fault: the controller goes on once poses come back.
     relay["on"] = True
     back = time.monotonic()
@@ -343,7 +343,7 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
     observer.spin(0.5)
     running_now(observer, logs)
     nodes["mocap_bridge"].kill()
-    zero_with_reason("mocap bridge killed")
+    zero_with_reason("mocap bridge killed", "no pose within")  # nobody says so: the controller's own timeout
     assert nodes["jacobian_controller"].alive() and nodes["driver_sim"].alive()
     assert not command_violations(u for _, _, u in observer.commands)
     observer.destroy()

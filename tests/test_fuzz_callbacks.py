@@ -291,10 +291,12 @@ class ControllerFeed:
 def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
     """Per example: a fresh controller node, enabled on valid ticks, then a batch of bad and valid
     messages, then (after its timeouts) a new enable and valid ticks, which must move again."""
+    from std_msgs.msg import Header
     from std_srvs.srv import SetBool
 
     events = st.one_of(motor_state_fields().map(lambda f: ("motor_state", f)),
                        pose_fields().map(lambda f: ("tip_pose", f)),
+                       st.floats(-1.0, 1.0).map(lambda offset: ("tip_pose_stale", offset)),  # [s] from this tick
                        reference_fields().map(lambda f: ("reference", f)),
                        st.just(("enable", None)), st.just(("valid", None)))
 
@@ -315,6 +317,8 @@ def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
                     node._on_motor_state(make_motor_state_message(fields, now))
                 elif kind == "tip_pose":
                     node._on_tip_pose(make_pose_message(fields, now))
+                elif kind == "tip_pose_stale":
+                    node._on_stale_tip_pose(Header(stamp=seconds_to_stamp(now + fields)))
                 elif kind == "reference":
                     node._on_reference(make_reference_message(fields, now, feed.target))
                 elif kind == "enable":

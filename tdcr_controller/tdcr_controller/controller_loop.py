@@ -6,9 +6,9 @@ graph's messages into exactly one command per motor_state tick:
 - a tick (motor_state stamp T) is answered once the tip_pose stamped T has arrived (which may be
   after the next tick's motor_state): u = core.step(o_T, r) with the reference window stamped T
   (or the newest earlier one, if not older than reference_timeout); the command is stamped T;
-- if the tick's tip_pose does not come within pose_timeout (or a later tick's pose comes first),
-  the tick is answered with zero velocity and the loop holds (ControllerStatus.STATE_HOLD,
-  reason "tip_pose stale ...");
+- if the bridge says the tick has no tip pose (tip_pose_stale), or its tip_pose does not come
+  within pose_timeout (or a later tick's pose comes first), the tick is answered with zero
+  velocity and the loop holds (ControllerStatus.STATE_HOLD, reason "tip_pose stale ...");
 - if motor_state itself stops for input_timeout, zero velocity is sent every check until ticks
   come back (the driver's watchdog stops the motors as well);
 - a tick whose tip_pose was refused where it was converted (a frame other than tdcr_base, an
@@ -36,6 +36,7 @@ from tdcr_core.trajectories import PathLimits
 STATE_IDLE, STATE_RUNNING, STATE_HOLD, STATE_FAULT = 0, 1, 2, 3  # as tdcr_msgs/ControllerStatus
 WORKSPACE_SHAPES = ("cylinder", "box")
 KEEP = 4  # reference windows and early poses kept, in ticks
+STALE_FROM_BRIDGE = "tip_pose stale: the bridge has no pose for the tick"
 DT_TOLERANCE = 1e-12  # [s] a window's dt differs from DT by float rounding at most, or it is refused
 # The neural core's model watch (tdcr_controller.neural): the tip MISMATCH_LIMIT [m] from the
 # dynamics model's one-step prediction on MISMATCH_TICKS ticks in a row is a controller error.
@@ -215,7 +216,8 @@ class ControllerLoop:
 
     def on_tip_pose(self, stamp: float, position, rotvec, now: float) -> list[Output]:
         """Returns the Outputs this pose completes: zero for older ticks that never got a pose,
-        then the answer of its own tick."""
+        then the answer of its own tick (zero, holding with the reason, when `position` is a
+        reason string instead of a pose)."""
         self._poses[stamp] = position if isinstance(position, str) else (np.asarray(position, float),
                                                                          np.asarray(rotvec, float))
         # Keep the oldest few not older than the oldest waiting tick: poses stamped ahead (early, or
@@ -229,7 +231,13 @@ class ControllerLoop:
     def on_refused_tip_pose(self, stamp: float, reason: str, now: float) -> list[Output]:
         """The tip_pose of tick `stamp` came but cannot be used (`reason`): that tick is answered
         with zero and the loop holds, saying why. Returns the Outputs it completes."""
-        return self.on_tip_pose(stamp, reason, None, now)
+        return self.on_tip_pose(stamp, f"tip_pose refused: {reason}", None, now)
+
+    def on_stale_tip_pose(self, stamp: float, now: float) -> list[Output]:
+        """The bridge decided that tick `stamp` has no tip pose: that tick is answered with zero now,
+        as the in-process rollout answers a stale tick, and the loop holds. Returns the Outputs it
+        completes."""
+        return self.on_tip_pose(stamp, STALE_FROM_BRIDGE, None, now)
 
     def check(self, now: float) -> list[Output]:
         """Periodic timeouts; returns the Outputs to send now."""
@@ -259,9 +267,9 @@ class ControllerLoop:
         stamp, _, lengths, velocities = tick
         pose = self._poses.pop(stamp)
         self._poses = {s: later for s, later in self._poses.items() if s > stamp}
-        if isinstance(pose, str):  # refused where it was converted
+        if isinstance(pose, str):  # refused where it was converted, or none: the reason
             self._target = None
-            return self._hold(f"tip_pose refused: {pose}", stamp, tick)
+            return self._hold(pose, stamp, tick)
         p, rotvec = pose
         if self._target is not None:
             self._tracking = TrackingError(p, rotvec, self._target)

@@ -4,7 +4,8 @@ A controller node is `ControllerNode(name, kind, make_core)`: it declares the lo
 (tdcr_controller.node_schemas.LOOP: timeouts, workspace), builds the core with `make_core(node)`
 and runs a ControllerLoop on the graph (names and QoS: tdcr_core.topics):
 
-    subscribes  motor_state (MotorState), tip_pose (PoseStamped), reference (ReferenceWindow)
+    subscribes  motor_state (MotorState), tip_pose (PoseStamped), tip_pose_stale (Header),
+                reference (ReferenceWindow)
     publishes   motor_command (MotorCommand, stamped with the tick it answers), controller_status
     service     ~/enable (std_srvs/SetBool): true starts motion (and clears a fault), false stops
 
@@ -16,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from std_msgs.msg import Header
 from std_srvs.srv import SetBool
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
@@ -26,7 +28,7 @@ from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, N_MOTORS
 from tdcr_core.parameters import load
 from tdcr_core.qos import INPUT_QOS, REFERENCE_QOS, STREAM_QOS, create_command_publisher, publisher_endpoints
-from tdcr_core.topics import CONTROLLER_STATUS, ENABLE_SERVICE, MOTOR_STATE, REFERENCE, TIP_POSE
+from tdcr_core.topics import CONTROLLER_STATUS, ENABLE_SERVICE, MOTOR_STATE, REFERENCE, TIP_POSE, TIP_POSE_STALE
 from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
 STAMPS_KEPT = 16
@@ -57,6 +59,7 @@ class ControllerNode(Node):
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         self.create_subscription(MotorState, MOTOR_STATE, self._on_motor_state, INPUT_QOS)
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
+        self.create_subscription(Header, TIP_POSE_STALE, self._on_stale_tip_pose, INPUT_QOS)
         # Live publishers of reference are counted by liveliness (tdcr_core.qos.REFERENCE_QOS).
         self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
@@ -86,6 +89,9 @@ class ControllerNode(Node):
             self._send(self.loop.on_refused_tip_pose(stamp, str(error), self._now()))
             return
         self._send(self.loop.on_tip_pose(stamp, position, rotvec, self._now()))
+
+    def _on_stale_tip_pose(self, msg):
+        self._send(self.loop.on_stale_tip_pose(stamp_to_seconds(msg.stamp), self._now()))
 
     def _on_reference(self, msg):
         try:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tdcr_controller.controller_loop import (
+    STALE_FROM_BRIDGE,
     STATE_FAULT,
     STATE_HOLD,
     STATE_IDLE,
@@ -95,6 +96,29 @@ def test_stale_tip_pose_gives_zero_and_hold_then_recovers():
     np.testing.assert_array_equal(held.command, np.zeros(9))
     (back,) = graph.tick()
     assert back.state == STATE_RUNNING and back.active
+
+
+def test_a_tick_the_bridge_has_no_pose_for_is_answered_with_zero_at_once():
+    graph = Graph(make_loop(pose_timeout=0.05))
+    graph.loop.enable()
+    graph.tick()
+    assert graph.tick(pose=False) == []
+    stamp = 1000.0 + 0.02 * (graph.k - 1)
+    (held,) = graph.loop.on_stale_tip_pose(stamp, graph.now + 0.004)  # long before pose_timeout
+    assert held.stamp == stamp and held.state == STATE_HOLD and held.reason == STALE_FROM_BRIDGE
+    np.testing.assert_array_equal(held.command, np.zeros(9))
+    assert graph.loop.check(graph.now + 0.1) == []  # answered once: the timeout finds nothing left
+    (back,) = graph.tick()
+    assert back.state == STATE_RUNNING and back.active
+
+
+def test_a_stale_notice_that_comes_before_its_tick_answers_the_tick_when_it_comes():
+    loop = make_loop()
+    loop.enable()
+    loop.on_reference(1.00, TRAJECTORY.window(8.4))
+    assert loop.on_stale_tip_pose(1.00, 0.0) == []
+    (held,) = loop.on_motor_state(1.00, LENGTHS, np.zeros(9), 0.001)
+    assert held.stamp == 1.00 and held.reason == STALE_FROM_BRIDGE and not np.any(held.command)
 
 
 def test_a_later_pose_answers_older_ticks_with_zero():

@@ -19,6 +19,7 @@ NAMESPACE = "/tdcr"
 # Topics, relative to the namespace (docs/architecture.md lists who publishes each).
 MOTOR_STATE = "motor_state"  # tdcr_msgs/MotorState from the driver: one message per tick
 TIP_POSE = "tip_pose"  # geometry_msgs/PoseStamped in tdcr_base from the bridge, stamped with its tick
+TIP_POSE_STALE = "tip_pose_stale"  # std_msgs/Header from the bridge, stamped with a tick it has no tip pose for
 MOTOR_COMMAND = "motor_command"  # tdcr_msgs/MotorCommand from the controller, stamped with the tick it answers
 REFERENCE = "reference"  # tdcr_msgs/ReferenceWindow from the reference node, stamped with its tick
 CONTROLLER_STATUS = "controller_status"  # tdcr_msgs/ControllerStatus

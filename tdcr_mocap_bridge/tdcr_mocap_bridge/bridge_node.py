@@ -2,7 +2,9 @@
 
 Subscribes `mocap/pose` (the input adapter's message type, best effort) and `motor_state` (its
 header stamp defines the tick); publishes `tip_pose` (geometry_msgs/PoseStamped, frame tdcr_base,
-stamped with the tick's stamp) when the tick has a valid pose, and `/diagnostics`.
+stamped with the tick's stamp) when the tick has a valid pose, `tip_pose_stale` (std_msgs/Header,
+stamped with the tick's stamp) the moment it decides that a tick has none, so that a controller
+answers that tick at once instead of waiting for a pose that will not come, and `/diagnostics`.
 All resampling logic lives in tdcr_mocap_bridge.resampler.
 """
 
@@ -15,13 +17,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
+from std_msgs.msg import Header
 
 from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC, diagnostic_array
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
 from tdcr_core.qos import INPUT_QOS, STREAM_QOS
-from tdcr_core.topics import MOCAP_POSE, MOTOR_STATE, TIP_POSE
+from tdcr_core.topics import MOCAP_POSE, MOTOR_STATE, TIP_POSE, TIP_POSE_STALE
 from tdcr_mocap_bridge.adapters import get_adapter, stamp_seconds
 from tdcr_mocap_bridge.bridge_schema import BRIDGE
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
@@ -57,6 +60,7 @@ class MocapBridge(Node):
         self._next_warning = {}  # kind -> monotonic time [s] before which that kind stays quiet
 
         self._tip_pub = self.create_publisher(PoseStamped, TIP_POSE, STREAM_QOS)
+        self._stale_pub = self.create_publisher(Header, TIP_POSE_STALE, STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.create_subscription(_message_class(self._adapter.message_type), MOCAP_POSE,
                                  self._on_mocap, qos_profile_sensor_data)
@@ -113,6 +117,7 @@ class MocapBridge(Node):
             return
         for answer in self._resampler.resolve(self._now()):
             if answer.pose is None:
+                self._stale_pub.publish(Header(stamp=answer.payload, frame_id=BASE_FRAME))
                 self._warn("stale tick", answer.reason)
             else:
                 self._publish_tip(answer.payload, answer.pose)

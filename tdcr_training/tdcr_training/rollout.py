@@ -6,7 +6,7 @@ The loop reproduces the timing of the ROS graph with the simulated driver, tick 
                 due (see below) is applied and the plant runs with it over [t_k, t_{k+1}]
     (mocap)     frames of that period reach the resampler at their arrival times
     (bridge)    the tip pose of tick k is decided by the first frame after t_k (at 120 Hz with
-                4 ms latency, well before t_{k+1}), or stale: no pose, no tip_pose message
+                4 ms latency, well before t_{k+1}), or stale: no pose (tip_pose_stale, not tip_pose)
     (reference) the window r_k = trajectory.window(t_k) is published at tick k
     (controller) answers tick k as soon as its pose is known: u_k = controller.step(o_k, r_k),
                 or zero velocity for a stale tick
