@@ -31,7 +31,7 @@ from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_msgs.msg import MotorState
 
 STALE_ERROR_TICKS = 50  # one second of ticks without a pose turns the diagnostic from WARN to ERROR
-RESOLVE_PERIOD = 0.01  # [s] how often pending ticks are checked against decision_timeout
+RESOLVE_PERIOD = 0.005  # [s] how often pending ticks are checked against decision_timeout (and told stale)
 LOG_THROTTLE = 2.0  # [s] between two warnings of one kind
 # Samples and ticks stamped further ahead of this node's clock are refused: the resampler takes
 # stamps in increasing order only, so one far-future stamp would block every later one.
