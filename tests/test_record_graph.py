@@ -22,7 +22,7 @@ TRAJECTORY, SPEED = "line", 1.0
 RECORD = 6.0  # [s] recorded after the controller is enabled
 IDLE_TICKS = 25  # messages of every topic seen before the controller is enabled
 SETTLED = 10  # ticks in a row answered by every node: the graph has started
-LOADED_TIMEOUT = 0.2  # [s] decision_timeout of the bridge here; the default is 0.030
+LOADED_TIMEOUT = 0.2  # [s] decision_timeout of the bridge here; the default is 0.035
 GAINS = {"mode": "hybrid", "k_p": 2.0, "k_ff": 1.0}
 TAGS = {"trajectory": TRAJECTORY, "speed": SPEED, "controller": "jacobian_hybrid", "day": 0}
 

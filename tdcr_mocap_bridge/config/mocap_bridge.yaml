@@ -21,7 +21,7 @@
 
     mocap_latency: 0.0        # [s] subtracted from every sample stamp (known capture-to-stamp delay)
     max_gap: 0.025            # [s] longest gap between two samples a tick may be interpolated across
-    decision_timeout: 0.030   # [s] after a tick, stop waiting for a later sample: no pose (stale); max_gap + 5 ms of transport
+    decision_timeout: 0.035   # [s] after a tick, stop waiting for a later sample: no pose (stale); max_gap + 10 ms of transport
     max_speed: 1.0            # [m/s] faster apparent tip motion is a jump (sample rejected)
     max_angular_speed: 10.0   # [rad/s] faster apparent rotation is a jump
     jump_position_tolerance: 0.002   # [m] added to max_speed * dt (noise, bunched stamps)

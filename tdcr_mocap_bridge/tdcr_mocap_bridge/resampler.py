@@ -118,7 +118,7 @@ class ResamplerConfig:
     body_to_tip_rotation: tuple = (0.0, 0.0, 0.0, 1.0)  # [x, y, z, w]
     mocap_latency: float = 0.0  # [s] subtracted from each sample stamp (known capture-to-stamp delay)
     max_gap: float = 0.025  # [s] longest bracket a tick may be interpolated across
-    decision_timeout: float = 0.030  # [s] after the tick, give up waiting for a later sample
+    decision_timeout: float = 0.035  # [s] after the tick, give up waiting for a later sample
     max_speed: float = 1.0  # [m/s] tip speed above which a sample is a jump
     max_angular_speed: float = 10.0  # [rad/s] tip angular speed above which a sample is a jump
     jump_position_tolerance: float = 0.002  # [m] added to max_speed * dt (noise, bunched stamps)
