@@ -34,10 +34,9 @@ from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_sim.plant import PlantConfig
 from tdcr_sim.sim_mocap import SimulatedMocap
 
-PLANT_STEP = 0.002  # [s] the plant's step: the times of a batch of true tip poses
 BUDGETS = (0.0, 0.001, 0.002, 0.003, 0.004, 0.005)  # [s] frame -> command at the driver
-GOAL_MISS_SHARE = 0.001  # issue goal: deadline misses <= 0.1 % of ticks
-GOAL_P50 = 0.008  # [s] issue goal: tick -> command at the driver, p50
+GOAL_MISS_SHARE = 0.001  # the loop's target: deadline misses <= 0.1 % of ticks
+GOAL_P50 = 0.008  # [s] the loop's target: tick -> command at the driver, p50
 
 
 def replay(minutes, seed, plant_config=None, resampler_config=None):
@@ -47,7 +46,7 @@ def replay(minutes, seed, plant_config=None, resampler_config=None):
     resampler = Resampler(resampler_config if resampler_config is not None else ResamplerConfig.load())
     mocap = SimulatedMocap(plant_config, seed=[seed, 1])
     n_ticks = int(round(minutes * 60.0 / DT))
-    substeps = int(round(DT / PLANT_STEP))
+    substeps, step = plant_config.substeps, float(plant_config["simulation"]["timestep"])  # one batch of poses a tick
     position, quaternion = np.array([[0.0, 0.0, 0.76]]), np.array([[0.0, 0.0, 0.0, 1.0]])
     decided = np.full(n_ticks, np.nan)
     arrivals = []
@@ -60,7 +59,7 @@ def replay(minutes, seed, plant_config=None, resampler_config=None):
     for k in range(n_ticks + int(np.ceil(resampler.config.decision_timeout / DT)) + 1):
         t_k = k * DT
         if k > 0:
-            times = t_k - DT + PLANT_STEP * np.arange(substeps + 1)
+            times = t_k - DT + step * np.arange(substeps + 1)
             frames = mocap.update(times, np.repeat(position, len(times), 0), np.repeat(quaternion, len(times), 0))
             for frame in frames:  # arrival order, all in (t_{k-1}, t_k]
                 while next_timer < frame.stamp:
