@@ -17,10 +17,10 @@ Printed per seed (each seed draws a camera phase of its own against the 50 Hz ti
   at which a frame was lost (a dropout or a tracking gap; benchmarks/loop_timing.lost_frame_at);
 - tick -> the resampler's decision (a pose, or stale), p50 / p99 / max;
 - the deadline-miss floor: the share of ticks decided later than DT - b, for each budget b, and
-  its ratio to the 0.1 % goal; the same without the ticks at which a frame was lost; and the floor
-  of the p50 of tick -> command (the decision's p50 plus b) as a ratio to the 8 ms goal.
-A tick decided stale is counted when the resampler decides it; on the graph the controller
-answers it later still (a later tick's pose or pose_timeout), so each share is a lower bound.
+  its ratio to the loop's 0.1 % target; the same without the ticks at which a frame was lost; and the floor
+  of the p50 of tick -> command (the decision's p50 plus b) as a ratio to its 8 ms target.
+A tick is counted when the resampler decides it; on the graph its tip_pose (or tip_pose_stale)
+still has to reach the controller and its answer the driver, so each share is a lower bound.
 """
 
 import argparse

@@ -7,7 +7,7 @@ from benchmarks.mocap_timing_floor import figures, replay
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
 
-PERIOD = 1.0 / 120.0  # [s] the simulated mocap's rate (plant.yaml)
+PERIOD = 1.0 / float(PlantConfig.load()["mocap"]["rate"])  # [s] the simulated mocap's frame period
 CLEAN = {"mocap": {"dropout_probability": 0.0, "gap_probability": 0.0}}
 
 
