@@ -27,6 +27,7 @@ driver_status.
 import argparse
 import gc
 import os
+import platform
 import tempfile
 import time
 from pathlib import Path
@@ -94,6 +95,40 @@ def step_latency(model_dir, steps):
     return times, cpu
 
 
+def matrix_vector_products(model_dir, repeats=1000):
+    """Median time [ms] of one tick's matrix-vector products alone, in torch and in numpy: one
+    product y = W x + b (batch 1) per weight matrix of the two networks, as a tick computes them.
+
+    The two libraries run the same products on their own BLAS (torch's MKL, numpy's OpenBLAS), so
+    the pair says how much of a tick is the BLAS library's matrix-vector kernel on this CPU."""
+    from tdcr_core.artifacts import load_controller_model
+
+    dynamics, policy = load_controller_model(model_dir)[:2]
+    matrices = [(weight.detach().clone(), torch.zeros(weight.shape[0]))
+                for module in (dynamics, policy) for weight in module.parameters() if weight.dim() == 2]
+    vectors = [torch.ones(1, weight.shape[1]) for weight, _ in matrices]
+    arrays = [(weight.numpy(), bias.numpy()) for weight, bias in matrices]
+
+    def in_torch():
+        for (weight, bias), x in zip(matrices, vectors):
+            torch.nn.functional.linear(x, weight, bias)
+
+    def in_numpy():
+        for (weight, bias), x in zip(arrays, vectors):
+            weight @ x.numpy()[0] + bias
+
+    figures = []
+    with torch.inference_mode():
+        for products in (in_torch, in_numpy):
+            times = np.empty(repeats)
+            for k in range(-repeats // 10, repeats):  # the first tenth warms the caches up
+                start = time.perf_counter_ns()
+                products()
+                times[max(k, 0)] = (time.perf_counter_ns() - start) * 1e-6
+            figures.append(float(np.median(times)))
+    return len(matrices), *figures
+
+
 def in_process(presets, steps):
     torch.set_num_threads(1)
     bandwidth = memory_bandwidth()
@@ -101,10 +136,12 @@ def in_process(presets, steps):
           f"{torch.get_num_threads()}")
     print(f"{'preset':>6} {'dynamics':>11} {'policy':>11} {'weights':>9} {'stream':>8} "
           f"{'median':>8} {'p99':>8} {'median/stream':>14} {'cpu median':>11} {'cpu p99':>8}")
+    products = {}
     for preset in presets:
         with tempfile.TemporaryDirectory() as directory:
             n_dyn, n_pol = build_model_dir(preset, directory)
             times, cpu = step_latency(directory, steps)
+            products[preset] = matrix_vector_products(directory)
         weight_bytes = 4 * (n_dyn + n_pol)
         stream_ms = 1e3 * weight_bytes / bandwidth
         median, p99 = np.median(times), np.percentile(times, 99)
@@ -112,6 +149,22 @@ def in_process(presets, steps):
               f"{median:>6.3f}ms {p99:>6.3f}ms {median / stream_ms:>14.2f} {np.median(cpu):>9.3f}ms "
               f"{np.percentile(cpu, 99):>6.3f}ms")
     print(f"({steps} steps each after the warm-up; one step = policy + constraint + dynamics update)")
+    print("the step's matrix-vector products alone (batch 1, median per tick): torch's BLAS (MKL) against numpy's "
+          f"(OpenBLAS) on {_cpu_name()}")
+    for preset, (count, torch_ms, numpy_ms) in products.items():
+        print(f"{preset:>6} {count} products: torch {torch_ms:.3f} ms ({torch_ms / numpy_ms:.2f}x numpy), "
+              f"numpy {numpy_ms:.3f} ms")
+
+
+def _cpu_name():
+    """The CPU's model name as Linux reports it, or the platform's processor string."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "this CPU"
 
 
 def levers(presets, steps, compare=500):
