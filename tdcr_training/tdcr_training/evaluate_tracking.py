@@ -167,7 +167,7 @@ def plan(controllers: list[str], shapes: list[str], speeds: list[float], payload
 
 
 # ----------------------------------------------------------------------------- report
-def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
+def error_cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
     """'p / r' mean over rows, or 'diverged (n/N)' / 'stopped (n/N)' when any diverged or was
     stopped by its controller's fault; with several seeds 'p ± s / r ± s': the mean and
     standard deviation over the seeds of each seed's mean."""
@@ -186,16 +186,21 @@ def _cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
     return f"{mean[0]:.2f} ± {std[0]:.2f} / {mean[1]:.2f} ± {std[1]:.2f}°"
 
 
-def _select(rows, **match):
+def matching(rows, **match):
     return [r for r in rows if all(r[k] == v for k, v in match.items())]
+
+
+def no_payload(rows: list[dict]) -> list[dict]:
+    """The episodes without payload of the speed and payload studies (not a --csv trajectory's)."""
+    return [r for r in rows if r["payload"] == 0.0 and r["study"] in ("speed", "payload")]
 
 
 def speed_table(rows: list[dict], controllers: list[str], speeds: list[float]) -> str:
     """Table II analog: mean over the shapes of position [mm] / rotation [deg] error."""
-    base = [r for r in rows if r["payload"] == 0.0 and r["study"] in ("speed", "payload")]
+    base = no_payload(rows)
     lines = ["| Speed | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 1) + "|"]
     for speed in speeds:
-        cells = [_cell(_select(base, controller=c, speed=speed)) for c in controllers]
+        cells = [error_cell(matching(base, controller=c, speed=speed)) for c in controllers]
         lines.append(f"| {speed:.1f}x | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -204,7 +209,8 @@ def per_shape_table(rows: list[dict], controllers: list[str], speeds: list[float
     """Position / rotation error per speed and shape (no payload)."""
     lines = ["| Speed | Shape | " + " | ".join(controllers) + " |", "|---" * (len(controllers) + 2) + "|"]
     for speed, shape in itertools.product(speeds, shapes):
-        cells = [_cell(_select(rows, controller=c, speed=speed, trajectory=shape, payload=0.0)) for c in controllers]
+        cells = [error_cell(matching(rows, controller=c, speed=speed, trajectory=shape, payload=0.0))
+                 for c in controllers]
         lines.append(f"| {speed:.1f}x | {shape} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -215,14 +221,14 @@ def payload_table(rows: list[dict], controllers: list[str], payloads: list[float
     lines = ["| Payload | Controller | error mm / deg | oscillation RMS mm | dominant Hz | max error mm |",
              "|---|---|---|---|---|---|"]
     for payload, controller in itertools.product(payloads, controllers):
-        sel = _select(at_1x, controller=controller, payload=payload)
+        sel = matching(at_1x, controller=controller, payload=payload)
         ok = [r for r in sel if r["status"] == "ok"]
         if not sel:
             continue
         osc = f"{np.mean([r['oscillation_rms_mm'] for r in ok]):.2f}" if ok else "-"
         freq = f"{np.median([r['oscillation_hz'] for r in ok]):.2f}" if ok else "-"
         peak = f"{np.max([r['position_max_mm'] for r in ok]):.1f}" if ok else "-"
-        lines.append(f"| {payload * 1e3:.0f} g | {controller} | {_cell(sel)} | {osc} | {freq} | {peak} |")
+        lines.append(f"| {payload * 1e3:.0f} g | {controller} | {error_cell(sel)} | {osc} | {freq} | {peak} |")
     return "\n".join(lines)
 
 
@@ -236,7 +242,7 @@ def plot_xy(rows: list[dict], controllers: list[str], payloads: list[float], tra
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    selected = {(payload, controller): _select(rows, controller=controller, payload=payload,
+    selected = {(payload, controller): matching(rows, controller=controller, payload=payload,
                                                trajectory=trajectory, speed=speed)
                 for payload, controller in itertools.product(payloads, controllers)}
     refs = [1e3 * np.asarray(sel[0]["reference_xy"]) for sel in selected.values() if sel and sel[0]["status"] == "ok"]

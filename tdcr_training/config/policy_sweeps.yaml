@@ -1,0 +1,35 @@
+# Sweeps of the cpu policy preset (tdcr_training.policy_sweep, docs/neural_policy.md): each row is
+# train_policy through the shipped dynamics model with the preset plus `set` (train_policy's
+# key=value overrides) and train.seed=seed, then measured on the simulated robot.
+delay:
+  column: "`actuation.max_delay`"   # the longest command delay drawn in training [ticks]
+  rows:
+    - {label: "1 (the preset)", seed: 0, set: []}
+    - {label: "2", seed: 0, set: [actuation.max_delay=2]}
+    - {label: "3", seed: 0, set: [actuation.max_delay=3]}
+    - {label: "4", seed: 0, set: [actuation.max_delay=4]}
+    - {label: "5", seed: 0, set: [actuation.max_delay=5]}
+    - {label: "5", seed: 1, set: [actuation.max_delay=5]}
+    - {label: "5", seed: 2, set: [actuation.max_delay=5]}
+    - {label: "5, held share 0.2", seed: 0,
+       set: [actuation.max_delay=5, "train.reference_mix={recorded: 0.3, measured: 0.3, library: 0.2, held: 0.2}"]}
+    - {label: "5, 72 epochs", seed: 0, set: [actuation.max_delay=5, train.epochs=72]}
+    - {label: "5, 72 epochs", seed: 1, set: [actuation.max_delay=5, train.epochs=72]}
+    - {label: "5, N_r 250", seed: 0, set: [actuation.max_delay=5, train.n_rollout=250]}
+    - {label: "5, N_r 250", seed: 1, set: [actuation.max_delay=5, train.n_rollout=250]}
+    - {label: "8", seed: 0, set: [actuation.max_delay=8]}
+    - {label: "12", seed: 0, set: [actuation.max_delay=12]}
+rotation_tolerance:
+  column: rotation tolerance        # loss.rotation_tolerance [rad per axis]
+  rows:
+    - {label: "0.2 deg (3.4906585e-3)", seed: 0, set: [loss.rotation_tolerance=3.4906585e-3]}
+    - {label: "0.2 deg", seed: 1, set: [loss.rotation_tolerance=3.4906585e-3]}
+    - {label: "0.17 deg (2.9670597e-3)", seed: 0, set: [loss.rotation_tolerance=2.9670597e-3]}
+    - {label: "0.15 deg (the preset)", seed: 0, set: []}
+    - {label: "0.15 deg", seed: 1, set: []}
+    - {label: "0.15 deg", seed: 2, set: []}
+command_change_tolerance:
+  column: command-change tolerance  # loss.command_change_tolerance [m/s per motor and tick]
+  rows:
+    - {label: "u_max / 250 (the preset)", seed: 0, set: []}
+    - {label: "u_max / 125", seed: 0, set: [loss.command_change_tolerance=1.00530964914873e-04]}

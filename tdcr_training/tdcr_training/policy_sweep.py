@@ -1,0 +1,220 @@
+"""Train variants of the policy through one dynamics model, measure each on the simulated robot, write the table.
+
+    python -m tdcr_training.policy_sweep delay --data runs/cpu/bags --doc docs/neural_policy.md
+    python -m tdcr_training.policy_sweep rotation_tolerance --data runs/cpu/bags --workers 2
+    python -m tdcr_training.policy_sweep delay --table-only --doc docs/neural_policy.md
+
+A sweep is a list of rows in tdcr_training/config/policy_sweeps.yaml (or --sweeps FILE), each a
+label, a training seed and train_policy overrides of the cpu preset. Every row runs:
+  1. train_policy --model MODEL --config cpu SET train.seed=SEED, exported to its own copy of MODEL
+  2. evaluate_tracking --controllers neural --seeds 0 --speeds 1.0 1.7 2.5 (with the payload study)
+  3. held_target: the steady-state error on the held target off the axis
+in <out>/<row>/, a directory named by the row's overrides (two sweeps that share a row share its
+run), with each step's output in log.txt and the row's figures in row.json. A row whose row.json
+exists is not run again, and an interrupted training resumes from its last checkpoint, so a sweep
+stopped at any point continues where it was. The rows' figures are collected in --results
+(default docs/results/cpu/policy_sweeps/<sweep>.json, committed); the table is printed and, with
+--doc, written between <!-- sweep:<sweep>:begin --> and <!-- sweep:<sweep>:end -->, followed by
+the rows not run yet. --table-only writes the table from --results without running anything.
+
+Each row is about 10 minutes on one core (training 7-8, evaluation 2); --workers runs rows side by
+side, one torch thread each.
+"""
+
+import argparse
+import contextlib
+import json
+import multiprocessing
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from tdcr_core.resources import config_path, shipped_model_dir
+from tdcr_training import checkpoints
+
+SWEEPS = config_path("tdcr_training", "policy_sweeps.yaml")
+SPEEDS = ("1.0", "1.7", "2.5")
+PAYLOADS_G = (50, 100)
+ROW_FILE = "row.json"
+
+
+def load_sweep(path: str | Path, name: str) -> dict:
+    """The sweep `name` of a sweeps file: {"column": header of the label column, "rows": [{"label", "seed",
+    "set"}, ...]}."""
+    sweeps = yaml.safe_load(Path(path).read_text())
+    if not isinstance(sweeps, dict) or name not in sweeps:
+        raise ValueError(f"{path}: no sweep {name!r} (sweeps: {sorted(sweeps or {})})")
+    sweep = sweeps[name]
+    for k, row in enumerate(sweep.get("rows") or []):
+        if not isinstance(row, dict) or set(row) != {"label", "seed", "set"} or not isinstance(row["set"], list):
+            raise ValueError(f"{path}: {name}.rows[{k}] must have exactly label, seed and set (a list of key=value)")
+    if not sweep.get("rows") or not isinstance(sweep.get("column"), str):
+        raise ValueError(f"{path}: {name} needs a column (str) and rows")
+    return sweep
+
+
+def overrides(row: dict) -> list[str]:
+    """The row's train_policy overrides: its `set` and its training seed."""
+    return [*row["set"], f"train.seed={row['seed']}"]
+
+
+def row_dir_name(row: dict) -> str:
+    """A directory name that the row's overrides decide (rows of two sweeps with the same
+    overrides share one run)."""
+    return re.sub(r"[^A-Za-z0-9._=-]+", "-", "_".join(overrides(row)))
+
+
+def run_row(row: dict, directory: Path, model: Path, data: Path) -> dict:
+    """Train, evaluate and measure one row in `directory`; returns (and writes) its figures."""
+    import torch
+
+    from tdcr_training import evaluate_tracking, held_target, train_policy
+
+    torch.set_num_threads(1)
+    directory.mkdir(parents=True, exist_ok=True)
+    run, row_model, tracking = directory / "policy", directory / "model", directory / "tracking"
+    started = time.monotonic()
+    with open(directory / "log.txt", "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        train_args = ["--model", str(model), "--config", "cpu", "--out", str(run), "--export", str(row_model),
+                      "--no-progress", f"data.path={data}", *overrides(row)]
+        if (run / "last.pt").exists():
+            train_args.append("--resume")
+        if train_policy.main(train_args) != 0:
+            raise RuntimeError(f"{directory}: train_policy failed (see {directory / 'log.txt'})")
+        trained = time.monotonic()
+        if evaluate_tracking.main(["--model", str(row_model), "--out", str(tracking), "--controllers", "neural",
+                                   "--seeds", "0", "--speeds", *SPEEDS, "--no-progress"]) != 0:
+            raise RuntimeError(f"{directory}: evaluate_tracking failed (see {directory / 'log.txt'})")
+        held_m, held_rad = held_target.steady_state_error(row_model)
+    figures = row_figures(json.loads((tracking / "results.json").read_text()))
+    result = {**row, "directory": directory.name, **figures, "held_target_mm": 1e3 * held_m,
+              "held_target_deg": float(np.degrees(held_rad)),
+              "train_s": trained - started, "evaluate_s": time.monotonic() - trained}
+    (directory / ROW_FILE).write_text(json.dumps(result, indent=1) + "\n")
+    return result
+
+
+def row_figures(results: list[dict]) -> dict:
+    """The figures of one row from evaluate_tracking's results.json: the speed study's cells, the
+    oscillation at 0 g and the episodes stopped at each payload (1.0x)."""
+    from tdcr_training.evaluate_tracking import error_cell, matching, no_payload
+
+    at_1x = [r for r in results if r["speed"] == 1.0]
+    calm = [r["oscillation_rms_mm"] for r in matching(at_1x, payload=0.0) if r["status"] == "ok"]
+    stopped = {}
+    for grams in PAYLOADS_G:
+        episodes = matching(at_1x, payload=grams / 1e3)
+        stopped[f"{grams} g"] = [sum(r["status"] == "stopped" for r in episodes), len(episodes)]
+    return {"speeds": {s: error_cell(matching(no_payload(results), speed=float(s))) for s in SPEEDS},
+            "oscillation_rms_mm": float(np.mean(calm)) if calm else None, "stopped": stopped}
+
+
+def table(sweep: dict, rows: list[dict]) -> str:
+    """The markdown table of a sweep's rows, in the sweep's order."""
+    done = {result["directory"]: result for result in rows}
+    episodes = next(iter(rows))["stopped"] if rows else {}
+    lines = [f"| {sweep['column']} | training seed | " + " | ".join(f"{s}x" for s in SPEEDS)
+             + " | RMS above 1 Hz at 0 g [mm] | "
+             + " | ".join(f"stopped at {g} (of {n})" for g, (_, n) in episodes.items()) + " | held target |",
+             "|---" * (5 + len(episodes)) + "|"]
+    for row in sweep["rows"]:
+        result = done.get(row_dir_name(row))
+        if result is None:
+            continue
+        rms = "-" if result["oscillation_rms_mm"] is None else f"{result['oscillation_rms_mm']:.2f}"
+        lines.append(f"| {row['label']} | {row['seed']} | " + " | ".join(result["speeds"][s] for s in SPEEDS)
+                     + f" | {rms} | " + " | ".join(str(n) for n, _ in result["stopped"].values())
+                     + f" | {result['held_target_mm']:.2f} / {result['held_target_deg']:.2f}° |")
+    missing = [f"{row['label']} (seed {row['seed']})" for row in sweep["rows"]
+               if row_dir_name(row) not in done]
+    if missing:
+        lines += ["", "Not run yet: " + "; ".join(missing) + "."]
+    return "\n".join(lines)
+
+
+def write_doc(doc: Path, name: str, text: str) -> None:
+    """Replace what stands between the sweep's markers in `doc` with `text`."""
+    begin, end = f"<!-- sweep:{name}:begin -->", f"<!-- sweep:{name}:end -->"
+    content = doc.read_text()
+    marked = re.compile(re.escape(begin) + r"\n.*?" + re.escape(end), re.S)
+    if not marked.search(content):
+        raise ValueError(f"{doc}: no {begin} ... {end} markers")
+    doc.write_text(marked.sub(lambda _: f"{begin}\n{text}\n{end}", content))
+
+
+def _run_star(args):
+    return run_row(*args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The policy_sweep command (module docstring); returns the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sweep", help="the sweep's name in --sweeps")
+    parser.add_argument("--sweeps", type=Path, default=SWEEPS, help=f"sweeps file (default {SWEEPS})")
+    parser.add_argument("--data", type=Path, help="bags directory the policies train on (data.path)")
+    parser.add_argument("--model", type=Path, default=shipped_model_dir(),
+                        help="model directory with the dynamics model (default: the shipped one)")
+    parser.add_argument("--out", type=Path, default=Path("runs/policy_sweeps"), help="run directory of the rows")
+    parser.add_argument("--results", type=Path, default=None,
+                        help="the rows' figures (default docs/results/cpu/policy_sweeps/<sweep>.json)")
+    parser.add_argument("--doc", type=Path, default=None, help="markdown file with the sweep's markers")
+    parser.add_argument("--workers", type=int, default=1, help="rows run side by side")
+    parser.add_argument("--rows", type=int, default=None, help="run only the first N rows")
+    parser.add_argument("--table-only", action="store_true", help="write the table from --results, run nothing")
+    args = parser.parse_args(argv)
+    results = args.results or Path("docs/results/cpu/policy_sweeps") / f"{args.sweep}.json"
+    try:
+        sweep = load_sweep(args.sweeps, args.sweep)
+        rows = json.loads(results.read_text()) if results.exists() else []
+        if not args.table_only:
+            if args.data is None:
+                parser.error("--data is needed to train (or use --table-only)")
+            checkpoints.check_output_dir(args.out, "--out")
+            rows = _sweep(sweep, args, rows)
+            results.parent.mkdir(parents=True, exist_ok=True)
+            results.write_text(json.dumps(rows, indent=1) + "\n")
+        text = table(sweep, rows)
+        if args.doc:
+            write_doc(args.doc, args.sweep, text)
+    except (ValueError, RuntimeError, OSError, yaml.YAMLError) as error:
+        print(f"policy_sweep: {checkpoints.error_line(error)}", file=sys.stderr)
+        return 1
+    print(text)
+    return 0
+
+
+def _sweep(sweep, args, rows):
+    """Run the rows not done yet; returns every row's figures, the ones of --results included."""
+    base = args.out  # rows of two sweeps with the same overrides are one run
+    plan = sweep["rows"][: args.rows]
+    known = {result["directory"]: result for result in rows}
+    pending = []
+    for row in plan:
+        directory = base / row_dir_name(row)
+        if (directory / ROW_FILE).exists():
+            known[directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **row}
+        elif directory.name not in known:
+            pending.append((row, directory, args.model.resolve(), args.data.resolve()))
+    print(f"policy_sweep {args.sweep}: {len(plan) - len(pending)} of {len(plan)} rows done, {len(pending)} to run "
+          f"in {base}", flush=True)
+    with tqdm(total=len(pending), desc="rows", unit="row") as bar:
+        if args.workers > 1 and len(pending) > 1:
+            with multiprocessing.get_context("spawn").Pool(min(args.workers, len(pending))) as pool:
+                for result in pool.imap_unordered(_run_star, pending):
+                    known[result["directory"]] = result
+                    bar.update()
+        else:
+            for job in pending:
+                result = run_row(*job)
+                known[result["directory"]] = result
+                bar.update()
+    return [known[name] for name in sorted(known)]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
