@@ -13,12 +13,12 @@ delay:
     - {label: "5", seed: 2, set: [actuation.max_delay=5]}
     - {label: "5, held share 0.2", seed: 0,
        set: [actuation.max_delay=5, "train.reference_mix={recorded: 0.3, measured: 0.3, library: 0.2, held: 0.2}"]}
+    - {label: "8", seed: 0, set: [actuation.max_delay=8]}
+    - {label: "12", seed: 0, set: [actuation.max_delay=12]}
     - {label: "5, 72 epochs", seed: 0, set: [actuation.max_delay=5, train.epochs=72]}
     - {label: "5, 72 epochs", seed: 1, set: [actuation.max_delay=5, train.epochs=72]}
     - {label: "5, N_r 250", seed: 0, set: [actuation.max_delay=5, train.n_rollout=250]}
     - {label: "5, N_r 250", seed: 1, set: [actuation.max_delay=5, train.n_rollout=250]}
-    - {label: "8", seed: 0, set: [actuation.max_delay=8]}
-    - {label: "12", seed: 0, set: [actuation.max_delay=12]}
 rotation_tolerance:
   column: rotation tolerance        # loss.rotation_tolerance [rad per axis]
   rows:

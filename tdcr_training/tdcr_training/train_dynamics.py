@@ -30,7 +30,7 @@ from tdcr_training import checkpoints, dataset, training_config
 from tdcr_training.episode import summarize
 from tdcr_training.export import export_checkpoint
 from tdcr_training.models import DynamicsModel, Normalizer, build_model, pose_errors, prediction_loss
-from tdcr_training.training_loop import EpochPlan, Processes, fit
+from tdcr_training.training_loop import EpochPlan, Processes, add_run_arguments, fit, run_config
 from tdcr_training.windows import WindowSampler
 
 
@@ -166,25 +166,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--config", default=None, help=f"preset {presets} or YAML file (default: cpu, "
                         "or the checkpoint's config with --resume)")
-    parser.add_argument("--out", required=True, type=Path, help="run directory (checkpoints, history)")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     parser.add_argument("--export", type=Path, default=None, help="export best.pt to this model directory")
-    parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("overrides", nargs="*", metavar="key=value")
+    add_run_arguments(parser)
     args = parser.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
     try:
-        if args.resume and args.config is None:
-            source = checkpoints.load_checkpoint(args.out / "last.pt", checkpoints.DYNAMICS_CHECKPOINT)["config"]
-        else:
-            source = args.config or "cpu"
-        config = load_config(source, args.overrides)
-        if not config["data"]["path"]:
-            raise training_config.ConfigError("data.path", "no dataset: set data.path=DIR")
-        checkpoints.check_output_dir(args.out, "--out")
+        config = run_config(args, checkpoints.DYNAMICS_CHECKPOINT, load_config)
         if args.export:
             checkpoints.check_output_dir(args.export, "--export")
         splits = dataset.load_splits(config["data"]["path"])

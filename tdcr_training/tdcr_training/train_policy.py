@@ -54,7 +54,7 @@ from tdcr_training.policy import (
     sliding_windows,
 )
 from tdcr_training.training_config import REFERENCE_SOURCES
-from tdcr_training.training_loop import EpochPlan, Processes, fit
+from tdcr_training.training_loop import EpochPlan, Processes, add_run_arguments, fit, run_config
 
 LIBRARY_SIZE = 48  # random data-collection paths drawn once per run
 LIBRARY_SPEEDS = (0.5, 3.0)  # range of their speed factors
@@ -322,27 +322,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", required=True, type=Path, help="exported model directory with dynamics.pt")
     parser.add_argument("--config", default=None, help=f"preset {sorted(training_config.POLICY_PRESETS)} or YAML "
                         "file (default: cpu, or the checkpoint's config with --resume)")
-    parser.add_argument("--out", required=True, type=Path, help="run directory (checkpoints, history)")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
     parser.add_argument("--export", type=Path, default=None,
                         help="write policy.pt into this directory (a copy of --model) instead of --model itself")
     parser.add_argument("--no-export", action="store_true", help="train only; do not write policy.pt")
-    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    parser.add_argument("--no-progress", action="store_true")
-    parser.add_argument("overrides", nargs="*", metavar="key=value")
+    add_run_arguments(parser)
     args = parser.parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
     try:
-        if args.resume and args.config is None:
-            source = checkpoints.load_checkpoint(args.out / "last.pt", checkpoints.POLICY_CHECKPOINT)["config"]
-        else:
-            source = args.config or "cpu"
-        config = load_config(source, args.overrides)
-        if not config["data"]["path"]:
-            raise training_config.ConfigError("data.path", "no dataset: set data.path=DIR")
-        checkpoints.check_output_dir(args.out, "--out")
+        config = run_config(args, checkpoints.POLICY_CHECKPOINT, load_config)
         if args.export and not args.no_export:
             checkpoints.check_output_dir(args.export, "--export")
         elif not args.no_export and args.model.is_dir():

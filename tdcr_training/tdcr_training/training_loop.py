@@ -32,6 +32,7 @@ task's loss, which averages the gradients, and the task gives every rank its sha
 batch. Only rank 0 validates and writes files.
 """
 
+import argparse
 import math
 import os
 import time
@@ -45,8 +46,9 @@ import torch.distributed as dist
 import yaml
 from tqdm import tqdm
 
-from tdcr_training.checkpoints import load_checkpoint, save_epoch
+from tdcr_training.checkpoints import check_output_dir, load_checkpoint, save_epoch
 from tdcr_training.curves import TrainingCurves
+from tdcr_training.training_config import ConfigError
 
 # Keys a resumed run may change; anything else would make it a different experiment.
 RESUMABLE_CHANGES = {"train.epochs"}
@@ -245,6 +247,34 @@ def fit(task: Task, config: dict, out_dir: str | os.PathLike, processes: Process
         curves.close()
     return {"out_dir": str(out_dir), "epochs": state["epoch"], "best": state["best"], "history": state["history"],
             "skipped_batches": state["skipped_batches"]}
+
+
+def add_run_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of every training command's run: --out, --resume, --device, --threads,
+    --no-progress and the key=value overrides (each command adds its --config)."""
+    parser.add_argument("--out", required=True, type=Path, help="run directory (checkpoints, history)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from last.pt")
+    parser.add_argument("--device", default="cpu", help="cpu, cuda, cuda:N or auto")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
+    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("overrides", nargs="*", metavar="key=value")
+
+
+def run_config(args: argparse.Namespace, checkpoint_format: str, load_config: Callable) -> dict:
+    """The checked config of a training command's run (add_run_arguments, --config): the preset or
+    file of --config (default cpu) with the overrides, or with --resume and no --config the run's
+    own; sets the torch threads and checks that --out can be written."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    if args.resume and args.config is None:
+        source = load_checkpoint(Path(args.out) / "last.pt", checkpoint_format)["config"]
+    else:
+        source = args.config or "cpu"
+    config = load_config(source, args.overrides)
+    if not config["data"]["path"]:
+        raise ConfigError("data.path", "no dataset: set data.path=DIR")
+    check_output_dir(args.out, "--out")
+    return config
 
 
 def epoch_lr(train: dict, epoch: int) -> float:
