@@ -175,9 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.data is None:
                 parser.error("--data is needed to train (or use --table-only)")
             checkpoints.check_output_dir(args.out, "--out")
-            rows = _sweep(sweep, args, rows)
-            results.parent.mkdir(parents=True, exist_ok=True)
-            results.write_text(json.dumps(rows, indent=1) + "\n")
+            rows = _sweep(sweep, args, rows, results)
         text = table(sweep, rows)
         if args.doc:
             write_doc(args.doc, args.sweep, text)
@@ -188,31 +186,37 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _sweep(sweep, args, rows):
-    """Run the rows not done yet; returns every row's figures, the ones of --results included."""
-    base = args.out  # rows of two sweeps with the same overrides are one run
+def _sweep(sweep, args, rows, results):
+    """Run the rows not done yet, writing `results` after each; returns every row's figures, the ones
+    `results` held before included."""
     plan = sweep["rows"][: args.rows]
     known = {result["directory"]: result for result in rows}
     pending = []
     for row in plan:
-        directory = base / row_dir_name(row)
+        directory = args.out / row_dir_name(row)  # rows of two sweeps with the same overrides are one run
         if (directory / ROW_FILE).exists():
             known[directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **row}
         elif directory.name not in known:
             pending.append((row, directory, args.model.resolve(), args.data.resolve()))
     print(f"policy_sweep {args.sweep}: {len(plan) - len(pending)} of {len(plan)} rows done, {len(pending)} to run "
-          f"in {base}", flush=True)
-    with tqdm(total=len(pending), desc="rows", unit="row") as bar:
+          f"in {args.out}", flush=True)
+
+    def write():
+        results.parent.mkdir(parents=True, exist_ok=True)
+        results.write_text(json.dumps([known[name] for name in sorted(known)], indent=1) + "\n")
+
+    write()
+    labels = {directory.name: row for row, directory, *_ in pending}
+    with tqdm(total=len(pending), desc="rows", unit="row") as bar, contextlib.ExitStack() as stack:
         if args.workers > 1 and len(pending) > 1:
-            with multiprocessing.get_context("spawn").Pool(min(args.workers, len(pending))) as pool:
-                for result in pool.imap_unordered(_run_star, pending):
-                    known[result["directory"]] = result
-                    bar.update()
+            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(min(args.workers, len(pending))))
+            finished = pool.imap_unordered(_run_star, pending)
         else:
-            for job in pending:
-                result = run_row(*job)
-                known[result["directory"]] = result
-                bar.update()
+            finished = (run_row(*job) for job in pending)
+        for result in finished:
+            known[result["directory"]] = {**result, **labels[result["directory"]]}
+            write()
+            bar.update()
     return [known[name] for name in sorted(known)]
 
 
