@@ -1,10 +1,10 @@
 """Train variants of the policy through one dynamics model, measure each on the simulated robot, write the table.
 
     python -m tdcr_training.policy_sweep delay --data runs/cpu/bags --doc docs/neural_policy.md
-    python -m tdcr_training.policy_sweep rotation_tolerance --data runs/cpu/bags --workers 2
-    python -m tdcr_training.policy_sweep delay --table-only --doc docs/neural_policy.md
+    python -m tdcr_training.policy_sweep delay rotation_tolerance --data runs/cpu/bags --workers 2
+    python -m tdcr_training.policy_sweep delay rotation_tolerance --table-only --doc docs/neural_policy.md
 
-A sweep is a list of rows in tdcr_training/config/policy_sweeps.yaml (or --sweeps FILE), each a
+A sweep is a list of rows in tdcr_training/config/policy_sweeps.yaml (or --sweeps-file), each a
 label, a training seed and train_policy overrides of the cpu preset. Every row runs:
   1. train_policy --model MODEL --config cpu SET train.seed=SEED, exported to its own copy of MODEL
   2. evaluate_tracking --controllers neural --seeds 0 --speeds 1.0 1.7 2.5 (with the payload study)
@@ -12,8 +12,9 @@ label, a training seed and train_policy overrides of the cpu preset. Every row r
 in <out>/<row>/, a directory named by the row's overrides (two sweeps that share a row share its
 run), with each step's output in log.txt and the row's figures in row.json. A row whose row.json
 exists is not run again, and an interrupted training resumes from its last checkpoint, so a sweep
-stopped at any point continues where it was. The rows' figures are collected in --results
-(default docs/results/cpu/policy_sweeps/<sweep>.json, committed); the table is printed and, with
+stopped at any point continues where it was. Several sweeps run as one pool of rows (a row they
+share runs once). Each sweep's figures are collected in <results>/<sweep>.json (default
+docs/results/cpu/policy_sweeps, committed), written after every row; its table is printed and, with
 --doc, written between <!-- sweep:<sweep>:begin --> and <!-- sweep:<sweep>:end -->, followed by
 the rows not run yet. --table-only writes the table from --results without running anything.
 
@@ -41,6 +42,7 @@ SWEEPS = config_path("tdcr_training", "policy_sweeps.yaml")
 SPEEDS = ("1.0", "1.7", "2.5")
 PAYLOADS_G = (50, 100)
 ROW_FILE = "row.json"
+RESULTS = Path("docs/results/cpu/policy_sweeps")
 
 
 def load_sweep(path: str | Path, name: str) -> dict:
@@ -121,7 +123,7 @@ def table(sweep: dict, rows: list[dict]) -> str:
     lines = [f"| {sweep['column']} | training seed | " + " | ".join(f"{s}x" for s in SPEEDS)
              + " | RMS above 1 Hz at 0 g [mm] | "
              + " | ".join(f"stopped at {g} (of {n})" for g, (_, n) in episodes.items()) + " | held target |",
-             "|---" * (5 + len(episodes)) + "|"]
+             "|---" * (len(SPEEDS) + 4 + len(episodes)) + "|"]
     for row in sweep["rows"]:
         result = done.get(row_dir_name(row))
         if result is None:
@@ -154,70 +156,79 @@ def _run_star(args):
 def main(argv: list[str] | None = None) -> int:
     """The policy_sweep command (module docstring); returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sweep", help="the sweep's name in --sweeps")
-    parser.add_argument("--sweeps", type=Path, default=SWEEPS, help=f"sweeps file (default {SWEEPS})")
+    parser.add_argument("sweeps", nargs="+", metavar="sweep", help="sweep names in --sweeps-file, run together")
+    parser.add_argument("--sweeps-file", type=Path, default=SWEEPS, help=f"sweeps file (default {SWEEPS})")
     parser.add_argument("--data", type=Path, help="bags directory the policies train on (data.path)")
     parser.add_argument("--model", type=Path, default=shipped_model_dir(),
                         help="model directory with the dynamics model (default: the shipped one)")
     parser.add_argument("--out", type=Path, default=Path("runs/policy_sweeps"), help="run directory of the rows")
-    parser.add_argument("--results", type=Path, default=None,
-                        help="the rows' figures (default docs/results/cpu/policy_sweeps/<sweep>.json)")
-    parser.add_argument("--doc", type=Path, default=None, help="markdown file with the sweep's markers")
+    parser.add_argument("--results", type=Path, default=RESULTS,
+                        help=f"directory of the sweeps' figures, <sweep>.json (default {RESULTS})")
+    parser.add_argument("--doc", type=Path, default=None, help="markdown file with the sweeps' markers")
     parser.add_argument("--workers", type=int, default=1, help="rows run side by side")
-    parser.add_argument("--rows", type=int, default=None, help="run only the first N rows")
-    parser.add_argument("--table-only", action="store_true", help="write the table from --results, run nothing")
+    parser.add_argument("--rows", type=int, default=None, help="run only the first N rows of each sweep")
+    parser.add_argument("--table-only", action="store_true", help="write the tables from --results, run nothing")
     args = parser.parse_args(argv)
-    results = args.results or Path("docs/results/cpu/policy_sweeps") / f"{args.sweep}.json"
+    if not args.table_only and args.data is None:
+        parser.error("--data is needed to train (or use --table-only)")
     try:
-        sweep = load_sweep(args.sweeps, args.sweep)
-        rows = json.loads(results.read_text()) if results.exists() else []
+        sweeps = {name: load_sweep(args.sweeps_file, name) for name in args.sweeps}
+        stored = {name: _read_results(args.results, name) for name in sweeps}
         if not args.table_only:
-            if args.data is None:
-                parser.error("--data is needed to train (or use --table-only)")
             checkpoints.check_output_dir(args.out, "--out")
-            rows = _sweep(sweep, args, rows, results)
-        text = table(sweep, rows)
-        if args.doc:
-            write_doc(args.doc, args.sweep, text)
+            stored = _sweep(sweeps, stored, args)
+        for name, sweep in sweeps.items():
+            text = table(sweep, stored[name])
+            if args.doc:
+                write_doc(args.doc, name, text)
+            print(f"{name}:\n{text}\n")
     except (ValueError, RuntimeError, OSError, yaml.YAMLError) as error:
         print(f"policy_sweep: {checkpoints.error_line(error)}", file=sys.stderr)
         return 1
-    print(text)
     return 0
 
 
-def _sweep(sweep, args, rows, results):
-    """Run the rows not done yet, writing `results` after each; returns every row's figures, the ones
-    `results` held before included."""
-    plan = sweep["rows"][: args.rows]
-    known = {result["directory"]: result for result in rows}
-    pending = []
-    for row in plan:
-        directory = args.out / row_dir_name(row)  # rows of two sweeps with the same overrides are one run
-        if (directory / ROW_FILE).exists():
-            known[directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **row}
-        elif directory.name not in known:
-            pending.append((row, directory, args.model.resolve(), args.data.resolve()))
-    print(f"policy_sweep {args.sweep}: {len(plan) - len(pending)} of {len(plan)} rows done, {len(pending)} to run "
-          f"in {args.out}", flush=True)
+def _read_results(directory, name):
+    path = Path(directory) / f"{name}.json"
+    return json.loads(path.read_text()) if path.exists() else []
+
+
+def _sweep(sweeps, stored, args):
+    """Run the rows of `sweeps` not done yet, each once however many sweeps have it, writing every
+    sweep's results after each row; returns each sweep's figures, those stored before included."""
+    known = {name: {result["directory"]: result for result in rows} for name, rows in stored.items()}
+    pending = {}  # directory -> (row, directory, model, data), in the order of the sweeps
+    for name, sweep in sweeps.items():
+        for row in sweep["rows"][: args.rows]:
+            directory = args.out / row_dir_name(row)
+            if (directory / ROW_FILE).exists():
+                known[name][directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **row}
+            elif directory.name not in known[name]:
+                pending.setdefault(directory.name, (row, directory, args.model.resolve(), args.data.resolve()))
 
     def write():
-        results.parent.mkdir(parents=True, exist_ok=True)
-        results.write_text(json.dumps([known[name] for name in sorted(known)], indent=1) + "\n")
+        args.results.mkdir(parents=True, exist_ok=True)
+        for name, results in known.items():
+            (args.results / f"{name}.json").write_text(json.dumps([results[d] for d in sorted(results)], indent=1)
+                                                       + "\n")
 
+    print(f"policy_sweep: {len(pending)} rows to run in {args.out}", flush=True)
     write()
-    labels = {directory.name: row for row, directory, *_ in pending}
-    with tqdm(total=len(pending), desc="rows", unit="row") as bar, contextlib.ExitStack() as stack:
-        if args.workers > 1 and len(pending) > 1:
-            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(min(args.workers, len(pending))))
-            finished = pool.imap_unordered(_run_star, pending)
+    jobs = list(pending.values())
+    with tqdm(total=len(jobs), desc="rows", unit="row") as bar, contextlib.ExitStack() as stack:
+        if args.workers > 1 and len(jobs) > 1:
+            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(min(args.workers, len(jobs))))
+            finished = pool.imap_unordered(_run_star, jobs)
         else:
-            finished = (run_row(*job) for job in pending)
+            finished = (run_row(*job) for job in jobs)
         for result in finished:
-            known[result["directory"]] = {**result, **labels[result["directory"]]}
+            for name, sweep in sweeps.items():  # under each sweep's own label
+                for row in sweep["rows"]:
+                    if row_dir_name(row) == result["directory"]:
+                        known[name][result["directory"]] = {**result, **row}
             write()
             bar.update()
-    return [known[name] for name in sorted(known)]
+    return {name: [results[d] for d in sorted(results)] for name, results in known.items()}
 
 
 if __name__ == "__main__":

@@ -64,6 +64,7 @@ def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
     lines = text.splitlines()
     assert lines[0] == ("| delay | training seed | 1.0x | 1.7x | 2.5x | RMS above 1 Hz at 0 g [mm] | "
                         "stopped at 50 g (of 5) | stopped at 100 g (of 5) | held target |")
+    assert lines[1] == "|---" * 9 + "|"
     assert lines[2] == "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 2 | 5 | 0.42 / 0.06° |"
     assert lines[-1] == "Not run yet: 5 (seed 0)."
 
@@ -78,16 +79,17 @@ def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
 def test_table_only_writes_the_doc_from_the_results_file(tmp_path, capsys):
     sweeps = tmp_path / "sweeps.yaml"
     sweeps.write_text(yaml.safe_dump({"delay": {"column": "delay", "rows": [{"label": "1", "seed": 0, "set": []}]}}))
-    stored = tmp_path / "delay.json"
+    stored = tmp_path / "results" / "delay.json"
+    stored.parent.mkdir()
     stored.write_text(json.dumps([{"label": "1", "seed": 0, "set": [], "directory": "train.seed=0",
                                    **policy_sweep.row_figures(results()), "held_target_mm": 0.4,
                                    "held_target_deg": 0.1}]))
     doc = tmp_path / "doc.md"
     doc.write_text("<!-- sweep:delay:begin -->\n<!-- sweep:delay:end -->\n")
-    assert policy_sweep.main(["delay", "--sweeps", str(sweeps), "--results", str(stored), "--doc", str(doc),
-                              "--table-only"]) == 0
+    assert policy_sweep.main(["delay", "--sweeps-file", str(sweeps), "--results", str(stored.parent),
+                              "--doc", str(doc), "--table-only"]) == 0
     assert "| 1 | 0 | 2.20 / 0.50°" in doc.read_text()
     capsys.readouterr()
-    assert policy_sweep.main(["nope", "--sweeps", str(sweeps), "--table-only"]) == 1
+    assert policy_sweep.main(["nope", "--sweeps-file", str(sweeps), "--table-only"]) == 1
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "no sweep 'nope'" in error and str(sweeps) in error
