@@ -28,8 +28,11 @@ rotation_tolerance:
     - {label: "0.15 deg (the preset)", seed: 0, set: []}
     - {label: "0.15 deg", seed: 1, set: []}
     - {label: "0.15 deg", seed: 2, set: []}
+    - {label: "0.14 deg (2.4682682e-3, twice the weight of 0.2 deg)", seed: 0, set: [loss.rotation_tolerance=2.4682682e-3]}
+    - {label: "0.1 deg (1.7453293e-3)", seed: 0, set: [loss.rotation_tolerance=1.7453293e-3]}
 command_change_tolerance:
   column: command-change tolerance  # loss.command_change_tolerance [m/s per motor and tick]
   rows:
     - {label: "u_max / 250 (the preset)", seed: 0, set: []}
     - {label: "u_max / 125", seed: 0, set: [loss.command_change_tolerance=1.00530964914873e-04]}
+    - {label: "u_max / 25", seed: 0, set: [loss.command_change_tolerance=5.0265482e-04]}

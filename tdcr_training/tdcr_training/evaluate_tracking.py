@@ -187,6 +187,7 @@ def error_cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
 
 
 def matching(rows, **match):
+    """The rows whose fields equal `match`."""
     return [r for r in rows if all(r[k] == v for k, v in match.items())]
 
 

@@ -16,10 +16,11 @@ stopped at any point continues where it was. Several sweeps run as one pool of r
 share runs once). Each sweep's figures are collected in <results>/<sweep>.json (default
 docs/results/cpu/policy_sweeps, committed), written after every row; its table is printed and, with
 --doc, written between <!-- sweep:<sweep>:begin --> and <!-- sweep:<sweep>:end -->, followed by
-the rows not run yet. --table-only writes the table from --results without running anything.
+the rows not run yet. --table-only runs nothing: it collects what the rows in --out measured, if any,
+and writes the tables.
 
-Each row is about 10 minutes on one core (training 7-8, evaluation 2); --workers runs rows side by
-side, one torch thread each.
+Each row trains and evaluates on one core, one torch thread (its row.json records both wall times,
+train_s and evaluate_s); --workers runs rows side by side.
 """
 
 import argparse
@@ -102,38 +103,40 @@ def run_row(row: dict, directory: Path, model: Path, data: Path) -> dict:
 
 
 def row_figures(results: list[dict]) -> dict:
-    """The figures of one row from evaluate_tracking's results.json: the speed study's cells, the
-    oscillation at 0 g and the episodes stopped at each payload (1.0x)."""
+    """The figures of one row from evaluate_tracking's results.json: the speed study's cells, and at
+    1.0x per payload the oscillation (RMS above 1 Hz, mean over the episodes that ran to the end;
+    None if none did) and the episodes stopped."""
     from tdcr_training.evaluate_tracking import error_cell, matching, no_payload
 
     at_1x = [r for r in results if r["speed"] == 1.0]
-    calm = [r["oscillation_rms_mm"] for r in matching(at_1x, payload=0.0) if r["status"] == "ok"]
-    stopped = {}
-    for grams in PAYLOADS_G:
+    oscillation, stopped = {}, {}
+    for grams in (0, *PAYLOADS_G):
         episodes = matching(at_1x, payload=grams / 1e3)
+        ran = [r["oscillation_rms_mm"] for r in episodes if r["status"] == "ok"]
+        oscillation[f"{grams} g"] = float(np.mean(ran)) if ran else None
         stopped[f"{grams} g"] = [sum(r["status"] == "stopped" for r in episodes), len(episodes)]
     return {"speeds": {s: error_cell(matching(no_payload(results), speed=float(s))) for s in SPEEDS},
-            "oscillation_rms_mm": float(np.mean(calm)) if calm else None, "stopped": stopped}
+            "oscillation_rms_mm": oscillation, "stopped": stopped}
 
 
 def table(sweep: dict, rows: list[dict]) -> str:
-    """The markdown table of a sweep's rows, in the sweep's order."""
+    """The markdown table of a sweep's rows, in the sweep's order, and the rows not run yet."""
     done = {result["directory"]: result for result in rows}
-    episodes = next(iter(rows))["stopped"] if rows else {}
+    heavy = f"{PAYLOADS_G[-1]} g"
+    episodes = {f"{g} g": rows[0]["stopped"][f"{g} g"][1] if rows else 0 for g in PAYLOADS_G}
     lines = [f"| {sweep['column']} | training seed | " + " | ".join(f"{s}x" for s in SPEEDS)
-             + " | RMS above 1 Hz at 0 g [mm] | "
-             + " | ".join(f"stopped at {g} (of {n})" for g, (_, n) in episodes.items()) + " | held target |",
-             "|---" * (len(SPEEDS) + 4 + len(episodes)) + "|"]
+             + " | RMS above 1 Hz at 0 g [mm] | " + " | ".join(f"stopped at {g} (of {n})" for g, n in episodes.items())
+             + f" | RMS above 1 Hz at {heavy}, the episodes that ran [mm] | held target |",
+             "|---" * (len(SPEEDS) + 5 + len(PAYLOADS_G)) + "|"]
     for row in sweep["rows"]:
         result = done.get(row_dir_name(row))
         if result is None:
             continue
-        rms = "-" if result["oscillation_rms_mm"] is None else f"{result['oscillation_rms_mm']:.2f}"
+        rms = {key: "-" if value is None else f"{value:.2f}" for key, value in result["oscillation_rms_mm"].items()}
         lines.append(f"| {row['label']} | {row['seed']} | " + " | ".join(result["speeds"][s] for s in SPEEDS)
-                     + f" | {rms} | " + " | ".join(str(n) for n, _ in result["stopped"].values())
-                     + f" | {result['held_target_mm']:.2f} / {result['held_target_deg']:.2f}° |")
-    missing = [f"{row['label']} (seed {row['seed']})" for row in sweep["rows"]
-               if row_dir_name(row) not in done]
+                     + f" | {rms['0 g']} | " + " | ".join(str(result["stopped"][f"{g} g"][0]) for g in PAYLOADS_G)
+                     + f" | {rms[heavy]} | {result['held_target_mm']:.2f} / {result['held_target_deg']:.2f}° |")
+    missing = [f"{row['label']} (seed {row['seed']})" for row in sweep["rows"] if row_dir_name(row) not in done]
     if missing:
         lines += ["", "Not run yet: " + "; ".join(missing) + "."]
     return "\n".join(lines)
@@ -167,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--doc", type=Path, default=None, help="markdown file with the sweeps' markers")
     parser.add_argument("--workers", type=int, default=1, help="rows run side by side")
     parser.add_argument("--rows", type=int, default=None, help="run only the first N rows of each sweep")
-    parser.add_argument("--table-only", action="store_true", help="write the tables from --results, run nothing")
+    parser.add_argument("--table-only", action="store_true",
+                        help="run nothing: collect what the rows in --out measured and write the tables")
     args = parser.parse_args(argv)
     if not args.table_only and args.data is None:
         parser.error("--data is needed to train (or use --table-only)")
@@ -176,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         stored = {name: _read_results(args.results, name) for name in sweeps}
         if not args.table_only:
             checkpoints.check_output_dir(args.out, "--out")
-            stored = _sweep(sweeps, stored, args)
+        stored = _sweep(sweeps, stored, args, run=not args.table_only)
         for name, sweep in sweeps.items():
             text = table(sweep, stored[name])
             if args.doc:
@@ -193,17 +197,21 @@ def _read_results(directory, name):
     return json.loads(path.read_text()) if path.exists() else []
 
 
-def _sweep(sweeps, stored, args):
-    """Run the rows of `sweeps` not done yet, each once however many sweeps have it, writing every
-    sweep's results after each row; returns each sweep's figures, those stored before included."""
+def _sweep(sweeps, stored, args, run=True):
+    """Collect what the rows of `sweeps` in --out have measured (their figures taken anew from
+    their evaluation) and, with `run`, run the rows not done yet, each once however many sweeps
+    have it; every sweep's results are written after each row. Returns each sweep's figures,
+    those stored before included."""
     known = {name: {result["directory"]: result for result in rows} for name, rows in stored.items()}
     pending = {}  # directory -> (row, directory, model, data), in the order of the sweeps
     for name, sweep in sweeps.items():
         for row in sweep["rows"][: args.rows]:
             directory = args.out / row_dir_name(row)
             if (directory / ROW_FILE).exists():
-                known[name][directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **row}
-            elif directory.name not in known[name]:
+                evaluation = directory / "tracking" / "results.json"
+                figures = row_figures(json.loads(evaluation.read_text())) if evaluation.exists() else {}
+                known[name][directory.name] = {**json.loads((directory / ROW_FILE).read_text()), **figures, **row}
+            elif directory.name not in known[name] and run:
                 pending.setdefault(directory.name, (row, directory, args.model.resolve(), args.data.resolve()))
 
     def write():
@@ -212,8 +220,10 @@ def _sweep(sweeps, stored, args):
             (args.results / f"{name}.json").write_text(json.dumps([results[d] for d in sorted(results)], indent=1)
                                                        + "\n")
 
-    print(f"policy_sweep: {len(pending)} rows to run in {args.out}", flush=True)
     write()
+    if not run:
+        return {name: [results[d] for d in sorted(results)] for name, results in known.items()}
+    print(f"policy_sweep: {len(pending)} rows to run in {args.out}", flush=True)
     jobs = list(pending.values())
     with tqdm(total=len(jobs), desc="rows", unit="row") as bar, contextlib.ExitStack() as stack:
         if args.workers > 1 and len(jobs) > 1:

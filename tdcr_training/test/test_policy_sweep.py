@@ -48,11 +48,12 @@ def results(stopped_at_50g=2):
     return rows
 
 
-def test_row_figures_are_the_speed_cells_the_calm_oscillation_and_the_stops():
+def test_row_figures_are_the_speed_cells_and_per_payload_the_oscillation_and_the_stops():
     figures = policy_sweep.row_figures(results())
     assert figures["speeds"] == {"1.0": "2.20 / 0.50°", "1.7": "3.20 / 0.50°", "2.5": "4.20 / 0.50°"}
-    assert figures["oscillation_rms_mm"] == pytest.approx(1.2)  # 1.0x without payload only
-    assert figures["stopped"] == {"50 g": [2, 5], "100 g": [5, 5]}
+    # 1.0x only, over the episodes that ran to the end
+    assert figures["oscillation_rms_mm"] == {"0 g": pytest.approx(1.2), "50 g": 5.0, "100 g": None}
+    assert figures["stopped"] == {"0 g": [0, 5], "50 g": [2, 5], "100 g": [5, 5]}
 
 
 def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
@@ -63,9 +64,10 @@ def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
     text = policy_sweep.table(sweep, [done])
     lines = text.splitlines()
     assert lines[0] == ("| delay | training seed | 1.0x | 1.7x | 2.5x | RMS above 1 Hz at 0 g [mm] | "
-                        "stopped at 50 g (of 5) | stopped at 100 g (of 5) | held target |")
-    assert lines[1] == "|---" * 9 + "|"
-    assert lines[2] == "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 2 | 5 | 0.42 / 0.06° |"
+                        "stopped at 50 g (of 5) | stopped at 100 g (of 5) | RMS above 1 Hz at 100 g, the episodes "
+                        "that ran [mm] | held target |")
+    assert lines[1] == "|---" * 10 + "|"
+    assert lines[2] == "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 2 | 5 | - | 0.42 / 0.06° |"
     assert lines[-1] == "Not run yet: 5 (seed 0)."
 
     doc = tmp_path / "doc.md"
@@ -76,7 +78,7 @@ def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
         policy_sweep.write_doc(doc, "other", text)
 
 
-def test_table_only_writes_the_doc_from_the_results_file(tmp_path, capsys):
+def test_table_only_writes_the_doc_from_the_results_and_what_the_runs_measured(tmp_path, capsys):
     sweeps = tmp_path / "sweeps.yaml"
     sweeps.write_text(yaml.safe_dump({"delay": {"column": "delay", "rows": [{"label": "1", "seed": 0, "set": []}]}}))
     stored = tmp_path / "results" / "delay.json"
@@ -86,9 +88,21 @@ def test_table_only_writes_the_doc_from_the_results_file(tmp_path, capsys):
                                    "held_target_deg": 0.1}]))
     doc = tmp_path / "doc.md"
     doc.write_text("<!-- sweep:delay:begin -->\n<!-- sweep:delay:end -->\n")
-    assert policy_sweep.main(["delay", "--sweeps-file", str(sweeps), "--results", str(stored.parent),
-                              "--doc", str(doc), "--table-only"]) == 0
-    assert "| 1 | 0 | 2.20 / 0.50°" in doc.read_text()
+    command = ["delay", "--sweeps-file", str(sweeps), "--results", str(stored.parent), "--out", str(tmp_path / "runs"),
+               "--doc", str(doc), "--table-only"]
+    assert policy_sweep.main(command) == 0
+    assert "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 2 | 5 |" in doc.read_text()
+
+    # A run in --out: its figures are taken anew from its evaluation, and stored.
+    run = tmp_path / "runs" / "train.seed=0"
+    (run / "tracking").mkdir(parents=True)
+    (run / "tracking" / "results.json").write_text(json.dumps(results(stopped_at_50g=4)))
+    (run / policy_sweep.ROW_FILE).write_text(json.dumps({"label": "1", "seed": 0, "set": [],
+                                                         "directory": "train.seed=0", "held_target_mm": 0.3,
+                                                         "held_target_deg": 0.1}))
+    assert policy_sweep.main(command) == 0
+    assert "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 4 | 5 | - | 0.30 / 0.10° |" in doc.read_text()
+    assert json.loads(stored.read_text())[0]["stopped"]["50 g"] == [4, 5]
     capsys.readouterr()
     assert policy_sweep.main(["nope", "--sweeps-file", str(sweeps), "--table-only"]) == 1
     error = capsys.readouterr().err
