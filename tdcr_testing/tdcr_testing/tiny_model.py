@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from tdcr_core.observation import N_F
+from tdcr_training.evaluate_tracking import WATCH_OFF_LIMIT
 
 N_WARMUP = 5
 # The tiny model predicts the robot only roughly (centimetres off), so the neural controller's
-# model watch would fault at once: 1 m switches it off wherever the tiny model drives.
-WATCH_OFF = {"mismatch_limit": 1.0}
+# model watch would fault at once: switched off wherever the tiny model drives.
+WATCH_OFF = {"mismatch_limit": WATCH_OFF_LIMIT}
 _cache = {}
 
 

@@ -45,6 +45,7 @@ from tdcr_sim.plant_options import PlantOptionError, add_plant_arguments, is_def
 CONTROLLERS = ("neural", "feedforward", "feedback", "hybrid")
 SPEEDS = (1.0, 1.7, 2.5)
 PAYLOADS = (0.0, 0.05, 0.1)  # [kg]
+WATCH_OFF_LIMIT = 1.0  # [m] a --mismatch-limit from this on never trips: the watch is off
 DEFAULT_MODEL = shipped_model_dir()
 
 
@@ -297,16 +298,27 @@ def model_description(model_dir: str | Path | None) -> str:
     return f"model `{model_dir}`: " + ", ".join(parts)
 
 
+def watch_description(mismatch_limit: float | None) -> str:
+    """How the report names a model watch limit other than the controller's default."""
+    if mismatch_limit is None:
+        return ""
+    if mismatch_limit >= WATCH_OFF_LIMIT:
+        return f"; the model watch OFF (limit {mismatch_limit:g} m, beyond any tip error)"
+    return f"; the model watch at {1e3 * mismatch_limit:g} mm"
+
+
 def write_report(rows: list[dict], out: str | Path, controllers: list[str], shapes: list[str], speeds: list[float],
                  payloads: list[float], model_dir: str | Path | None, csv: str | None = None, day: int = 0,
-                 seed: int | str = 0, plant: str = "the nominal plant") -> Path:
-    """results.json, report.md (tables, plots) of the episodes' rows into `out`; returns the report's path."""
+                 seed: int | str = 0, plant: str = "the nominal plant", mismatch_limit: float | None = None) -> Path:
+    """results.json, report.md (tables, plots) of the episodes' rows into `out`; returns the report's path.
+    mismatch_limit [m]: the neural controller's model watch limit the episodes ran with (None: its default)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(rows) + "\n")
     lines = ["# Tracking on the simulated robot", "",
-             f"{model_description(model_dir)}; {plant}, day {day}, seed(s) {seed}. Errors of the true tip against the "
-             "reference over the path (approach left out), mean position error mm / mean rotation error deg.", ""]
+             f"{model_description(model_dir)}{watch_description(mismatch_limit)}; {plant}, day {day}, seed(s) {seed}. "
+             "Errors of the true tip against the reference over the path (approach left out), mean position error "
+             "mm / mean rotation error deg.", ""]
     plots = []
     if csv is not None:
         lines += [f"## Trajectory `{csv}`", ""]
@@ -369,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="episodes run in parallel processes")
     parser.add_argument("--mismatch-limit", type=float, default=None,
                         help="[m] the neural controller's model watch (default: the controller's, "
-                             "tdcr_controller.neural); a large value switches it off")
+                             f"tdcr_controller.neural); from {WATCH_OFF_LIMIT:g} m on it is off (the report says so)")
     parser.add_argument("--replot", action="store_true",
                         help="rewrite report.md and the plots from --out/results.json without running episodes")
     parser.add_argument("--no-progress", action="store_true")
@@ -391,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
         seeds = " ".join(map(str, sorted({r.get("seed", 0) for r in rows})))
         report = write_report(rows, args.out, [c for c in args.controllers if any(r["controller"] == c for r in rows)],
                               args.shapes, args.speeds, args.payloads, model_dir, args.csv, args.day, seeds,
-                              plant)
+                              plant, args.mismatch_limit)
         print(f"report: {report}")
         return 0
     if "neural" in args.controllers:
@@ -420,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = run_all(specs, model_dir, args.workers, progress=not args.no_progress, plant_config=plant_config,
                    mismatch_limit=args.mismatch_limit)
     report = write_report(rows, args.out, args.controllers, args.shapes, args.speeds, args.payloads, model_dir,
-                          args.csv, args.day, " ".join(map(str, seeds)), plant)
+                          args.csv, args.day, " ".join(map(str, seeds)), plant, args.mismatch_limit)
     print(report.read_text().split("![")[0])
     print(f"report: {report}")
     return 0

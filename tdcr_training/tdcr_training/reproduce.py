@@ -10,6 +10,8 @@ Steps (each one is the project's own command, so any of them can be rerun by han
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
   5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds,
                         neural, feedback and hybrid
+     watch_off          the payload study of the neural controller with its model watch off
+                        (0, 20 and 50 g): what the watch stops
   6. evaluate_dynamics  the shipped model: first-step errors, error vs step, long free run;
      noise_floor        the mocap's noise floor under those first-step errors (the held-out
                         episodes rerun with a noise-free measurement beside the mocap's)
@@ -40,6 +42,7 @@ from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
 from tdcr_training import checkpoints, dataset, training_config
+from tdcr_training.evaluate_tracking import WATCH_OFF_LIMIT
 from tdcr_training.models import VARIANTS, matched_hidden
 from tdcr_training.windows import WindowSampler
 
@@ -52,6 +55,8 @@ STUDY_EPOCHS = {"cpu": 3, "paper": None}
 STUDY_SEEDS = 3
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
+WATCH_OFF_ARGS = ["--controllers", "neural", "--no-speed-study", "--payloads", "0", "0.02", "0.05",
+                  "--mismatch-limit", str(WATCH_OFF_LIMIT)]
 ROOT = Path(__file__).resolve().parents[2]
 TIMES = []  # (step, seconds) of the steps run by this process
 
@@ -229,6 +234,7 @@ def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s:
                   "and not counted)."]
     lines.append("")
     for name, title in (("tracking", "Table II analog and the payload study"),
+                        ("watch_off", "the payload study with the neural controller's model watch off"),
                         ("dynamics", "the shipped dynamics model: first step, error vs step, long free run"),
                         ("noise_floor", "the mocap's noise floor under the first-step errors"),
                         ("study", "Table I and the ablations with seeds, and which of the paper's claims hold")):
@@ -284,6 +290,9 @@ def main(argv: list[str] | None = None) -> None:
     _run("evaluate_tracking", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "tracking",
                                "--workers", opts.workers, "--no-progress", *TRACKING_ARGS],
          done_marker=reports / "tracking" / "report.md")
+    _run("watch_off", ["tdcr_training.evaluate_tracking", "--model", model_dir, "--out", reports / "watch_off",
+                       "--workers", opts.workers, "--no-progress", *WATCH_OFF_ARGS],
+         done_marker=reports / "watch_off" / "report.md")
 
     _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", main_run, "--data", bags_dir,
                                "--out", reports / "dynamics", "--threads", opts.threads],

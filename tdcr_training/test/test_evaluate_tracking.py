@@ -66,6 +66,7 @@ def test_csv_trajectory_with_a_payload_writes_a_report(tmp_path, tmp_path_factor
     assert hybrid["position_mean_mm"] < 20.0, "the hybrid baseline tracks a slow line"
     report = (out / "report.md").read_text()
     assert "short_line.csv" in report and "| 50 g | neural |" in report
+    assert "the model watch OFF" in report, "a report run with the watch off says so"
     assert (out / "xy_csv.png").stat().st_size > 10_000
 
 
