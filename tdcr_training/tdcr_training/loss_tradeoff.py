@@ -7,7 +7,6 @@ Prints the table of a policy preset (or YAML file); --doc writes it between the 
 """
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from tdcr_core.observation import U_MAX
 from tdcr_training import training_config
+from tdcr_training.doc_markers import write_marked
 from tdcr_training.policy import LossConfig, discount_weights
 
 
@@ -66,13 +66,11 @@ def main(argv: list[str] | None = None) -> int:
     table = tradeoff_markdown(LossConfig(**config["loss"]), int(config["train"]["n_rollout"]))
     print(table)
     if args.doc:
-        text = args.doc.read_text()
-        marked = re.compile(r"(<!-- tradeoff:begin -->\n).*?(<!-- tradeoff:end -->)", re.S)
-        if not marked.search(text):
-            print(f"loss_tradeoff: {args.doc}: no <!-- tradeoff:begin --> ... <!-- tradeoff:end --> markers",
-                  file=sys.stderr)
+        try:
+            write_marked(args.doc, "tradeoff", table)
+        except (ValueError, OSError) as error:
+            print(f"loss_tradeoff: {error}", file=sys.stderr)
             return 1
-        args.doc.write_text(marked.sub(lambda m: m.group(1) + table + "\n" + m.group(2), text))
     return 0
 
 

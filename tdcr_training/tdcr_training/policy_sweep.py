@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 from tdcr_core.resources import config_path, shipped_model_dir
 from tdcr_training import checkpoints
+from tdcr_training.doc_markers import write_marked
 
 SWEEPS = config_path("tdcr_training", "policy_sweeps.yaml")
 SPEEDS = ("1.0", "1.7", "2.5")
@@ -142,16 +143,6 @@ def table(sweep: dict, rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_doc(doc: Path, name: str, text: str) -> None:
-    """Replace what stands between the sweep's markers in `doc` with `text`."""
-    begin, end = f"<!-- sweep:{name}:begin -->", f"<!-- sweep:{name}:end -->"
-    content = doc.read_text()
-    marked = re.compile(re.escape(begin) + r"\n.*?" + re.escape(end), re.S)
-    if not marked.search(content):
-        raise ValueError(f"{doc}: no {begin} ... {end} markers")
-    doc.write_text(marked.sub(lambda _: f"{begin}\n{text}\n{end}", content))
-
-
 def _run_star(args):
     return run_row(*args)
 
@@ -184,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, sweep in sweeps.items():
             text = table(sweep, stored[name])
             if args.doc:
-                write_doc(args.doc, name, text)
+                write_marked(args.doc, f"sweep:{name}", text)
             print(f"{name}:\n{text}\n")
     except (ValueError, RuntimeError, OSError, yaml.YAMLError) as error:
         print(f"policy_sweep: {checkpoints.error_line(error)}", file=sys.stderr)

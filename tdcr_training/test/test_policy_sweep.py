@@ -70,13 +70,6 @@ def test_the_table_follows_the_sweep_and_names_the_rows_not_run(tmp_path):
     assert lines[2] == "| 1 | 0 | 2.20 / 0.50° | 3.20 / 0.50° | 4.20 / 0.50° | 1.20 | 2 | 5 | - | 0.42 / 0.06° |"
     assert lines[-1] == "Not run yet: 5 (seed 0)."
 
-    doc = tmp_path / "doc.md"
-    doc.write_text("before\n<!-- sweep:delay:begin -->\nold\n<!-- sweep:delay:end -->\nafter\n")
-    policy_sweep.write_doc(doc, "delay", text)
-    assert doc.read_text() == f"before\n<!-- sweep:delay:begin -->\n{text}\n<!-- sweep:delay:end -->\nafter\n"
-    with pytest.raises(ValueError, match="no <!-- sweep:other:begin -->"):
-        policy_sweep.write_doc(doc, "other", text)
-
 
 def test_table_only_writes_the_doc_from_the_results_and_what_the_runs_measured(tmp_path, capsys):
     sweeps = tmp_path / "sweeps.yaml"
