@@ -27,7 +27,6 @@ driver_status.
 import argparse
 import gc
 import os
-import platform
 import tempfile
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 import yaml
 
+from benchmarks.machine import cpu_name
 from tdcr_core.constraint import DEFAULT_MODE
 from tdcr_core.resources import config_path
 
@@ -150,21 +150,10 @@ def in_process(presets, steps):
               f"{np.percentile(cpu, 99):>6.3f}ms")
     print(f"({steps} steps each after the warm-up; one step = policy + constraint + dynamics update)")
     print("the step's matrix-vector products alone (batch 1, median per tick): torch's BLAS (MKL) against numpy's "
-          f"(OpenBLAS) on {_cpu_name()}")
+          f"(OpenBLAS) on {cpu_name()}")
     for preset, (count, torch_ms, numpy_ms) in products.items():
         print(f"{preset:>6} {count} products: torch {torch_ms:.3f} ms ({torch_ms / numpy_ms:.2f}x numpy), "
               f"numpy {numpy_ms:.3f} ms")
-
-
-def _cpu_name():
-    """The CPU's model name as Linux reports it, or the platform's processor string."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "this CPU"
 
 
 def levers(presets, steps, compare=500):

@@ -2,6 +2,7 @@
 
     python -m benchmarks.mocap_timing_floor                  (from the repository root)
     python -m benchmarks.mocap_timing_floor --minutes 10 --seeds 0 1 2 3 4
+    python -m benchmarks.mocap_timing_floor --doc docs/faults.md   # its table of the floor
 
 The tip pose of tick k is decided by the first accepted mocap frame after t_k (the bridge never
 extrapolates, tdcr_mocap_bridge.resampler), so however fast the nodes are, the answer to a tick
@@ -24,6 +25,7 @@ still has to reach the controller and its answer the driver, so each share is a 
 """
 
 import argparse
+from pathlib import Path
 
 import numpy as np
 
@@ -33,10 +35,12 @@ from tdcr_mocap_bridge.bridge_node import RESOLVE_PERIOD
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_sim.plant import PlantConfig
 from tdcr_sim.sim_mocap import SimulatedMocap
+from tdcr_training.doc_markers import check_marked, write_marked
 
 BUDGETS = (0.0, 0.001, 0.002, 0.003, 0.004, 0.005)  # [s] frame -> command at the driver
 GOAL_MISS_SHARE = 0.001  # the loop's target: deadline misses <= 0.1 % of ticks
 GOAL_P50 = 0.008  # [s] the loop's target: tick -> command at the driver, p50
+DOC_BUDGET = 0.003  # [s] the budget of the --doc table: about what the soak measures
 
 
 def replay(minutes, seed, plant_config=None, resampler_config=None):
@@ -104,13 +108,39 @@ def report(seed, result):
     return "\n".join(lines)
 
 
+def table(results, minutes):
+    """Markdown of {seed: figures}: the decision times and the floors at no budget and at DOC_BUDGET."""
+    b = f"{1e3 * DOC_BUDGET:g} ms"
+    lines = ["| seed | ticks | a frame lost at | tick -> first frame p50 / p99 / max [ms] | tick -> decision p50 / "
+             f"p99 / max [ms] | deadline-miss floor, b = 0 | b = {b} | b = {b}, without the lost-frame ticks | "
+             f"tick -> command p50 floor, b = {b} |", "|---" * 9 + "|"]
+    for seed, result in results.items():
+        first, decision = (" / ".join(f"{1e3 * v:.2f}" for v in result["stats"][name]) for name in
+                           ("first frame", "decision"))
+        misses, p50_floor = result["misses"], result["stats"]["decision"][0] + DOC_BUDGET
+        lines.append(f"| {seed} | {result['ticks']} | {100 * result['lost']:.2f} % | {first} | {decision} | "
+                     f"{100 * misses[0.0][0]:.3f} % | {100 * misses[DOC_BUDGET][0]:.3f} % | "
+                     f"{100 * misses[DOC_BUDGET][1]:.3f} % | {1e3 * p50_floor:.2f} ms |")
+    lines += ["", f"`python -m benchmarks.mocap_timing_floor --minutes {minutes:g} --seeds "
+              f"{' '.join(map(str, results))} --doc FILE`: {minutes:g} minutes of the simulated mocap per seed."]
+    return "\n".join(lines)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0, help="mocap time replayed per seed (default 10)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--doc", type=Path, default=None,
+                        help="also write the table between the file's <!-- mocap_floor:begin/end --> markers")
     args = parser.parse_args()
+    if args.doc:
+        check_marked(args.doc, ["mocap_floor"])  # before ten minutes of replay per seed
+    results = {}
     for seed in args.seeds:
-        print(report(seed, figures(*replay(args.minutes, seed))), flush=True)
+        results[seed] = figures(*replay(args.minutes, seed))
+        print(report(seed, results[seed]), flush=True)
+    if args.doc:
+        write_marked(args.doc, "mocap_floor", table(results, args.minutes))
 
 
 if __name__ == "__main__":
