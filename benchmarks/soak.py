@@ -22,6 +22,7 @@ observer node in this process:
 """
 
 import argparse
+import json
 import os
 import random
 import sys
@@ -34,7 +35,9 @@ import numpy as np
 
 from benchmarks.loop_timing import LoopTiming
 from benchmarks.loop_timing import report as loop_report
+from benchmarks.machine import describe
 from tdcr_core.observation import DT
+from tdcr_core.resources import SHIPPED_MODEL as SHIPPED_PACKAGE_PATH
 from tdcr_core.resources import shipped_model_dir
 from tdcr_core.topics import CONTROLLER_STATUS, DRIVER_STATUS, ENABLE_SERVICE, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
 from tdcr_testing.graph_helpers import command_violations, stamp_ns
@@ -179,7 +182,22 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     figures = _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons,
                        log_dir)
     figures["loop"] = timing.summary()
+    if graph == "sim_neural":
+        figures["model"] = _model_name(model_dir)
     return figures
+
+
+def _model_name(model_dir):
+    """The model directory (relative to here where it is below) and the sha256 of its policy."""
+    from tdcr_core.artifacts import ModelMetadata
+
+    path = Path(model_dir).resolve()
+    if path == SHIPPED_MODEL.resolve():
+        name = "/".join(SHIPPED_PACKAGE_PATH)
+    else:
+        name = str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
+    policy = ModelMetadata.read(path).policy
+    return f"`{name}`" + (f" (policy sha256 {policy.sha256[:12]})" if policy else "")
 
 
 def _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons, log_dir):
@@ -234,6 +252,57 @@ def report(figures):
     return "\n".join(lines)
 
 
+def write_report(figures, directory, command, machine):
+    """<directory>/report.md (the figures as tables, with the command and the machine) and figures.json."""
+    f, loop = figures, figures.get("loop") or {}
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "figures.json").write_text(json.dumps({k: v for k, v in f.items() if k != "log_dir"}, indent=1)
+                                            + "\n")
+    lat, hops = f["latency_ms"], loop.get("hops", {})
+    sampled, pose = hops.get("driver: tick -> motor_command (sampled)"), hops.get("tick -> tip_pose")
+    misses = loop.get("deadline_misses")
+    pose_p99 = "-" if not pose else f"{pose['p99']:.2f} ms"
+    model = f" with the model {f['model']}" if f.get("model") else ""
+
+    def three(stats):
+        return "-" if not stats else f"{stats['p50']:.2f} / {stats['p99']:.2f} / {stats['max']:.2f} ms"
+
+    lines = [f"# Soak of the simulated graph {f['graph']}", "",
+             f"Written by `{command}` ({f['duration_s']:.0f} s at 50 Hz{model}; figures from {WARMUP:.0f} s after "
+             f"enable on) on {machine} at the start.", "",
+             "| ticks (skipped by the driver) | unanswered | deadline misses at the driver | tick -> motor_command "
+             "here p50 / p99 / max | the driver's sample p50 / p99 / max | tick -> tip_pose p99 | answered here "
+             "after the next tick (at a lost frame) | bad commands | dead nodes | largest RSS growth of a node |",
+             "|---|---|---|---|---|---|---|---|---|---|",
+             f"| {f['ticks']} ({f['skipped_ticks']}) | {f['unanswered_ticks']} | "
+             + ("-" if misses is None else f"{misses} ({100.0 * misses / max(loop['ticks'], 1):.2f} %)")
+             + f" | {three(lat)} | {three(sampled)} | {pose_p99}"
+             + f" | {loop.get('answers_after_next_tick_here', '-')} ({loop.get('late_answers_lost_frame', '-')}) | "
+             f"{f['bad_commands']} | {', '.join(f['dead_nodes']) or 'none'} | "
+             f"{max((m['growth_mb'] for m in f['rss'].values()), default=0.0):+.1f} MB |", "",
+             "Latency: the motor_state stamp (the driver's tick) to the arrival of the answering motor_command in an "
+             "observer process; the driver's sample is its own delay of the newest command, taken with each "
+             "driver_status that reports no new deadline miss (so it leaves the late answers out).", "",
+             f"## The loop hop by hop ({loop.get('ticks', 0)} ticks, benchmarks/loop_timing.py)", "",
+             "| hop | n | p50 [ms] | p99 [ms] | max [ms] |", "|---|---|---|---|---|"]
+    lines += [f"| {name} | " + ("- | - | - | - |" if s is None else
+                                f"{s['n']} | {s['p50']:.2f} | {s['p99']:.2f} | {s['max']:.2f} |")
+              for name, s in hops.items()]
+    lines += ["", f"A mocap frame was lost at {loop.get('ticks_lost_frame', 0)} ticks (the frames around the tick more "
+              "than 1.75 camera periods apart).", "", "## Nodes", "",
+              "| node | RSS after the warm-up [MB] | at the end | peak | growth |", "|---|---|---|---|---|"]
+    lines += [f"| {key} | {m['start_mb']:.1f} | {m['end_mb']:.1f} | {m['peak_mb']:.1f} | {m['growth_mb']:+.1f} |"
+              for key, m in f["rss"].items()]
+    names = {0: "idle", 1: "running", 2: "hold", 3: "fault"}
+    lines += ["", "Controller statuses: " + ", ".join(f"{names.get(k, k)} {v}" for k, v in
+                                                     sorted(f["controller_states"].items()))
+              + "; driver stop reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items()))
+              + f"; longest gap between two commands {f['longest_command_gap_s'] * 1e3:.0f} ms.", ""]
+    (directory / "report.md").write_text("\n".join(lines))
+    return directory / "report.md"
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--graph", default="sim_jacobian", choices=["sim_jacobian", "sim_neural"])
@@ -243,9 +312,15 @@ def main():
                              "test model, built here)")
     parser.add_argument("--log-dir", type=Path, default=None)
     parser.add_argument("--domain-id", type=int, default=None, help="ROS domain (default: a random free one)")
+    parser.add_argument("--report", type=Path, default=None,
+                        help="also write report.md and figures.json into this directory (e.g. docs/results/cpu/soak)")
     args = parser.parse_args()
+    machine = describe()  # before the graph loads the machine
     figures = run_soak(args.graph, args.duration, args.model_dir, log_dir=args.log_dir, domain_id=args.domain_id)
     print(report(figures))
+    if args.report:
+        command = " ".join(["python -m benchmarks.soak", *sys.argv[1:]])
+        print(f"report: {write_report(figures, args.report, command, machine)}")
     return 1 if figures["bad_commands"] or figures["dead_nodes"] else 0
 
 

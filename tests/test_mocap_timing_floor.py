@@ -3,7 +3,7 @@ simulated mocap's statistics."""
 
 import numpy as np
 
-from benchmarks.mocap_timing_floor import figures, replay
+from benchmarks.mocap_timing_floor import figures, replay, table
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
 
@@ -30,3 +30,13 @@ def test_tracking_gaps_leave_ticks_undecided_past_the_next_tick():
     assert share > 0.0 and without_lost == 0.0  # only ticks that lost their first frame miss
     assert np.nanmax(replayed[1]) > DT
     assert result["misses"][0.005][0] >= share  # a larger budget never misses less
+
+
+def test_the_doc_table_has_a_row_per_seed_with_the_floors():
+    gappy = PlantConfig.load().replace({"mocap": {"dropout_probability": 0.0, "gap_probability": 0.01}})
+    results = {seed: figures(*replay(0.2, seed=seed, plant_config=gappy)) for seed in (3, 7)}
+    lines = table(results, 0.2).splitlines()
+    assert len(lines[0].split("|")) == len(lines[1].split("|")) == len(lines[2].split("|")) == 11
+    share = 100 * results[7]["misses"][0.0][0]
+    assert lines[3].startswith("| 7 | 600 |") and f"| {share:.3f} % |" in lines[3]
+    assert lines[-1].startswith("`python -m benchmarks.mocap_timing_floor --minutes 0.2 --seeds 3 7 --doc FILE`")

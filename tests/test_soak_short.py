@@ -8,7 +8,7 @@ import os
 
 import pytest
 
-from benchmarks.soak import report, run_soak
+from benchmarks.soak import report, run_soak, write_report
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 DURATION = float(os.environ.get("TDCR_SOAK_SECONDS", "60"))
@@ -24,3 +24,7 @@ def test_soak_keeps_the_invariants(ros_env, tmp_path):
     assert figures["moving_commands"] > 0.5 * figures["ticks"]
     assert figures["longest_command_gap_s"] < 1.0
     assert figures["driver_stop_reasons"].get("running", 0) > 0
+    written = write_report(figures, tmp_path / "report", "python -m benchmarks.soak", "this machine").read_text()
+    assert f"| {figures['ticks']} ({figures['skipped_ticks']}) | {figures['unanswered_ticks']} |" in written
+    assert "| tick -> motor_command |" in written and "| driver_sim |" in written
+    assert (tmp_path / "report" / "figures.json").stat().st_size > 100
