@@ -36,3 +36,10 @@ command_change_tolerance:
     - {label: "u_max / 250 (the preset)", seed: 0, set: []}
     - {label: "u_max / 125", seed: 0, set: [loss.command_change_tolerance=1.00530964914873e-04]}
     - {label: "u_max / 25", seed: 0, set: [loss.command_change_tolerance=5.0265482e-04]}
+rollout:
+  column: "N_r (`train.n_rollout`)"  # closed-loop steps through the dynamics model per training window
+  rows:
+    - {label: "100 (the preset)", seed: 0, set: []}
+    - {label: "100", seed: 1, set: []}
+    - {label: "250 (the paper's)", seed: 0, set: [train.n_rollout=250]}
+    - {label: "250", seed: 1, set: [train.n_rollout=250]}

@@ -217,6 +217,12 @@ def per_shape_table(rows: list[dict], controllers: list[str], speeds: list[float
     return "\n".join(lines)
 
 
+def ran_oscillation(rows: list[dict]) -> float | None:
+    """Mean oscillation (RMS above 1 Hz) [mm] over the episodes that ran to the end; None if none did."""
+    ran = [r["oscillation_rms_mm"] for r in rows if r["status"] == "ok"]
+    return float(np.mean(ran)) if ran else None
+
+
 def payload_table(rows: list[dict], controllers: list[str], payloads: list[float], speed: float = 1.0) -> str:
     """Mean error and oscillation per controller and payload (at `speed`, mean over the shapes)."""
     at_1x = [r for r in rows if r["speed"] == speed]
@@ -227,7 +233,7 @@ def payload_table(rows: list[dict], controllers: list[str], payloads: list[float
         ok = [r for r in sel if r["status"] == "ok"]
         if not sel:
             continue
-        osc = f"{np.mean([r['oscillation_rms_mm'] for r in ok]):.2f}" if ok else "-"
+        osc = "-" if not ok else f"{ran_oscillation(ok):.2f}"
         freq = f"{np.median([r['oscillation_hz'] for r in ok]):.2f}" if ok else "-"
         peak = f"{np.max([r['position_max_mm'] for r in ok]):.1f}" if ok else "-"
         lines.append(f"| {payload * 1e3:.0f} g | {controller} | {error_cell(sel)} | {osc} | {freq} | {peak} |")

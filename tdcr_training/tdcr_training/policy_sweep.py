@@ -107,14 +107,13 @@ def row_figures(results: list[dict]) -> dict:
     """The figures of one row from evaluate_tracking's results.json: the speed study's cells, and at
     1.0x per payload the oscillation (RMS above 1 Hz, mean over the episodes that ran to the end;
     None if none did) and the episodes stopped."""
-    from tdcr_training.evaluate_tracking import error_cell, matching, no_payload
+    from tdcr_training.evaluate_tracking import error_cell, matching, no_payload, ran_oscillation
 
     at_1x = [r for r in results if r["speed"] == 1.0]
     oscillation, stopped = {}, {}
     for grams in (0, *PAYLOADS_G):
         episodes = matching(at_1x, payload=grams / 1e3)
-        ran = [r["oscillation_rms_mm"] for r in episodes if r["status"] == "ok"]
-        oscillation[f"{grams} g"] = float(np.mean(ran)) if ran else None
+        oscillation[f"{grams} g"] = ran_oscillation(episodes)
         stopped[f"{grams} g"] = [sum(r["status"] == "stopped" for r in episodes), len(episodes)]
     return {"speeds": {s: error_cell(matching(no_payload(results), speed=float(s))) for s in SPEEDS},
             "oscillation_rms_mm": oscillation, "stopped": stopped}
