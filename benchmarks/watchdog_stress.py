@@ -24,6 +24,7 @@ itself after `--duration` seconds and prints:
 """
 
 import argparse
+import json
 import os
 import re
 import subprocess
@@ -34,6 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.machine import describe
 from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
 from tdcr_core.observation import DT
 from tdcr_core.topics import DRIVER_STATUS, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
@@ -158,6 +160,20 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     }
 
 
+def write_report(figures, directory, command, machine):
+    """<directory>/report.md (every figure, with the command and the machine) and figures.json."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    kept = {key: value for key, value in figures.items() if key != "log_dir"}
+    (directory / "figures.json").write_text(json.dumps(kept, indent=1) + "\n")
+    lines = ["# Stress run of the driver's watchdog", "", f"Written by `{command}` on {machine} at the start "
+             "(benchmarks/watchdog_stress.py says what each figure is).", "", "| figure | value |", "|---|---|"]
+    lines += [f"| {key} | {value:.4g} |" if isinstance(value, float) else f"| {key} | {value} |"
+              for key, value in kept.items()]
+    (directory / "report.md").write_text("\n".join(lines) + "\n")
+    return directory / "report.md"
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--graph", default="sim_neural", choices=("sim_neural", "sim_jacobian"))
@@ -169,14 +185,20 @@ def main(argv=None):
                              "both (comma-separated) or neither ('')")
     parser.add_argument("--domain-id", type=int, default=None)
     parser.add_argument("--log-dir", default=None)
+    parser.add_argument("--report", type=Path, default=None,
+                        help="also write report.md and figures.json into this directory")
     args = parser.parse_args(argv)
     if not (args.duration > 0 and args.torch_threads >= 1 and args.churn_period > 0):
         parser.error("--duration and --churn-period must be positive, --torch-threads at least 1")
     log_dir = args.log_dir or tempfile.mkdtemp(prefix="watchdog_stress_")
+    machine = describe()  # before the run loads the machine
     figures = run(args.graph, args.duration, args.torch_threads, args.churn_period, log_dir, args.domain_id,
                   churn_topics=tuple(t for t in args.churn_topics.split(",") if t))
     for key, value in figures.items():
         print(f"{key}: {value}")
+    if args.report:
+        command = " ".join(["python -m benchmarks.watchdog_stress", *(sys.argv[1:] if argv is None else argv)])
+        print(f"report: {write_report(figures, args.report, command, machine)}")
     return 0
 
 
