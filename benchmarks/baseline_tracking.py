@@ -36,9 +36,9 @@ from tdcr_controller.jacobian import (
     DEFAULT_ROTATION_WEIGHT,
     JacobianController,
 )
+from tdcr_core.doc_markers import check_marked, write_marked
 from tdcr_core.trajectories import BASE_SPEED, TEST_SHAPES, load_csv, make_trajectory
 from tdcr_sim.plant_options import add_plant_arguments, plant_config_from_args
-from tdcr_training.doc_markers import check_marked, write_marked
 from tdcr_training.evaluate_tracking import time_scaled
 
 MODES = ("feedforward", "feedback", "hybrid")

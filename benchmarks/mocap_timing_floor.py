@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.loop_timing import lost_frame_at
+from tdcr_core.doc_markers import check_marked, write_marked
 from tdcr_core.observation import DT
 from tdcr_mocap_bridge.bridge_node import RESOLVE_PERIOD
 from tdcr_mocap_bridge.resampler import Resampler, ResamplerConfig
 from tdcr_sim.plant import PlantConfig
 from tdcr_sim.sim_mocap import SimulatedMocap
-from tdcr_training.doc_markers import check_marked, write_marked
 
 BUDGETS = (0.0, 0.001, 0.002, 0.003, 0.004, 0.005)  # [s] frame -> command at the driver
 GOAL_MISS_SHARE = 0.001  # the loop's target: deadline misses <= 0.1 % of ticks

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from tdcr_core.doc_markers import write_marked
 from tdcr_core.observation import U_MAX
 from tdcr_training import training_config
-from tdcr_training.doc_markers import write_marked
 from tdcr_training.policy import LossConfig, discount_weights
 
 

@@ -36,9 +36,9 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from tdcr_core.doc_markers import write_marked
 from tdcr_core.resources import config_path, shipped_model_dir
 from tdcr_training import checkpoints
-from tdcr_training.doc_markers import write_marked
 
 SWEEPS = config_path("tdcr_training", "policy_sweeps.yaml")
 SPEEDS = ("1.0", "1.7", "2.5")

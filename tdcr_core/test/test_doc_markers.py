@@ -1,6 +1,6 @@
 import pytest
 
-from tdcr_training.doc_markers import write_marked
+from tdcr_core.doc_markers import write_marked
 
 
 def test_only_the_text_between_the_markers_is_replaced(tmp_path):
