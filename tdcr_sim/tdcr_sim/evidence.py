@@ -1,11 +1,12 @@
 """Measured evidence of the simulated robot's nonlinearities: plots (PNG) and printed numbers.
 
     plant_evidence [--out DIR] [--config plant.yaml]
-    plant_evidence --compare OVERRIDES.yaml [--config plant.yaml]
+    plant_evidence --compare OVERRIDES.yaml [--config plant.yaml] [--doc tdcr_sim/doc/simulated_robot.md]
 
 The first form writes the plots and prints the numbers. The second prints the calibration
 figures (CALIBRATION) of the plant next to those of the same plant with the overrides of
-OVERRIDES.yaml (e.g. config/plant_spatial_2ms.yaml, the slower exact-chord plant), and their ratio.
+OVERRIDES.yaml (e.g. config/plant_spatial_2ms.yaml, the slower exact-chord plant), and their ratio;
+with --doc it writes the plant's effect sizes (EFFECTS) and that comparison into the doc.
 
 Experiments (each also usable from tests with shorter settings):
 - motor_step_response: motor velocity after a command step, with the tendon at pretension
@@ -27,6 +28,7 @@ import numpy as np
 
 from tdcr_core import pcc
 from tdcr_core.constraint import apply_constraint
+from tdcr_core.doc_markers import check_marked, write_marked
 from tdcr_core.observation import DT, N_MOTORS, SECTIONS, TIP_POSITION
 from tdcr_sim.plant import PlantConfig, TDCRPlant, read_overrides
 
@@ -228,13 +230,58 @@ def calibration(config):
     return dict(zip((name for name, _ in CALIBRATION), figures))
 
 
-def compare(config, overrides):
-    """Print the calibration figures of `config` and of `config.replace(overrides)` side by side."""
+_UNITS = dict(CALIBRATION)
+# The effect sizes of tdcr_sim/doc/simulated_robot.md: (effect, how it is measured, its CALIBRATION figures).
+EFFECTS = (
+    ("motor lag", "63 % rise time of motor velocity after an 8 mm/s step, tendon at pretension",
+     ("motor rise time, pretension",)),
+    ("lag under tension", "the same after pulling the tendon in by 12 mm", ("motor rise time, tendon at 12 mm",)),
+    ("hysteresis", "tip-position gap between the branches at the centre of a +-2 mm, 0.5 mm/s sweep of tendon 0, "
+     "straight", ("hysteresis width, straight",)),
+    ("hysteresis grows with bending", "the same sweep around a pose bent by 5 mm of tendon 0",
+     ("hysteresis width, bent 5 mm",)),
+    ("hysteresis is friction, not dynamics", "the straight sweep with routing friction off",
+     ("hysteresis width, friction off",)),
+    ("first bending mode (friction off)", "ring-down at 0 / 50 / 100 g: frequency",
+     tuple(f"first mode at {p * 1e3:.0f} g" for p in PAYLOADS)),
+    ("its damping", "the same ring-downs: damping ratio",
+     tuple(f"first mode damping at {p * 1e3:.0f} g" for p in PAYLOADS)),
+    ("sag", "tip displacement at the same motor lengths (tendon 0 pulled 4 mm), 50 / 100 g vs 0 g",
+     tuple(f"sag at {p * 1e3:.0f} g" for p in PAYLOADS[1:])),
+    ("PCC model gap", "distance between the simulated tip and the nominal PCC prediction from the measured motor "
+     "lengths, 8 random poses, mean at 0 / 50 / 100 g", tuple(f"PCC gap mean at {p * 1e3:.0f} g" for p in PAYLOADS)),
+    ("", "the same, largest", tuple(f"PCC gap max at {p * 1e3:.0f} g" for p in PAYLOADS)),
+)
+
+
+def effects_table(plant):
+    """Markdown of EFFECTS with the values of `plant` (calibration figures)."""
+    lines = ["| effect | measurement | value |", "|---|---|---|"]
+    for effect, measurement, names in EFFECTS:
+        values = " / ".join(f"{plant[name]:.3g}" for name in names)
+        lines.append(f"| {effect} | {measurement} | {values} {_UNITS[names[0]]} |")
+    return "\n".join(lines)
+
+
+def compare_table(plant, variant, variant_name):
+    """Markdown of the calibration figures of two plants side by side, with their ratio."""
+    lines = [f"| figure | unit | plant | {variant_name} | plant / {variant_name} |", "|---|---|---|---|---|"]
+    lines += [f"| {name} | {unit} | {plant[name]:.2f} | {variant[name]:.2f} | {plant[name] / variant[name]:.3f} |"
+              for name, unit in CALIBRATION]
+    return "\n".join(lines)
+
+
+def compare(config, overrides, variant_name="variant", doc=None):
+    """Print the calibration figures of `config` and of `config.replace(overrides)` side by side;
+    with `doc`, also write the effects table and the comparison between its plant markers."""
     with ProcessPoolExecutor(2) as pool:  # the two plants in parallel, one per core
         plant, variant = pool.map(calibration, (config, config.replace(overrides)))
     print(f"{'figure':36s} {'unit':>4s} {'plant':>8s} {'variant':>8s} {'plant/variant':>13s}")
     for name, unit in CALIBRATION:
         print(f"{name:36s} {unit:>4s} {plant[name]:8.2f} {variant[name]:8.2f} {plant[name] / variant[name]:13.3f}")
+    if doc is not None:
+        write_marked(doc, "plant:effects", effects_table(plant))
+        write_marked(doc, "plant:compare", compare_table(plant, variant, variant_name))
 
 
 def main(argv=None):
@@ -245,14 +292,19 @@ def main(argv=None):
     parser.add_argument("--dpi", type=int, default=100)
     parser.add_argument("--compare", type=Path, default=None, metavar="OVERRIDES",
                         help="print the calibration table against the plant with these overrides (no plots)")
+    parser.add_argument("--doc", type=Path, default=None,
+                        help="with --compare: write the effects table and the comparison between the file's "
+                             "<!-- plant:effects --> and <!-- plant:compare --> markers")
     args = parser.parse_args(argv)
     if args.compare is not None:
         try:
             config, overrides = PlantConfig.load(args.config), read_overrides(args.compare)
             config.replace(overrides)
+            if args.doc is not None:
+                check_marked(args.doc, ["plant:effects", "plant:compare"])
         except (OSError, ValueError) as error:
             sys.exit(f"plant_evidence: {error}")
-        compare(config, overrides)
+        compare(config, overrides, f"`{args.compare.name}`", args.doc)
         return
 
     import matplotlib

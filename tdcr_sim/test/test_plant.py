@@ -306,3 +306,23 @@ def test_bad_overrides_file_is_one_clear_line(tmp_path, capsys, text, message):
     assert str(path) in str(exit_info.value) and message in str(exit_info.value)
     assert "\n" not in str(exit_info.value)
 
+
+
+def test_the_doc_tables_name_every_figure_once(tmp_path):
+    plant = {name: float(k + 1) for k, (name, _) in enumerate(evidence.CALIBRATION)}
+    effects = evidence.effects_table(plant).splitlines()
+    assert len(effects) == 2 + len(evidence.EFFECTS)
+    assert effects[2].startswith("| motor lag | 63 % rise time") and effects[2].endswith(" | 1 ms |")
+    shown = [name for _, _, names in evidence.EFFECTS for name in names]
+    assert sorted(shown) == sorted(plant), "every calibration figure is in the effects table, once"
+    halved = {name: value / 2 for name, value in plant.items()}
+    compare = evidence.compare_table(plant, halved, "`exact.yaml`").splitlines()
+    assert compare[0] == "| figure | unit | plant | `exact.yaml` | plant / `exact.yaml` |"
+    assert compare[2] == "| motor rise time, pretension | ms | 1.00 | 0.50 | 2.000 |"
+    assert len(compare) == 2 + len(evidence.CALIBRATION)
+    doc = tmp_path / "doc.md"
+    doc.write_text("<!-- plant:effects:begin -->\n<!-- plant:effects:end -->\n")
+    overrides = tmp_path / "variant.yaml"
+    overrides.write_text("simulation: {timestep: 0.002}\n")
+    with pytest.raises(SystemExit, match="no <!-- plant:compare:begin -->"):
+        evidence.main(["--compare", str(overrides), "--doc", str(doc)])  # refused before any experiment
