@@ -1,6 +1,7 @@
 """Real-time factor of the simulated TDCR, side by side with a reference variant, and of a batch.
 
-    python benchmarks/plant_realtime.py [--seconds 20] [--reference OVERRIDES.yaml] [--workers N]
+    python -m benchmarks.plant_realtime [--seconds 20] [--reference OVERRIDES.yaml] [--workers N]
+    python -m benchmarks.plant_realtime --doc tdcr_sim/doc/simulated_robot.md   # also write the figures there
 
 Real-time factor = simulated seconds / wall-clock seconds. Both plants (the default and the
 default with the overrides of --reference, by default tdcr_sim/config/plant_spatial_2ms.yaml,
@@ -9,7 +10,8 @@ that both see the same load and their ratio means something on a busy machine. F
 control step once built, and including construction and the session start (settling), as an
 episode pays them. The batch figure is the total simulated time of N spawned workers (default
 plant) over the batch's wall time, as parallel data collection runs. Commands are smooth random
-motor velocities, like a data-collection run.
+motor velocities, like a data-collection run. --doc writes the printed figures between the
+file's <!-- plant_realtime:begin --> and <!-- plant_realtime:end --> markers.
 """
 
 import argparse
@@ -17,10 +19,15 @@ import multiprocessing
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+from benchmarks.machine import describe
+from tdcr_core.doc_markers import check_marked, write_marked
+
 CHUNK = 50  # control steps (1 s) per turn of each plant
+SPATIAL_2MS = "tdcr_sim/config/plant_spatial_2ms.yaml"  # the default reference, as the output names it
 
 
 class Episode:
@@ -83,6 +90,7 @@ def main():
     parser.add_argument("--reference", default=None, metavar="OVERRIDES",
                         help="plant overrides of the reference (default: the package's config/plant_spatial_2ms.yaml)")
     parser.add_argument("--workers", type=int, default=os.cpu_count(), help="processes in the batch (0: no batch)")
+    parser.add_argument("--doc", type=Path, default=None, help="also write the figures between the file's markers")
     args = parser.parse_args()
     if not args.seconds > 0:
         parser.error("--seconds must be positive")
@@ -91,8 +99,17 @@ def main():
         reference_path = args.reference or config_path("tdcr_sim", "plant_spatial_2ms.yaml")
         config = PlantConfig.load()
         reference_config = config.replace(read_overrides(reference_path))
+        if args.doc:
+            check_marked(args.doc, ["plant_realtime"])
     except (OSError, ValueError) as error:
         sys.exit(f"plant_realtime: {error}")
+    lines = [f"{describe()} before the run"]  # how far these figures are from an idle machine's
+
+    def show(line):
+        print(line, flush=True)
+        lines.append(line)
+
+    print(lines[0])
 
     plants = {"default": Episode(config, 0), "reference": Episode(reference_config, 0)}
     total = int(round(args.seconds / DT))
@@ -100,17 +117,15 @@ def main():
         for episode in plants.values():
             episode.run(min(CHUNK, total - done))
     factors = {name: episode.factors() for name, episode in plants.items()}
-    # The machine's load says how far these figures are from an idle machine's.
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores before the run")
-    print(f"one plant in-process, {args.seconds:.0f} s simulated each, the two alternating every {CHUNK * DT:.0f} s:")
+    show(f"one plant in-process, {args.seconds:.0f} s simulated each, the two alternating every {CHUNK * DT:.0f} s:")
     for name, (per_step, with_build) in factors.items():
-        label = "default" if name == "default" else f"reference ({reference_path})"
+        label = "default" if name == "default" else f"reference ({args.reference or SPATIAL_2MS})"
         step, kinematics, substeps = plants[name].physics()
-        print(f"  {label}: real-time factor {per_step:.1f}x per step once built, "
+        show(f"  {label}: real-time factor {per_step:.1f}x per step once built, "
               f"{with_build:.1f}x with construction and session start; mj_step {step:.0f} us "
               f"(kinematics and tendons {kinematics:.0f} us), {substeps} per control step")
     ratio = [factors["default"][k] / factors["reference"][k] for k in range(2)]
-    print(f"  default / reference: {ratio[0]:.2f}x per step, {ratio[1]:.2f}x with construction")
+    show(f"  default / reference: {ratio[0]:.2f}x per step, {ratio[1]:.2f}x with construction")
 
     if args.workers > 0:
         context = multiprocessing.get_context("spawn")
@@ -120,9 +135,12 @@ def main():
         batch_wall = time.perf_counter() - start
         simulated = sum(s for s, _ in results)
         per_worker = [s / w for s, w in results]
-        print(f"batch of {args.workers} spawned workers (default plant): {simulated:.1f} s simulated in "
+        show(f"batch of {args.workers} spawned workers (default plant): {simulated:.1f} s simulated in "
               f"{batch_wall:.2f} s wall (process start-up included): aggregate real-time factor "
               f"{simulated / batch_wall:.1f}x, per worker {min(per_worker):.1f}x to {max(per_worker):.1f}x")
+    if args.doc:
+        command = " ".join(["python -m benchmarks.plant_realtime", *sys.argv[1:]])
+        write_marked(args.doc, "plant_realtime", "```\n" + "\n".join(lines) + f"\n```\n\n`{command}`")
 
 
 if __name__ == "__main__":
