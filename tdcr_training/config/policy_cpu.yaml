@@ -23,7 +23,7 @@ actuation:                 # the dynamics model receives the commands scaled and
   max_delay: 1             # ticks; longer draws carry payloads but settle slower (docs/neural_policy.md)
 train:
   n_warmup: null
-  n_rollout: 100          # N_r: 250 in the paper; at equal updates 100 tracks the plant better (docs/neural_policy.md)
+  n_rollout: 100          # N_r: 250 in the paper; at equal updates 250 tracks no better and rings more (docs/neural_policy.md)
   batch_size: 32
   lr: 1.0e-3
   lr_decay: cosine         # from lr to lr / 10 over the epochs
