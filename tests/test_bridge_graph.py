@@ -69,11 +69,13 @@ def test_bridge_answers_each_tick_with_its_stamp_and_stops_without_mocap(ros_con
 
     mocap_timer = node.create_timer(1.0 / 120.0, publish_mocap)
     tick_timer = node.create_timer(1.0 / 50.0, publish_tick)
-    spin_until(ros_context, node, lambda: stamp_seconds(node.get_clock().now().to_msg()) > t0 + TRACKING, 10.0)
+    # Each phase lasts its time and its ticks: a loaded machine fires the timers late, not fewer.
+    spin_until(ros_context, node, lambda: stamp_seconds(node.get_clock().now().to_msg()) > t0 + TRACKING
+               and len(ticks) > TRACKING * 50, 30.0)
     mocap_timer.cancel()
     last_sample = mocap_stamps[-1]
-    spin_until(ros_context, node, lambda: stamp_seconds(node.get_clock().now().to_msg()) > last_sample + BLACKOUT,
-               10.0)
+    spin_until(ros_context, node, lambda: stamp_seconds(node.get_clock().now().to_msg()) > last_sample + BLACKOUT
+               and sum(stamp_seconds(t) > last_sample for t in ticks) > BLACKOUT * 50, 30.0)
     tick_timer.cancel()
     last_tick = stamp_seconds(ticks[-1])
     # Wait for a report issued after the last tick was decided.

@@ -42,13 +42,13 @@ def test_neural_controller_answers_every_tick_and_holds_on_stale_tip_pose(ros_co
     response = observer.enable("neural_controller", nodes)
     assert response.success, response.message
     observer.wait_for(lambda: any(np.any(u) for _, _, u in observer.commands), 30.0, "a non-zero command", nodes)
-    # one command per tick, stamped with the tick, over the next second and a half
+    # one command per tick, stamped with the tick, over the next 50 ticks (counted, not timed: a
+    # loaded machine delivers them later, not fewer)
     since = time.monotonic()
     first_tick = len(observer.ticks)
-    observer.wait_for(lambda: time.monotonic() - since > 1.5, 5.0, "time", nodes)
+    observer.wait_for(lambda: len(observer.ticks) >= first_tick + 53, 30.0, "53 more ticks", nodes)
     ticks = observer.ticks[first_tick:-3]
     answered = {stamp for _, stamp, _ in observer.commands}
-    assert len(ticks) >= 50, f"only {len(ticks)} ticks in 1.5 s"
     missing = [t for t in ticks if t not in answered]
     assert not missing, f"{len(missing)} of {len(ticks)} ticks got no motor_command"
     assert all(abs(u.reshape(3, 3).sum(axis=1)).max() < 1e-12 for _, _, u in observer.commands)
