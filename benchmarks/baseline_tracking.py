@@ -226,8 +226,8 @@ def main(argv=None):
     add_plant_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        for shape in args.shapes:
-            _trajectory(shape, args.speed)  # a clear line for a bad shape before any episode
+        # a clear line for a bad shape before any episode, and the name each row shows
+        shown = {shape: _trajectory(shape, args.speed).name for shape in args.shapes}
         plant_config = plant_config_from_args(args)
         if args.doc:
             if not args.doc.exists():
@@ -254,7 +254,7 @@ def main(argv=None):
     header = f"{'payload':>7} {'mode':>11} {'shape':>5}" + (f" {sweep_name:>8}" if sweep_name else "")
     print(header + "   pos mean / max [mm]   rot mean [deg]   osc [mm] @ [Hz]")
     for (payload, mode, value, shape), case in cases.items():
-        label = (f"{payload * 1e3:5.0f} g {mode:>11} {_trajectory(shape, args.speed).name:>5}"
+        label = (f"{payload * 1e3:5.0f} g {mode:>11} {shown[shape]:>5}"
                  + (f" {value:8.3g}" if sweep_name else ""))
         s = results[case]
         if s is None:

@@ -2,6 +2,7 @@
 
 import os
 import platform
+import sys
 from pathlib import Path
 
 
@@ -19,3 +20,9 @@ def cpu_name():
 def describe():
     """One line: the CPU, its cores and the load average of the last minute (other jobs show in it)."""
     return f"{cpu_name()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}"
+
+
+def command_line(module, argv=None):
+    """The command that ran benchmark `module` with `argv` (default: this process's arguments), as a
+    report quotes it."""
+    return " ".join([f"python -m {module}", *(sys.argv[1:] if argv is None else argv)])

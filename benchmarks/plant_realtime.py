@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.machine import describe
+from benchmarks.machine import command_line, describe
 from tdcr_core.doc_markers import check_marked, write_marked
 
 CHUNK = 50  # control steps (1 s) per turn of each plant
@@ -139,8 +139,8 @@ def main():
               f"{batch_wall:.2f} s wall (process start-up included): aggregate real-time factor "
               f"{simulated / batch_wall:.1f}x, per worker {min(per_worker):.1f}x to {max(per_worker):.1f}x")
     if args.doc:
-        command = " ".join(["python -m benchmarks.plant_realtime", *sys.argv[1:]])
-        write_marked(args.doc, "plant_realtime", "```\n" + "\n".join(lines) + f"\n```\n\n`{command}`")
+        write_marked(args.doc, "plant_realtime",
+                     "```\n" + "\n".join(lines) + f"\n```\n\n`{command_line('benchmarks.plant_realtime')}`")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ import numpy as np
 
 from benchmarks.loop_timing import LoopTiming
 from benchmarks.loop_timing import report as loop_report
-from benchmarks.machine import describe
+from benchmarks.machine import command_line, describe
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL as SHIPPED_PACKAGE_PATH
 from tdcr_core.resources import shipped_model_dir
@@ -319,8 +319,7 @@ def main():
     figures = run_soak(args.graph, args.duration, args.model_dir, log_dir=args.log_dir, domain_id=args.domain_id)
     print(report(figures))
     if args.report:
-        command = " ".join(["python -m benchmarks.soak", *sys.argv[1:]])
-        print(f"report: {write_report(figures, args.report, command, machine)}")
+        print(f"report: {write_report(figures, args.report, command_line('benchmarks.soak'), machine)}")
     return 1 if figures["bad_commands"] or figures["dead_nodes"] else 0
 
 

@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.machine import describe
+from benchmarks.machine import command_line, describe
 from benchmarks.soak import SHIPPED_MODEL, _empty_domain, enable_when_up
 from tdcr_core.observation import DT
 from tdcr_core.topics import DRIVER_STATUS, MOTOR_COMMAND, MOTOR_STATE, NAMESPACE
@@ -197,7 +197,7 @@ def main(argv=None):
     for key, value in figures.items():
         print(f"{key}: {value}")
     if args.report:
-        command = " ".join(["python -m benchmarks.watchdog_stress", *(sys.argv[1:] if argv is None else argv)])
+        command = command_line("benchmarks.watchdog_stress", argv)
         print(f"report: {write_report(figures, args.report, command, machine)}")
     return 0
 
