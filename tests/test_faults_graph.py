@@ -2,11 +2,13 @@
 a lost mocap stream, late and out-of-order tip poses. Each fault must end in zero velocity, soon,
 with the reason on the status topics, and motion only after an explicit enable.
 
-The reaction times are printed (run with -s to see them). What is asserted does not depend on how
-busy the machine is: the driver applies zero at the first tick that starts more than
-command_timeout after the last command (checked on the tick stamps and DriverStatus.command_age,
-the driver's own clock), and no tick stamped after a fault is answered with motion. Wall-clock
-reaction times only get a loose bound (REACTION_LIMIT) that a broken mechanism would exceed.
+The reaction times are printed (run with -s to see them) and recorded (tdcr_testing.figures):
+`python -m benchmarks.fault_reactions --doc docs/faults.md` writes them into the doc. What is
+asserted does not depend on how busy the machine is: the driver applies zero at the first tick
+that starts more than command_timeout after the last command (checked on the tick stamps and
+DriverStatus.command_age, the driver's own clock), and no tick stamped after a fault is answered
+with motion. Wall-clock reaction times only get a loose bound (REACTION_LIMIT) that a broken
+mechanism would exceed.
 """
 
 import heapq
@@ -25,6 +27,7 @@ from tdcr_core.conversions import make_pose_stamped
 from tdcr_core.observation import DT, U_MAX
 from tdcr_core.qos import REFERENCE_QOS, create_command_publisher
 from tdcr_core.topics import COMMAND_LIVELINESS_LEASE, MOCAP_POSE, MOTOR_STATE, NAMESPACE, REFERENCE, TIP_POSE
+from tdcr_testing.figures import report_figures
 from tdcr_testing.graph_helpers import (
     REST_VELOCITY,
     Observer,
@@ -79,8 +82,11 @@ def first_after(items, t, condition):
     return next(((r, m) for r, m in items if r > t and condition(m)), (None, None))
 
 
-def first_zero_command_after(observer, t):
-    return next((r for r, _, u in observer.commands if r > t and not np.any(u)), None)
+def first_zero_command_after(observer, t, t_ns):
+    """When the first zero command that answers the newest tick before `t` (or a later one, or none)
+    was received: a zero that answered an earlier tick (a lost mocap frame) is no reaction to `t`."""
+    newest = max(s for s in observer.ticks if s <= t_ns)
+    return next((r for r, s, u in observer.commands if r > t and s >= newest and not np.any(u)), None)
 
 
 @pytest.mark.timeout(150)
@@ -115,9 +121,12 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
         # the driver is the status stamp less its command_age.
         received = stamp_ns(status.header) - status.command_age * 1e9
         trip_tick = max(t for t in observer.ticks if t <= stamp_ns(status.header))
-        print(f"\ncontroller killed: last motor_command -> driver zero velocity (watchdog) "
-              f"{(trip_tick - received) * 1e-6:.0f} ms at the tripping tick, status {status.command_age * 1e3:.0f} ms "
-              f"in the driver, {(tripped - last_command) * 1e3:.0f} ms as seen here")
+        report_figures(f"\ncontroller killed: last motor_command -> driver zero velocity (watchdog) "
+                       f"{(trip_tick - received) * 1e-6:.0f} ms at the tripping tick, status "
+                       f"{status.command_age * 1e3:.0f} ms in the driver, {(tripped - last_command) * 1e3:.0f} ms "
+                       "as seen here",
+                       {"controller_killed.tick_ms": (trip_tick - received) * 1e-6,
+                        "controller_killed.status_ms": status.command_age * 1e3})
         assert status.stopped
         assert trip_tick - received > COMMAND_TIMEOUT * 1e9  # never before the timeout ...
         # 10 ms: a tick's stamp (ROS clock) and the watchdog's monotonic time are read one after the
@@ -134,7 +143,8 @@ def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros
                       COMMAND_LIVELINESS_LEASE + 5.0, "the killed publisher's lease to lapse", logs)
     _, status = first_after(observer.driver_statuses, killed, lambda m: m.live_publishers == 0)
     lapsed = (stamp_ns(status.header) - killed_ns) * 1e-9  # when the driver said so, not when this process took it
-    print(f"killed publisher not live after {lapsed * 1e3:.0f} ms (lease {COMMAND_LIVELINESS_LEASE} s)")
+    report_figures(f"killed publisher not live after {lapsed * 1e3:.0f} ms (lease {COMMAND_LIVELINESS_LEASE} s)",
+                   {"controller_killed.lease_ms": lapsed * 1e3})
     assert status.followed_publisher == "" and lapsed < COMMAND_LIVELINESS_LEASE + REACTION_LIMIT
 
     # The restarted controller publishes zero velocity until it is enabled; the driver follows it
@@ -216,8 +226,8 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
         _, sent_ns = inject(messages, claim)
         window = [v for _, t, v in observer.states if sent_ns <= t <= sent_ns + 0.5e9]  # by tick stamp
         peak = np.abs(window).max()
-        print(f"\ncontroller disabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
-              f"{peak * 1e3:.3f} mm/s")
+        report_figures(f"\ncontroller disabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
+                       f"{peak * 1e3:.3f} mm/s", {"second_publisher.disabled_peak_mm_s": peak * 1e3})
         assert len(window) > 10 and peak < REST_VELOCITY
 
     assert observer.enable("jacobian_controller", logs).success
@@ -229,8 +239,10 @@ def test_a_second_publisher_never_moves_the_motors(ros_context, launch_node):
         window = [v for _, t, v in observer.states if sent_ns - 0.1e9 <= t <= sent_ns + 0.5e9]
         own = [u for r, _, u in observer.commands if sent - 0.3 <= r <= sent + 0.5 and np.abs(u).max() <= U_MAX]
         peak, commanded = np.abs(window).max(), np.abs(own).max()
-        print(f"controller enabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
-              f"{peak * 1e3:.3f} mm/s, controller's peak command {commanded * 1e3:.3f} mm/s")
+        report_figures(f"controller enabled, {messages} rogue message(s), claim {claim}: peak motor velocity "
+                       f"{peak * 1e3:.3f} mm/s, controller's peak command {commanded * 1e3:.3f} mm/s",
+                       {"second_publisher.enabled_peak_mm_s": peak * 1e3,
+                        "second_publisher.enabled_own_peak_mm_s": commanded * 1e3})
         assert len(window) > 10 and peak < commanded + REST_VELOCITY
     rogue.destroy_node()
     observer.destroy()
@@ -322,7 +334,8 @@ def test_lost_mocap_stream_and_killed_bridge_give_zero_velocity_with_a_reason(ro
         observer.spin(0.5)
         later = [u for _, s, u in observer.commands if s >= zero_ns]
         statuses = observer.statuses_since(zero)
-        print(f"\n{what}: controller's first zero command after {(zero - cut) * 1e3:.0f} ms ({statuses[0].reason})")
+        report_figures(f"\n{what}: controller's first zero command after {(zero - cut) * 1e3:.0f} ms "
+                       f"({statuses[0].reason})", {f"{what.replace(' ', '_')}.zero_ms": (zero - cut) * 1e3})
         assert zero - cut < REACTION_LIMIT
         # No tick after the last mocap frame gets motion (its frames are stamped before they are sent).
         assert not [s for _, s, u in observer.commands if s > cut_ns + TICK_NS and np.any(u)]
@@ -463,7 +476,9 @@ def test_late_out_of_order_and_stale_tip_poses_never_drive_the_motors(ros_contex
         return np.mean([np.any(answered[t][1]) for t in chosen]) if chosen else np.nan, len(chosen)
 
     shares = {name: moving_share(name) for name, _ in phases}
-    print("\nshare of ticks answered with motion: " + ", ".join(f"{k} {v:.2f} ({n})" for k, (v, n) in shares.items()))
+    report_figures("\nshare of ticks answered with motion: "
+                   + ", ".join(f"{k} {v:.2f} ({n})" for k, (v, n) in shares.items()),
+                   {f"tip_pose.moving_share.{k.replace(' ', '_')}": v for k, (v, _) in shares.items()})
     # A pose this process sent on time (within INJECTOR_SLACK of its plan, 30 ms late included) is
     # used; on a loaded machine the test process itself is late at times, and those ticks say nothing
     # about the controller.
@@ -501,14 +516,15 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
     killed, killed_ns = time.monotonic(), time.time_ns()
     observer.wait_for(lambda: any("motor_state stale" in m.reason for m in observer.statuses_since(killed)), 5.0,
                       "the controller to notice", nodes.values())
-    zero = first_zero_command_after(observer, killed)
+    zero = first_zero_command_after(observer, killed, killed_ns)
     received, noticed = next((r, m) for r, m in observer.statuses if r > killed and "motor_state stale" in m.reason)
     # The status is stamped when the controller decides it: that, not when this process got round
     # to taking it (a loaded test process can take a backlog late, all at once), is its reaction.
     reaction = (stamp_ns(noticed.header) - killed_ns) * 1e-9
-    print(f"\ndriver killed: 'motor_state stale' decided after {reaction * 1e3:.0f} ms; this process received "
-          f"the first zero command after {(zero - killed) * 1e3:.0f} ms, the status after "
-          f"{(received - killed) * 1e3:.0f} ms")
+    report_figures(f"\ndriver killed: 'motor_state stale' decided after {reaction * 1e3:.0f} ms; this process "
+                   f"received the first zero command after {(zero - killed) * 1e3:.0f} ms, the status after "
+                   f"{(received - killed) * 1e3:.0f} ms",
+                   {"driver_killed.zero_ms": (zero - killed) * 1e3, "driver_killed.status_ms": reaction * 1e3})
     # By design within pose_timeout (the pending tick) and input_timeout + check_period (the status).
     design = input_timeout + check_period
     assert zero is not None and reaction < REACTION_LIMIT, f"{reaction * 1e3:.0f} ms (design: {design * 1e3:.0f} ms)"
@@ -561,7 +577,8 @@ def test_two_controllers_stop_the_driver_and_a_swap_is_stop_start_enable(ros_con
     observer.wait_for(lambda: named_conflict()[0], 60.0, "multiple_publishers naming both controllers", logs)
     conflict, status = named_conflict()
     refusing = first_after(observer.driver_statuses, started, lambda m: m.stop_reason == "multiple_publishers")[0]
-    print(f"\nsecond controller: driver refuses {(refusing - started):.1f} s after its process started")
+    report_figures(f"\nsecond controller: driver refuses {(refusing - started):.1f} s after its process started",
+                   {"second_controller.refused_s": refusing - started})
     assert status.stopped and refusing <= conflict
     observer.wait_for(lambda: observer.at_rest(conflict), 5.0, "motors at rest", logs)
     # The Jacobian controller goes on commanding motion (on a loaded machine it may hold a few ticks
