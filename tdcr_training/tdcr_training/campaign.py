@@ -1,7 +1,8 @@
 """The data campaign (paper, "Dataset") on the simulated robot, in one command.
 
     campaign --out datasets/sim                    # small default: minutes on a laptop
-    campaign --out datasets/paper --scale paper    # about 923k steps (5.1 h of robot time)
+    campaign --out datasets/paper --scale paper    # the paper's size (about 5 h of robot time)
+    campaign --plan [--doc docs/data.md]           # what each scale's plan records, nothing run
     build_dataset datasets/sim                     # then: bags -> episodes and splits
 
 A Jacobian baseline (hybrid, or its PD form) with randomized gains tracks 16 distinct
@@ -39,6 +40,7 @@ import numpy as np
 from tqdm import tqdm
 
 from tdcr_core import bags
+from tdcr_core.doc_markers import write_marked
 from tdcr_core.observation import DT, U_MAX
 from tdcr_core.trajectories import TEST_SHAPES, Trajectory
 
@@ -72,6 +74,7 @@ FIRST_SESSION = datetime(2026, 3, 2, 9, 0, tzinfo=UTC)  # epoch of day 0's stamp
 PAUSE = 30.0  # [s] between episodes of a session (stamps only)
 HOLD = 1.0  # [s] recorded after the trajectory ends
 PARTIAL_DIR = ".partial"  # bags being written
+PLAN_MARKERS = "campaign_plan"  # where `campaign --plan --doc FILE` writes the plans
 # [m] The operator's stop: an episode ends when the measured tip is this far from its target.
 # Randomised gains, mostly at 2.5x or with control noise, at times lose the robot, which then
 # swings far off its path; the episodes that keep it stay within this. (Fast tip motion alone
@@ -219,6 +222,31 @@ def plan(scale: Scale, seed: int = 0) -> list[EpisodeSpec]:
         name = f"e{index:04d}_{e['trajectory']}_{e['speed']:.1f}x_{_noise_label(e['noise'])}"
         specs.append(EpisodeSpec(index=index, name=name, start_ns=int(round(start * 1e9)), **e))
     return specs
+
+
+def plan_table(seed: int = 0, doc: str | Path = "FILE") -> str:
+    """Markdown for `doc`: what the plan of each scale (with `seed`) records, before the operator's
+    stop ends any episode early, and the command that wrote it."""
+    lines = ["| scale | episodes | planned steps | robot time | steps per day 0-5 [%] (the last held out) | "
+             "held out \"T\" [% of steps] | without noise [% of steps] | episodes at "
+             + " / ".join(f"{v}x" for v in SPEEDS)
+             + " | episodes " + " / ".join("without noise" if kind == "none" else f"with {kind} noise"
+                                            for kind in NOISE_KINDS) + " |", "|---" * 9 + "|"]
+    for name, scale in SCALES.items():
+        specs = plan(scale, seed)
+        steps = sum(spec.steps for spec in specs)
+
+        def share(chosen, steps=steps):
+            return 100.0 * sum(spec.steps for spec in chosen) / steps
+
+        per_day = " / ".join(f"{share(s for s in specs if s.day == day):.1f}" for day in range(scale.days))
+        held = f"{share(s for s in specs if s.family == HELD_OUT_FAMILY):.1f}"
+        speeds = " / ".join(str(sum(s.speed == v for s in specs)) for v in SPEEDS)
+        noises = " / ".join(str(sum(s.noise["kind"] == kind for s in specs)) for kind in NOISE_KINDS)
+        lines.append(f"| {name} | {len(specs)} | {steps:,} | {steps * DT / 3600:.2f} h | {per_day} | {held} | "
+                     f"{share(s for s in specs if s.noise['kind'] == 'none'):.1f} | {speeds} | {noises} |")
+    lines += ["", f"`campaign --plan --seed {seed} --doc {doc}`: the plans, nothing recorded."]
+    return "\n".join(lines)
 
 
 def _noise_label(noise):
@@ -423,13 +451,27 @@ def _drain(ticks, bar):
             return
 
 
+def _print_plan(seed, doc):
+    text = plan_table(seed, doc or "FILE")
+    if doc is not None:
+        try:
+            write_marked(doc, PLAN_MARKERS, text)
+        except (ValueError, OSError) as error:
+            print(f"campaign: {error}", file=sys.stderr)
+            return 1
+    print(text)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """The campaign command; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      epilog="Then: build_dataset OUT (bags -> episodes and the paper's splits).")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (bags and manifest.json)")
+    parser.add_argument("--out", type=Path, help="output directory (bags and manifest.json)")
     parser.add_argument("--scale", choices=sorted(SCALES), default="small",
-                        help="small (default, ~30k steps) or paper (~923k steps, 5.1 h of robot time)")
+                        help="small (default, about 10 min of robot time) or paper (about 5 h); --plan shows both")
+    parser.add_argument("--plan", action="store_true", help="print what each scale's plan records and stop")
+    parser.add_argument("--doc", type=Path, help="with --plan: also write it between the file's campaign_plan markers")
     parser.add_argument("--steps", type=int, default=None, help="override the scale's target number of steps")
     parser.add_argument("--days", type=int, default=None, help="override the number of days (the last is held out)")
     parser.add_argument("--max-duration", type=float, default=None, help="cap each episode [s]")
@@ -441,6 +483,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--storage", choices=sorted(bags.STORAGES), default="mcap")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
+    if args.plan:
+        return _print_plan(args.seed, args.doc)
+    if args.out is None:
+        parser.error("--out is required (or --plan)")
     overrides = {k: v for k, v in (("steps", args.steps), ("days", args.days),
                                    ("max_duration", args.max_duration)) if v is not None}
     if args.days is not None and args.days < 2:

@@ -91,3 +91,18 @@ def test_same_seed_records_the_same_bytes(tmp_path):
     assert [r["status"] for r in rows] == ["ok", "ok"]
     files = [next((tmp_path / name / spec.bag).glob("*.mcap")).read_bytes() for name in ("a", "b")]
     assert files[0] == files[1]
+
+
+@pytest.mark.slow
+def test_the_plan_table_sums_each_scales_plan_and_is_written_between_its_markers(tmp_path, capsys):
+    paper = campaign.plan(campaign.SCALES["paper"], seed=0)
+    steps = sum(s.steps for s in paper)
+    doc = tmp_path / "data.md"
+    doc.write_text(f"# Data\n<!-- {campaign.PLAN_MARKERS}:begin -->\nold\n<!-- {campaign.PLAN_MARKERS}:end -->\nend\n")
+    assert campaign.main(["--plan", "--doc", str(doc)]) == 0
+    row = next(line for line in doc.read_text().splitlines() if line.startswith("| paper |"))
+    assert row.startswith(f"| paper | {len(paper)} | {steps:,} | {steps * 0.02 / 3600:.2f} h |")
+    assert "old" not in doc.read_text() and doc.read_text().endswith("end\n")
+    assert f"--doc {doc}`" in doc.read_text() and "| paper |" in capsys.readouterr().out
+    assert campaign.main(["--plan", "--doc", str(tmp_path / "none.md")]) == 1
+    assert "none.md" in capsys.readouterr().err
