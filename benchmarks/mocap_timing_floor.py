@@ -25,6 +25,7 @@ still has to reach the controller and its answer the driver, so each share is a 
 """
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -108,8 +109,9 @@ def report(seed, result):
     return "\n".join(lines)
 
 
-def table(results, minutes):
-    """Markdown of {seed: figures}: the decision times and the floors at no budget and at DOC_BUDGET."""
+def table(results, minutes, doc):
+    """Markdown of {seed: figures} for `doc`: the decision times and the floors at no budget and at
+    DOC_BUDGET, and the command that wrote it."""
     b = f"{1e3 * DOC_BUDGET:g} ms"
     lines = ["| seed | ticks | a frame lost at | tick -> first frame p50 / p99 / max [ms] | tick -> decision p50 / "
              f"p99 / max [ms] | deadline-miss floor, b = 0 | b = {b} | b = {b}, without the lost-frame ticks | "
@@ -122,7 +124,7 @@ def table(results, minutes):
                      f"{100 * misses[0.0][0]:.3f} % | {100 * misses[DOC_BUDGET][0]:.3f} % | "
                      f"{100 * misses[DOC_BUDGET][1]:.3f} % | {1e3 * p50_floor:.2f} ms |")
     lines += ["", f"`python -m benchmarks.mocap_timing_floor --minutes {minutes:g} --seeds "
-              f"{' '.join(map(str, results))} --doc FILE`: {minutes:g} minutes of the simulated mocap per seed."]
+              f"{' '.join(map(str, results))} --doc {doc}`: {minutes:g} minutes of the simulated mocap per seed."]
     return "\n".join(lines)
 
 
@@ -134,14 +136,19 @@ def main():
                         help="also write the table between the file's <!-- mocap_floor:begin/end --> markers")
     args = parser.parse_args()
     if args.doc:
-        check_marked(args.doc, ["mocap_floor"])  # before ten minutes of replay per seed
+        try:
+            check_marked(args.doc, ["mocap_floor"])  # before ten minutes of replay per seed
+        except (ValueError, OSError) as error:
+            print(f"mocap_timing_floor: {error}", file=sys.stderr)
+            return 1
     results = {}
     for seed in args.seeds:
         results[seed] = figures(*replay(args.minutes, seed))
         print(report(seed, results[seed]), flush=True)
     if args.doc:
-        write_marked(args.doc, "mocap_floor", table(results, args.minutes))
+        write_marked(args.doc, "mocap_floor", table(results, args.minutes, args.doc))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -45,6 +45,8 @@ from tdcr_testing.graph_helpers import command_violations, stamp_ns
 WARMUP = 10.0  # [s] after enable: memory baseline, latency counted from here
 SHIPPED_MODEL = shipped_model_dir()
 MEMORY_PERIOD = 5.0  # [s]
+# The statuses are counted from the graph's start: the driver reports `watchdog` until the first command.
+STOP_REASONS_SINCE = "from the start, `watchdog` until the first command"
 
 
 def resident_memory(pid):
@@ -247,7 +249,8 @@ def report(figures):
     names = {0: "idle", 1: "running", 2: "hold", 3: "fault"}
     lines.append("  controller states: " + ", ".join(f"{names.get(k, k)} {v}" for k, v in
                                                    sorted(f["controller_states"].items())))
-    lines.append("  driver stop reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items())))
+    lines.append(f"  driver stop reasons ({STOP_REASONS_SINCE}): "
+                 + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items())))
     lines.append(f"  logs: {f['log_dir']}")
     return "\n".join(lines)
 
@@ -297,7 +300,8 @@ def write_report(figures, directory, command, machine):
     names = {0: "idle", 1: "running", 2: "hold", 3: "fault"}
     lines += ["", "Controller statuses: " + ", ".join(f"{names.get(k, k)} {v}" for k, v in
                                                      sorted(f["controller_states"].items()))
-              + "; driver stop reasons: " + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items()))
+              + f"; driver stop reasons ({STOP_REASONS_SINCE}): "
+              + ", ".join(f"{k} {v}" for k, v in sorted(f["driver_stop_reasons"].items()))
               + f"; longest gap between two commands {f['longest_command_gap_s'] * 1e3:.0f} ms.", ""]
     (directory / "report.md").write_text("\n".join(lines))
     return directory / "report.md"

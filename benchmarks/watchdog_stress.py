@@ -160,6 +160,17 @@ def run(graph, duration, torch_threads, churn_period, log_dir, domain_id=None, s
     }
 
 
+def _shown(value):
+    """A figure as the report shows it: floats to 4 significant digits, also inside lists and dicts."""
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{key}: {_shown(item)}" for key, item in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_shown(item) for item in value) + "]"
+    return str(value)
+
+
 def write_report(figures, directory, command, machine):
     """<directory>/report.md (every figure, with the command and the machine) and figures.json."""
     directory = Path(directory)
@@ -168,8 +179,7 @@ def write_report(figures, directory, command, machine):
     (directory / "figures.json").write_text(json.dumps(kept, indent=1) + "\n")
     lines = ["# Stress run of the driver's watchdog", "", f"Written by `{command}` on {machine} at the start "
              "(benchmarks/watchdog_stress.py says what each figure is).", "", "| figure | value |", "|---|---|"]
-    lines += [f"| {key} | {value:.4g} |" if isinstance(value, float) else f"| {key} | {value} |"
-              for key, value in kept.items()]
+    lines += [f"| {key} | {_shown(value)} |" for key, value in kept.items()]
     (directory / "report.md").write_text("\n".join(lines) + "\n")
     return directory / "report.md"
 

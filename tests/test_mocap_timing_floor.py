@@ -35,8 +35,9 @@ def test_tracking_gaps_leave_ticks_undecided_past_the_next_tick():
 def test_the_doc_table_has_a_row_per_seed_with_the_floors():
     gappy = PlantConfig.load().replace({"mocap": {"dropout_probability": 0.0, "gap_probability": 0.01}})
     results = {seed: figures(*replay(0.2, seed=seed, plant_config=gappy)) for seed in (3, 7)}
-    lines = table(results, 0.2).splitlines()
+    lines = table(results, 0.2, "docs/faults.md").splitlines()
     assert len(lines[0].split("|")) == len(lines[1].split("|")) == len(lines[2].split("|")) == 11
     share = 100 * results[7]["misses"][0.0][0]
     assert lines[3].startswith("| 7 | 600 |") and f"| {share:.3f} % |" in lines[3]
-    assert lines[-1].startswith("`python -m benchmarks.mocap_timing_floor --minutes 0.2 --seeds 3 7 --doc FILE`")
+    assert lines[-1].startswith("`python -m benchmarks.mocap_timing_floor --minutes 0.2 --seeds 3 7 "
+                                "--doc docs/faults.md`")
