@@ -28,7 +28,9 @@ from tdcr_core.trajectories import straight_pose
 from tdcr_testing.graph_helpers import command_violations
 from tdcr_testing.tiny_model import WATCH_OFF, tiny_model_dir
 
-pytestmark = [pytest.mark.ros, pytest.mark.timeout(240)]
+# The generated values reach 1.7e308: a node's norm of such a vector overflows to inf, which it refuses.
+pytestmark = [pytest.mark.ros, pytest.mark.timeout(240),
+              pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")]
 
 FUZZ = settings(max_examples=60)  # randomness, deadline and database come from the profile (tdcr_testing.fixtures)
 PARAMETER_FILES = [("tdcr_driver", "driver.yaml"), ("tdcr_mocap_bridge", "mocap_bridge.yaml"),

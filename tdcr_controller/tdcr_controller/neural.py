@@ -43,7 +43,7 @@ import numpy as np
 import torch
 
 from tdcr_controller.controller_loop import MISMATCH_LIMIT, MISMATCH_TICKS
-from tdcr_core.artifacts import load_controller_model
+from tdcr_core.artifacts import load_controller_model, torchscript_calls
 from tdcr_core.constraint import DEFAULT_MODE, MODES, apply_constraint
 from tdcr_core.observation import N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION
 
@@ -150,9 +150,7 @@ def script_control_step(dynamics, policy, u_max, constraint_mode, freeze=True):
     """
     if constraint_mode not in MODES:
         raise ValueError(f"unknown constraint mode {constraint_mode!r}; expected one of {MODES}")
-    with warnings.catch_warnings():
-        # TorchScript is the artifact format; recent torch flags torch.jit as deprecated at every call.
-        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+    with torchscript_calls(), warnings.catch_warnings():
         warnings.simplefilter("ignore", torch.jit.TracerWarning)  # the shape check is constant for (1, 9)
         constraint = torch.jit.trace(_Constraint(u_max, constraint_mode), torch.zeros(1, N_MOTORS, dtype=torch.float64),
                                      check_trace=False)  # the check imports torch.distributed: seconds
@@ -277,8 +275,9 @@ class NeuralController:
         ref = np.asarray(ref_window, float)
         if ref.ndim != 2 or ref.shape[1] != POSE_DIM or ref.shape[0] < self.n_f:
             raise ValueError(f"reference window must have shape (>= {self.n_f}, {POSE_DIM}), got {ref.shape}")
-        self._o[0] = o
-        self._r[0] = ref[: self.n_f]
+        with np.errstate(over="ignore"):  # beyond float32 becomes inf, which the step refuses by name
+            self._o[0] = o
+            self._r[0] = ref[: self.n_f]
         with self._inference_mode:
             if self.ticks_observed < self.n_warmup:  # warm-up: the robot holds still while h takes in its state
                 self._advanced(self._step.warm(self._o_t, self._r_t))

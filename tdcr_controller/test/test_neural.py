@@ -8,7 +8,7 @@ import torch
 
 from tdcr_controller.controller_loop import STATE_FAULT, ControllerLoop
 from tdcr_controller.neural import ModelMismatchError, NeuralController, NonFiniteOutputError
-from tdcr_core.artifacts import load_controller_model, sha256_file
+from tdcr_core.artifacts import load_controller_model, sha256_file, torchscript_calls
 from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import LENGTHS, N_F, SECTIONS, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX, VELOCITIES
 from tdcr_core.resources import shipped_model_dir
@@ -166,12 +166,13 @@ def test_expectations_of_the_caller_are_checked(model_dir):
 
 def _poison_policy(directory):
     """Re-save policy.pt with NaN weights in its output layer (and its checksum, as an export would)."""
-    module = torch.jit.load(str(directory / "policy.pt"))
-    with torch.no_grad():
-        for name, parameter in module.named_parameters():
-            if name.startswith("head"):
-                parameter.fill_(float("nan"))
-    torch.jit.save(module, str(directory / "policy.pt"))
+    with torchscript_calls():
+        module = torch.jit.load(str(directory / "policy.pt"))
+        with torch.no_grad():
+            for name, parameter in module.named_parameters():
+                if name.startswith("head"):
+                    parameter.fill_(float("nan"))
+        torch.jit.save(module, str(directory / "policy.pt"))
     _edit_metadata(directory, lambda m: m["policy"].update(sha256=sha256_file(directory / "policy.pt")))
 
 

@@ -29,6 +29,7 @@ mixed-up file, not a hostile one whose author also rewrote the metadata: load mo
 only from sources you trust, as you would code.
 """
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -36,6 +37,7 @@ import math
 import os
 import types
 import typing
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -377,6 +379,16 @@ def _check_torchscript_archive(path):
                          "file?); refused before reading any of its records")
 
 
+@contextlib.contextmanager
+def torchscript_calls():
+    """Silence torch's deprecation warning of torch.jit while entered: TorchScript is this
+    project's artifact format (loadable without the Python model code), and recent torch releases
+    flag every torch.jit call as deprecated."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
+        yield
+
+
 def load_artifact(model_dir: str | os.PathLike, name: str,
                   expect: dict | None = None) -> tuple["torch.jit.ScriptModule", ModelMetadata]:
     """A verified TorchScript artifact of `model_dir`: (module, ModelMetadata).
@@ -403,7 +415,8 @@ def load_artifact(model_dir: str | os.PathLike, name: str,
                          f"in {where}; the file was changed or belongs to another export")
     _check_torchscript_archive(path)
     try:
-        return torch.jit.load(str(path), map_location="cpu"), metadata
+        with torchscript_calls():
+            return torch.jit.load(str(path), map_location="cpu"), metadata
     except (RuntimeError, ValueError, OSError) as error:  # a damaged archive, or a record naming a non-TorchScript type
         first = (str(error).strip().splitlines() or [type(error).__name__])[0]
         raise ValueError(f"{path}: not a TorchScript archive ({first})") from None

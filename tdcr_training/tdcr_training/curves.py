@@ -10,6 +10,7 @@ Every number of an epoch's record goes out as a scalar: losses under loss/, vali
 
 import math
 import os
+import threading
 from pathlib import Path
 
 
@@ -32,6 +33,7 @@ class TrainingCurves:
     def __init__(self, out_dir: str | os.PathLike):
         from torch.utils.tensorboard import SummaryWriter
 
+        _quiet_writer_thread()
         self.log_dir = Path(out_dir) / "tensorboard"
         try:
             self._writer = SummaryWriter(log_dir=str(self.log_dir))
@@ -64,3 +66,19 @@ class TrainingCurves:
         # Beside the training's progress lines: stderr is kept for the one line of a failing run.
         print(f"warning: TensorBoard curves in {self.log_dir} stopped: {error}", flush=True)
         self._writer = None
+
+
+def _quiet_writer_thread():
+    """TensorBoard's writer thread hands a failed write to the flush waiting for it (epoch()
+    flushes every epoch and turns the error into its one line) and then re-raises it, which would
+    also print the thread's traceback."""
+    previous = threading.excepthook
+    if getattr(previous, "quiet_writer_thread", False):
+        return
+
+    def hook(args):
+        if not (issubclass(args.exc_type, OSError) and type(args.thread).__name__ == "_AsyncWriterThread"):
+            previous(args)
+
+    hook.quiet_writer_thread = True
+    threading.excepthook = hook

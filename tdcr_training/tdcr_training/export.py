@@ -10,13 +10,11 @@ these files, and what that does and does not protect against, is said in tdcr_co
 """
 
 import argparse
-import contextlib
 import copy
 import dataclasses
 import datetime
 import os
 import sys
-import warnings
 from pathlib import Path
 
 import torch
@@ -32,6 +30,7 @@ from tdcr_core.artifacts import (
     Normalization,
     PolicySection,
     sha256_file,
+    torchscript_calls,
 )
 from tdcr_training import checkpoints
 from tdcr_training.models import DynamicsModel, model_from_checkpoint
@@ -64,17 +63,9 @@ class DynamicsStep(nn.Module):
 def script_dynamics(model: DynamicsModel) -> torch.jit.ScriptModule:
     """TorchScript of a trained DynamicsModel (a CPU float32 copy in eval mode)."""
     model = copy.deepcopy(model).to("cpu", torch.float32).eval()
-    with _torchscript():
+    with torchscript_calls():
         return torch.jit.script(DynamicsStep(model))
 
-
-@contextlib.contextmanager
-def _torchscript():
-    """TorchScript is this project's artifact format (loadable without the Python model code);
-    recent torch releases flag torch.jit as deprecated at every call, which is noise here."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated", category=DeprecationWarning)
-        yield
 
 
 # ----------------------------------------------------------------------------- writing
@@ -84,7 +75,7 @@ def save_artifact(module: torch.jit.ScriptModule, model_dir: str | os.PathLike, 
     model_dir.mkdir(parents=True, exist_ok=True)
     file = ARTIFACT_FILES[name]
     tmp = model_dir / f".{file}.tmp"
-    with _torchscript():
+    with torchscript_calls():
         torch.jit.save(module, str(tmp))
     os.replace(tmp, model_dir / file)
     return file, sha256_file(model_dir / file)
@@ -144,7 +135,7 @@ def export_policy(policy: Policy, model_dir: str | os.PathLike, config: dict | N
     dynamics = ModelMetadata.read(model_dir).dynamics
     if dynamics is None:
         raise ValueError(f"{model_dir}: export the dynamics model before its policy")
-    with _torchscript():
+    with torchscript_calls():
         module = torch.jit.script(copy.deepcopy(policy).to("cpu", torch.float32).eval())
     file, digest = save_artifact(module, model_dir, "policy")
     section = PolicySection(

@@ -136,6 +136,7 @@ def tiny_tmpfs(tmp_path):
         subprocess.run(["umount", str(mount)], check=True)
 
 
+@pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")  # no traceback of the curves' writer
 def test_a_full_disk_during_a_checkpoint_keeps_the_previous_one(tiny_tmpfs, in_memory_data, capsys):
     run = tiny_tmpfs / "run"
     argv = ["--out", str(run), "--no-progress", "data.path=x", *TINY]
