@@ -15,7 +15,8 @@ measures them; the oscillation measure is rollout.oscillation (RMS of the positi
 
 Studies:
 - speed (Table II): every controller on the test shapes R, O, B, T, line at 1.0x, 1.7x, 2.5x,
-  no payload; the table shows the mean over shapes (mm / deg), as the paper's does;
+  no payload; the table shows the mean over shapes (mm / deg), as the paper's does, with a chart
+  of it against the speed and the xy paths of every shape and speed;
 - payload (paper Fig. 7): every controller at 1.0x with tip payloads 0, 50, 100 g (never seen in
   training), with the oscillation measure and xy paths;
 - --csv FILE: a user trajectory (tdcr_core.trajectories.load_csv) instead of the test
@@ -178,13 +179,17 @@ def error_cell(rows, key_p="position_mean_mm", key_r="rotation_mean_deg"):
     if bad:
         counts = {status: sum(r["status"] == status for r in bad) for status in ("diverged", "stopped")}
         return ", ".join(f"{status} ({n}/{len(rows)})" for status, n in counts.items() if n)
-    seeds = sorted({r.get("seed", 0) for r in rows})
-    if len(seeds) == 1:
-        return f"{np.mean([r[key_p] for r in rows]):.2f} / {np.mean([r[key_r] for r in rows]):.2f}°"
-    per_seed = np.array([[np.mean([r[key] for r in rows if r.get("seed", 0) == seed]) for key in (key_p, key_r)]
-                         for seed in seeds])
+    per_seed = seed_means(rows, (key_p, key_r))
+    if len(per_seed) == 1:
+        return f"{per_seed[0, 0]:.2f} / {per_seed[0, 1]:.2f}°"
     mean, std = per_seed.mean(0), per_seed.std(0, ddof=1)
     return f"{mean[0]:.2f} ± {std[0]:.2f} / {mean[1]:.2f} ± {std[1]:.2f}°"
+
+
+def seed_means(rows, keys) -> np.ndarray:
+    """(seeds, len(keys)): each seed's mean of each key over its rows, seeds in ascending order."""
+    seeds = sorted({r.get("seed", 0) for r in rows})
+    return np.array([[np.mean([r[key] for r in rows if r.get("seed", 0) == seed]) for key in keys] for seed in seeds])
 
 
 def matching(rows, **match):
@@ -240,16 +245,94 @@ def payload_table(rows: list[dict], controllers: list[str], payloads: list[float
     return "\n".join(lines)
 
 
-def plot_xy(rows: list[dict], controllers: list[str], payloads: list[float], trajectory: str, path: Path,
-            speed: float = 1.0) -> None:
-    """Grid of xy paths (mm): one row per payload, one column per controller. Every panel shows
-    the reference's extent plus a margin, so a path that runs away leaves the frame (the title
-    gives its largest error)."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_speeds(rows: list[dict], controllers: list[str], speeds: list[float], path: Path) -> None:
+    """The Table II analog as a chart: mean position and rotation error over the shapes against
+    the speed, one line per controller, bars of one standard deviation over the seeds. A speed at
+    which a controller stopped or diverged in any episode has no point."""
+    plt = _pyplot()
+    base = no_payload(rows)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for k, controller in enumerate(controllers):  # one colour per controller in every plot
+        points = []
+        for speed in speeds:
+            sel = matching(base, controller=controller, speed=speed)
+            if sel and all(r["status"] == "ok" for r in sel):
+                per_seed = seed_means(sel, ("position_mean_mm", "rotation_mean_deg"))
+                spread = per_seed.std(0, ddof=1) if len(per_seed) > 1 else np.zeros(2)
+                points.append((speed, *per_seed.mean(0), *spread))
+        if points:
+            speed, position, rotation, position_std, rotation_std = np.array(points).T
+            axes[0].errorbar(speed, position, position_std, marker="o", capsize=3, color=f"C{k}", label=controller)
+            axes[1].errorbar(speed, rotation, rotation_std, marker="o", capsize=3, color=f"C{k}", label=controller)
+    for ax, label in zip(axes, ("mean position error [mm]", "mean rotation error [deg]")):
+        ax.set_xlabel("speed factor")
+        ax.set_ylabel(label)
+        ax.set_xticks(speeds)
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=9)
+    fig.suptitle("Tracking error against speed, mean over the test shapes, no payload")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_speed_paths(rows: list[dict], controllers: list[str], speeds: list[float], shapes: list[str],
+                     path: Path) -> None:
+    """Grid of xy paths (mm) without payload: one row per shape, one column per speed, the
+    reference and every controller's tip (the first seed) in each panel, titled with each
+    controller's mean position error there."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(shapes), len(speeds), figsize=(3.3 * len(speeds), 3.1 * len(shapes)), squeeze=False)
+    base = no_payload(rows)
+    first_seed = min(r.get("seed", 0) for r in base)
+    for (i, shape), (j, speed) in itertools.product(enumerate(shapes), enumerate(speeds)):
+        ax = axes[i][j]
+        errors = []
+        for k, controller in enumerate(controllers):
+            sel = matching(base, controller=controller, speed=speed, trajectory=shape, seed=first_seed)
+            if not sel or sel[0]["status"] != "ok":
+                errors.append(f"{controller} {sel[0]['status'] if sel else '-'}")
+                continue
+            if not ax.lines:
+                ref = 1e3 * np.asarray(sel[0]["reference_xy"])
+                ax.plot(ref[:, 0], ref[:, 1], "k--", lw=1.0, label="reference")
+            tip = 1e3 * np.asarray(sel[0]["tip_xy"])
+            ax.plot(tip[:, 0], tip[:, 1], lw=1.0, color=f"C{k}", label=controller)
+            errors.append(f"{controller} {sel[0]['position_mean_mm']:.1f}")
+        ax.set_title(f"{shape}, {speed:g}x: " + ", ".join(errors), fontsize=7)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+        if i == len(shapes) - 1:
+            ax.set_xlabel("x [mm]")
+        if j == 0:
+            ax.set_ylabel("y [mm]")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color="k", ls="--", label="reference")]
+    handles += [Line2D([], [], color=f"C{k}", label=controller) for k, controller in enumerate(controllers)]
+    fig.legend(handles=handles, loc="upper right", fontsize=8, ncol=len(handles))
+    fig.suptitle(f"Tip paths without payload (seed {first_seed}; mean position error in mm)", x=0.02, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 0.98))
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_xy(rows: list[dict], controllers: list[str], payloads: list[float], trajectory: str, path: Path,
+            speed: float = 1.0) -> None:
+    """Grid of xy paths (mm): one row per payload, one column per controller. Every panel shows
+    the reference's extent plus a margin, so a path that runs away leaves the frame (the title
+    gives its largest error)."""
+    plt = _pyplot()
     selected = {(payload, controller): matching(rows, controller=controller, payload=payload,
                                                trajectory=trajectory, speed=speed)
                 for payload, controller in itertools.product(payloads, controllers)}
@@ -337,8 +420,11 @@ def write_report(rows: list[dict], out: str | Path, controllers: list[str], shap
         if any(r["study"] == "speed" for r in rows):
             lines += ["## Average tracking errors of the controllers (Table II analog)", "",
                       f"Mean over the shapes {', '.join(shapes)}; no payload.", "",
-                      speed_table(rows, controllers, speeds), "", "### Per shape", "",
-                      per_shape_table(rows, controllers, speeds, shapes), ""]
+                      speed_table(rows, controllers, speeds), "", "![speeds.png](speeds.png)", "",
+                      "### Per shape", "", per_shape_table(rows, controllers, speeds, shapes), "",
+                      "![xy_speeds.png](xy_speeds.png)", ""]
+            plot_speeds(rows, controllers, speeds, out / "speeds.png")
+            plot_speed_paths(rows, controllers, speeds, shapes, out / "xy_speeds.png")
         if any(r["study"] == "payload" for r in rows):
             lines += ["## Payloads not seen in training (1.0x)", "",
                       "Oscillation: RMS of the position error above 1 Hz after the first 2 s of the path "

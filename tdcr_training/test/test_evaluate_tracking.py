@@ -125,3 +125,19 @@ def test_tables_show_mean_and_std_over_seeds():
     # per-seed means over the shapes are 2 and 4 mm
     assert "| 1.0x | 3.00 ± 1.41 / 0.50 ± 0.00° |" in speed_table(rows, ["hybrid"], [1.0])
     assert "| 1.0x | 2.00 / 0.50° |" in speed_table(rows[:2], ["hybrid"], [1.0])
+
+
+def test_the_speed_study_comes_with_its_chart_and_paths(tmp_path):
+    from tdcr_training.evaluate_tracking import write_report
+
+    path = [[0.01 * np.cos(a), 0.01 * np.sin(a)] for a in np.linspace(0, 6.28, 50)]
+    rows = [{"study": "speed", "controller": controller, "trajectory": shape, "speed": speed, "payload": 0.0,
+             "day": 0, "seed": seed, "status": "stopped" if (controller, speed) == ("neural", 2.5) else "ok",
+             "fault": "a test fault", "position_mean_mm": 1.0 + speed + seed, "rotation_mean_deg": 0.5,
+             "position_max_mm": 4.0, "reference_xy": path, "tip_xy": path, "wall_time": 1.0}
+            for controller in ("neural", "hybrid") for shape in ("O", "T") for speed in (1.0, 2.5) for seed in (0, 1)]
+    report = write_report(rows, tmp_path, ["neural", "hybrid"], ["O", "T"], [1.0, 2.5], [0.0], None, seed="0 1")
+    text = report.read_text()
+    assert "![speeds.png](speeds.png)" in text and "![xy_speeds.png](xy_speeds.png)" in text
+    assert "| 2.5x | stopped (4/4) | 4.00 ± 0.71 / 0.50 ± 0.00° |" in text
+    assert (tmp_path / "speeds.png").stat().st_size > 10_000 and (tmp_path / "xy_speeds.png").stat().st_size > 10_000
