@@ -100,6 +100,22 @@ class LoopTiming:
 
     def summary(self):
         """Figures [ms] per hop: dict of name -> (count, p50, p99, max), plus misses and ticks."""
+        ticks, lost_frame, hops = self._hops()
+        figures = {name: _stats(values) for name, values in hops.items()}
+        figures["driver: tick -> motor_command (sampled)"] = _stats(np.array(self.driver_delays))
+        status = self.driver_status
+        misses = None if status is None else int(status.deadline_misses - (self.misses_at_start or 0))
+        late = [t for t in ticks if t not in self.command or self.command[t] - t > DT * 1e9]
+        return {"ticks": len(ticks), "hops": figures, "deadline_misses": misses,
+                "driver_delay_max_ms": None if status is None else status.command_delay_max * 1e3,
+                "answers_after_next_tick_here": len(late), "ticks_lost_frame": len(lost_frame),
+                "late_answers_lost_frame": sum(t in lost_frame for t in late)}
+
+    def hop_samples(self):
+        """Every tick's time [ms] per hop (the hops of `summary`, the driver's sample aside)."""
+        return self._hops()[2]
+
+    def _hops(self):
         ticks = np.array(sorted(self.state), np.int64)[1:-5]  # the edges may miss their answers
         frame_stamps = np.array([s for s, _ in self.frames], np.int64)
         frame_times = np.array([r for _, r in self.frames], np.int64)
@@ -126,15 +142,7 @@ class LoopTiming:
                 hops["tick -> motor_command"].append(self.command[t] - t)
         hops["tick -> motor_command, no frame lost at the tick"] = [
             self.command[t] - t for t in ticks if t in self.command and t not in lost_frame]
-        figures = {name: _stats(np.array(values) * 1e-6) for name, values in hops.items()}
-        figures["driver: tick -> motor_command (sampled)"] = _stats(np.array(self.driver_delays))
-        status = self.driver_status
-        misses = None if status is None else int(status.deadline_misses - (self.misses_at_start or 0))
-        late = [t for t in ticks if t not in self.command or self.command[t] - t > DT * 1e9]
-        return {"ticks": len(ticks), "hops": figures, "deadline_misses": misses,
-                "driver_delay_max_ms": None if status is None else status.command_delay_max * 1e3,
-                "answers_after_next_tick_here": len(late), "ticks_lost_frame": len(lost_frame),
-                "late_answers_lost_frame": sum(t in lost_frame for t in late)}
+        return ticks, lost_frame, {name: np.array(values) * 1e-6 for name, values in hops.items()}
 
 
 def lost_frame_at(frame_stamps, ticks, period):
@@ -151,6 +159,38 @@ def lost_frame_at(frame_stamps, ticks, period):
     lost = ~inside
     lost[inside] = frame_stamps[after[inside]] - frame_stamps[after[inside] - 1] > 1.75 * period
     return lost
+
+
+def plot_exceedance(samples, path, title):
+    """The share of ticks whose hop took longer than x [ms], per hop of `samples` (hop_samples), on a
+    log scale down to one tick in the run: the tails the p99 and max figures summarise, against
+    the deadline (the next tick, DT after the tick)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    smallest = 1.0
+    for name, values in samples.items():
+        if len(values):
+            times = np.sort(values)
+            share = 1.0 - np.arange(len(times)) / len(times)
+            smallest = min(smallest, share[-1])
+            ax.step(times, share, where="post", lw=1.6 if name.startswith("tick -> motor_command") else 1.0,
+                    label=name)
+    ax.axvline(DT * 1e3, color="k", ls="--", lw=1.0, label=f"the deadline: the next tick ({DT * 1e3:.0f} ms)")
+    ax.set_yscale("log")
+    ax.set_ylim(smallest / 2, 1.1)
+    ax.set_xlim(0, None)
+    ax.set_xlabel("time after the tick, or the hop's own time [ms]")
+    ax.set_ylabel("share of ticks taking longer")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _stats(values):

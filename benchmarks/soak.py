@@ -13,7 +13,7 @@ observer node in this process:
   and ticks no motor_command answered;
 - tick latency: motor_state stamp (the driver's clock at the tick) -> arrival of the command that
   answers it here, p50 / p99 / max, and the loop hop by hop with the driver's deadline misses
-  (benchmarks/loop_timing.py);
+  (benchmarks/loop_timing.py; --report plots each hop's tail against the deadline);
 - resident memory (VmRSS from /proc/<pid>/status) of every node process: after the warm-up, at the
   end and the peak, and the growth from the warm-up to the end;
 - commands that are not finite, exceed u_max or break a section's zero sum (must be zero);
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.loop_timing import LoopTiming
+from benchmarks.loop_timing import LoopTiming, plot_exceedance
 from benchmarks.loop_timing import report as loop_report
 from benchmarks.machine import command_line, describe
 from tdcr_core.observation import DT
@@ -184,6 +184,7 @@ def run_soak(graph="sim_jacobian", duration=600.0, model_dir=None, env=None, log
     figures = _figures(graph, duration, ticks, commands, counted_from, memory, violations, dead, states, reasons,
                        log_dir)
     figures["loop"] = timing.summary()
+    figures["hop_samples"] = timing.hop_samples()  # for the report's plot, not for figures.json
     if graph == "sim_neural":
         figures["model"] = _model_name(model_dir)
     return figures
@@ -260,8 +261,8 @@ def write_report(figures, directory, command, machine):
     f, loop = figures, figures.get("loop") or {}
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "figures.json").write_text(json.dumps({k: v for k, v in f.items() if k != "log_dir"}, indent=1)
-                                            + "\n")
+    kept = {key: value for key, value in f.items() if key not in ("log_dir", "hop_samples")}
+    (directory / "figures.json").write_text(json.dumps(kept, indent=1) + "\n")
     lat, hops = f["latency_ms"], loop.get("hops", {})
     sampled, pose = hops.get("driver: tick -> motor_command (sampled)"), hops.get("tick -> tip_pose")
     misses = loop.get("deadline_misses")
@@ -293,7 +294,12 @@ def write_report(figures, directory, command, machine):
                                 f"{s['n']} | {s['p50']:.2f} | {s['p99']:.2f} | {s['max']:.2f} |")
               for name, s in hops.items()]
     lines += ["", f"A mocap frame was lost at {loop.get('ticks_lost_frame', 0)} ticks (the frames around the tick more "
-              "than 1.75 camera periods apart).", "", "## Nodes", "",
+              "than 1.75 camera periods apart).", ""]
+    if f.get("hop_samples"):
+        plot_exceedance(f["hop_samples"], directory / "latency.png",
+                        f"{f['graph']}, {f['duration_s']:.0f} s: how many ticks each hop keeps waiting")
+        lines += ["![latency.png](latency.png)", ""]
+    lines += ["## Nodes", "",
               "| node | RSS after the warm-up [MB] | at the end | peak | growth |", "|---|---|---|---|---|"]
     lines += [f"| {key} | {m['start_mb']:.1f} | {m['end_mb']:.1f} | {m['peak_mb']:.1f} | {m['growth_mb']:+.1f} |"
               for key, m in f["rss"].items()]

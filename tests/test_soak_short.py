@@ -28,3 +28,4 @@ def test_soak_keeps_the_invariants(ros_env, tmp_path):
     assert f"| {figures['ticks']} ({figures['skipped_ticks']}) | {figures['unanswered_ticks']} |" in written
     assert "| tick -> motor_command |" in written and "| driver_sim |" in written
     assert (tmp_path / "report" / "figures.json").stat().st_size > 100
+    assert "![latency.png](latency.png)" in written and (tmp_path / "report" / "latency.png").stat().st_size > 10_000
