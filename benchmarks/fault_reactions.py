@@ -34,7 +34,8 @@ ROWS = (
     ("mocap stream stopped", "stream cut -> the controller's first zero command received by an observer",
      ("mocap_stream_stopped.zero_ms",), "ms", ".0f"),
     ("mocap bridge killed", "kill -> first zero command", ("mocap_bridge_killed.zero_ms",), "ms", ".0f"),
-    ("driver killed", "kill -> first zero command / the `motor_state stale` status (its stamp)",
+    ("driver killed", "kill -> the controller's first zero command of its own (answering no tick) / the "
+     "`motor_state stale` status (its stamp)",
      ("driver_killed.zero_ms", "driver_killed.status_ms"), "ms", ".0f"),
     ("second controller", "its process start -> the driver refuses (nearly all of it is the process start-up)",
      ("second_controller.refused_s",), "s", ".1f"),

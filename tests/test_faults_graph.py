@@ -82,13 +82,6 @@ def first_after(items, t, condition):
     return next(((r, m) for r, m in items if r > t and condition(m)), (None, None))
 
 
-def first_zero_command_after(observer, t, t_ns):
-    """When the first zero command that answers the newest tick before `t` (or a later one, or none)
-    was received: a zero that answered an earlier tick (a lost mocap frame) is no reaction to `t`."""
-    newest = max(s for s in observer.ticks if s <= t_ns)
-    return next((r for r, s, u in observer.commands if r > t and s >= newest and not np.any(u)), None)
-
-
 @pytest.mark.timeout(150)
 def test_killed_controller_stops_the_motors_and_its_restart_waits_for_enable(ros_context, launch_node):
     nodes = launch_graph(launch_node, "sim_jacobian", OVERRIDES, skip=NO_VIEWER)
@@ -516,7 +509,10 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
     killed, killed_ns = time.monotonic(), time.time_ns()
     observer.wait_for(lambda: any("motor_state stale" in m.reason for m in observer.statuses_since(killed)), 5.0,
                       "the controller to notice", nodes.values())
-    zero = first_zero_command_after(observer, killed, killed_ns)
+    # Without a driver no tick comes: the controller's own zero answers none (stamped after the newest
+    # tick). A zero that answered the newest tick instead (its mocap frame lost) came by chance.
+    newest = max(s for s in observer.ticks if s <= killed_ns)
+    zero = next((r for r, s, u in observer.commands if r > killed and s > newest and not np.any(u)), None)
     received, noticed = next((r, m) for r, m in observer.statuses if r > killed and "motor_state stale" in m.reason)
     # The status is stamped when the controller decides it: that, not when this process got round
     # to taking it (a loaded test process can take a backlog late, all at once), is its reaction.
