@@ -254,6 +254,16 @@ def _pyplot():
     return plt
 
 
+def _xy_panel(ax, adjustable: str, bottom: bool, left: bool) -> None:
+    """Equal axes and a grid; the axis labels on the grid's bottom row and left column only."""
+    ax.set_aspect("equal", adjustable=adjustable)
+    ax.grid(alpha=0.3)
+    if bottom:
+        ax.set_xlabel("x [mm]")
+    if left:
+        ax.set_ylabel("y [mm]")
+
+
 def plot_speeds(rows: list[dict], controllers: list[str], speeds: list[float], path: Path) -> None:
     """The Table II analog as a chart: mean position and rotation error over the shapes against
     the speed, one line per controller, bars of one standard deviation over the seeds. A speed at
@@ -310,12 +320,7 @@ def plot_speed_paths(rows: list[dict], controllers: list[str], speeds: list[floa
             ax.plot(tip[:, 0], tip[:, 1], lw=1.0, color=f"C{k}", label=controller)
             errors.append(f"{controller} {sel[0]['position_mean_mm']:.1f}")
         ax.set_title(f"{shape}, {speed:g}x: " + ", ".join(errors), fontsize=7)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.grid(alpha=0.3)
-        if i == len(shapes) - 1:
-            ax.set_xlabel("x [mm]")
-        if j == 0:
-            ax.set_ylabel("y [mm]")
+        _xy_panel(ax, "datalim", bottom=i == len(shapes) - 1, left=j == 0)
     from matplotlib.lines import Line2D
 
     handles = [Line2D([], [], color="k", ls="--", label="reference")]
@@ -358,12 +363,7 @@ def plot_xy(rows: list[dict], controllers: list[str], payloads: list[float], tra
         if refs:
             ax.set_xlim(centre[0] - half, centre[0] + half)
             ax.set_ylim(centre[1] - half, centre[1] + half)
-        ax.set_aspect("equal", adjustable="box")
-        ax.grid(alpha=0.3)
-        if i == len(payloads) - 1:
-            ax.set_xlabel("x [mm]")
-        if j == 0:
-            ax.set_ylabel("y [mm]")
+        _xy_panel(ax, "box", bottom=i == len(payloads) - 1, left=j == 0)
     axes[0][0].legend(fontsize=8, loc="best")
     fig.suptitle(f"Tip paths, trajectory {Path(trajectory).stem}, {speed:g}x (mean / max position error)")
     fig.tight_layout()
