@@ -67,7 +67,6 @@ def script_dynamics(model: DynamicsModel) -> torch.jit.ScriptModule:
         return torch.jit.script(DynamicsStep(model))
 
 
-
 # ----------------------------------------------------------------------------- writing
 def save_artifact(module: torch.jit.ScriptModule, model_dir: str | os.PathLike, name: str) -> tuple[str, str]:
     """torch.jit.save a scripted module as the named artifact; returns (file name, sha256)."""
