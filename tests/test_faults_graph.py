@@ -513,6 +513,7 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
     # tick). A zero that answered the newest tick instead (its mocap frame lost) came by chance.
     newest = max(s for s in observer.ticks if s <= killed_ns)
     zero = next((r for r, s, u in observer.commands if r > killed and s > newest and not np.any(u)), None)
+    assert zero is not None, "no zero command of the controller's own after the driver was killed"
     received, noticed = next((r, m) for r, m in observer.statuses if r > killed and "motor_state stale" in m.reason)
     # The status is stamped when the controller decides it: that, not when this process got round
     # to taking it (a loaded test process can take a backlog late, all at once), is its reaction.
@@ -523,7 +524,7 @@ def test_driver_restart_is_noticed_by_the_controller(ros_context, launch_node):
                    {"driver_killed.zero_ms": (zero - killed) * 1e3, "driver_killed.status_ms": reaction * 1e3})
     # By design within pose_timeout (the pending tick) and input_timeout + check_period (the status).
     design = input_timeout + check_period
-    assert zero is not None and reaction < REACTION_LIMIT, f"{reaction * 1e3:.0f} ms (design: {design * 1e3:.0f} ms)"
+    assert reaction < REACTION_LIMIT, f"{reaction * 1e3:.0f} ms (design: {design * 1e3:.0f} ms)"
     observer.spin(0.5)
     outage = observer.commands_since(zero)
     assert len(outage) >= 15 and not any(np.any(u) for _, _, u in outage)

@@ -224,7 +224,7 @@ def plan(scale: Scale, seed: int = 0) -> list[EpisodeSpec]:
     return specs
 
 
-def plan_table(seed: int = 0, doc: str | Path = "FILE") -> str:
+def plan_table(seed: int, doc: str | Path) -> str:
     """Markdown for `doc`: what the plan of each scale (with `seed`) records, before the operator's
     stop ends any episode early, and the command that wrote it."""
     lines = ["| scale | episodes | planned steps | robot time | steps per day 0-5 [%] (the last held out) | "
@@ -485,6 +485,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.plan:
         return _print_plan(args.seed, args.doc)
+    if args.doc is not None:
+        parser.error("--doc goes with --plan")
     if args.out is None:
         parser.error("--out is required (or --plan)")
     overrides = {k: v for k, v in (("steps", args.steps), ("days", args.days),

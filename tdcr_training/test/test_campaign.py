@@ -106,3 +106,6 @@ def test_the_plan_table_sums_each_scales_plan_and_is_written_between_its_markers
     assert f"--doc {doc}`" in doc.read_text() and "| paper |" in capsys.readouterr().out
     assert campaign.main(["--plan", "--doc", str(tmp_path / "none.md")]) == 1
     assert "none.md" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a doc is only written from a plan, never beside a recording
+        campaign.main(["--out", str(tmp_path / "out"), "--doc", str(doc)])
+    assert "--doc goes with --plan" in capsys.readouterr().err and not (tmp_path / "out").exists()
