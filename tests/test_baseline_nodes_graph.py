@@ -29,9 +29,10 @@ def _key(stamp):
 def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node):
     import rclpy
     from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
     from std_srvs.srv import SetBool
 
-    from tdcr_core.conversions import command_to_array, make_motor_state, make_pose_stamped, reference_to_array
+    from tdcr_core.conversions import command_to_array, make_motor_state, make_pose_stamped, read_reference
     from tdcr_msgs.msg import ControllerStatus, MotorCommand, MotorState, ReferenceWindow
 
     reference = launch_node("tdcr_controller.reference_node", namespace=NAMESPACE,
@@ -82,7 +83,7 @@ def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node
     assert sum(k in commands for k in idle) >= 0.8 * len(idle)
     for k in (k for k in idle if k in commands):  # not enabled: zero velocity; the reference holds the pose
         np.testing.assert_array_equal(command_to_array(commands[k]), 0.0)
-        window = reference_to_array(windows[k])
+        window = read_reference(serialize_message(windows[k]))[2]
         assert window.shape == (N_F, 6)
         np.testing.assert_allclose(window, np.repeat(straight_pose()[None], N_F, 0), atol=1e-9)
     assert statuses[-1].state == STATE_IDLE and statuses[-1].controller == "jacobian_hybrid"
@@ -105,7 +106,7 @@ def test_reference_and_jacobian_nodes_answer_every_tick(ros_context, launch_node
     for section in SECTIONS:
         np.testing.assert_allclose(moving[:, list(section)].sum(1), 0.0, atol=1e-12)
     with_window = [k for k in moving_keys if k in windows]
-    first, later = (reference_to_array(windows[k]) for k in (with_window[0], with_window[-1]))
+    first, later = (read_reference(serialize_message(windows[k]))[2] for k in (with_window[0], with_window[-1]))
     assert np.linalg.norm(later[0, :3] - first[0, :3]) > 2e-3  # the trajectory started
     assert any(s.state == STATE_RUNNING and s.active for s in statuses)
     p_now, _ = pcc.forward_kinematics(robot["l"])

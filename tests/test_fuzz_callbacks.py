@@ -21,7 +21,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tdcr_core import pcc
-from tdcr_core.conversions import make_motor_state, make_pose_stamped, make_reference, seconds_to_stamp
+from tdcr_core.conversions import make_motor_state, make_pose_stamped, make_reference, reference_bytes, seconds_to_stamp
 from tdcr_core.observation import DT, N_F
 from tdcr_core.resources import config_path
 from tdcr_core.trajectories import straight_pose
@@ -105,6 +105,12 @@ def make_reference_message(fields, now, target):
         if pose is not None:
             msg.poses[k] = make_pose_message(pose, now).pose
     return msg
+
+
+# A raw reference subscription hands over whatever bytes arrived: a cut window, or noise.
+WINDOW_BYTES = reference_bytes(np.repeat(straight_pose()[None], N_F, axis=0), seconds_to_stamp(1.0))
+reference_bytes_cut = st.one_of(st.integers(0, len(WINDOW_BYTES) - 1).map(lambda n: WINDOW_BYTES[:n]),
+                                st.binary(max_size=96))
 
 
 class Recording:
@@ -282,7 +288,7 @@ class ControllerFeed:
         for _ in range(ticks):
             stamp = seconds_to_stamp(self.next_stamp())
             self.node._on_motor_state(make_motor_state(lengths, np.zeros(9), stamp))
-            self.node._on_reference(make_reference(np.repeat(self.target[None], N_F, axis=0), stamp))
+            self.node._on_reference(reference_bytes(np.repeat(self.target[None], N_F, axis=0), stamp))
             self.node._on_tip_pose(make_pose_stamped(p, phi, stamp))
             self.node._on_check()
 
@@ -293,6 +299,7 @@ class ControllerFeed:
 def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
     """Per example: a fresh controller node, enabled on valid ticks, then a batch of bad and valid
     messages, then (after its timeouts) a new enable and valid ticks, which must move again."""
+    from rclpy.serialization import serialize_message
     from std_msgs.msg import Header
     from std_srvs.srv import SetBool
 
@@ -300,6 +307,7 @@ def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
                        pose_fields().map(lambda f: ("tip_pose", f)),
                        st.floats(-1.0, 1.0).map(lambda offset: ("tip_pose_stale", offset)),  # [s] from this tick
                        reference_fields().map(lambda f: ("reference", f)),
+                       reference_bytes_cut.map(lambda b: ("reference_bytes", b)),
                        st.just(("enable", None)), st.just(("valid", None)))
 
     future_pose = {"position": [0.0, 0.0, 0.7], "orientation": [0.0, 0.0, 0.0, 1.0], "stamp": 3600.0, "frame_id": ""}
@@ -322,7 +330,9 @@ def fuzz_controller(make_node, max_examples=FUZZ.max_examples):
                 elif kind == "tip_pose_stale":
                     node._on_stale_tip_pose(Header(stamp=seconds_to_stamp(now + fields)))
                 elif kind == "reference":
-                    node._on_reference(make_reference_message(fields, now, feed.target))
+                    node._on_reference(serialize_message(make_reference_message(fields, now, feed.target)))
+                elif kind == "reference_bytes":
+                    node._on_reference(fields)
                 elif kind == "enable":
                     node._on_enable(SetBool.Request(data=True), SetBool.Response())
                 else:
@@ -365,7 +375,7 @@ def unusable_tip_orientation_holds(make_node, orientation):
         pose = {"position": [0.0, 0.0, 0.7], "orientation": orientation, "stamp": 0.0, "frame_id": "tdcr_base"}
         stamp = seconds_to_stamp(now)
         node._on_motor_state(make_motor_state(np.zeros(9), np.zeros(9), stamp))
-        node._on_reference(make_reference(np.repeat(feed.target[None], N_F, axis=0), stamp))
+        node._on_reference(reference_bytes(np.repeat(feed.target[None], N_F, axis=0), stamp))
         node._on_tip_pose(make_pose_message(pose, now))
         time.sleep(LOOP_TIMEOUT)
         node._on_check()
@@ -418,7 +428,7 @@ def test_neural_controller_callbacks(in_process, tmp_path_factory):
 # -- reference node ----------------------------------------------------------------------------
 def test_reference_node_callbacks(in_process):
     from tdcr_controller.reference_node import ReferenceNode
-    from tdcr_core.conversions import reference_to_array
+    from tdcr_core.conversions import read_reference
     from tdcr_msgs.msg import ControllerStatus
 
     in_process({"reference": {"start_on": "immediately"}})
@@ -445,7 +455,7 @@ def test_reference_node_callbacks(in_process):
 
         fuzz()
         for msg in windows.items:
-            window = reference_to_array(msg)  # raises for a non-finite or malformed window
+            _, _, window = read_reference(msg)  # raises for a non-finite or malformed window
             assert window.shape == (N_F, 6)
     finally:
         node.destroy_node()

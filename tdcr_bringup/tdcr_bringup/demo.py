@@ -93,12 +93,12 @@ class Monitor:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
 
-        from tdcr_core.conversions import pose_to_arrays, reference_to_array
+        from tdcr_core.conversions import pose_to_arrays, read_reference
         from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC
         from tdcr_msgs.msg import ControllerStatus, DriverStatus, ReferenceWindow
 
         self._pose_to_arrays = pose_to_arrays
-        self._reference_to_array = reference_to_array
+        self._read_reference = read_reference
         self.windows = []  # (tick stamp [ns], target pose (6,)) of recent reference windows
         self.rows = []  # (t, p (3,), phi (3,), target (6,))
         self.frames = []  # (t, true backbone (n, 3), target (6,)) from the driver's backbone
@@ -110,23 +110,23 @@ class Monitor:
         self._stale = []  # the bridge's stale_ticks counter while tracking
         # The monitor node runs in the root namespace: the graph's topics by their full names.
         node.create_subscription(PoseStamped, f"{NAMESPACE}/{TIP_POSE}", self._on_tip, 10)
-        node.create_subscription(ReferenceWindow, f"{NAMESPACE}/{REFERENCE}", self._on_reference, 10)
+        node.create_subscription(ReferenceWindow, f"{NAMESPACE}/{REFERENCE}", self._on_reference, 10, raw=True)
         node.create_subscription(ControllerStatus, f"{NAMESPACE}/{CONTROLLER_STATUS}", self._on_status, 10)
         node.create_subscription(PoseArray, f"{NAMESPACE}/{BACKBONE}", self._on_backbone, 10)
         node.create_subscription(DriverStatus, f"{NAMESPACE}/{DRIVER_STATUS}", self._on_driver_status, 10)
         node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
 
     @staticmethod
-    def _stamp_ns(header):
-        return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+    def _stamp_ns(stamp):
+        return stamp.sec * 1_000_000_000 + stamp.nanosec
 
-    def _on_reference(self, msg):
-        window = self._reference_to_array(msg)
+    def _on_reference(self, raw):
+        stamp, _, window = self._read_reference(raw)
         if len(window):
-            self.windows = self.windows[-9:] + [(self._stamp_ns(msg.header), window[0])]
+            self.windows = self.windows[-9:] + [(self._stamp_ns(stamp), window[0])]
 
     def _on_tip(self, msg):
-        tick = self._stamp_ns(msg.header)
+        tick = self._stamp_ns(msg.header.stamp)
         earlier = [target for stamp, target in self.windows if stamp < tick]
         if not earlier or not self.tracking:
             return
@@ -139,7 +139,7 @@ class Monitor:
         self.hold_ticks += int(self.tracking and msg.state == STATE_HOLD)
 
     def _on_backbone(self, msg):
-        stamp = self._stamp_ns(msg.header)
+        stamp = self._stamp_ns(msg.header.stamp)
         earlier = [target for tick, target in self.windows if tick < stamp]
         if self.tracking and earlier:
             points = np.array([(p.position.x, p.position.y, p.position.z) for p in msg.poses])

@@ -26,7 +26,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr_bringup.node_schemas import VISUALIZER
 from tdcr_bringup.visualization import VisualizerState
-from tdcr_core.conversions import reference_to_array
+from tdcr_core.conversions import read_reference
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME
 from tdcr_core.parameters import load
@@ -112,7 +112,7 @@ class Visualizer(Node):
         self.create_subscription(PoseArray, BACKBONE, self._on_backbone, INPUT_QOS)
         self.create_subscription(MotorState, MOTOR_STATE, lambda m: self.state.on_motor_state(m.position), INPUT_QOS)
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip, INPUT_QOS)
-        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, INPUT_QOS)
+        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, INPUT_QOS, raw=True)
         self.create_timer(1.0 / rate, self._publish)
 
     def _on_backbone(self, msg):
@@ -121,9 +121,9 @@ class Visualizer(Node):
     def _on_tip(self, msg):
         self.state.on_tip((msg.pose.position.x, msg.pose.position.y, msg.pose.position.z))
 
-    def _on_reference(self, msg):
+    def _on_reference(self, raw):
         try:
-            self.state.on_reference(reference_to_array(msg)[:, :3])
+            self.state.on_reference(read_reference(raw)[2][:, :3])
         except ValueError as error:
             self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
 

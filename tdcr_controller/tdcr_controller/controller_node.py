@@ -5,7 +5,7 @@ A controller node is `ControllerNode(name, kind, make_core)`: it declares the lo
 and runs a ControllerLoop on the graph (names and QoS: tdcr_core.topics):
 
     subscribes  motor_state (MotorState), tip_pose (PoseStamped), tip_pose_stale (Header),
-                reference (ReferenceWindow)
+                reference (ReferenceWindow, read from its bytes)
     publishes   motor_command (MotorCommand, stamped with the tick it answers), controller_status
     service     ~/enable (std_srvs/SetBool): true starts motion (and clears a fault), false stops
 
@@ -22,7 +22,7 @@ from std_srvs.srv import SetBool
 
 from tdcr_controller.controller_loop import ControllerLoop, LoopConfig, Workspace
 from tdcr_controller.node_schemas import LOOP
-from tdcr_core.conversions import make_motor_command, pose_to_arrays, reference_to_array, stamp_to_seconds
+from tdcr_core.conversions import make_motor_command, pose_to_arrays, read_reference, stamp_to_seconds
 from tdcr_core.diagnostics import DIAGNOSTICS_PERIOD, DIAGNOSTICS_TOPIC, controller_diagnostics
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import BASE_FRAME, N_MOTORS
@@ -61,7 +61,8 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
         self.create_subscription(Header, TIP_POSE_STALE, self._on_stale_tip_pose, INPUT_QOS)
         # Live publishers of reference are counted by liveliness (tdcr_core.qos.REFERENCE_QOS).
-        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS,
+        # Raw: the window is read from its bytes (tdcr_core.conversions.read_reference).
+        self.create_subscription(ReferenceWindow, REFERENCE, self._on_reference, REFERENCE_QOS, raw=True,
                                  event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_reference_liveliness))
         self.create_service(SetBool, f"~/{ENABLE_SERVICE}", self._on_enable)
         self.create_timer(float(values["check_period"]), self._on_check)
@@ -93,9 +94,10 @@ class ControllerNode(Node):
     def _on_stale_tip_pose(self, msg):
         self._send(self.loop.on_stale_tip_pose(stamp_to_seconds(msg.stamp), self._now()))
 
-    def _on_reference(self, msg):
+    def _on_reference(self, raw):
         try:
-            self.loop.on_reference(stamp_to_seconds(msg.header.stamp), reference_to_array(msg), msg.dt)
+            stamp, dt, window = read_reference(raw)
+            self.loop.on_reference(stamp_to_seconds(stamp), window, dt)
         except ValueError as error:
             self.get_logger().warning(f"reference ignored: {error}", throttle_duration_sec=2.0)
 

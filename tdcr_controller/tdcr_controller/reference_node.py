@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 
 from tdcr_controller import node_schemas
 from tdcr_core import parameters, trajectories
-from tdcr_core.conversions import make_reference, pose_to_arrays, stamp_to_seconds
+from tdcr_core.conversions import pose_to_arrays, reference_bytes, stamp_to_seconds
 from tdcr_core.node_main import run_node
 from tdcr_core.observation import DT, N_F
 from tdcr_core.qos import INPUT_QOS, REFERENCE_QOS
@@ -55,7 +55,6 @@ class ReferenceNode(Node):
         self._approach_from_tip = bool(values["approach_from_tip"])
         self._finished_logged = False
         self._publisher = self.create_publisher(ReferenceWindow, REFERENCE, REFERENCE_QOS)
-        self._window_message = ReferenceWindow()  # filled in place at every tick (its N_F poses are kept)
         self.create_subscription(MotorState, MOTOR_STATE, self._on_tick, INPUT_QOS)
         self.create_subscription(PoseStamped, TIP_POSE, self._on_tip_pose, INPUT_QOS)
         self.create_subscription(ControllerStatus, CONTROLLER_STATUS, self._on_status, 10)
@@ -75,7 +74,7 @@ class ReferenceNode(Node):
         if not self._finished_logged and self.schedule.finished(stamp):
             self._finished_logged = True
             self.get_logger().info("trajectory finished: holding its final pose")
-        self._publisher.publish(make_reference(window, msg.header.stamp, DT, into=self._window_message))
+        self._publisher.publish(reference_bytes(window, msg.header.stamp))  # serialized: no N_F Pose objects
 
     def _on_tip_pose(self, msg):
         if not self._approach_from_tip:

@@ -230,7 +230,10 @@ def decode_reference(raw: bytes) -> tuple[int, str, float, np.ndarray]:
     """(stamp_ns, frame_id, dt [s], poses (N, 7) [x, y, z (m), qx, qy, qz, qw]) of a serialized ReferenceWindow."""
     raw = memoryview(raw)
     if bytes(raw[:2]) != _CDR_LE[:2]:
-        msg = typestore().deserialize_cdr(raw, "tdcr_msgs/msg/ReferenceWindow")
+        try:
+            msg = typestore().deserialize_cdr(raw, "tdcr_msgs/msg/ReferenceWindow")
+        except Exception as error:  # any encoding rosbags cannot read is a bad message here
+            raise ValueError(f"ReferenceWindow message unreadable: {error}") from None
         poses = np.array([(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y,
                            p.orientation.z, p.orientation.w) for p in msg.poses], float).reshape(-1, 7)
         return stamp_to_ns(msg.header.stamp), msg.header.frame_id, float(msg.dt), poses

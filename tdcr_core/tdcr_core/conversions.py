@@ -5,7 +5,8 @@ Imports only message classes (no rclpy node code), so cores and tests can use it
     motor_state  <-> (l (9,), v (9,))          motor_state_to_arrays / make_motor_state
     Pose         <-> (p (3,), rotvec (3,))     pose_to_arrays / make_pose
     PoseStamped  <-> (p, rotvec)               pose_to_arrays(msg.pose) / make_pose_stamped
-    ReferenceWindow <-> (N, 6) [p, rotvec]     reference_to_array / make_reference
+    ReferenceWindow  -> bytes                  rclpy.serialization / make_reference
+    its CDR bytes   <-> (N, 6) [p, rotvec]     read_reference / reference_bytes (raw publish and subscribe)
     MotorCommand <-  u (9,)                    make_motor_command / command_to_array
 
 Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp convert.
@@ -20,6 +21,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
 
 from tdcr_core import quaternions
+from tdcr_core.bags import decode_reference, reference_cdr
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
 
@@ -99,26 +101,39 @@ def make_pose_stamped(position: np.ndarray, rotvec: np.ndarray, stamp: Time | No
     return msg
 
 
-def reference_to_array(msg: ReferenceWindow) -> np.ndarray:
-    """(N, 6) [p, rotvec] of a tdcr_msgs/ReferenceWindow; ValueError for a bad window.
+def read_reference(raw: bytes) -> tuple[Time, float, np.ndarray]:
+    """(stamp, dt [s], window (N, 6) [p, rotvec]) of a serialized ReferenceWindow; ValueError for a bad one.
 
-    The window is converted as one array (one rotation conversion for all poses): the
-    controllers and the visualizer take in one window per tick.
+    The nodes that take in a window at every tick subscribe to its bytes (a raw subscription):
+    reading them as one array is ~10x cheaper than rclpy building N_F Pose objects to convert.
     """
-    if not (np.isfinite(msg.dt) and msg.dt > 0):
-        raise ValueError(f"reference dt must be positive, got {msg.dt}")
-    if msg.header.frame_id not in ("", BASE_FRAME):
-        raise ValueError(f"reference must be in {BASE_FRAME}, got frame {msg.header.frame_id!r}")
-    rows = np.array([(pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
-                      pose.orientation.z, pose.orientation.w) for pose in msg.poses], float).reshape(-1, 7)
+    stamp_ns, frame_id, dt, poses = decode_reference(raw)
+    sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+    return Time(sec=sec, nanosec=nanosec), dt, _reference_window(poses, dt, frame_id)
+
+
+def reference_bytes(window: np.ndarray, stamp: Time, dt: float = DT, frame_id: str = BASE_FRAME) -> bytes:
+    """A serialized ReferenceWindow from (N, 6) [p, rotvec], for Publisher.publish (see read_reference)."""
+    return reference_cdr(stamp.sec * 1_000_000_000 + stamp.nanosec, window, dt, frame_id)
+
+
+def _reference_window(rows, dt, frame_id):
+    """(N, 6) [p, rotvec] of a window's rows (N, 7) [x, y, z, qx, qy, qz, qw], one rotation conversion for all."""
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"reference dt must be positive, got {dt}")
+    if frame_id not in ("", BASE_FRAME):
+        raise ValueError(f"reference must be in {BASE_FRAME}, got frame {frame_id!r}")
     q = rows[:, 3:]
     with np.errstate(invalid="ignore"):
         scale = np.where(np.isfinite(rows).all(axis=1), np.max(np.abs(q), axis=1, initial=0.0), np.nan)
     usable = scale > 1e-9
     if not usable.all():  # pose_to_arrays names what is wrong with the first bad pose
         k = int(np.argmin(usable))
+        pose = Pose()
+        (pose.position.x, pose.position.y, pose.position.z, pose.orientation.x, pose.orientation.y,
+         pose.orientation.z, pose.orientation.w) = (float(v) for v in rows[k])
         try:
-            pose_to_arrays(msg.poses[k])
+            pose_to_arrays(pose)
         except ValueError as error:
             raise ValueError(f"reference poses[{k}]: {error}") from None
     if len(rows) == 0:
@@ -128,29 +143,22 @@ def reference_to_array(msg: ReferenceWindow) -> np.ndarray:
 
 
 def make_reference(window: np.ndarray, stamp: Time | None = None, dt: float = DT,
-                   frame_id: str = BASE_FRAME, into: ReferenceWindow | None = None) -> ReferenceWindow:
-    """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt.
-
-    `into`: a message to fill instead of a new one (stamp None leaves its stamp); its Pose objects
-    are kept and set in place, so a node that publishes a window every tick builds none.
-    """
+                   frame_id: str = BASE_FRAME) -> ReferenceWindow:
+    """A ReferenceWindow from (N, 6) [p, rotvec]: poses[k] is the target at stamp + (k + 1) dt."""
     window = np.asarray(window, float)
     if window.ndim != 2 or window.shape[1] != POSE_DIM:
         raise ValueError(f"reference window must have shape (N, {POSE_DIM}), got {window.shape}")
-    msg = into if into is not None else ReferenceWindow()
+    msg = ReferenceWindow()
     if stamp is not None:
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.dt = float(dt)
     quats = rotvec_to_quat(window[:, 3:]).reshape(-1, 4)  # one conversion for the whole window
-    rows = np.hstack([window[:, :3], quats]).tolist()
-    poses = msg.poses
-    del poses[len(rows):]
-    poses.extend(Pose() for _ in range(len(rows) - len(poses)))
-    for pose, (x, y, z, qx, qy, qz, qw) in zip(poses, rows):
-        position, orientation = pose.position, pose.orientation
-        position.x, position.y, position.z = x, y, z
-        orientation.x, orientation.y, orientation.z, orientation.w = qx, qy, qz, qw
+    for x, y, z, qx, qy, qz, qw in np.hstack([window[:, :3], quats]).tolist():
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
+        msg.poses.append(pose)
     return msg
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Pose
 
-from tdcr_core.conversions import make_pose, make_reference, pose_to_arrays, reference_to_array
+from tdcr_core.conversions import make_pose, make_reference, pose_to_arrays, read_reference, reference_bytes
 
 
 def _pose(position, orientation):
@@ -36,24 +36,35 @@ def test_any_finite_scale_of_a_quaternion_is_the_same_rotation(scale):
 
 
 def test_a_reference_window_names_its_bad_pose():
+    from rclpy.serialization import serialize_message
+
     msg = make_reference(np.tile([0.0, 0.0, 0.7, 0.0, 0.0, 0.0], (5, 1)))
     msg.poses[3].orientation.w = np.nan
     with pytest.raises(ValueError, match=r"poses\[3\]: pose.orientation"):
-        reference_to_array(msg)
+        read_reference(serialize_message(msg))
 
 
-def test_a_reference_window_filled_in_place_equals_a_new_one_and_keeps_its_poses():
+@pytest.mark.parametrize("raw", [b"", b"\x00\x01\x00\x00", b"\x00\x01\x00\x00" + b"\xff" * 40, b"\x07" * 64])
+def test_bytes_that_are_no_reference_window_are_refused(raw):
+    with pytest.raises(ValueError):
+        read_reference(raw)
+
+
+@pytest.mark.parametrize("n", [0, 1, 7, 50])
+def test_reference_bytes_are_what_rclpy_serializes_and_read_back_as_rclpys_message(n):
     from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message, serialize_message
 
-    rng = np.random.default_rng(3)
-    msg = make_reference(np.zeros((4, 6)))
-    for n in (4, 7, 2):
-        window = np.hstack([rng.normal(size=(n, 3)), rng.normal(scale=0.5, size=(n, 3))])
-        poses = [id(pose) for pose in msg.poses]
-        filled = make_reference(window, Time(sec=n), 0.01, into=msg)
-        assert filled is msg and filled == make_reference(window, Time(sec=n), 0.01)
-        assert [id(pose) for pose in filled.poses][:min(n, len(poses))] == poses[:n]
-        np.testing.assert_allclose(reference_to_array(filled), window, atol=1e-12)
+    from tdcr_msgs.msg import ReferenceWindow
+
+    rng = np.random.default_rng(n)
+    window = np.hstack([rng.normal(size=(n, 3)), rng.normal(scale=0.5, size=(n, 3))])
+    stamp = Time(sec=1_766_000_000 + n, nanosec=20_000_003)
+    typed = make_reference(window, stamp, 0.01)
+    assert deserialize_message(reference_bytes(window, stamp, 0.01), ReferenceWindow) == typed
+    read_stamp, dt, read_window = read_reference(serialize_message(typed))
+    assert (read_stamp, dt) == (stamp, 0.01)
+    np.testing.assert_allclose(read_window, window, atol=1e-12)
 
 
 def test_a_pose_converts_as_scipys_rotation_does():
