@@ -70,7 +70,7 @@ def build_model_dir(preset, directory):
     return sum(p.numel() for p in dynamics.parameters()), sum(p.numel() for p in policy.parameters())
 
 
-def step_latency(model_dir, steps):
+def step_latency(model_dir, steps, gap=0.0):
     from tdcr_controller.neural import NeuralController
     from tdcr_core.trajectories import make_trajectory
 
@@ -87,12 +87,30 @@ def step_latency(model_dir, steps):
     for k in range(steps):
         o_k = o + rng.normal(0, 1e-4, 24)
         window = trajectory.window(8.0 + k * 0.02)
+        if gap:
+            time.sleep(gap)  # idle, as a node waits between a tick's inputs
         start, start_cpu = time.perf_counter_ns(), time.thread_time_ns()
         controller.step(o_k, window)
         cpu[k] = (time.thread_time_ns() - start_cpu) * 1e-6
         times[k] = (time.perf_counter_ns() - start) * 1e-6
     gc.unfreeze()
     return times, cpu
+
+
+def after_idle(gaps, steps):
+    """The cpu preset's step after an idle wait of each gap [ms] before every step."""
+    torch.set_num_threads(1)
+    print("cpu preset, each step after an idle wait (time.sleep), as in a node that waits for the tick's tip pose:")
+    print(f"{'wait':>8} {'median':>8} {'p99':>8} {'cpu median':>11} {'median / no wait':>17}")
+    with tempfile.TemporaryDirectory() as directory:
+        build_model_dir("cpu", directory)
+        base = None
+        for gap in gaps:
+            times, cpu = step_latency(directory, steps, gap * 1e-3)
+            median = np.median(times)
+            base = base or median
+            print(f"{gap:>6.1f}ms {median:>6.3f}ms {np.percentile(times, 99):>6.3f}ms {np.median(cpu):>9.3f}ms "
+                  f"{median / base:>17.2f}")
 
 
 def matrix_vector_products(model_dir, repeats=1000):
@@ -318,6 +336,9 @@ def main():
                         help="model directory for --graph (default: random weights of the cpu size)")
     parser.add_argument("--seconds", type=float, default=30.0, help="--graph measuring time")
     parser.add_argument("--no-in-process", action="store_true")
+    parser.add_argument("--idle", nargs="+", type=float, metavar="MS",
+                        help="also time the cpu preset's step after an idle wait of each MS before every step "
+                             "(give 0 first, the figure the others are divided by)")
     parser.add_argument("--levers", action="store_true",
                         help="also compare variants of the call (grad mode, freeze, executor, optimize_for_inference)")
     args = parser.parse_args()
@@ -325,6 +346,8 @@ def main():
         parser.error("--steps must be at least 1000")
     if not args.no_in_process:
         in_process(args.presets, args.steps)
+    if args.idle:
+        after_idle(args.idle, args.steps)
     if args.levers:
         levers(args.presets, args.steps)
     if args.graph:
