@@ -5,8 +5,8 @@ Imports only message classes (no rclpy node code), so cores and tests can use it
     motor_state  <-> (l (9,), v (9,))          motor_state_to_arrays / make_motor_state
     Pose         <-> (p (3,), rotvec (3,))     pose_to_arrays / make_pose
     PoseStamped  <-> (p, rotvec)               pose_to_arrays(msg.pose) / make_pose_stamped
-    ReferenceWindow  -> bytes                  rclpy.serialization / make_reference
-    its CDR bytes   <-> (N, 6) [p, rotvec]     read_reference / reference_bytes (raw publish and subscribe)
+    ReferenceWindow <-  (N, 6) [p, rotvec]     make_reference (a typed message)
+    its CDR bytes   <-> (N, 6) [p, rotvec]     read_reference / reference_bytes (raw subscribe and publish)
     MotorCommand <-  u (9,)                    make_motor_command / command_to_array
 
 Stamps are builtin_interfaces/Time messages; stamp_to_seconds / seconds_to_stamp convert.
