@@ -9,9 +9,10 @@ node publishes these samples on mocap/pose; in-process loops feed them to the br
 resampler core.
 
 Timing as on the real robot: the driver steps the plant over the coming control period at the
-tick and gets that period's frames with their arrival times; `arrival_schedule` says when (on
-the tick thread's clock) and with which stamp each one goes out, so frames leave the driver one
-by one as they arrive, not in a burst at the next tick.
+tick and gets the frames measured in it with their arrival times, those that arrive after the
+period too (`take_in_flight`); `arrival_schedule` says when (on the tick thread's clock) and
+with which stamp each one goes out, so frames leave the driver one by one as they arrive, not in
+a burst at the next tick, and not after the next period's computation.
 """
 
 from typing import NamedTuple
@@ -147,6 +148,13 @@ class SimulatedMocap:
         arrived = [s for s in self._pending if s.stamp <= times[-1]]
         self._pending = [s for s in self._pending if s.stamp > times[-1]]
         return arrived
+
+    def take_in_flight(self) -> list[MocapSample]:
+        """The frames measured so far that arrive after the last step's end (in arrival order), handed
+        out now: a driver that releases each frame at its arrival publishes the first frames of the
+        coming period on time, while it still computes that period."""
+        in_flight, self._pending = self._pending, []
+        return in_flight
 
     def _measure(self, exposures, times, positions, quaternions):
         visible = np.ones(len(exposures), bool)
