@@ -5,6 +5,7 @@ import pytest
 
 from tdcr_core.observation import DT
 from tdcr_driver.backends import BackendError, SimBackend
+from tdcr_sim.sim_mocap import arrival_schedule
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -58,16 +59,25 @@ def test_a_step_hands_out_every_frame_it_measured_also_those_arriving_after_it()
     # still computes that period.
     sim = SimBackend(seed=2)
     sim.connect()
-    steps = []
-    for _ in range(100):
+    steps, last_ns, shifts = [], 0, []
+    for k in range(100):
+        start = sim.plant.time
         sim.step(DT)
-        steps.append((sim.plant.time, sim.take_mocap_samples()))
+        frames = sim.take_mocap_samples()
+        steps.append((sim.plant.time, frames))
+        # Ticks on time: the driver stamps every frame at its very arrival, those handed out a
+        # step early included.
+        tick_ns = 1_800_000_000 * 10**9 + k * round(DT * 1e9)
+        schedule = arrival_schedule(frames, start, 0.0, tick_ns, last_ns)
+        last_ns = schedule[-1][1] if schedule else last_ns
+        shifts += [stamp - tick_ns - round((frame.stamp - start) * 1e9) for _, stamp, frame in schedule]
     sim.close()
     stamps = np.array([frame.stamp for _, frames in steps for frame in frames])
     assert np.all(np.diff(stamps) > 0)  # in arrival order, none twice
     assert 200 <= len(stamps) <= 241  # 120 Hz over 2 s, minus dropouts and gaps
     after = [frame.stamp - end for end, frames in steps for frame in frames if frame.stamp > end]
     assert len(after) > 20 and max(after) <= LATEST_ARRIVAL
+    assert len(shifts) == len(stamps) and max(map(abs, shifts)) <= 1
 
 
 def test_wrong_step_and_bad_velocity_are_backend_errors(backend):

@@ -55,16 +55,17 @@ def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: f
     The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
     [s]) with stamp `tick_ns`; a frame arriving at plant time a is released at tick_start +
     (a - plant_time) and stamped anchor + (a - plant_time). The anchor, the stamp of plant_time,
-    is the tick's stamp, but never earlier than `last_stamp_ns` (the previous frame's stamp):
-    that frame arrived before plant_time. After a tick that ran late, the next one, on time,
-    is stamped less than DT later while the plant advanced DT, so its own stamp would place
-    its first frames before the late tick's last ones. The frames of a batch keep their
-    spacing, and the first follows the previous frame by at least IN_ORDER_SPACING.
+    is the tick's stamp, moved later only as far as the batch's first frame must be to follow
+    the previous frame (stamped `last_stamp_ns`, which may arrive after plant_time: a step
+    hands out the frames still in flight at its end) by at least IN_ORDER_SPACING. That happens
+    after a tick that ran late: the next one, on time, is stamped less than DT later while the
+    plant advanced DT, so its own stamp could place its first frames before the late tick's last
+    ones. The frames of a batch keep their spacing.
     """
     if not frames:
         return []
     offsets_ns = [round((frame.stamp - plant_time) * 1e9) for frame in frames]
-    anchor_ns = max(tick_ns, last_stamp_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
+    anchor_ns = max(tick_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
     return [(tick_start + (frame.stamp - plant_time), anchor_ns + offset_ns, frame)
             for frame, offset_ns in zip(frames, offsets_ns)]
 
