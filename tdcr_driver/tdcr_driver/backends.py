@@ -65,11 +65,10 @@ class SimBackend(Backend):
 
     At a tick the plant is at the tick's time: `read_state()` gives the robot there, and `step`
     then computes the coming period with the velocity just written, ahead of the wall clock.
-    The mocap frames measured during that period (arriving in it or up to the mocap latency
-    later) come out through `take_mocap_samples()` as sim_mocap.MocapSample, stamped with their
-    arrival in plant time (seconds since reset, the clock of `plant.time`), in the mocap world
-    frame; the driver releases each one when the wall clock reaches its arrival
-    (sim_mocap.arrival_schedule).
+    The mocap frames that arrive during that period come out through `take_mocap_samples()` as
+    sim_mocap.MocapSample, stamped with their arrival in plant time (seconds since reset, the
+    clock of `plant.time`), in the mocap world frame; the driver releases each one when the
+    wall clock reaches its arrival (sim_mocap.arrival_schedule).
     """
 
     name = "sim"
@@ -135,7 +134,6 @@ class SimBackend(Backend):
             raise BackendError(f"simulation failed: {error}") from error
         if self.mocap is not None:
             self._mocap_samples.extend(self.mocap.update(*self.plant.tip_samples()))
-            self._mocap_samples.extend(self.mocap.take_in_flight())
 
     def read_state(self):
         """Motor lengths l (9,) [m] and velocities v (9,) [m/s] of the plant after the last step."""
@@ -144,7 +142,7 @@ class SimBackend(Backend):
         return self._observation[LENGTHS].copy(), self._observation[VELOCITIES].copy()
 
     def take_mocap_samples(self):
-        """Mocap samples measured during the steps since the last call, in arrival order."""
+        """Mocap samples that arrive during the steps since the last call (oldest first)."""
         samples, self._mocap_samples = self._mocap_samples, []
         return samples
 

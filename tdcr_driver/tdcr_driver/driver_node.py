@@ -9,9 +9,8 @@
 Each tick runs on its own thread on an absolute 50 Hz grid: the measured state goes out on
 motor_state stamped with the tick time (it describes the robot at that time), the safety core
 decides the velocity, the backend applies it (and steps the simulated robot over the coming
-period); in sim mode the mocap frames measured in that period go out on mocap/pose one by one
-at their arrival times, paced by the wall clock on a thread of their own, as a real mocap
-delivers them. Commands come in on
+period); in sim mode the mocap frames of that period go out on mocap/pose one by one at their
+arrival times, paced by the wall clock, as a real mocap delivers them. Commands come in on
 motor_command; the command answering tick k is applied from tick k + 1 on
 (tdcr_core.timing), one that comes later counts as a deadline miss. driver_status goes
 out at 10 Hz and on every change (every miss included). Everything that can stop the motors
@@ -22,7 +21,6 @@ import math
 import sys
 import threading
 import time
-from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -90,9 +88,6 @@ class DriverNode(LifecycleNode):
         self._published_status = None
         self._last_mocap_stamp = 0
         self._mocap_pub = None
-        self._mocap_thread = None
-        self._mocap_queue = deque()  # (release [monotonic s], stamp [ns], frame) in arrival order
-        self._mocap_queued = threading.Condition()
         self._mocap_frame = "mocap"
         self._command_publishers = []
         self._live_publishers = 0
@@ -244,19 +239,12 @@ class DriverNode(LifecycleNode):
         self._stop_ticks.clear()
         self._tick_thread = threading.Thread(target=self._run_ticks, name="driver_tick", daemon=True)
         self._tick_thread.start()
-        if self._mocap_pub is not None:
-            self._mocap_thread = threading.Thread(target=self._run_mocap, name="driver_mocap", daemon=True)
-            self._mocap_thread.start()
 
     def _stop_tick_thread(self):
-        self._stop_ticks.set()
-        with self._mocap_queued:
-            self._mocap_queued.notify()
-        for thread in (self._tick_thread, self._mocap_thread):
-            if thread is not None:
-                thread.join()
-        self._tick_thread = self._mocap_thread = None
-        self._mocap_queue.clear()
+        if self._tick_thread is not None:
+            self._stop_ticks.set()
+            self._tick_thread.join()
+            self._tick_thread = None
 
     def _run_ticks(self):
         schedule = PeriodicSchedule(self._period, time.monotonic())
@@ -309,12 +297,12 @@ class DriverNode(LifecycleNode):
                 state = backend.read_state()
             except BackendError as error:
                 self._backend_failed(error)
-            if state is not None:  # out at once: the bridge decides the tick's tip pose once it has it
-                self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
             # The answer to the previous tick must be here by now (tdcr_core.timing).
             miss = self._deadlines.tick(stamp_ns, core.enabled and math.isfinite(core.command_age(now)))
             output = core.tick(now)
             events = output.events
+            if state is not None:
+                self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
             try:
                 if isinstance(backend, SimBackend) and backend.plant is not None:
                     plant_time = backend.plant.time
@@ -332,7 +320,7 @@ class DriverNode(LifecycleNode):
         if status_changed:
             self._publish_status()
         if frames and self._mocap_pub is not None:
-            self._queue_mocap(frames, plant_time, now, stamp_ns)
+            self._publish_mocap(frames, plant_time, now, stamp_ns)
 
     def _backend_failed(self, error):
         self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
@@ -349,28 +337,16 @@ class DriverNode(LifecycleNode):
             else:
                 logger.info(event.message)
 
-    def _queue_mocap(self, frames, plant_time, tick_start, tick_ns):
+    def _publish_mocap(self, frames, plant_time, tick_start, tick_ns):
         # The plant was at plant_time at this tick; a frame that arrives at plant time a goes out
         # at tick_start + (a - plant_time) on the monotonic clock, stamped tick + (a - plant_time).
-        schedule = arrival_schedule(frames, plant_time, tick_start, tick_ns, self._last_mocap_stamp)
-        self._last_mocap_stamp = schedule[-1][1]
-        with self._mocap_queued:
-            self._mocap_queue.extend(schedule)
-            self._mocap_queued.notify()
-
-    def _run_mocap(self):
-        """Publish each queued frame when the wall clock reaches its arrival. A thread of its own,
-        so the frames that arrive while the tick thread computes the next period go out on time."""
-        while True:
-            with self._mocap_queued:
-                while not self._mocap_queue and not self._stop_ticks.is_set():
-                    self._mocap_queued.wait()
-                if self._stop_ticks.is_set():
-                    return
-                release, stamp_ns, frame = self._mocap_queue.popleft()
+        # All of them arrive before the next tick, so this thread is back in time for it.
+        for release, stamp_ns, frame in arrival_schedule(frames, plant_time, tick_start, tick_ns,
+                                                         self._last_mocap_stamp):
             delay = release - time.monotonic()
             if delay > 0 and self._stop_ticks.wait(delay):
                 return
+            self._last_mocap_stamp = stamp_ns
             msg = PoseStamped()
             msg.header.stamp = _stamp(stamp_ns)
             msg.header.frame_id = self._mocap_frame

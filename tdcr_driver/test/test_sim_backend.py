@@ -5,11 +5,9 @@ import pytest
 
 from tdcr_core.observation import DT
 from tdcr_driver.backends import BackendError, SimBackend
-from tdcr_sim.sim_mocap import arrival_schedule
 
 pytestmark = pytest.mark.timeout(120)
 
-LATEST_ARRIVAL = 0.01  # [s] after its exposure: the mocap latency (4 ms) and its jitter (1 ms std)
 U = np.array([5.0, -2.5, -2.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]) * 1e-3
 
 
@@ -45,39 +43,13 @@ def test_enabled_motors_follow_and_mocap_streams(backend):
     assert v1[0] == pytest.approx(U[0], abs=1.5e-3)
     stamps = np.array([f.stamp for f in frames])
     assert 100 <= len(frames) <= 121  # 120 Hz, minus dropouts and gaps
-    assert np.all(np.diff(stamps) > 0) and start < stamps[0] and stamps[-1] <= backend.plant.time + LATEST_ARRIVAL
+    assert np.all(np.diff(stamps) > 0) and start < stamps[0] and stamps[-1] <= backend.plant.time
     assert all(np.isclose(np.linalg.norm(f.quaternion), 1.0) for f in frames)
     backend.disable()
     run(backend, U, 15)  # motor lag settles
     (l2, v2), _ = run(backend, U, 25)
     (l3, _), _ = run(backend, U, 25)
     assert np.abs(l3 - l2).max() < 2e-5 and np.abs(v2).max() < 5e-4
-
-
-def test_a_step_hands_out_every_frame_it_measured_also_those_arriving_after_it():
-    # So the driver publishes the frames that arrive early in a period at their arrival, while it
-    # still computes that period.
-    sim = SimBackend(seed=2)
-    sim.connect()
-    steps, last_ns, shifts = [], 0, []
-    for k in range(100):
-        start = sim.plant.time
-        sim.step(DT)
-        frames = sim.take_mocap_samples()
-        steps.append((sim.plant.time, frames))
-        # Ticks on time: the driver stamps every frame at its very arrival, those handed out a
-        # step early included.
-        tick_ns = 1_800_000_000 * 10**9 + k * round(DT * 1e9)
-        schedule = arrival_schedule(frames, start, 0.0, tick_ns, last_ns)
-        last_ns = schedule[-1][1] if schedule else last_ns
-        shifts += [stamp - tick_ns - round((frame.stamp - start) * 1e9) for _, stamp, frame in schedule]
-    sim.close()
-    stamps = np.array([frame.stamp for _, frames in steps for frame in frames])
-    assert np.all(np.diff(stamps) > 0)  # in arrival order, none twice
-    assert 200 <= len(stamps) <= 241  # 120 Hz over 2 s, minus dropouts and gaps
-    after = [frame.stamp - end for end, frames in steps for frame in frames if frame.stamp > end]
-    assert len(after) > 20 and max(after) <= LATEST_ARRIVAL
-    assert len(shifts) == len(stamps) and max(map(abs, shifts)) <= 1
 
 
 def test_wrong_step_and_bad_velocity_are_backend_errors(backend):

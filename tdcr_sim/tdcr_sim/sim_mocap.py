@@ -9,10 +9,9 @@ node publishes these samples on mocap/pose; in-process loops feed them to the br
 resampler core.
 
 Timing as on the real robot: the driver steps the plant over the coming control period at the
-tick and gets the frames measured in it with their arrival times, those that arrive after the
-period too (`take_in_flight`); `arrival_schedule` says when (on the tick thread's clock) and
-with which stamp each one goes out, so frames leave the driver one by one as they arrive, not in
-a burst at the next tick, and not after the next period's computation.
+tick and gets that period's frames with their arrival times; `arrival_schedule` says when (on
+the tick thread's clock) and with which stamp each one goes out, so frames leave the driver one
+by one as they arrive, not in a burst at the next tick.
 """
 
 from typing import NamedTuple
@@ -55,17 +54,16 @@ def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: f
     The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
     [s]) with stamp `tick_ns`; a frame arriving at plant time a is released at tick_start +
     (a - plant_time) and stamped anchor + (a - plant_time). The anchor, the stamp of plant_time,
-    is the tick's stamp, moved later only as far as the batch's first frame must be to follow
-    the previous frame (stamped `last_stamp_ns`, which may arrive after plant_time: a step
-    hands out the frames still in flight at its end) by at least IN_ORDER_SPACING. That happens
-    after a tick that ran late: the next one, on time, is stamped less than DT later while the
-    plant advanced DT, so its own stamp could place its first frames before the late tick's last
-    ones. The frames of a batch keep their spacing.
+    is the tick's stamp, but never earlier than `last_stamp_ns` (the previous frame's stamp):
+    that frame arrived before plant_time. After a tick that ran late, the next one, on time,
+    is stamped less than DT later while the plant advanced DT, so its own stamp would place
+    its first frames before the late tick's last ones. The frames of a batch keep their
+    spacing, and the first follows the previous frame by at least IN_ORDER_SPACING.
     """
     if not frames:
         return []
     offsets_ns = [round((frame.stamp - plant_time) * 1e9) for frame in frames]
-    anchor_ns = max(tick_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
+    anchor_ns = max(tick_ns, last_stamp_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
     return [(tick_start + (frame.stamp - plant_time), anchor_ns + offset_ns, frame)
             for frame, offset_ns in zip(frames, offsets_ns)]
 
@@ -149,13 +147,6 @@ class SimulatedMocap:
         arrived = [s for s in self._pending if s.stamp <= times[-1]]
         self._pending = [s for s in self._pending if s.stamp > times[-1]]
         return arrived
-
-    def take_in_flight(self) -> list[MocapSample]:
-        """The frames measured so far that arrive after the last step's end (in arrival order), handed
-        out now: a driver that releases each frame at its arrival publishes the first frames of the
-        coming period on time, while it still computes that period."""
-        in_flight, self._pending = self._pending, []
-        return in_flight
 
     def _measure(self, exposures, times, positions, quaternions):
         visible = np.ones(len(exposures), bool)

@@ -109,13 +109,10 @@ def test_arrival_schedule_releases_each_frame_at_its_arrival_with_increasing_sta
     assert [round((release - 500.0) * 1e4) for release, _, _ in schedule] == [40, 123]
     assert [stamp - tick_ns for _, stamp, _ in schedule] == [4_000_000, 12_300_000]
     assert [frame for _, _, frame in schedule] == frames
-    # A previous frame stamped 5 ms after this tick (a late tick's): the first frame follows it
-    # by IN_ORDER_SPACING, and the frames keep their 8.3 ms spacing.
+    # The previous frame (stamped 5 ms after this tick) arrived before this tick's plant time:
+    # plant_time is stamped no earlier than it, and the frames keep their 8.3 ms spacing.
     later = arrival_schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
-    assert [stamp - tick_ns for _, stamp, _ in later] == [5_001_000, 13_301_000]
-    # One stamped before the first frame's arrival (still in flight at the last step's end) moves nothing.
-    in_flight = arrival_schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 3_000_000)
-    assert [stamp for _, stamp, _ in in_flight] == [stamp for _, stamp, _ in schedule]
+    assert [stamp - tick_ns for _, stamp, _ in later] == [9_000_000, 17_300_000]
     assert [release for release, _, _ in later] == [release for release, _, _ in schedule]
     at_tick = arrival_schedule([MocapSample(10.0, np.zeros(3), frames[0].quaternion)], 10.0, 500.0, tick_ns,
                                last_stamp_ns=tick_ns)
