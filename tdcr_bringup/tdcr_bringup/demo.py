@@ -93,12 +93,14 @@ class Monitor:
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray, PoseStamped
 
+        from tdcr_core.bags import stamp_to_ns
         from tdcr_core.conversions import pose_to_arrays, read_reference
         from tdcr_core.diagnostics import DIAGNOSTICS_TOPIC
         from tdcr_msgs.msg import ControllerStatus, DriverStatus, ReferenceWindow
 
         self._pose_to_arrays = pose_to_arrays
         self._read_reference = read_reference
+        self._stamp_ns = stamp_to_ns
         self.windows = []  # (tick stamp [ns], target pose (6,)) of recent reference windows
         self.rows = []  # (t, p (3,), phi (3,), target (6,))
         self.frames = []  # (t, true backbone (n, 3), target (6,)) from the driver's backbone
@@ -115,10 +117,6 @@ class Monitor:
         node.create_subscription(PoseArray, f"{NAMESPACE}/{BACKBONE}", self._on_backbone, 10)
         node.create_subscription(DriverStatus, f"{NAMESPACE}/{DRIVER_STATUS}", self._on_driver_status, 10)
         node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics, 10)
-
-    @staticmethod
-    def _stamp_ns(stamp):
-        return stamp.sec * 1_000_000_000 + stamp.nanosec
 
     def _on_reference(self, raw):
         stamp, _, window = self._read_reference(raw)

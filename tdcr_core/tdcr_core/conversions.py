@@ -21,7 +21,7 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseStamped
 
 from tdcr_core import quaternions
-from tdcr_core.bags import decode_reference, reference_cdr
+from tdcr_core.bags import decode_reference, reference_cdr, stamp_to_ns
 from tdcr_core.observation import BASE_FRAME, DT, N_MOTORS, POSE_DIM, quat_to_rotvec, rotvec_to_quat
 from tdcr_msgs.msg import MotorCommand, MotorState, ReferenceWindow
 
@@ -114,7 +114,7 @@ def read_reference(raw: bytes) -> tuple[Time, float, np.ndarray]:
 
 def reference_bytes(window: np.ndarray, stamp: Time, dt: float = DT, frame_id: str = BASE_FRAME) -> bytes:
     """A serialized ReferenceWindow from (N, 6) [p, rotvec], for Publisher.publish (see read_reference)."""
-    return reference_cdr(stamp.sec * 1_000_000_000 + stamp.nanosec, window, dt, frame_id)
+    return reference_cdr(stamp_to_ns(stamp), window, dt, frame_id)
 
 
 def _reference_window(rows, dt, frame_id):
