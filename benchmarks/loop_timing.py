@@ -6,7 +6,8 @@ motor_state stamp t_k) the observer notes when, after t_k, it received
     motor_state   the driver's hop (published at the tick, before the plant steps)
     mocap frame   the first mocap/pose stamped after t_k: the frame that decides the tip pose
                   (exposure after the tick plus the mocap latency; the simulated driver releases
-                  each frame at its arrival time)
+                  each frame at its arrival time, which it stamps: the stamp -> here hop is how
+                  late it comes, release and transport)
     tip_pose      the bridge's answer for the tick
     motor_command the controller's answer for the tick
 
@@ -122,7 +123,8 @@ class LoopTiming:
         order = np.argsort(frame_stamps)
         frame_stamps, frame_times = frame_stamps[order], frame_times[order]
         hops = {"driver: tick -> motor_state": [], "mocap: tick -> deciding frame": [],
-                "bridge: deciding frame -> tip_pose": [], "controller: tip_pose -> motor_command": [],
+                "mocap: deciding frame, its stamp -> here": [], "bridge: deciding frame -> tip_pose": [],
+                "controller: tip_pose -> motor_command": [],
                 "tick -> tip_pose": [], "tick -> motor_command": []}
         period = np.median(np.diff(frame_stamps)) if len(frame_stamps) > 1 else math.inf
         lost_frame = set(ticks[lost_frame_at(frame_stamps, ticks, period)].tolist())
@@ -132,6 +134,7 @@ class LoopTiming:
             frame = frame_times[i] if i < len(frame_stamps) else None
             if frame is not None:
                 hops["mocap: tick -> deciding frame"].append(frame - t)
+                hops["mocap: deciding frame, its stamp -> here"].append(frame - frame_stamps[i])
             if t in self.pose:
                 hops["tick -> tip_pose"].append(self.pose[t] - t)
                 if frame is not None:

@@ -45,8 +45,9 @@ class Backend(ABC):
         """Send the motor velocity u (9,) [m/s] for this tick."""
 
     @abstractmethod
-    def step(self, dt):
-        """Let dt [s] pass for a simulated robot; a real one moves on its own."""
+    def step(self, dt, between_substeps=None):
+        """Let dt [s] pass for a simulated robot, calling `between_substeps()` now and then while it
+        computes; a real one moves on its own."""
 
     @abstractmethod
     def read_state(self):
@@ -65,10 +66,12 @@ class SimBackend(Backend):
 
     At a tick the plant is at the tick's time: `read_state()` gives the robot there, and `step`
     then computes the coming period with the velocity just written, ahead of the wall clock.
-    The mocap frames that arrive during that period come out through `take_mocap_samples()` as
-    sim_mocap.MocapSample, stamped with their arrival in plant time (seconds since reset, the
-    clock of `plant.time`), in the mocap world frame; the driver releases each one when the
-    wall clock reaches its arrival (sim_mocap.arrival_schedule).
+    The mocap frames that arrive during that period come out as sim_mocap.MocapSample, stamped
+    with their arrival in plant time (seconds since reset, the clock of `plant.time`), in the
+    mocap world frame: those measured before the tick through `take_mocap_in_flight()` (before
+    `step`), the others through `take_mocap_samples()` (after it). The driver releases each one
+    when the wall clock reaches its arrival (sim_mocap.ReleaseClock), those due while the plant
+    computes from `step`'s `between_substeps`.
     """
 
     name = "sim"
@@ -122,14 +125,15 @@ class SimBackend(Backend):
         # Disabled drives hold still whatever they are sent.
         self._velocity = u.copy() if self._enabled else np.zeros(N_MOTORS)
 
-    def step(self, dt):
-        """Advance the plant one tick (dt must be DT) [s] and collect the mocap samples of the period."""
+    def step(self, dt, between_substeps=None):
+        """Advance the plant one tick (dt must be DT) [s], calling `between_substeps()` between its
+        physics steps, and collect the mocap samples of the period."""
         if abs(dt - DT) > 1e-9:
             raise BackendError(f"the simulated robot steps {DT} s per tick, asked for {dt} s")
         if self.plant is None:
             raise BackendError("simulated robot not connected")
         try:
-            self._observation = self.plant.step(self._velocity)
+            self._observation = self.plant.step(self._velocity, between_substeps)
         except RuntimeError as error:  # PlantDivergedError
             raise BackendError(f"simulation failed: {error}") from error
         if self.mocap is not None:
@@ -141,8 +145,15 @@ class SimBackend(Backend):
             raise BackendError("simulated robot not connected")
         return self._observation[LENGTHS].copy(), self._observation[VELOCITIES].copy()
 
+    def take_mocap_in_flight(self):
+        """Mocap samples measured before now that arrive during the coming step (oldest first)."""
+        if self.mocap is None or self.plant is None:
+            return []
+        return self.mocap.take_in_flight(self.plant.time + DT)
+
     def take_mocap_samples(self):
-        """Mocap samples that arrive during the steps since the last call (oldest first)."""
+        """Mocap samples that arrive during the steps since the last call (oldest first), but those
+        already taken in flight."""
         samples, self._mocap_samples = self._mocap_samples, []
         return samples
 
@@ -232,7 +243,7 @@ class PlcBackend(Backend):
         """Write the setpoints u (9,) [m/s] with the next heartbeat; BackendError for a bad u or a Modbus failure."""
         self._write_setpoints(u)
 
-    def step(self, dt):
+    def step(self, dt, between_substeps=None):
         """Nothing to do: the real motors move in real time."""
 
     def read_state(self):

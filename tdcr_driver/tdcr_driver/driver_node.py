@@ -21,6 +21,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -51,7 +52,7 @@ from tdcr_driver.backends import BackendError, PlcBackend, SimBackend
 from tdcr_driver.driver_core import DriverCore, PeriodicSchedule, TickTiming
 from tdcr_driver.driver_schema import DRIVER
 from tdcr_msgs.msg import DriverStatus, MotorCommand, MotorState
-from tdcr_sim.sim_mocap import arrival_schedule
+from tdcr_sim.sim_mocap import ReleaseClock
 
 STATUS_PERIOD = 0.1  # [s] driver_status rate and how often the command publishers are counted
 LOG_THROTTLE = 1.0  # [s] between repeated error lines of the same kind
@@ -86,7 +87,8 @@ class DriverNode(LifecycleNode):
         self._deadlines = DeadlineMonitor()
         self._last_output = None
         self._published_status = None
-        self._last_mocap_stamp = 0
+        self._mocap_clock = ReleaseClock()
+        self._mocap_due = deque()  # (release, stamp_ns, frame) of this tick, tick thread only
         self._mocap_pub = None
         self._mocap_frame = "mocap"
         self._command_publishers = []
@@ -285,7 +287,6 @@ class DriverNode(LifecycleNode):
             pass
 
     def _tick(self, now, stamp_ns):
-        frames, plant_time = [], 0.0
         with self._lock:
             core, backend = self._core, self._backend
             if core is None:
@@ -303,24 +304,27 @@ class DriverNode(LifecycleNode):
             events = output.events
             if state is not None:
                 self._state_pub.publish(make_motor_state(*state, stamp=_stamp(stamp_ns)))
+            mocap = isinstance(backend, SimBackend) and backend.plant is not None and self._mocap_pub is not None
             try:
-                if isinstance(backend, SimBackend) and backend.plant is not None:
-                    plant_time = backend.plant.time
+                if mocap:
+                    # Frames measured before the tick may fall due while the plant computes the period.
+                    self._mocap_clock.start_tick(backend.plant.time, now, stamp_ns)
+                    self._mocap_due.extend(self._mocap_clock.schedule(backend.take_mocap_in_flight()))
                 backend.write_velocity(output.velocity)
-                backend.step(self._period)
-                if isinstance(backend, SimBackend):
-                    frames = backend.take_mocap_samples()
+                backend.step(self._period, self._publish_due_mocap if mocap else None)
+                if mocap:
+                    self._mocap_due.extend(self._mocap_clock.schedule(backend.take_mocap_samples()))
             except BackendError as error:
                 self._backend_failed(error)
                 output = core.tick(now)
                 events += output.events
             self._last_output = output
             status_changed = miss or self._status_key(core, output) != self._published_status
+            self._publish_due_mocap()
         self._log_events(events)
         if status_changed:
             self._publish_status()
-        if frames and self._mocap_pub is not None:
-            self._publish_mocap(frames, plant_time, now, stamp_ns)
+        self._release_mocap()
 
     def _backend_failed(self, error):
         self.get_logger().error(f"backend: {error}", throttle_duration_sec=LOG_THROTTLE)
@@ -337,16 +341,11 @@ class DriverNode(LifecycleNode):
             else:
                 logger.info(event.message)
 
-    def _publish_mocap(self, frames, plant_time, tick_start, tick_ns):
-        # The plant was at plant_time at this tick; a frame that arrives at plant time a goes out
-        # at tick_start + (a - plant_time) on the monotonic clock, stamped tick + (a - plant_time).
-        # All of them arrive before the next tick, so this thread is back in time for it.
-        for release, stamp_ns, frame in arrival_schedule(frames, plant_time, tick_start, tick_ns,
-                                                         self._last_mocap_stamp):
-            delay = release - time.monotonic()
-            if delay > 0 and self._stop_ticks.wait(delay):
-                return
-            self._last_mocap_stamp = stamp_ns
+    def _publish_due_mocap(self):
+        """Send the frames whose arrival the wall clock has reached."""
+        now = time.monotonic()
+        while self._mocap_due and self._mocap_due[0][0] <= now:
+            _, stamp_ns, frame = self._mocap_due.popleft()
             msg = PoseStamped()
             msg.header.stamp = _stamp(stamp_ns)
             msg.header.frame_id = self._mocap_frame
@@ -354,6 +353,16 @@ class DriverNode(LifecycleNode):
             (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
              msg.pose.orientation.w) = (float(v) for v in frame.quaternion)
             self._mocap_pub.publish(msg)
+
+    def _release_mocap(self):
+        """Send the rest of the tick's frames, each at its arrival: all arrive before the next
+        tick (sim_mocap.ReleaseClock), so this thread is back in time for it."""
+        while self._mocap_due:
+            delay = self._mocap_due[0][0] - time.monotonic()
+            if delay > 0 and self._stop_ticks.wait(delay):
+                self._mocap_due.clear()
+                return
+            self._publish_due_mocap()
 
     # -- commands and status ---------------------------------------------------------------------
     def _on_command(self, msg):

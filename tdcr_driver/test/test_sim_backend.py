@@ -52,6 +52,31 @@ def test_enabled_motors_follow_and_mocap_streams(backend):
     assert np.abs(l3 - l2).max() < 2e-5 and np.abs(v2).max() < 5e-4
 
 
+def test_frames_in_flight_come_before_the_step_and_the_step_calls_between_its_substeps():
+    """As the driver ticks: the frames in flight at a tick arrive in the coming period, before every
+    frame the step measures, and the plant calls back between its physics steps."""
+    split, plain = SimBackend(seed=3), SimBackend(seed=3)
+    for sim in (split, plain):
+        sim.connect()
+        sim.enable()
+    calls, taken, every = [], [], []
+    for _ in range(50):
+        tick = split.plant.time
+        in_flight = split.take_mocap_in_flight()
+        assert all(tick < f.stamp <= tick + DT for f in in_flight)
+        split.write_velocity(U)
+        split.step(DT, lambda: calls.append(split.plant.data.time))
+        measured = split.take_mocap_samples()
+        assert all(f.stamp > g.stamp for f in measured for g in in_flight)
+        taken += in_flight + measured
+        plain.write_velocity(U)
+        plain.step(DT)
+        every += plain.take_mocap_samples()
+    assert [f.stamp for f in taken] == [f.stamp for f in every]
+    assert len(calls) == 50 * (split.plant.config.substeps - 1) and np.all(np.diff(calls) > 0)
+    np.testing.assert_array_equal(split.read_state()[0], plain.read_state()[0])
+
+
 def test_wrong_step_and_bad_velocity_are_backend_errors(backend):
     with pytest.raises(BackendError, match="steps"):
         backend.step(0.01)

@@ -240,15 +240,18 @@ class TDCRPlant:
         self._tip_quat[:] = self._tip_xquat
         return self._observe()
 
-    def step(self, u: np.ndarray) -> np.ndarray:
-        """Apply motor velocity command u (9,) [m/s] (constrained again) for one period; return o_{t+1} (24,)."""
+    def step(self, u: np.ndarray, after_substep=None) -> np.ndarray:
+        """Apply motor velocity command u (9,) [m/s] (constrained again) for one period; return o_{t+1} (24,).
+
+        `after_substep()`, if given, is called after each physics step but the last: a caller
+        paced by the wall clock (the driver) uses it to send what falls due during the step."""
         u = np.asarray(u, dtype=float)
         if u.shape != (N_MOTORS,):
             raise ValueError(f"command must have shape ({N_MOTORS},), got {u.shape}")
         if self._settled is None:
             raise RuntimeError("call reset() before step()")
         u = apply_constraint(u)
-        self._advance(u, record=True)
+        self._advance(u, record=True, after_substep=after_substep)
         self._steps_taken += 1
         return self._observe()
 
@@ -280,7 +283,7 @@ class TDCRPlant:
         return self.data.qvel[self._motor_dof].copy()
 
     # -- internals ------------------------------------------------------------------
-    def _advance(self, u, record=False):
+    def _advance(self, u, record=False, after_substep=None):
         self._update_tension_dependent()
         m, d = self.model, self.data
         d.ctrl[:] = u
@@ -290,6 +293,8 @@ class TDCRPlant:
             pos, quat, xpos, xquat = self._tip_pos, self._tip_quat, self._tip_xpos, self._tip_xquat
             mujoco.mj_step(m, d)
             for k in range(self._substeps - 1):
+                if after_substep is not None:
+                    after_substep()
                 mujoco.mj_step(m, d)
                 # After mj_step the kinematics still describe the state before integration.
                 pos[k] = xpos

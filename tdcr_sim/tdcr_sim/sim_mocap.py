@@ -8,10 +8,11 @@ drop out (marker occlusion) and short gaps happen (tracking lost). Plain numpy: 
 node publishes these samples on mocap/pose; in-process loops feed them to the bridge's
 resampler core.
 
-Timing as on the real robot: the driver steps the plant over the coming control period at the
-tick and gets that period's frames with their arrival times; `arrival_schedule` says when (on
-the tick thread's clock) and with which stamp each one goes out, so frames leave the driver one
-by one as they arrive, not in a burst at the next tick.
+Timing as on the real robot: at a tick the driver takes the frames already measured that arrive
+in the coming control period (`take_in_flight`), steps the plant over the period and gets the
+rest; `ReleaseClock` says when (on the tick thread's clock) and with which stamp each one goes
+out, so frames leave the driver one by one as they arrive, those due while the plant is stepped
+too, not in a burst at the next tick.
 """
 
 from typing import NamedTuple
@@ -47,25 +48,44 @@ def _slerp(times, quaternions, at):
                      for i, weight in zip(before.tolist(), alpha.tolist())])
 
 
-def arrival_schedule(frames: list[MocapSample], plant_time: float, tick_start: float, tick_ns: int,
-                     last_stamp_ns: int = 0) -> list[tuple[float, int, MocapSample]]:
-    """[(release, stamp_ns, frame)] for frames that arrive after a tick, in arrival order.
+class ReleaseClock:
+    """When (on the tick thread's monotonic clock) and with which stamp [ns] each frame goes out.
 
-    The plant was at `plant_time` [s] at the tick that started at `tick_start` (monotonic clock
-    [s]) with stamp `tick_ns`; a frame arriving at plant time a is released at tick_start +
-    (a - plant_time) and stamped anchor + (a - plant_time). The anchor, the stamp of plant_time,
-    is the tick's stamp, but never earlier than `last_stamp_ns` (the previous frame's stamp):
-    that frame arrived before plant_time. After a tick that ran late, the next one, on time,
-    is stamped less than DT later while the plant advanced DT, so its own stamp would place
-    its first frames before the late tick's last ones. The frames of a batch keep their
-    spacing, and the first follows the previous frame by at least IN_ORDER_SPACING.
+    At a tick (`start_tick`) the plant is at `plant_time` [s], and the tick started at
+    `tick_start` [s] with stamp `tick_ns`. A frame that arrives at plant time a goes out at
+    tick_start + (a - plant_time), stamped anchor + (a - plant_time). The anchor, the stamp of
+    plant_time, is the tick's stamp, but never earlier than the last frame's stamp: every frame
+    scheduled before arrived by plant_time. After a tick that ran late, the next one, on time,
+    is stamped less than DT later while the plant advanced DT, so its own stamp would place its
+    first frames before the late tick's last ones. The frames of a tick keep their spacing, and
+    each follows the previous one by at least IN_ORDER_SPACING (a frame pushed later by that
+    rule moves the rest of its tick with it).
     """
-    if not frames:
-        return []
-    offsets_ns = [round((frame.stamp - plant_time) * 1e9) for frame in frames]
-    anchor_ns = max(tick_ns, last_stamp_ns, last_stamp_ns + round(IN_ORDER_SPACING * 1e9) - offsets_ns[0])
-    return [(tick_start + (frame.stamp - plant_time), anchor_ns + offset_ns, frame)
-            for frame, offset_ns in zip(frames, offsets_ns)]
+
+    def __init__(self):
+        self.last_stamp_ns = 0
+        self._plant_time = 0.0
+        self._tick_start = 0.0
+        self._anchor_ns = 0
+
+    def start_tick(self, plant_time: float, tick_start: float, tick_ns: int) -> None:
+        self._plant_time, self._tick_start = float(plant_time), float(tick_start)
+        self._anchor_ns = max(int(tick_ns), self.last_stamp_ns)
+
+    def schedule(self, frames: list[MocapSample]) -> list[tuple[float, int, MocapSample]]:
+        """[(release, stamp_ns, frame)] for frames of the current tick in arrival order, all after
+        those scheduled before."""
+        spacing_ns = round(IN_ORDER_SPACING * 1e9)
+        scheduled = []
+        for frame in frames:
+            offset = frame.stamp - self._plant_time
+            stamp_ns = self._anchor_ns + round(offset * 1e9)
+            if stamp_ns < self.last_stamp_ns + spacing_ns:
+                self._anchor_ns += self.last_stamp_ns + spacing_ns - stamp_ns
+                stamp_ns = self.last_stamp_ns + spacing_ns
+            self.last_stamp_ns = stamp_ns
+            scheduled.append((self._tick_start + offset, stamp_ns, frame))
+        return scheduled
 
 
 class SimulatedMocap:
@@ -147,6 +167,13 @@ class SimulatedMocap:
         arrived = [s for s in self._pending if s.stamp <= times[-1]]
         self._pending = [s for s in self._pending if s.stamp > times[-1]]
         return arrived
+
+    def take_in_flight(self, until: float) -> list[MocapSample]:
+        """Frames measured by the updates so far that arrive by plant time `until` [s], oldest first;
+        no later update returns them."""
+        arriving = [s for s in self._pending if s.stamp <= until]
+        self._pending = self._pending[len(arriving):]
+        return arriving
 
     def _measure(self, exposures, times, positions, quaternions):
         visible = np.ones(len(exposures), bool)

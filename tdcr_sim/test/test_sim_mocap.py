@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from tdcr_core.observation import DT
 from tdcr_sim.plant import PlantConfig
-from tdcr_sim.sim_mocap import IN_ORDER_SPACING, MocapSample, SimulatedMocap, _slerp, arrival_schedule
+from tdcr_sim.sim_mocap import IN_ORDER_SPACING, MocapSample, ReleaseClock, SimulatedMocap, _slerp
 
 
 def moving_tip(duration, substeps=10):
@@ -101,44 +101,86 @@ def test_bad_config_and_input(config):
         SimulatedMocap(config).update(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
 
 
-def test_arrival_schedule_releases_each_frame_at_its_arrival_with_increasing_stamps():
+def schedule(frames, plant_time, tick_start, tick_ns, last_stamp_ns=0):
+    clock = ReleaseClock()
+    clock.last_stamp_ns = last_stamp_ns
+    clock.start_tick(plant_time, tick_start, tick_ns)
+    return clock.schedule(frames)
+
+
+def test_release_clock_releases_each_frame_at_its_arrival_with_increasing_stamps():
     frames = [MocapSample(10.004, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])),
               MocapSample(10.0123, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))]
     tick_ns = 1_700_000_000_000_000_000
-    schedule = arrival_schedule(frames, 10.0, 500.0, tick_ns)
-    assert [round((release - 500.0) * 1e4) for release, _, _ in schedule] == [40, 123]
-    assert [stamp - tick_ns for _, stamp, _ in schedule] == [4_000_000, 12_300_000]
-    assert [frame for _, _, frame in schedule] == frames
+    on_time = schedule(frames, 10.0, 500.0, tick_ns)
+    assert [round((release - 500.0) * 1e4) for release, _, _ in on_time] == [40, 123]
+    assert [stamp - tick_ns for _, stamp, _ in on_time] == [4_000_000, 12_300_000]
+    assert [frame for _, _, frame in on_time] == frames
     # The previous frame (stamped 5 ms after this tick) arrived before this tick's plant time:
     # plant_time is stamped no earlier than it, and the frames keep their 8.3 ms spacing.
-    later = arrival_schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
+    later = schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns + 5_000_000)
     assert [stamp - tick_ns for _, stamp, _ in later] == [9_000_000, 17_300_000]
-    assert [release for release, _, _ in later] == [release for release, _, _ in schedule]
-    at_tick = arrival_schedule([MocapSample(10.0, np.zeros(3), frames[0].quaternion)], 10.0, 500.0, tick_ns,
-                               last_stamp_ns=tick_ns)
+    assert [release for release, _, _ in later] == [release for release, _, _ in on_time]
+    at_tick = schedule([MocapSample(10.0, np.zeros(3), frames[0].quaternion)], 10.0, 500.0, tick_ns,
+                       last_stamp_ns=tick_ns)
     assert at_tick[0][1] == tick_ns + round(IN_ORDER_SPACING * 1e9)
+
+
+def test_frames_of_a_tick_scheduled_in_parts_get_the_stamps_of_one_schedule():
+    """The driver schedules a tick's frames in flight before the plant step and the rest after it:
+    the second part is stamped from the same anchor, not from the first part's last stamp."""
+    frames = [MocapSample(10.0 + a, np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])) for a in (0.001, 0.0093, 0.0176)]
+    tick_ns = 1_700_000_000_000_000_000
+    whole = schedule(frames, 10.0, 500.0, tick_ns, last_stamp_ns=tick_ns - 3_000_000)
+    clock = ReleaseClock()
+    clock.last_stamp_ns = tick_ns - 3_000_000
+    clock.start_tick(10.0, 500.0, tick_ns)
+    parts = clock.schedule(frames[:1]) + clock.schedule(frames[1:])
+    assert parts == whole
+    assert [stamp - tick_ns for _, stamp, _ in parts] == [1_000_000, 9_300_000, 17_600_000]
 
 
 def test_frames_stay_apart_as_the_bridge_reads_their_stamps_when_ticks_jitter(config):
     """A late tick followed by one on time maps plant time to stamps less than DT apart: no two
-    frames may come out closer than a stream delivers them, in ns and as float seconds."""
+    frames may come out closer than a stream delivers them, in ns and as float seconds. Each
+    tick's frames come in two parts, those in flight at the tick and those its step measures,
+    as the driver takes them."""
     mocap = SimulatedMocap(config, seed=4)
+    clock = ReleaseClock()
     rng = np.random.default_rng(4)
-    epoch_ns, last_ns, stamps, spacing = 1_797_000_000 * 10**9, 0, [], []
+    epoch_ns, stamps, spacing = 1_797_000_000 * 10**9, [], []
     for k, batch in enumerate(moving_tip(20.0)):
-        frames = mocap.update(*batch)
+        in_flight = mocap.take_in_flight(k * DT + DT)
+        frames = in_flight + mocap.update(*batch)
+        assert all(k * DT < f.stamp <= k * DT + DT for f in frames), "every frame arrives in its period"
         tick_ns = epoch_ns + k * 20_000_000 + int(rng.choice([0, 0, 0, 9_000_000]) + rng.integers(0, 50_000))
-        schedule = arrival_schedule(frames, k * DT, 0.0, tick_ns, last_ns)
-        if schedule:
-            last_ns = schedule[-1][1]
-            batch_ns = [stamp for _, stamp, _ in schedule]
+        clock.start_tick(k * DT, 0.0, tick_ns)
+        scheduled = clock.schedule(in_flight) + clock.schedule(frames[len(in_flight):])
+        if scheduled:
+            batch_ns = [stamp for _, stamp, _ in scheduled]
             stamps += batch_ns
             spacing.append(np.diff(batch_ns) - np.round(np.diff([f.stamp for f in frames]) * 1e9))
     stamps = np.array(stamps)
     assert len(stamps) > 2000 and np.diff(stamps).min() >= round(IN_ORDER_SPACING * 1e9)
     seconds = stamps // 10**9 + (stamps % 10**9) * 1e-9  # as the bridge converts a stamp
     assert np.all(np.diff(seconds) > 0)
-    assert np.abs(np.concatenate(spacing)).max() <= 1, "a batch keeps its frames' spacing"
+    assert np.abs(np.concatenate(spacing)).max() <= 1, "a tick keeps its frames' spacing"
+
+
+def test_frames_in_flight_come_out_once_and_in_order(config):
+    """take_in_flight hands out the frames measured so far that arrive by a time; update then
+    returns the others: together every frame, once, in arrival order."""
+    plain, split = SimulatedMocap(config, seed=7), SimulatedMocap(config, seed=7)
+    every, both, in_flight_count = [], [], 0
+    for k, batch in enumerate(moving_tip(5.0)):
+        every += plain.update(*batch)
+        taken = split.take_in_flight(k * DT + DT)
+        in_flight_count += len(taken)
+        both += taken + split.update(*batch)
+    assert [f.stamp for f in both] == [f.stamp for f in every]
+    assert all(np.array_equal(a.position, b.position) for a, b in zip(both, every))
+    # Those exposed in the last 4 ms (the latency) of a 20 ms period: about a fifth.
+    assert 0.1 * len(every) < in_flight_count < 0.3 * len(every)
 
 
 def test_rotations_between_substeps_are_scipys_slerp():
