@@ -43,3 +43,13 @@ rollout:
     - {label: "100", seed: 1, set: []}
     - {label: "250 (the paper's)", seed: 0, set: [train.n_rollout=250]}
     - {label: "250", seed: 1, set: [train.n_rollout=250]}
+robustness:
+  column: robustness term           # sensing noise (`sensing`) and the position-rate term (`loss.position_rate_tolerance`)
+  rows:
+    - {label: "none (the preset)", seed: 0, set: []}
+    - {label: "sensing 0.2 mm / 0.2 deg", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3]}
+    - {label: "rate tolerance 1.26 mm/s (2 pi x 1 Hz x tol_p)", seed: 0, set: [loss.position_rate_tolerance=1.2566371e-3]}
+    - {label: "both", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_rate_tolerance=1.2566371e-3]}

@@ -20,7 +20,9 @@ approximation of the geodesic error. Evaluation reports the geodesic error.
 
 Objective over a rollout of N_r steps through the frozen dynamics, discount lambda (step i has
 weight w_i = lambda^i, normalised to sum to one so the scale does not depend on N_r):
-    L = sum_i w_i [ mean_c (e_p,c / tol_p)^2 + mean_c (e_phi,c / tol_phi)^2 + mean_m (du_m / tol_du)^2 ]
+    L = sum_i w_i [ mean_c (e_p,c / tol_p)^2 + mean_c (e_phi,c / tol_phi)^2 + mean_m (du_m / tol_du)^2
+                    + mean_c (de_p,c / (DT tol_dp))^2 ]
+with de_p the change of the position error over a tick (the last term only where tol_dp is set).
 Every term is dimensionless: an error in SI units divided by a stated tolerance in the same
 units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
 component sits at its tolerance. The presets take the position tolerance from the noise floor
@@ -71,15 +73,18 @@ class LossConfig:
     # trades tip rotation for position (docs/neural_policy.md)
     rotation_tolerance: float = float(np.radians(0.15))
     command_change_tolerance: float = U_MAX / 250  # [m/s per tick] per motor: full range in 5 s
+    # [m/s] per axis: how fast the position error may change; a ring of amplitude A at f Hz costs
+    # (2 pi f A / tol)^2 here against (A / tol_p)^2 as an error, so tol = 2 pi f_c tol_p charges
+    # the rings above f_c more than the offsets. None: off.
+    position_rate_tolerance: float | None = None
 
     def __post_init__(self):
         for name in ("position_tolerance", "rotation_tolerance", "command_change_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"loss.{name} must be positive, got {getattr(self, name)}")
-
-    def weights(self) -> tuple[float, float, float]:
-        """The weights 1 / tolerance^2: position [1/m^2], rotation [1/rad^2], command change [1/(m/s)^2]."""
-        return (self.position_tolerance ** -2, self.rotation_tolerance ** -2, self.command_change_tolerance ** -2)
+        if self.position_rate_tolerance is not None and not self.position_rate_tolerance > 0:
+            raise ValueError(f"loss.position_rate_tolerance must be positive or None, "
+                             f"got {self.position_rate_tolerance}")
 
 
 class Policy(nn.Module):
@@ -140,7 +145,8 @@ class Policy(nn.Module):
 
 def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_prev: torch.Tensor,
             ref_windows: torch.Tensor, constraint_mode: str = "rescale", gain: torch.Tensor | None = None,
-            delay: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+            delay: int = 0, sensing_noise: tuple[torch.Tensor, torch.Generator] | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
 
     dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
@@ -153,6 +159,8 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     A robot that is not the model (ActuationConfig): `gain` (B, 1) scales every command as the
     dynamics model receives it (constrained again), and the model receives the command sent
     `delay` ticks earlier (u_prev before t0); the policy still sees, and is charged for, its own.
+    `sensing_noise` (std (24,), generator): the policy sees each predicted observation with this
+    Gaussian noise added (SensingConfig), the dynamics model and the loss the prediction itself.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
     constrained commands u (B, N_r, 9).
     """
@@ -160,7 +168,11 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     predictions, commands = [], []
     in_flight = [u_prev] * delay
     for i in range(ref_windows.shape[1]):
-        a, g = policy(h, u_prev, o, ref_windows[:, i], g)
+        seen = o
+        if sensing_noise is not None:
+            std, generator = sensing_noise
+            seen = o + std.to(o) * torch.randn(o.shape, generator=generator).to(o)
+        a, g = policy(h, u_prev, seen, ref_windows[:, i], g)
         u = apply_constraint(a, u_max=policy.u_max, mode=constraint_mode)
         in_flight.append(u)
         applied = in_flight.pop(0)
@@ -193,6 +205,10 @@ def policy_loss(o_hat: torch.Tensor, u: torch.Tensor, u_prev0: torch.Tensor, tar
     per_step = ((pos_err / loss.position_tolerance).pow(2).mean(-1)
                 + (rot_err / loss.rotation_tolerance).pow(2).mean(-1)
                 + (du / loss.command_change_tolerance).pow(2).mean(-1))
+    if loss.position_rate_tolerance is not None:
+        # The first prediction has no error before it in the rollout: its rate is not charged.
+        rate = torch.diff(pos_err, dim=1, prepend=pos_err[:, :1]) / DT
+        per_step = per_step + (rate / loss.position_rate_tolerance).pow(2).mean(-1)
     total = (per_step * weights).sum(1).mean()
     with torch.no_grad():
         parts = {
@@ -252,6 +268,31 @@ class ActuationConfig:
             return None, delay
         gain = self.gain_min + (self.gain_max - self.gain_min) * torch.rand(batch, 1, generator=generator)
         return gain, delay
+
+
+@dataclass
+class SensingConfig:
+    """What the policy sees of the dynamics model's predictions in training (config section
+    `sensing`): the tip pose with the robot's measurement noise, drawn anew every step. On the
+    robot the policy acts on measured poses; trained on noise-free predictions only, it may learn
+    a feedback that only a noise-free pose would allow. 0: off."""
+
+    tip_position_noise: float = 0.0  # [m] per axis
+    tip_rotation_noise: float = 0.0  # [rad] per axis
+
+    def __post_init__(self):
+        for name in ("tip_position_noise", "tip_rotation_noise"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"sensing.{name} must be >= 0, got {getattr(self, name)}")
+
+    def std(self) -> torch.Tensor | None:
+        """Noise std (24,) per observation component, or None when off."""
+        if self.tip_position_noise == self.tip_rotation_noise == 0.0:
+            return None
+        std = torch.zeros(OBS_DIM)
+        std[TIP_POSITION] = self.tip_position_noise
+        std[TIP_ROTVEC] = self.tip_rotation_noise
+        return std
 
 
 def reference_offsets(n_steps: int, rng: np.random.Generator, shift: ShiftConfig, dt: float = DT,

@@ -36,6 +36,7 @@ from tdcr_training.policy import (
     ActuationConfig,
     LossConfig,
     PolicyConfig,
+    SensingConfig,
     ShiftConfig,
 )
 
@@ -174,6 +175,8 @@ LOSS_LIMITS = {
     "position_tolerance": Limits("m per axis; position weight 1/tol^2", gt=0.0),
     "rotation_tolerance": Limits("rad per axis; rotation weight 1/tol^2", gt=0.0),
     "command_change_tolerance": Limits("m/s per motor and tick; command-change weight 1/tol^2", gt=0.0),
+    "position_rate_tolerance": Limits("m/s per axis; weight 1/tol^2 of the position error's rate (null: off)",
+                                      gt=0.0),
 }
 SHIFT_LIMITS = {
     "position_bias": Limits("m, uniform +-", ge=0.0),
@@ -184,6 +187,10 @@ SHIFT_LIMITS = {
     "jump_size": Limits("m, at most", ge=0.0),
     "rotation_axes": Limits("rotation offsets on all axes, or bending only (none about the tip's axis)",
                             choices=ROTATION_AXES),
+}
+SENSING_LIMITS = {
+    "tip_position_noise": Limits("m per axis, noise on the tip position the policy sees in training", ge=0.0),
+    "tip_rotation_noise": Limits("rad per axis, noise on the tip rotation it sees", ge=0.0),
 }
 ACTUATION_LIMITS = {
     "gain_min": Limits("smallest gain on the commands the dynamics model receives", gt=0.0),
@@ -196,6 +203,7 @@ ACTUATION_LIMITS = {
 DYNAMICS = {"model": (DynamicsModelOptions, {}), "train": (DynamicsTrainOptions, {}), "data": (DataOptions, {})}
 POLICY = {"policy": (PolicyConfig, POLICY_LIMITS), "loss": (LossConfig, LOSS_LIMITS),
           "shift": (ShiftConfig, SHIFT_LIMITS), "actuation": (ActuationConfig, ACTUATION_LIMITS),
+          "sensing": (SensingConfig, SENSING_LIMITS),
           "train": (PolicyTrainOptions, {}), "data": (DataOptions, {})}
 
 

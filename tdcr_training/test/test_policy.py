@@ -6,7 +6,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from tdcr_core.constraint import apply_constraint
-from tdcr_core.observation import N_F, SECTIONS, TIP_POSE, TIP_POSITION, U_MAX
+from tdcr_core.observation import DT, N_F, SECTIONS, TIP_POSE, TIP_POSITION, U_MAX
 from tdcr_training import checkpoints
 from tdcr_training.export import export_dynamics
 from tdcr_training.loss_tradeoff import loss_tradeoff
@@ -16,6 +16,7 @@ from tdcr_training.policy import (
     LossConfig,
     Policy,
     PolicyConfig,
+    SensingConfig,
     ShiftConfig,
     discount_weights,
     policy_loss,
@@ -217,6 +218,56 @@ def test_the_loss_discounts_later_errors_and_divides_by_the_tolerances():
     assert parts["du_mm_s"] > 0
     with pytest.raises(ValueError, match="position_tolerance"):
         LossConfig(position_tolerance=0.0)
+
+
+def test_the_rate_term_charges_a_ring_not_a_steady_offset():
+    n = 50
+    targets, u = torch.zeros(1, n, 6), torch.zeros(1, n, 9)
+    steady = torch.zeros(1, n, 24)
+    steady[..., 18] = 0.0004
+    t = DT * torch.arange(n)
+    ring = torch.zeros(1, n, 24)
+    ring[0, :, 18] = 0.0004 * torch.sin(2 * np.pi * 2.0 * t)
+    plain, rated = LossConfig(), LossConfig(position_rate_tolerance=2 * np.pi * 1.0 * 2e-4)
+    assert float(policy_loss(steady, u, torch.zeros(1, 9), targets, rated)[0]) == pytest.approx(
+        float(policy_loss(steady, u, torch.zeros(1, 9), targets, plain)[0]), rel=1e-6)
+    # A 2 Hz ring against a tolerance set at 1 Hz: its rate costs about (2 / 1)^2 times its error.
+    ring_error = float(policy_loss(ring, u, torch.zeros(1, 9), targets, plain)[0])
+    ring_rate = float(policy_loss(ring, u, torch.zeros(1, 9), targets, rated)[0]) - ring_error
+    assert 3.0 < ring_rate / ring_error < 4.5
+    with pytest.raises(ValueError, match="position_rate_tolerance"):
+        LossConfig(position_rate_tolerance=0.0)
+
+
+def test_sensing_noise_reaches_the_policy_not_the_model(linear_splits):
+    """The policy sees the prediction plus the noise on the tip pose only; the dynamics model is
+    fed, and the loss scores, the prediction itself."""
+    model = frozen_dynamics(linear_splits["train"])
+    h, o0, u_prev, refs = start_batch(linear_splits["train"], model, batch=4, n_rollout=6)
+    seen, fed = [], []
+
+    class RecordingPolicy(torch.nn.Module):
+        u_max = U_MAX
+
+        def initial_state(self, batch):
+            return torch.zeros(batch, 1)
+
+        def forward(self, h_dyn, a_prev, o, r_window, g):
+            seen.append(o.clone())
+            return a_prev, g
+
+    def recording_dynamics(o, u, h):
+        fed.append(o.clone())
+        return model.step(o, u, h)
+
+    std = SensingConfig(tip_position_noise=2e-4, tip_rotation_noise=np.radians(0.2)).std()
+    assert SensingConfig().std() is None
+    generator = torch.Generator().manual_seed(3)
+    o_hat, _ = rollout(RecordingPolicy(), recording_dynamics, h, o0, u_prev, refs, sensing_noise=(std, generator))
+    noise = torch.stack(seen) - torch.stack(fed)
+    assert float(noise[..., :18].abs().max()) == 0.0, "motor lengths and velocities come as predicted"
+    assert 1.5e-4 < float(noise[..., TIP_POSITION].std()) < 2.5e-4
+    torch.testing.assert_close(torch.stack(fed)[1:], o_hat.transpose(0, 1)[:-1])
 
 
 def test_a_steady_offset_costs_more_than_the_pulse_that_removes_it():
