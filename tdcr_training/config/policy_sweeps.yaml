@@ -53,3 +53,27 @@ robustness:
     - {label: "both", seed: 0,
        set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
              loss.position_rate_tolerance=1.2566371e-3]}
+    - {label: "both", seed: 1,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_rate_tolerance=1.2566371e-3]}
+    - {label: "both, rate tolerance 0.63 mm/s (0.5 Hz)", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_rate_tolerance=6.2831853e-4]}
+    - {label: "both, rate tolerance 2.51 mm/s (2 Hz)", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_rate_tolerance=2.5132741e-3]}
+    - {label: "both, delay draws up to 3 ticks", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_rate_tolerance=1.2566371e-3, actuation.max_delay=3]}
+    - {label: "sensing, acceleration tolerance 7.90 mm/s^2 ((2 pi x 1 Hz)^2 x tol_p)", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_acceleration_tolerance=7.8956835e-3]}
+    - {label: "sensing, acceleration tolerance 7.90 mm/s^2", seed: 1,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_acceleration_tolerance=7.8956835e-3]}
+    - {label: "sensing, acceleration tolerance 3.87 mm/s^2 (0.7 Hz)", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_acceleration_tolerance=3.8688849e-3]}
+    - {label: "sensing, acceleration tolerance 1.97 mm/s^2 (0.5 Hz)", seed: 0,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
+             loss.position_acceleration_tolerance=1.9739209e-3]}

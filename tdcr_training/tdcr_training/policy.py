@@ -21,8 +21,9 @@ approximation of the geodesic error. Evaluation reports the geodesic error.
 Objective over a rollout of N_r steps through the frozen dynamics, discount lambda (step i has
 weight w_i = lambda^i, normalised to sum to one so the scale does not depend on N_r):
     L = sum_i w_i [ mean_c (e_p,c / tol_p)^2 + mean_c (e_phi,c / tol_phi)^2 + mean_m (du_m / tol_du)^2
-                    + mean_c (de_p,c / (DT tol_dp))^2 ]
-with de_p the change of the position error over a tick (the last term only where tol_dp is set).
+                    + mean_c (de_p,c / (DT tol_dp))^2 + mean_c (d2e_p,c / (DT^2 tol_d2p))^2 ]
+with de_p and d2e_p the first and second differences of the position error over the ticks (the
+last two terms only where their tolerances are set).
 Every term is dimensionless: an error in SI units divided by a stated tolerance in the same
 units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
 component sits at its tolerance. The presets take the position tolerance from the noise floor
@@ -77,14 +78,18 @@ class LossConfig:
     # (2 pi f A / tol)^2 here against (A / tol_p)^2 as an error, so tol = 2 pi f_c tol_p charges
     # the rings above f_c more than the offsets. None: off.
     position_rate_tolerance: float | None = None
+    # [m/s^2] per axis: the same for the error's second derivative, which charges a ring at f Hz
+    # (2 pi f)^4 A^2: tol = (2 pi f_c)^2 tol_p charges the rings above f_c, and much less the
+    # slower corrections of a settling error. None: off.
+    position_acceleration_tolerance: float | None = None
 
     def __post_init__(self):
         for name in ("position_tolerance", "rotation_tolerance", "command_change_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"loss.{name} must be positive, got {getattr(self, name)}")
-        if self.position_rate_tolerance is not None and not self.position_rate_tolerance > 0:
-            raise ValueError(f"loss.position_rate_tolerance must be positive or None, "
-                             f"got {self.position_rate_tolerance}")
+        for name in ("position_rate_tolerance", "position_acceleration_tolerance"):
+            if getattr(self, name) is not None and not getattr(self, name) > 0:
+                raise ValueError(f"loss.{name} must be positive or None, got {getattr(self, name)}")
 
 
 class Policy(nn.Module):
@@ -205,10 +210,14 @@ def policy_loss(o_hat: torch.Tensor, u: torch.Tensor, u_prev0: torch.Tensor, tar
     per_step = ((pos_err / loss.position_tolerance).pow(2).mean(-1)
                 + (rot_err / loss.rotation_tolerance).pow(2).mean(-1)
                 + (du / loss.command_change_tolerance).pow(2).mean(-1))
+    # The first predictions have no errors before them in the rollout: their differences are not charged.
+    rate = torch.diff(pos_err, dim=1, prepend=pos_err[:, :1]) / DT
     if loss.position_rate_tolerance is not None:
-        # The first prediction has no error before it in the rollout: its rate is not charged.
-        rate = torch.diff(pos_err, dim=1, prepend=pos_err[:, :1]) / DT
         per_step = per_step + (rate / loss.position_rate_tolerance).pow(2).mean(-1)
+    if loss.position_acceleration_tolerance is not None:
+        acceleration = torch.diff(rate, dim=1, prepend=rate[:, 1:2]) / DT
+        acceleration[:, :2] = 0.0
+        per_step = per_step + (acceleration / loss.position_acceleration_tolerance).pow(2).mean(-1)
     total = (per_step * weights).sum(1).mean()
     with torch.no_grad():
         parts = {

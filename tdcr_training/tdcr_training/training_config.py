@@ -177,6 +177,8 @@ LOSS_LIMITS = {
     "command_change_tolerance": Limits("m/s per motor and tick; command-change weight 1/tol^2", gt=0.0),
     "position_rate_tolerance": Limits("m/s per axis; weight 1/tol^2 of the position error's rate (null: off)",
                                       gt=0.0),
+    "position_acceleration_tolerance": Limits("m/s^2 per axis; weight 1/tol^2 of the position error's second "
+                                              "derivative (null: off)", gt=0.0),
 }
 SHIFT_LIMITS = {
     "position_bias": Limits("m, uniform +-", ge=0.0),

@@ -220,7 +220,7 @@ def test_the_loss_discounts_later_errors_and_divides_by_the_tolerances():
         LossConfig(position_tolerance=0.0)
 
 
-def test_the_rate_term_charges_a_ring_not_a_steady_offset():
+def test_the_rate_terms_charge_a_ring_not_a_steady_offset():
     n = 50
     targets, u = torch.zeros(1, n, 6), torch.zeros(1, n, 9)
     steady = torch.zeros(1, n, 24)
@@ -235,8 +235,15 @@ def test_the_rate_term_charges_a_ring_not_a_steady_offset():
     ring_error = float(policy_loss(ring, u, torch.zeros(1, 9), targets, plain)[0])
     ring_rate = float(policy_loss(ring, u, torch.zeros(1, 9), targets, rated)[0]) - ring_error
     assert 3.0 < ring_rate / ring_error < 4.5
-    with pytest.raises(ValueError, match="position_rate_tolerance"):
-        LossConfig(position_rate_tolerance=0.0)
+    # The second derivative at a tolerance set at 1 Hz: (f / 1 Hz)^4, a ring at 2 Hz 16 times its error.
+    accelerated = LossConfig(position_acceleration_tolerance=(2 * np.pi * 1.0) ** 2 * 2e-4)
+    assert float(policy_loss(steady, u, torch.zeros(1, 9), targets, accelerated)[0]) == pytest.approx(
+        float(policy_loss(steady, u, torch.zeros(1, 9), targets, plain)[0]), rel=1e-6)
+    ring_acceleration = float(policy_loss(ring, u, torch.zeros(1, 9), targets, accelerated)[0]) - ring_error
+    assert 12.0 < ring_acceleration / ring_error < 18.0
+    for name in ("position_rate_tolerance", "position_acceleration_tolerance"):
+        with pytest.raises(ValueError, match=name):
+            LossConfig(**{name: 0.0})
 
 
 def test_sensing_noise_reaches_the_policy_not_the_model(linear_splits):
