@@ -77,13 +77,3 @@ robustness:
     - {label: "sensing, acceleration tolerance 1.97 mm/s^2 (0.5 Hz)", seed: 0,
        set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
              loss.position_acceleration_tolerance=1.9739209e-3]}
-    - {label: "resonance 1.2-2.1 Hz", seed: 0,
-       set: [actuation.resonance_min_hz=1.2, actuation.resonance_max_hz=2.1]}
-    - {label: "resonance 1.2-2.1 Hz", seed: 1,
-       set: [actuation.resonance_min_hz=1.2, actuation.resonance_max_hz=2.1]}
-    - {label: "sensing, resonance 1.2-2.1 Hz", seed: 0,
-       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
-             actuation.resonance_min_hz=1.2, actuation.resonance_max_hz=2.1]}
-    - {label: "sensing, resonance 1.2-2.1 Hz", seed: 1,
-       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
-             actuation.resonance_min_hz=1.2, actuation.resonance_max_hz=2.1]}

@@ -44,7 +44,6 @@ from tdcr_core.constraint import apply_constraint
 from tdcr_core.observation import DT, N_F, N_MOTORS, OBS_DIM, POSE_DIM, TIP_POSE, TIP_POSITION, TIP_ROTVEC, U_MAX
 
 HIDDEN_INPUTS = ("last", "all")
-RESONANCE_SUBSTEPS = 10  # integration steps of ActuationConfig's resonance per tick
 ROTATION_AXES = ("all", "bending")
 
 
@@ -151,8 +150,8 @@ class Policy(nn.Module):
 
 def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_prev: torch.Tensor,
             ref_windows: torch.Tensor, constraint_mode: str = "rescale", gain: torch.Tensor | None = None,
-            delay: int = 0, sensing_noise: tuple[torch.Tensor, torch.Generator] | None = None,
-            resonance: tuple[torch.Tensor, float] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+            delay: int = 0, sensing_noise: tuple[torch.Tensor, torch.Generator] | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
     """Run the policy in closed loop with a differentiable dynamics model for N_r steps.
 
     dynamics_step(o, u, h) -> (o_next, h_next) in SI units (the frozen dynamics model).
@@ -165,8 +164,6 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     A robot that is not the model (ActuationConfig): `gain` (B, 1) scales every command as the
     dynamics model receives it (constrained again), and the model receives the command sent
     `delay` ticks earlier (u_prev before t0); the policy still sees, and is charged for, its own.
-    `resonance` (angular frequency (B, 1) [rad/s], damping ratio): what the model receives passes
-    through that resonance of unit static gain first (ActuationConfig), starting at rest at u_prev.
     `sensing_noise` (std (24,), generator): the policy sees each predicted observation with this
     Gaussian noise added (SensingConfig), the dynamics model and the loss the prediction itself.
     Returns predicted observations o_hat (B, N_r, 24) (o_hat[:, i] = o_{t0+i+1}) and the
@@ -175,7 +172,6 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
     g = policy.initial_state(o.shape[0])
     predictions, commands = [], []
     in_flight = [u_prev] * delay
-    ringing, ringing_rate = u_prev, torch.zeros_like(u_prev)
     for i in range(ref_windows.shape[1]):
         seen = o
         if sensing_noise is not None:
@@ -187,13 +183,6 @@ def rollout(policy: Policy, dynamics_step, h: torch.Tensor, o: torch.Tensor, u_p
         applied = in_flight.pop(0)
         if gain is not None:
             applied = apply_constraint(gain * applied, u_max=policy.u_max, mode=constraint_mode)
-        if resonance is not None:
-            omega, damping = resonance
-            for _ in range(RESONANCE_SUBSTEPS):  # semi-implicit Euler, omega * dt <= 0.1 up to 8 Hz
-                ringing_rate = ringing_rate + (omega ** 2 * (applied - ringing)
-                                               - 2 * damping * omega * ringing_rate) * (DT / RESONANCE_SUBSTEPS)
-                ringing = ringing + ringing_rate * (DT / RESONANCE_SUBSTEPS)
-            applied = apply_constraint(ringing, u_max=policy.u_max, mode=constraint_mode)
         o, h = dynamics_step(o, applied, h)
         predictions.append(o)
         commands.append(u)
@@ -269,29 +258,17 @@ class ActuationConfig:
     and sent 0 .. max_delay ticks earlier (uniform, per batch). A softer robot (a tip payload
     near buckling) moves more per tendon motion and rings at a lower frequency; a policy that
     tracks every draw keeps gain and delay margins the nominal model alone does not ask for.
-    With resonance_max_hz > 0 the commands also pass through a lightly damped resonance of unit
-    static gain (frequency uniform in [resonance_min_hz, resonance_max_hz] per sample, damping
-    ratio resonance_damping) before the model receives them: a robot that rings at a frequency
-    the model does not know, as the payload's lowered first mode does.
     """
 
     gain_min: float = 1.0
     gain_max: float = 1.0
     max_delay: int = 0  # [ticks]
-    resonance_min_hz: float = 0.0
-    resonance_max_hz: float = 0.0  # 0: no resonance
-    resonance_damping: float = 0.06
 
     def __post_init__(self):
         if not 0 < self.gain_min <= self.gain_max:
             raise ValueError(f"actuation needs 0 < gain_min <= gain_max, got {self.gain_min}, {self.gain_max}")
         if self.max_delay < 0:
             raise ValueError(f"actuation.max_delay must be >= 0, got {self.max_delay}")
-        if self.resonance_max_hz and not 0 < self.resonance_min_hz <= self.resonance_max_hz:
-            raise ValueError("actuation needs 0 < resonance_min_hz <= resonance_max_hz, got "
-                             f"{self.resonance_min_hz}, {self.resonance_max_hz}")
-        if not self.resonance_damping > 0:
-            raise ValueError(f"actuation.resonance_damping must be positive, got {self.resonance_damping}")
 
     def draw(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor | None, int]:
         """Per-sample gains (batch, 1), or None when fixed at one, and the batch's delay [ticks]."""
@@ -300,14 +277,6 @@ class ActuationConfig:
             return None, delay
         gain = self.gain_min + (self.gain_max - self.gain_min) * torch.rand(batch, 1, generator=generator)
         return gain, delay
-
-    def draw_resonance(self, batch: int, generator: torch.Generator) -> tuple[torch.Tensor, float] | None:
-        """Per-sample angular frequencies (batch, 1) [rad/s] and the damping ratio, or None when off."""
-        if not self.resonance_max_hz:
-            return None
-        hz = self.resonance_min_hz + (self.resonance_max_hz - self.resonance_min_hz) * torch.rand(
-            batch, 1, generator=generator)
-        return 2 * np.pi * hz, self.resonance_damping
 
 
 @dataclass

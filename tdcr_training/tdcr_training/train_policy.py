@@ -166,17 +166,14 @@ def warm_up(dynamics: torch.jit.ScriptModule, warm_obs: torch.Tensor, warm_cmd: 
 
 def closed_loop_loss(policy: torch.nn.Module, dynamics: torch.jit.ScriptModule, batch: dict, loss_config: LossConfig,
                      constraint_mode: str, device: torch.device, gain: torch.Tensor | None = None,
-                     delay: int = 0, sensing_noise: tuple | None = None,
-                     resonance: tuple | None = None) -> tuple[torch.Tensor, dict]:
+                     delay: int = 0, sensing_noise: tuple | None = None) -> tuple[torch.Tensor, dict]:
     """(loss, parts) of N_r closed-loop steps from each sample of `batch` (see policy.policy_loss);
-    gain, delay and resonance: the actuation the model receives, sensing_noise what the policy sees
-    (policy.rollout)."""
+    gain and delay: the actuation the model receives, sensing_noise what the policy sees (policy.rollout)."""
     batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
     h = warm_up(dynamics, batch["warm_obs"], batch["warm_cmd"])
     gain = gain.to(device) if gain is not None else None
-    resonance = (resonance[0].to(device), resonance[1]) if resonance is not None else None
     o_hat, u = rollout(policy, dynamics, h, batch["o0"], batch["u_prev0"], batch["refs"], constraint_mode,
-                       gain, delay, sensing_noise, resonance)
+                       gain, delay, sensing_noise)
     return policy_loss(o_hat, u, batch["u_prev0"], batch["refs"][:, :, 0], loss_config)
 
 
@@ -240,10 +237,9 @@ class PolicyTask:
         """The closed-loop loss of a batch (actuation drawn per sample), with its mean tracking error for the
         progress bar."""
         gain, delay = self.actuation.draw(batch["o0"].shape[0], self.actuation_rng)
-        resonance = self.actuation.draw_resonance(batch["o0"].shape[0], self.actuation_rng)
         sensing = None if self.sensing_std is None else (self.sensing_std, self.actuation_rng)
         loss, parts = closed_loop_loss(net, self.dynamics, batch, self.loss_config, self.train["constraint_mode"],
-                                       self.device, gain, delay, sensing, resonance)
+                                       self.device, gain, delay, sensing)
         return loss, {"pos_mm": f"{parts['pos_mm']:.1f}"}
 
     def validate(self) -> dict:

@@ -198,9 +198,6 @@ ACTUATION_LIMITS = {
     "gain_min": Limits("smallest gain on the commands the dynamics model receives", gt=0.0),
     "gain_max": Limits("largest gain (>= gain_min)", gt=0.0),
     "max_delay": Limits("ticks, the commands the model receives are 0 .. this old", ge=0),
-    "resonance_min_hz": Limits("Hz, lowest resonance the commands pass through (with resonance_max_hz)", ge=0.0),
-    "resonance_max_hz": Limits("Hz, highest resonance; 0: none", ge=0.0),
-    "resonance_damping": Limits("damping ratio of that resonance", gt=0.0),
 }
 
 

@@ -157,39 +157,6 @@ def test_the_model_receives_the_commands_delayed_and_scaled_the_policy_its_own(l
     assert float(entered[3].abs().max()) == pytest.approx(U_MAX, rel=1e-5), "a gain of 3 meets the limit"
 
 
-def test_the_model_receives_the_commands_through_the_drawn_resonance(linear_splits):
-    """A policy that steps to one command and holds it: the model receives a command that starts
-    at u_prev, overshoots and rings at the drawn frequency, settling on the command sent."""
-    model = frozen_dynamics(linear_splits["train"])
-    h, o0, _, refs = start_batch(linear_splits["train"], model, batch=2, n_rollout=150)
-    step = torch.tensor([2.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]) * 1e-3
-    entered = []
-
-    class Hold(torch.nn.Module):
-        u_max = U_MAX
-
-        def initial_state(self, batch):
-            return torch.zeros(batch, 1)
-
-        def forward(self, h_dyn, a_prev, o, r_window, g):
-            return step.expand_as(a_prev), g
-
-    def recording_dynamics(o, u, h):
-        entered.append(u)
-        return model.step(o, u, h)
-
-    hz = torch.tensor([[1.2], [2.0]])
-    with torch.no_grad():
-        rollout(Hold(), recording_dynamics, h, o0, torch.zeros(2, 9), refs, resonance=(2 * np.pi * hz, 0.06))
-    motor0 = torch.stack(entered, 1)[:, :, 0].numpy()
-    # Unit static gain: it rings about the command sent, first overshooting it by exp(-pi zeta) ~ 0.83.
-    assert motor0[:, 50:].mean(1) == pytest.approx([2e-3, 2e-3], rel=0.1)
-    assert motor0.max(1) == pytest.approx([3.66e-3, 3.66e-3], rel=0.05)
-    spectrum = np.abs(np.fft.rfft(motor0 - motor0.mean(1, keepdims=True), axis=1))
-    peaks = np.fft.rfftfreq(motor0.shape[1], DT)[spectrum[:, 1:].argmax(1) + 1]
-    assert peaks == pytest.approx([1.2, 2.0], abs=0.2)
-
-
 def test_actuation_draws_stay_in_their_ranges_and_are_off_by_default():
     generator = torch.Generator().manual_seed(0)
     assert ActuationConfig().draw(8, generator) == (None, 0)
@@ -200,12 +167,6 @@ def test_actuation_draws_stay_in_their_ranges_and_are_off_by_default():
     assert {delay for _, delay in draws} == {0, 1, 2}
     with pytest.raises(ValueError, match="gain_min <= gain_max"):
         ActuationConfig(gain_min=2.0, gain_max=1.0)
-    assert ActuationConfig().draw_resonance(8, generator) is None
-    omega, damping = ActuationConfig(resonance_min_hz=1.2, resonance_max_hz=2.1).draw_resonance(500, generator)
-    assert omega.shape == (500, 1) and damping == 0.06
-    assert 1.2 <= float(omega.min()) / (2 * np.pi) < 1.25 and 2.05 < float(omega.max()) / (2 * np.pi) <= 2.1
-    with pytest.raises(ValueError, match="resonance_min_hz <= resonance_max_hz"):
-        ActuationConfig(resonance_min_hz=0.0, resonance_max_hz=2.0)
 
 
 def test_gradients_reach_the_policy_through_the_frozen_dynamics(linear_splits):
