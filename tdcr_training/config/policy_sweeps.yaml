@@ -44,7 +44,7 @@ rollout:
     - {label: "250 (the paper's)", seed: 0, set: [train.n_rollout=250]}
     - {label: "250", seed: 1, set: [train.n_rollout=250]}
 robustness:
-  column: robustness term           # sensing noise (`sensing`) and the position-rate term (`loss.position_rate_tolerance`)
+  column: robustness term  # sensing noise (`sensing`), the terms on the position error's derivatives (`loss.position_*_tolerance`)
   rows:
     - {label: "none (the preset)", seed: 0, set: []}
     - {label: "sensing 0.2 mm / 0.2 deg", seed: 0,
@@ -71,9 +71,10 @@ robustness:
     - {label: "sensing, acceleration tolerance 7.90 mm/s^2", seed: 1,
        set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
              loss.position_acceleration_tolerance=7.8956835e-3]}
-    - {label: "sensing, acceleration tolerance 3.87 mm/s^2 (0.7 Hz)", seed: 0,
+    - {label: "none (the preset)", seed: 1, set: []}
+    - {label: "sensing 0.2 mm / 0.2 deg", seed: 1,
+       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3]}
+    - {label: "rate tolerance 1.26 mm/s (2 pi x 1 Hz x tol_p)", seed: 1, set: [loss.position_rate_tolerance=1.2566371e-3]}
+    - {label: "both, rate tolerance 2.51 mm/s (2 Hz)", seed: 1,
        set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
-             loss.position_acceleration_tolerance=3.8688849e-3]}
-    - {label: "sensing, acceleration tolerance 1.97 mm/s^2 (0.5 Hz)", seed: 0,
-       set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
-             loss.position_acceleration_tolerance=1.9739209e-3]}
+             loss.position_rate_tolerance=2.5132741e-3]}
