@@ -210,8 +210,9 @@ def policy_loss(o_hat: torch.Tensor, u: torch.Tensor, u_prev0: torch.Tensor, tar
     per_step = ((pos_err / loss.position_tolerance).pow(2).mean(-1)
                 + (rot_err / loss.rotation_tolerance).pow(2).mean(-1)
                 + (du / loss.command_change_tolerance).pow(2).mean(-1))
-    # The first predictions have no errors before them in the rollout: their differences are not charged.
-    rate = torch.diff(pos_err, dim=1, prepend=pos_err[:, :1]) / DT
+    if loss.position_rate_tolerance is not None or loss.position_acceleration_tolerance is not None:
+        # The first predictions have no errors before them in the rollout: their differences are not charged.
+        rate = torch.diff(pos_err, dim=1, prepend=pos_err[:, :1]) / DT
     if loss.position_rate_tolerance is not None:
         per_step = per_step + (rate / loss.position_rate_tolerance).pow(2).mean(-1)
     if loss.position_acceleration_tolerance is not None:

@@ -237,6 +237,7 @@ class PolicyTask:
         """The closed-loop loss of a batch (actuation drawn per sample), with its mean tracking error for the
         progress bar."""
         gain, delay = self.actuation.draw(batch["o0"].shape[0], self.actuation_rng)
+        # The sensing noise draws from the actuation generator, whose state the checkpoint keeps.
         sensing = None if self.sensing_std is None else (self.sensing_std, self.actuation_rng)
         loss, parts = closed_loop_loss(net, self.dynamics, batch, self.loss_config, self.train["constraint_mode"],
                                        self.device, gain, delay, sensing)
