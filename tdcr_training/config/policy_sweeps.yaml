@@ -78,3 +78,12 @@ robustness:
     - {label: "both, rate tolerance 2.51 mm/s (2 Hz)", seed: 1,
        set: [sensing.tip_position_noise=2.0e-4, sensing.tip_rotation_noise=3.4906585e-3,
              loss.position_rate_tolerance=2.5132741e-3]}
+batch:
+  column: "`train.batch_size`"   # training samples per update, at the preset's 900 updates
+  rows:
+    - {label: "32 (the preset)", seed: 0, set: []}
+    - {label: "32 (the preset)", seed: 1, set: []}
+    - {label: "32 (the preset)", seed: 2, set: []}
+    - {label: "128", seed: 0, set: [train.batch_size=128]}
+    - {label: "128", seed: 1, set: [train.batch_size=128]}
+    - {label: "128", seed: 2, set: [train.batch_size=128]}
