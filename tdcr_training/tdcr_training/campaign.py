@@ -93,6 +93,11 @@ class Scale:
     date_fraction: float = 0.03  # share of the steps on the held-out (last) day; paper 27,975 / 923,059
     traj_fraction: float = 0.032  # share of the "T" episodes; paper 29,532 / 923,059
     clean_fraction: float = 0.47  # share of episodes without noise; paper D_clean 333,031 / 707,732
+    # Share of the pool's episodes (not D_date, not D_traj) that carry a tip payload, drawn uniformly
+    # in [0, max_payload]; drawn from a generator of its own, so every other choice of the plan stays
+    # the same as with no payloads.
+    payload_fraction: float = 0.0
+    max_payload: float = 0.1  # [kg]
     max_duration: float = float("inf")  # [s] cap per episode (tests)
 
 
@@ -213,6 +218,10 @@ def plan(scale: Scale, seed: int = 0) -> list[EpisodeSpec]:
                 noise=_noise(rng, clean), payload=0.0, seed=int(rng.integers(2**31)),
                 split="traj" if category == "traj" else ("date" if category == "date" else None), steps=steps))
             used += steps
+    payload_rng = np.random.default_rng([seed, 1])
+    for e in episodes:
+        if e["split"] is None and payload_rng.random() < scale.payload_fraction:
+            e["payload"] = round(float(payload_rng.uniform(0.0, scale.max_payload)), 4)
     # Sessions: each day's episodes back to back from 09:00 of that day.
     episodes.sort(key=lambda e: (e["day"], e["seed"]))
     specs, clock = [], {}
@@ -475,6 +484,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=None, help="override the scale's target number of steps")
     parser.add_argument("--days", type=int, default=None, help="override the number of days (the last is held out)")
     parser.add_argument("--max-duration", type=float, default=None, help="cap each episode [s]")
+    parser.add_argument("--payload-fraction", type=float, default=None,
+                        help="share of the pool's episodes with a tip payload (default 0)")
+    parser.add_argument("--max-payload", type=float, default=None,
+                        help="[kg] their payloads are drawn uniformly up to this (default 0.1)")
     parser.add_argument("--max-episodes", type=int, default=None,
                         help="record only the first N episodes of the plan (in turns over the days)")
     # One episode per core: the workers record their own bags, the main process only counts progress.
@@ -489,8 +502,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--doc goes with --plan")
     if args.out is None:
         parser.error("--out is required (or --plan)")
-    overrides = {k: v for k, v in (("steps", args.steps), ("days", args.days),
-                                   ("max_duration", args.max_duration)) if v is not None}
+    overrides = {k: v for k, v in (("steps", args.steps), ("days", args.days), ("max_duration", args.max_duration),
+                                   ("payload_fraction", args.payload_fraction), ("max_payload", args.max_payload))
+                 if v is not None}
+    if args.payload_fraction is not None and not 0.0 <= args.payload_fraction <= 1.0:
+        parser.error("--payload-fraction must be in [0, 1]")
+    if args.max_payload is not None and not 0.0 <= args.max_payload <= 1.0:
+        parser.error("--max-payload must be in [0, 1] kg")
     if args.days is not None and args.days < 2:
         parser.error("--days must be at least 2 (the last day is held out)")
     if args.max_episodes is not None and args.max_episodes < 1:

@@ -85,6 +85,28 @@ def test_plan_is_reproducible_and_covers_the_paper_design():
     assert len(set(starts)) == len(starts)
 
 
+def test_payloads_change_only_the_payload_of_a_share_of_the_pool():
+    plain = campaign.plan(campaign.SCALES["small"], seed=0)
+    loaded = campaign.plan(replace(campaign.SCALES["small"], payload_fraction=0.5, max_payload=0.08), seed=0)
+    assert [replace(s, payload=0.0) for s in loaded] == plain
+    assert all(s.payload == 0.0 for s in loaded if s.split is not None)
+    pool = [s for s in loaded if s.split is None]
+    carrying = [s.payload for s in pool if s.payload > 0.0]
+    assert 0.3 * len(pool) < len(carrying) < 0.7 * len(pool)
+    assert max(carrying) <= 0.08 and len(set(carrying)) == len(carrying)
+
+
+def test_an_episodes_payload_reaches_the_plant_and_its_tags(tmp_path):
+    spec = replace(campaign.plan(TINY, seed=5)[0], duration=0.5, steps=26)
+    tips = []
+    for payload in (0.0, 0.1):
+        campaign.run_one(replace(spec, payload=payload), tmp_path / str(payload))
+        rec = bags.read_bag(tmp_path / str(payload) / spec.bag)
+        assert rec.tags["payload"] == payload
+        tips.append(rec.streams["tip_pose"].fields["position"])
+    assert np.linalg.norm(tips[1] - tips[0], axis=1).mean() > 1e-3  # the 100 g payload sags the tip
+
+
 def test_same_seed_records_the_same_bytes(tmp_path):
     spec = replace(campaign.plan(TINY, seed=5)[0], duration=0.5, steps=26)
     rows = [campaign.run_one(spec, tmp_path / name) for name in ("a", "b")]
