@@ -1,8 +1,12 @@
 # Sweeps of the cpu policy preset (tdcr_training.policy_sweep, docs/neural_policy.md): each row is
-# train_policy through the shipped dynamics model with the preset plus `set` (train_policy's
-# key=value overrides) and train.seed=seed, then measured on the simulated robot.
+# train_policy through a dynamics model (--model) with the preset plus the sweep's `set`, the row's
+# `set` (train_policy's key=value overrides) and train.seed=seed, then measured on the simulated
+# robot. The sweeps up to `batch` ran through the payload-free model
+# (tdcr_bringup/models/cpu_payload_free) on the payload-free campaign; payload_data through the
+# shipped model on the campaign with payloads.
 delay:
   column: "`actuation.max_delay`"   # the longest command delay drawn in training [ticks]
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "1 (the preset)", seed: 0, set: []}
     - {label: "2", seed: 0, set: [actuation.max_delay=2]}
@@ -21,6 +25,7 @@ delay:
     - {label: "5, N_r 250", seed: 1, set: [actuation.max_delay=5, train.n_rollout=250]}
 rotation_tolerance:
   column: rotation tolerance        # loss.rotation_tolerance [rad per axis]
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "0.2 deg (3.4906585e-3)", seed: 0, set: [loss.rotation_tolerance=3.4906585e-3]}
     - {label: "0.2 deg", seed: 1, set: [loss.rotation_tolerance=3.4906585e-3]}
@@ -32,12 +37,14 @@ rotation_tolerance:
     - {label: "0.1 deg (1.7453293e-3)", seed: 0, set: [loss.rotation_tolerance=1.7453293e-3]}
 command_change_tolerance:
   column: command-change tolerance  # loss.command_change_tolerance [m/s per motor and tick]
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "u_max / 250 (the preset)", seed: 0, set: []}
     - {label: "u_max / 125", seed: 0, set: [loss.command_change_tolerance=1.00530964914873e-04]}
     - {label: "u_max / 25", seed: 0, set: [loss.command_change_tolerance=5.0265482e-04]}
 rollout:
   column: "N_r (`train.n_rollout`)"  # closed-loop steps through the dynamics model per training window
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "100 (the preset)", seed: 0, set: []}
     - {label: "100", seed: 1, set: []}
@@ -45,6 +52,7 @@ rollout:
     - {label: "250", seed: 1, set: [train.n_rollout=250]}
 robustness:
   column: robustness term  # sensing noise (`sensing`), the terms on the position error's derivatives (`loss.position_*_tolerance`)
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "none (the preset)", seed: 0, set: []}
     - {label: "sensing 0.2 mm / 0.2 deg", seed: 0,
@@ -80,6 +88,7 @@ robustness:
              loss.position_rate_tolerance=2.5132741e-3]}
 batch:
   column: "`train.batch_size`"   # training samples per update, at the preset's 900 updates
+  set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg
   rows:
     - {label: "32 (the preset)", seed: 0, set: []}
     - {label: "32 (the preset)", seed: 1, set: []}
@@ -87,3 +96,18 @@ batch:
     - {label: "128", seed: 0, set: [train.batch_size=128]}
     - {label: "128", seed: 1, set: [train.batch_size=128]}
     - {label: "128", seed: 2, set: [train.batch_size=128]}
+payload_data:
+  column: policy   # through the dynamics model trained on the campaign with payloads
+  rows:
+    - {label: "the preset", seed: 0, set: []}
+    - {label: "the preset", seed: 1, set: []}
+    - {label: "rotation tolerance 0.15 deg (2.6179939e-3)", seed: 0, set: [loss.rotation_tolerance=2.6179939e-3]}
+    - {label: "rotation tolerance 0.15 deg", seed: 1, set: [loss.rotation_tolerance=2.6179939e-3]}
+    - {label: "rotation tolerance 0.15 deg", seed: 2, set: [loss.rotation_tolerance=2.6179939e-3]}
+    - {label: "rate tolerance 1.26 mm/s (1 Hz), 0.15 deg", seed: 0,
+       set: [loss.rotation_tolerance=2.6179939e-3, loss.position_rate_tolerance=1.2566371e-3]}
+payload_free_control:
+  column: policy   # through a dynamics model trained as the shipped one on the campaign without payloads
+  rows:
+    - {label: "the preset", seed: 0, set: []}
+    - {label: "the preset", seed: 1, set: []}

@@ -5,7 +5,8 @@
     python -m tdcr_training.policy_sweep delay rotation_tolerance --table-only --doc docs/neural_policy.md
 
 A sweep is a list of rows in tdcr_training/config/policy_sweeps.yaml (or --sweeps-file), each a
-label, a training seed and train_policy overrides of the cpu preset. Every row runs:
+label, a training seed and train_policy overrides of the cpu preset, after the overrides every
+row of the sweep shares (the sweep's own `set`, if any). Every row runs:
   1. train_policy --model MODEL --config cpu SET train.seed=SEED, exported to its own copy of MODEL
   2. evaluate_tracking --controllers neural --seeds 0 --speeds 1.0 1.7 2.5 (with the payload study)
   3. held_target: the steady-state error on the held target off the axis
@@ -49,17 +50,21 @@ RESULTS = Path("docs/results/cpu/policy_sweeps")
 
 def load_sweep(path: str | Path, name: str) -> dict:
     """The sweep `name` of a sweeps file: {"column": header of the label column, "rows": [{"label", "seed",
-    "set"}, ...]}."""
+    "set"}, ...]}. A sweep's own `set` (optional) goes before every row's: the settings its rows share."""
     sweeps = yaml.safe_load(Path(path).read_text())
     if not isinstance(sweeps, dict) or name not in sweeps:
         raise ValueError(f"{path}: no sweep {name!r} (sweeps: {sorted(sweeps or {})})")
     sweep = sweeps[name]
+    if not isinstance(sweep, dict) or not set(sweep) <= {"column", "set", "rows"} or not isinstance(
+            sweep.get("set", []), list):
+        raise ValueError(f"{path}: {name} may have only column, set (a list of key=value) and rows")
     for k, row in enumerate(sweep.get("rows") or []):
         if not isinstance(row, dict) or set(row) != {"label", "seed", "set"} or not isinstance(row["set"], list):
             raise ValueError(f"{path}: {name}.rows[{k}] must have exactly label, seed and set (a list of key=value)")
     if not sweep.get("rows") or not isinstance(sweep.get("column"), str):
         raise ValueError(f"{path}: {name} needs a column (str) and rows")
-    return sweep
+    shared = sweep.get("set", [])
+    return {"column": sweep["column"], "rows": [{**row, "set": [*shared, *row["set"]]} for row in sweep["rows"]]}
 
 
 def overrides(row: dict) -> list[str]:

@@ -24,10 +24,14 @@ def test_every_row_of_the_shipped_sweeps_is_a_valid_policy_config(name):
 
 
 def test_rows_with_the_same_overrides_share_one_run_across_sweeps():
-    sweeps = {name: policy_sweep.load_sweep(policy_sweep.SWEEPS, name) for name in shipped_sweeps()}
-    preset = [row for sweep in sweeps.values() for row in sweep["rows"] if not row["set"] and row["seed"] == 0]
-    assert len(preset) == len(sweeps)  # each sweep has the preset's row
-    assert {policy_sweep.row_dir_name(row) for row in preset} == {"train.seed=0"}
+    raw = shipped_sweeps()
+    sweeps = {name: policy_sweep.load_sweep(policy_sweep.SWEEPS, name) for name in raw}
+    # each sweep has the row of its preset (the sweep's shared settings alone) with seed 0
+    preset = {name: [row for row in sweep["rows"] if row["set"] == raw[name].get("set", []) and row["seed"] == 0]
+              for name, sweep in sweeps.items()}
+    assert all(len(rows) == 1 for rows in preset.values()), preset
+    assert {policy_sweep.row_dir_name(rows[0]) for rows in preset.values()} == {
+        "train.seed=0", "loss.rotation_tolerance=2.6179939e-3_train.seed=0"}
     assert policy_sweep.row_dir_name({"set": ["train.reference_mix={recorded: 0.3, held: 0.2}"], "seed": 1}) == \
         "train.reference_mix=-recorded-0.3-held-0.2-_train.seed=1"
 
@@ -46,6 +50,18 @@ def results(stopped_at_50g=2):
                          "status": "stopped" if stopped else "ok", "position_mean_mm": 9.0,
                          "rotation_mean_deg": 1.0, "oscillation_rms_mm": 5.0})
     return rows
+
+
+def test_a_sweeps_own_settings_go_before_every_rows(tmp_path):
+    path = tmp_path / "sweeps.yaml"
+    path.write_text("s:\n  column: c\n  set: [loss.discount=0.9]\n  rows:\n"
+                    "    - {label: a, seed: 0, set: []}\n    - {label: b, seed: 1, set: [loss.discount=0.95]}\n")
+    rows = policy_sweep.load_sweep(path, "s")["rows"]
+    assert [row["set"] for row in rows] == [["loss.discount=0.9"], ["loss.discount=0.9", "loss.discount=0.95"]]
+    assert load_config("cpu", policy_sweep.overrides(rows[1]))["loss"]["discount"] == 0.95  # the row's wins
+    path.write_text("s:\n  column: c\n  base: []\n  rows:\n    - {label: a, seed: 0, set: []}\n")
+    with pytest.raises(ValueError, match="s may have only column, set"):
+        policy_sweep.load_sweep(path, "s")
 
 
 def test_row_figures_are_the_speed_cells_and_per_payload_the_oscillation_and_the_stops():
