@@ -426,7 +426,7 @@ def write_report(rows: list[dict], out: str | Path, controllers: list[str], shap
             plot_speeds(rows, controllers, speeds, out / "speeds.png")
             plot_speed_paths(rows, controllers, speeds, shapes, out / "xy_speeds.png")
         if any(r["study"] == "payload" for r in rows):
-            lines += ["## Payloads not seen in training (1.0x)", "",
+            lines += ["## Tip payloads (1.0x)", "",
                       "Oscillation: RMS of the position error above 1 Hz after the first 2 s of the path "
                       "(tdcr_training.rollout.oscillation) and its dominant frequency.", "",
                       payload_table(rows, controllers, payloads), ""]
