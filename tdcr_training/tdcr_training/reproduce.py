@@ -4,14 +4,17 @@
 
 Steps (each one is the project's own command, so any of them can be rerun by hand):
   1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
-                        (the paper-scale plan; --campaign-episodes records only its first episodes)
+                        (the paper-scale plan; --campaign-episodes records only its first episodes),
+                        twice: <out>/bags as the paper recorded (the study's data) and
+                        <out>/bags_payloads, the same plan with a tip payload on a share of the
+                        pool's episodes (PAYLOAD_FRACTION; the shipped model's data)
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
-  3. train_dynamics     MultiResGRU on train, exported to <out>/model
+  3. train_dynamics     MultiResGRU on train of bags_payloads, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
   5. evaluate_tracking  Table II analog (with a speed near u_max) and the payload study, 3 seeds,
                         neural, feedback and hybrid
      watch_off          the payload study of the neural controller with its model watch off
-                        (0, 20 and 50 g): what the watch stops
+                        (0, 50, 75 and 100 g): what the watch stops
   6. evaluate_dynamics  the shipped model: first-step errors, error vs step, long free run;
      noise_floor        the mocap's noise floor under those first-step errors (the held-out
                         episodes rerun with a noise-free measurement beside the mocap's)
@@ -42,12 +45,17 @@ from tdcr_core.artifacts import ARTIFACT_FILES, METADATA, ModelMetadata
 from tdcr_core.observation import DT
 from tdcr_core.resources import SHIPPED_MODEL
 from tdcr_training import checkpoints, dataset, training_config
+from tdcr_training.campaign import SCALES
 from tdcr_training.evaluate_tracking import WATCH_OFF_LIMIT
 from tdcr_training.models import VARIANTS, matched_hidden
 from tdcr_training.windows import WindowSampler
 
 SUBSETS = ["small", "2days", "clean"]
 CAMPAIGN_SCALE = {"cpu": "paper", "paper": "paper"}
+# Share of the pool's episodes with a tip payload (0-100 g) in the shipped model's campaign. A model
+# that never saw a payload cannot show the policy the softer robot and lower first mode a payload
+# brings (docs/neural_policy.md); the study keeps the paper's payload-free design.
+PAYLOAD_FRACTION = 0.33
 # Epochs of every study run (None: the preset's). The cpu study is 33 runs on 2 cores: at 3 epochs
 # (192 updates of 256 windows each, 4-5 min a run two at a time) it takes about 75 minutes; the
 # paper preset trains each run as long as the shipped model, as the paper did.
@@ -55,7 +63,7 @@ STUDY_EPOCHS = {"cpu": 3, "paper": None}
 STUDY_SEEDS = 3
 TRACKING_ARGS = ["--controllers", "neural", "feedback", "hybrid", "--seeds", "0", "1", "2",
                  "--speeds", "1.0", "1.7", "2.5", "3.5"]
-WATCH_OFF_ARGS = ["--controllers", "neural", "--no-speed-study", "--payloads", "0", "0.02", "0.05",
+WATCH_OFF_ARGS = ["--controllers", "neural", "--no-speed-study", "--payloads", "0", "0.05", "0.075", "0.1",
                   "--mismatch-limit", str(WATCH_OFF_LIMIT)]
 ROOT = Path(__file__).resolve().parents[2]
 TIMES = []  # (step, seconds) of the steps run by this process
@@ -170,9 +178,10 @@ def study_plan(preset: str, seeds: int, table_i: bool = True, ablations: bool = 
     return plan
 
 
-def training_rows(out: Path, bags_dir: Path) -> list[tuple]:
-    """One row per training run under out: data, epochs, updates, wall time (from its checkpoint)."""
-    splits = dataset.load_splits(bags_dir, log=lambda *_: None)
+def training_rows(out: Path) -> list[tuple]:
+    """One row per training run under out: data, epochs, updates, wall time (from its checkpoint and
+    the dataset it names)."""
+    datasets = {}
     runs = [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("*/last.pt"))]
     runs += [(path, checkpoints.DYNAMICS_CHECKPOINT) for path in sorted((out / "dynamics").glob("study/*/last.pt"))]
     runs += [(path, checkpoints.POLICY_CHECKPOINT) for path in [out / "policy" / "last.pt"] if path.exists()]
@@ -182,6 +191,10 @@ def training_rows(out: Path, bags_dir: Path) -> list[tuple]:
         config, history = checkpoint["config"], checkpoint["history"]
         train, split = config["train"], config["data"]["train_split"]
         if checkpoint_format == checkpoints.DYNAMICS_CHECKPOINT:
+            data = config["data"]["path"]
+            if data not in datasets:
+                datasets[data] = dataset.load_splits(data, log=lambda *_: None)
+            splits = datasets[data]
             name = f"dynamics {config['model']['variant']} ({split})"
             window = train["n_warmup"] + train["n_rollout"] + 1
             windows = train["windows_per_epoch"] or len(WindowSampler(splits[split], window, train["window_stride"]))
@@ -212,16 +225,21 @@ def write_summary(out: Path, bags_dir: Path, reports: Path, preset: str, wall_s:
             if wall_s is not None else f"`python -m tdcr_training.reproduce --preset {preset} --out "
             f"{os.path.relpath(out)} --summary-only` from the run directory's dataset and checkpoints")
     lines = [f"# Results of the {preset} preset on the simulated robot", "", f"Written by {made}.", "",
-             "## Data", "", "| split | episodes | steps | robot time |", "|---|---|---|---|"]
+             "## Data", "", f"The shipped model's campaign ({os.path.relpath(bags_dir, out)}):", "",
+             "| split | episodes | steps | robot time | with a tip payload (steps) |", "|---|---|---|---|---|"]
     for name, episodes in splits.items():
         steps = sum(len(e) for e in episodes)
-        lines.append(f"| {name} | {len(episodes)} | {steps:,} | {steps * DT / 3600:.2f} h |")
+        loaded = [e for e in episodes if float(e.tags.get("payload") or 0.0) > 0.0]
+        lines.append(f"| {name} | {len(episodes)} | {steps:,} | {steps * DT / 3600:.2f} h | {len(loaded)} "
+                     f"({sum(len(e) for e in loaded):,}) |")
     trajectories = sorted({str(e.tags.get("trajectory")) for name in ("train", "test") for e in splits[name]})
     lines += ["", f"Trajectories of train and test: {', '.join(trajectories)} (the test shapes R, O, B, T, line "
-              "are never recorded into them).", "",
+              "are never recorded into them). The payloads are drawn uniformly in 0-"
+              f"{1e3 * SCALES[CAMPAIGN_SCALE[preset]].max_payload:.0f} g; the study "
+              "(Table I, ablations) trains on bags/, the same plan without payloads, as the paper recorded.", "",
               "## Trainings", "", "| run | training steps | epochs | updates | batch | wall time |",
               "|---|---|---|---|---|---|"]
-    rows = training_rows(out, bags_dir)
+    rows = training_rows(out)
     for name, steps, epochs, updates, batch, seconds in rows:
         lines.append(f"| {name} | {steps:,} ({steps * DT / 3600:.2f} h) | {epochs} | {updates:,} | {batch} | "
                      f"{seconds / 60:.1f} min |")
@@ -262,26 +280,29 @@ def main(argv: list[str] | None = None) -> None:
     started = time.monotonic()
     out = (opts.out or Path("runs") / opts.preset).resolve()
     bags_dir, model_dir, reports = out / "bags", out / "model", out / "reports"
+    model_bags = out / "bags_payloads"
     out.mkdir(parents=True, exist_ok=True)
     if opts.summary_only:
-        print(f"[reproduce] {write_summary(out, bags_dir, reports, opts.preset, None)}")
+        print(f"[reproduce] {write_summary(out, model_bags, reports, opts.preset, None)}")
         if opts.publish:
             publish(model_dir, reports, opts.preset)
         return
 
     episodes = opts.campaign_episodes
-    _run("campaign", ["tdcr_training.campaign", "--out", bags_dir, "--scale", CAMPAIGN_SCALE[opts.preset],
-                      "--workers", opts.workers, "--no-progress"]
-         + (["--max-episodes", episodes] if episodes else []), done_marker=bags_dir / "manifest.json")
-    _run("build_dataset", ["tdcr_training.dataset", bags_dir, "--workers", opts.workers])
+    for title, bags, payloads in (("campaign", bags_dir, []),
+                                  ("campaign with payloads", model_bags, ["--payload-fraction", PAYLOAD_FRACTION])):
+        _run(title, ["tdcr_training.campaign", "--out", bags, "--scale", CAMPAIGN_SCALE[opts.preset],
+                     "--workers", opts.workers, "--no-progress", *payloads]
+             + (["--max-episodes", episodes] if episodes else []), done_marker=bags / "manifest.json")
+        _run(f"build_dataset {bags.name}", ["tdcr_training.dataset", bags, "--workers", opts.workers])
 
     epochs = opts.dynamics_epochs
-    main_run, job = _train_job(out, opts.preset, opts.device, bags_dir, "MultiResGRU", "train", epochs,
+    main_run, job = _train_job(out, opts.preset, opts.device, model_bags, "MultiResGRU", "train", epochs,
                                export=model_dir, threads=opts.threads)
     _run(*job)
 
     policy_args = ["tdcr_training.train_policy", "--model", model_dir, "--config", opts.preset,
-                   "--out", out / "policy", "--threads", opts.threads, "--no-progress", f"data.path={bags_dir}"]
+                   "--out", out / "policy", "--threads", opts.threads, "--no-progress", f"data.path={model_bags}"]
     if opts.policy_epochs:
         policy_args.append(f"train.epochs={opts.policy_epochs}")
     if (out / "policy" / "last.pt").exists():
@@ -294,10 +315,10 @@ def main(argv: list[str] | None = None) -> None:
                        "--workers", opts.workers, "--no-progress", *WATCH_OFF_ARGS],
          done_marker=reports / "watch_off" / "report.md")
 
-    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", main_run, "--data", bags_dir,
+    _run("evaluate_dynamics", ["tdcr_training.evaluate_dynamics", main_run, "--data", model_bags,
                                "--out", reports / "dynamics", "--threads", opts.threads],
          done_marker=reports / "dynamics" / "report.md")
-    _run("noise_floor", ["tdcr_training.noise_floor", "--data", bags_dir, "--out", reports / "noise_floor",
+    _run("noise_floor", ["tdcr_training.noise_floor", "--data", model_bags, "--out", reports / "noise_floor",
                          "--workers", opts.workers, "--no-progress"], done_marker=reports / "noise_floor" / "report.md")
 
     # The study: every run with the same updates, so a subset's or a variant's row differs from
@@ -317,7 +338,7 @@ def main(argv: list[str] | None = None) -> None:
         _run("evaluate_dynamics study", ["tdcr_training.evaluate_dynamics", *runs, "--data", bags_dir,
                                          "--out", reports / "study", "--threads", opts.threads],
              done_marker=reports / "study" / "report.md")
-    summary = write_summary(out, bags_dir, reports, opts.preset, time.monotonic() - started)
+    summary = write_summary(out, model_bags, reports, opts.preset, time.monotonic() - started)
     if opts.publish:
         publish(model_dir, reports, opts.preset)
     print(f"[reproduce] done in {(time.monotonic() - started) / 60:.0f} min: model in {model_dir}, "
