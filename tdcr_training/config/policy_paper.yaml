@@ -7,7 +7,7 @@ policy:
 loss:                      # each term is (error / tolerance)^2: weight 1 / tolerance^2 (docs/neural_policy.md)
   discount: 0.98           # lambda
   position_tolerance: 2.0e-4         # m per axis: the simulated mocap's position noise (plant.yaml mocap)
-  rotation_tolerance: 2.6179939e-3   # rad per axis: 0.15 deg, 3/4 of its rotation noise (docs/neural_policy.md)
+  rotation_tolerance: 2.4682682e-3   # rad per axis: 0.141 deg, its rotation noise / sqrt(2) (docs/neural_policy.md)
   command_change_tolerance: 5.0265482e-5  # m/s per motor and tick: u_max / 250, full range in 5 s
 shift:                     # random shifts of the reference (policy.ShiftConfig)
   position_bias: 0.020     # m, uniform +-

@@ -27,8 +27,8 @@ last two terms only where their tolerances are set).
 Every term is dimensionless: an error in SI units divided by a stated tolerance in the same
 units (LossConfig), so each weight is 1 / tolerance^2 and a term equals one when every
 component sits at its tolerance. The presets take the position tolerance from the noise floor
-of the motion capture, the rotation tolerance as three quarters of its rotation noise (at the
-noise floor itself the policy trades tip rotation for position) and the command-change
+of the motion capture, the rotation tolerance as its rotation noise / sqrt(2) (at the noise
+floor itself the policy trades tip rotation for position) and the command-change
 tolerance as a share of u_max per tick; tdcr_training.loss_tradeoff says what a steady offset
 costs against the command change that corrects it.
 """
@@ -70,9 +70,9 @@ class LossConfig:
 
     discount: float = 0.98  # lambda
     position_tolerance: float = 2.0e-4  # [m] per axis: the simulated mocap's position noise (0.2 mm)
-    # [rad] per axis: 3/4 of its rotation noise (0.15 deg); at the noise floor itself the policy
-    # trades tip rotation for position (docs/neural_policy.md)
-    rotation_tolerance: float = float(np.radians(0.15))
+    # [rad] per axis: its rotation noise / sqrt(2) (0.141 deg), twice the weight at the noise floor,
+    # where the policy trades tip rotation for position (docs/neural_policy.md)
+    rotation_tolerance: float = float(np.radians(0.2) / np.sqrt(2))
     command_change_tolerance: float = U_MAX / 250  # [m/s per tick] per motor: full range in 5 s
     # [m/s] per axis: how fast the position error may change; a ring of amplitude A at f Hz costs
     # (2 pi f A / tol)^2 here against (A / tol_p)^2 as an error, so tol = 2 pi f_c tol_p charges

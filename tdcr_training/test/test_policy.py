@@ -303,8 +303,9 @@ def test_the_presets_take_their_tolerances_from_the_simulated_mocap():
     for preset in ("cpu", "paper"):
         loss = load_config(preset)["loss"]
         assert loss["position_tolerance"] == pytest.approx(float(mocap["position_noise_std"]))
-        # three quarters of the rotation noise: the noise floor itself lets rotation pay for position
-        assert loss["rotation_tolerance"] == pytest.approx(0.75 * np.radians(float(mocap["rotation_noise_std_deg"])))
+        # the rotation noise / sqrt(2): the noise floor itself lets rotation pay for position
+        noise = np.radians(float(mocap["rotation_noise_std_deg"]))
+        assert loss["rotation_tolerance"] == pytest.approx(noise / np.sqrt(2))
         assert loss["rotation_tolerance"] == pytest.approx(LossConfig().rotation_tolerance)
         assert loss["command_change_tolerance"] == pytest.approx(U_MAX / 250)
 
