@@ -3,7 +3,8 @@
 # `set` (train_policy's key=value overrides) and train.seed=seed, then measured on the simulated
 # robot. The sweeps up to `batch` ran through the payload-free model
 # (tdcr_bringup/models/cpu_payload_free) on the payload-free campaign; payload_data through the
-# shipped model on the campaign with payloads.
+# shipped model on the campaign with payloads; payload_free_control through a model trained as
+# the shipped one on the payload-free campaign (docs/neural_policy.md).
 delay:
   column: "`actuation.max_delay`"   # the longest command delay drawn in training [ticks]
   set: [loss.rotation_tolerance=2.6179939e-3]  # the preset's rotation tolerance when it ran: 0.15 deg

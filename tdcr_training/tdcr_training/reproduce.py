@@ -5,9 +5,9 @@
 Steps (each one is the project's own command, so any of them can be rerun by hand):
   1. campaign           bags of the hybrid baseline with excitation noise over six simulated days
                         (the paper-scale plan; --campaign-episodes records only its first episodes),
-                        twice: <out>/bags as the paper recorded (the study's data) and
-                        <out>/bags_payloads, the same plan with a tip payload on a share of the
-                        pool's episodes (PAYLOAD_FRACTION; the shipped model's data)
+                        twice: <out>/bags_payloads, with a tip payload on a share of the pool's
+                        episodes (PAYLOAD_FRACTION; the shipped model's data), and, when the study
+                        runs, <out>/bags, the same plan as the paper recorded it (the study's data)
   2. build_dataset      bags -> aligned episodes, splits train/test/traj/date and subsets
   3. train_dynamics     MultiResGRU on train of bags_payloads, exported to <out>/model
   4. train_policy       the policy through the frozen MultiResGRU, exported next to it
@@ -289,8 +289,10 @@ def main(argv: list[str] | None = None) -> None:
         return
 
     episodes = opts.campaign_episodes
-    for title, bags, payloads in (("campaign", bags_dir, []),
-                                  ("campaign with payloads", model_bags, ["--payload-fraction", PAYLOAD_FRACTION])):
+    study = not (opts.skip_table_i and opts.skip_ablations)
+    campaigns = [("campaign with payloads", model_bags, ["--payload-fraction", PAYLOAD_FRACTION])]
+    campaigns += [("campaign", bags_dir, [])] if study else []
+    for title, bags, payloads in campaigns:
         _run(title, ["tdcr_training.campaign", "--out", bags, "--scale", CAMPAIGN_SCALE[opts.preset],
                      "--workers", opts.workers, "--no-progress", *payloads]
              + (["--max-episodes", episodes] if episodes else []), done_marker=bags / "manifest.json")
@@ -324,10 +326,9 @@ def main(argv: list[str] | None = None) -> None:
     # The study: every run with the same updates, so a subset's or a variant's row differs from
     # MultiResGRU's on train by the data or the variant alone (the paper: 100 epochs on train,
     # 200 on the half-size subsets).
-    plan = study_plan(opts.preset, opts.study_seeds, not opts.skip_table_i, not opts.skip_ablations)
-    if opts.skip_table_i and opts.skip_ablations:
-        plan = []
-    study_epochs, counts = opts.study_epochs or STUDY_EPOCHS[opts.preset] or epochs, split_steps(bags_dir)
+    plan = study_plan(opts.preset, opts.study_seeds, not opts.skip_table_i, not opts.skip_ablations) if study else []
+    study_epochs = opts.study_epochs or STUDY_EPOCHS[opts.preset] or epochs
+    counts = split_steps(bags_dir) if plan else {}
     jobs = [_train_job(out, opts.preset, opts.device, bags_dir, run["name"], run["split"],
                        subset_epochs(opts.preset, study_epochs, counts["train"], counts[run["split"]]),
                        variant=run["variant"], threads=opts.threads, seed=run["seed"], hidden=run["hidden"])
